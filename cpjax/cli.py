@@ -1,0 +1,104 @@
+"""The ``cpjax`` command line. Heavy modules (jax, flax) are imported inside commands."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+
+from cpjax._version import __version__
+
+
+def _positive_int(s: str) -> int:
+    v = int(s)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
+    return v
+
+
+def _cmd_data_synthetic(args: argparse.Namespace) -> int:
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    cfg = WalkerConfig(num_agents=args.agents, num_steps=args.steps, t0=args.t0, dt=args.dt)
+    traj = random_walkers(args.num, args.seed, cfg)
+    traj.save(args.out)
+    print(f"wrote {traj} to {args.out}")
+    return 0
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from cpjax.conformal import calibrate, evaluate_coverage
+    from cpjax.data import Trajectories
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.provenance import provenance, write_json
+
+    start = time.perf_counter()
+    cal = Trajectories.load(args.data)
+    if args.predictor != "cv":
+        raise SystemExit(f"unknown predictor {args.predictor!r}; available: cv")
+    predictor = ConstantVelocity()
+    table = calibrate(predictor, cal, args.delta, args.T, args.H, score=args.score)
+    out = {"table": table.to_dict(), "data": str(args.data), "predictor": predictor.config()}
+    print(f"calibrated on K={table.K}: p={table.p}, δ̄={table.delta_bar:.6g}")
+    print("C[t=0, κ=1..H] =", " ".join(f"{c:.3f}" for c in table.C[0]))
+    if args.test:
+        report = evaluate_coverage(predictor, table, Trajectories.load(args.test))
+        out["coverage"] = report.to_dict()
+        print(report.summary())
+    if args.out:
+        cfg = {k: (str(v) if v is not None else None) for k, v in vars(args).items() if k != "func"}
+        out["provenance"] = provenance(cfg, None, time.perf_counter() - start)
+        write_json(args.out, out)
+        print(f"wrote {args.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="cpjax",
+        description="Safe planning among moving agents with conformal prediction (JAX).",
+    )
+    p.add_argument("--version", action="version", version=f"cpjax {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+
+    data = sub.add_parser("data", help="generate or convert trajectory data")
+    dsub = data.add_subparsers(dest="source", metavar="SOURCE", required=True)
+    syn = dsub.add_parser("synthetic", help="random walkers (no interaction), for testing")
+    syn.add_argument("--num", type=_positive_int, default=1000)
+    syn.add_argument("--seed", type=int, default=0)
+    syn.add_argument("--agents", type=_positive_int, default=3)
+    syn.add_argument("--steps", type=_positive_int, default=41)
+    syn.add_argument("--t0", type=int, default=20)
+    syn.add_argument("--dt", type=float, default=0.125)
+    syn.add_argument("--out", required=True, help="output .npz path")
+    syn.set_defaults(func=_cmd_data_synthetic)
+
+    cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
+    cal.add_argument("--data", required=True, help="calibration recordings (.npz)")
+    cal.add_argument("--test", help="optional test recordings (.npz) to report coverage")
+    cal.add_argument("--predictor", default="cv", help="cv (constant velocity)")
+    cal.add_argument("--delta", type=float, default=0.05, help="failure probability δ")
+    cal.add_argument("--T", type=_positive_int, default=20, help="mission length T")
+    cal.add_argument("--H", type=_positive_int, default=None, help="horizon H (default T)")
+    cal.add_argument("--score", choices=["max", "joint"], default="max")
+    cal.add_argument("--out", help="write the table (and coverage) as JSON")
+    cal.set_defaults(func=_cmd_calibrate)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"cpjax: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,39 @@
+"""Conformal prediction regions: scores, the exact quantile, the C table, coverage."""
+
+from cpjax.conformal.coverage import (
+    CoverageReport,
+    MeanEstimate,
+    RateEstimate,
+    coverage_from_scores,
+    evaluate_coverage,
+)
+from cpjax.conformal.quantile import (
+    InsufficientCalibrationData,
+    bonferroni_delta,
+    conformal_quantile,
+    min_calibration_size,
+    order_statistic,
+    quantile_index,
+)
+from cpjax.conformal.scores import SCORES, episode_scores
+from cpjax.conformal.table import RegionTable, calibrate, calibration_scores, table_from_scores
+
+__all__ = [
+    "SCORES",
+    "CoverageReport",
+    "InsufficientCalibrationData",
+    "MeanEstimate",
+    "RateEstimate",
+    "RegionTable",
+    "bonferroni_delta",
+    "calibrate",
+    "calibration_scores",
+    "conformal_quantile",
+    "coverage_from_scores",
+    "episode_scores",
+    "evaluate_coverage",
+    "min_calibration_size",
+    "order_statistic",
+    "quantile_index",
+    "table_from_scores",
+]

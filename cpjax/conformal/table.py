@@ -1,0 +1,247 @@
+"""The region table C[t, κ] and the calibration sweep that makes it (Lemma 1, Theorem 1)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cpjax.conformal.quantile import (
+    Number,
+    bonferroni_delta,
+    check_delta,
+    conformal_quantile,
+    quantile_index,
+)
+from cpjax.conformal.scores import check_score, episode_scores
+from cpjax.data.trajectories import Trajectories
+from cpjax.predictors.base import Predictor
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class RegionTable:
+    """Conformal region radii.
+
+    Attributes:
+      C: f64[T, H]; C[t, κ-1] = C_{t+κ | t} for mission time t = 0..T-1 and κ = 1..H.
+        +∞ where p > K (too little calibration data); NaN where the calibration
+        recordings end before τ = t+κ (undefined, never used as a region).
+      delta: the overall failure probability δ.
+      delta_bar: the per-region level δ̄ (δ/T for Theorem 1).
+      K: number of calibration recordings.
+      p: the quantile index ⌈(K+1)(1−δ̄)⌉.
+      T: mission length used for δ̄.
+      score: which nonconformity score ("max" or "joint").
+      method: how it was made ("bonferroni", or "bonferroni-min-over-t").
+    """
+
+    C: np.ndarray
+    delta: float
+    delta_bar: float
+    K: int
+    p: int
+    T: int
+    score: str = "max"
+    method: str = "bonferroni"
+
+    @property
+    def H(self) -> int:
+        return self.C.shape[1]
+
+    @property
+    def defined(self) -> np.ndarray:
+        """bool[T, H]: cells the calibration data cover."""
+        return ~np.isnan(self.C)
+
+    @property
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.C[self.defined]).all())
+
+    def radius(self, t: int, kappa: int) -> float:
+        """C_{t+κ|t}."""
+        return float(self.C[t, kappa - 1])
+
+    def min_over_t(self) -> RegionTable:
+        """The scenario-2 variant: C_κ = min_t C[t, κ] for every t (over defined cells).
+
+        Note this uses calibration quantiles of other t for each row, which the paper
+        motivates empirically (the C_{t+κ|t} are similar across t); it is not covered by
+        Theorem 1 as stated.
+        """
+        C = np.where(self.defined, self.C, np.inf).min(axis=0)
+        C = np.where(self.defined.any(axis=0), C, np.nan)
+        return dataclasses.replace(
+            self, C=np.broadcast_to(C, self.C.shape).copy(), method=self.method + "-min-over-t"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "C": [[None if np.isnan(c) else float(c) for c in row] for row in self.C],
+            "delta": self.delta,
+            "delta_bar": self.delta_bar,
+            "K": self.K,
+            "p": self.p,
+            "T": self.T,
+            "H": self.H,
+            "score": self.score,
+            "method": self.method,
+        }
+
+
+def table_from_scores(
+    scores: np.ndarray | jax.Array,
+    delta: Number,
+    T: int | None = None,
+    *,
+    defined: np.ndarray | None = None,
+    score: str = "max",
+    on_infinite: str = "inf",
+) -> RegionTable:
+    """The Bonferroni table from precomputed scores, for any external predictor.
+
+    Args:
+      scores: f[K, T, H] calibration scores R^{(i)}_{t+κ|t}; must be finite and >= 0.
+      delta: overall failure probability δ; each cell uses δ̄ = δ / T.
+      T: the mission length that δ is split over (default: scores.shape[1]).
+      defined: optional bool[T, H] of cells the data cover; others become NaN.
+      score: the name of the score, recorded in the table.
+      on_infinite: "inf" (C = +∞ when p > K) or "raise".
+    """
+    if not hasattr(scores, "shape"):
+        scores = np.asarray(scores)
+    if scores.ndim != 3:
+        raise ValueError(
+            f"scores must have shape [K, T, H] (recordings, mission steps, horizon); got "
+            f"{scores.shape}."
+        )
+    if scores.shape[0] == 0:
+        raise ValueError("scores hold no calibration recording (K = 0).")
+    return _table(scores, 0, delta, T, defined, score, on_infinite)
+
+
+def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False) -> RegionTable:
+    """Shared core: ``scores`` holds recordings on ``axis`` (0, or -1 when cells-major).
+
+    ``check_all``: the undefined cells hold zeros (our own sweep), so validate the whole
+    array rather than masking it first.
+    """
+    check_score(score)
+    shape = list(scores.shape)
+    K = shape.pop(axis)
+    T = shape[0] if T is None else T
+    dbar = bonferroni_delta(check_delta(delta), T)
+    host = np.asarray(scores)
+    checked = (
+        host if defined is None or check_all else np.where(np.expand_dims(defined, axis), host, 0.0)
+    )
+    # NaN propagates through min and max; +inf shows in the max, negatives in the min.
+    if not (checked.min() >= 0 and checked.max() < np.inf):
+        bad = np.argwhere(~np.isfinite(checked) | (checked < 0))[0]
+        idx = ", ".join(map(str, bad))
+        raise ValueError(
+            f"calibration scores must be finite and non-negative (they are distances); "
+            f"score[{idx}] = {checked[tuple(bad)]} (recordings on axis {axis}). Check the "
+            "predictions and the data for NaN."
+        )
+    C = np.asarray(
+        conformal_quantile(host, dbar, on_infinite=on_infinite, axis=axis), dtype=np.float64
+    )
+    if defined is not None:
+        C = np.where(defined, C, np.nan)
+    return RegionTable(
+        C=C,
+        delta=float(delta),
+        delta_bar=float(dbar),
+        K=K,
+        p=quantile_index(K, dbar),
+        T=int(T),
+        score=score,
+    )
+
+
+def _check_horizons(traj: Trajectories, T: int, H: int) -> None:
+    for name, v in (("T", T), ("H", H)):
+        if int(v) != v or v < 1:
+            raise ValueError(f"{name} must be a positive integer; got {name}={v}.")
+    if T > traj.mission_steps:
+        raise ValueError(
+            f"T={T} mission steps need recordings of at least t0+T+1 = {traj.t0 + T + 1} "
+            f"steps; these have S={traj.num_steps} (t0={traj.t0}). Lower T or generate "
+            "longer recordings."
+        )
+
+
+def _sweep_fn(predictor: Predictor, t0: int, T: int, H: int, score: str, squared: bool):
+    """The jitted all-(t, κ) sweep: predictions and scores for a batch, one XLA call."""
+
+    def build():
+        # Batch-last in ([S, N, 2, K]); cells-major out ([T, H, K]), so the host-side
+        # selection reads contiguous rows.
+        def batch(params, pos, valid):
+            pred = predictor.sweep_batch(params, pos, valid, t0, T, H)
+            return episode_scores(pred, pos, valid, t0, score, squared)
+
+        return jax.jit(batch)
+
+    return predictor.jitted(("calibration_sweep", t0, T, H, score, squared), build)
+
+
+def calibration_scores(
+    predictor: Predictor, traj: Trajectories, T: int, H: int, score: str = "max"
+) -> tuple[jax.Array, np.ndarray]:
+    """Scores R[k, t, κ-1] = R^{(k)}_{t+κ|t} for all recordings, t < T and κ <= H.
+
+    Returns ``(scores f32[K, T, H], defined bool[T, H])``; undefined cells (τ past the
+    end of the recordings) hold 0.
+    """
+    R, defined = _cells_major_scores(predictor, traj, T, H, score, squared=False)
+    return jnp.moveaxis(R, -1, 0), defined
+
+
+def _cells_major_scores(predictor, traj, T, H, score, squared):
+    """As :func:`calibration_scores`, but f32[T, H, K], and R² when ``squared``."""
+    check_score(score)
+    _check_horizons(traj, T, H)
+    t0 = traj.t0
+    t = np.arange(T)[:, None]
+    kappa = np.arange(1, H + 1)[None, :]
+    defined = t0 + t + kappa <= traj.num_steps - 1
+    pos, valid = traj.batch_last_arrays()  # [S, N, 2, K], [S, N, K]
+    if not defined.all():  # pad the step axis with invalid zeros so every slice exists
+        pad = t0 + T + H - traj.num_steps
+        pos = jnp.pad(pos, ((0, pad), (0, 0), (0, 0), (0, 0)))
+        valid = jnp.pad(valid, ((0, pad), (0, 0), (0, 0)))
+    fn = _sweep_fn(predictor, t0, T, H, score, squared)
+    return fn(predictor.params, pos, valid), defined
+
+
+def calibrate(
+    predictor: Predictor,
+    cal: Trajectories,
+    delta: Number,
+    T: int,
+    H: int | None = None,
+    *,
+    score: str = "max",
+    on_infinite: str = "inf",
+) -> RegionTable:
+    """The table C[t, κ] of Theorem 1 from a calibration set, in one jitted sweep.
+
+    Args:
+      predictor: any :class:`~cpjax.predictors.Predictor`.
+      cal: the calibration recordings (K of them; mission step 0 at ``cal.t0``).
+      delta: overall failure probability δ ∈ (0, 1); cells use δ̄ = δ/T.
+      T: mission length.
+      H: prediction horizon (default T).
+      score: "max" (per-agent regions, the default) or "joint".
+      on_infinite: "inf" (C = +∞ when p > K) or "raise".
+    """
+    H = T if H is None else H
+    check_delta(delta)
+    R2, defined = _cells_major_scores(predictor, cal, T, H, score, squared=True)
+    table = _table(R2, -1, delta, T, defined, score, on_infinite, check_all=True)
+    C = np.sqrt(table.C.astype(np.float32)).astype(np.float64)  # sqrt in f32, as the scores
+    return dataclasses.replace(table, C=C)

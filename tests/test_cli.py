@@ -1,0 +1,55 @@
+import json
+import subprocess
+import sys
+
+import pytest
+
+from cpjax import __version__
+from cpjax.cli import main
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert __version__ in capsys.readouterr().out
+
+
+def test_help_lists_commands():
+    out = subprocess.run(
+        [sys.executable, "-m", "cpjax.cli", "--help"], capture_output=True, text=True, check=True
+    ).stdout
+    assert "calibrate" in out and "data" in out
+
+
+def test_data_then_calibrate(tmp_path, capsys):
+    cal, test, out = tmp_path / "c.npz", tmp_path / "t.npz", tmp_path / "tab.json"
+    assert main(["data", "synthetic", "--num", "300", "--seed", "1", "--out", str(cal)]) == 0
+    assert main(["data", "synthetic", "--num", "100", "--seed", "2", "--out", str(test)]) == 0
+    rc = main(
+        [
+            "calibrate",
+            "--data",
+            str(cal),
+            "--test",
+            str(test),
+            "--delta",
+            "0.2",
+            "--T",
+            "10",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert res["table"]["K"] == 300 and len(res["table"]["C"]) == 10
+    assert res["coverage"]["joint_t0"]["total"] == 100
+    assert "versions" in res["provenance"]
+
+
+def test_bad_delta_is_a_clear_error(tmp_path, capsys):
+    cal = tmp_path / "c.npz"
+    main(["data", "synthetic", "--num", "50", "--out", str(cal)])
+    assert main(["calibrate", "--data", str(cal), "--delta", "1.5"]) == 2
+    assert "delta must lie strictly between 0 and 1" in capsys.readouterr().err
