@@ -27,6 +27,23 @@ def _cmd_data_synthetic(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_data_orca(args: argparse.Namespace) -> int:
+    from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
+
+    cfg = CircleCrossingConfig(num_agents=args.agents, t0=args.t0, T=args.T)
+    traj, report = generate_circle_crossing(
+        args.num, args.seed, cfg, batch_size=args.batch_size, progress=not args.quiet
+    )
+    traj.save(args.out)
+    r = report.to_dict()
+    print(
+        f"wrote {traj} to {args.out}: {r['accepted']} kept of {r['simulated']} simulated "
+        f"({r['rejected_goal']} never reached the goal, {r['rejected_smooth']} not smooth) "
+        f"in {r['wall_time_s']:.1f} s"
+    )
+    return 0
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from cpjax.conformal import calibrate, evaluate_coverage
     from cpjax.data import Trajectories
@@ -73,6 +90,17 @@ def build_parser() -> argparse.ArgumentParser:
     syn.add_argument("--dt", type=float, default=0.125)
     syn.add_argument("--out", required=True, help="output .npz path")
     syn.set_defaults(func=_cmd_data_synthetic)
+
+    orca = dsub.add_parser("orca", help="scenario 1: ORCA circle-crossing pedestrians")
+    orca.add_argument("--num", type=_positive_int, default=4500, help="recordings to keep")
+    orca.add_argument("--seed", type=int, default=0)
+    orca.add_argument("--agents", type=_positive_int, default=3)
+    orca.add_argument("--t0", type=int, default=20, help="history samples before t = 0")
+    orca.add_argument("--T", type=_positive_int, default=20, help="mission steps")
+    orca.add_argument("--batch-size", type=_positive_int, default=1024)
+    orca.add_argument("--quiet", action="store_true", help="no progress bar")
+    orca.add_argument("--out", required=True, help="output .npz path")
+    orca.set_defaults(func=_cmd_data_orca)
 
     cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
     cal.add_argument("--data", required=True, help="calibration recordings (.npz)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import statistics
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 
 def time_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict[str, dict]:
@@ -24,3 +25,37 @@ def time_interleaved(fns: dict[str, Callable[[], object]], repeats: int) -> dict
         }
         for k, v in times.items()
     }
+
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
+
+
+def cached_orca(num: int, seed: int, cfg=None, progress: bool = True):
+    """Scenario-1 recordings, generated once and cached under cache/ (git-ignored).
+
+    Returns ``(traj, report)``: the report dict, plus ``goal_time`` f32[num, N] and
+    ``min_dist`` f32[num] of each kept scene's whole walk (kept in a sidecar npz). The
+    cache key holds num, seed and the config hash.
+    """
+    import hashlib
+    import json
+
+    from cpjax.data import Trajectories
+    from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
+
+    cfg = cfg or CircleCrossingConfig()
+    h = hashlib.sha1(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:10]
+    import numpy as np
+
+    path = CACHE / f"orca_{num}_{seed}_{h}.npz"
+    walk = path.with_name(path.stem + "_walk.npz")
+    if path.exists() and walk.exists():
+        traj = Trajectories.load(path)
+        with np.load(walk, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in ("goal_time", "min_dist")}
+        return traj, {**traj.meta["report"], **arrays}
+    traj, report = generate_circle_crossing(num, seed, cfg, progress=progress)
+    traj.save(path)
+    np.savez(walk, goal_time=report.goal_time, min_dist=report.min_dist)
+    return traj, {**report.to_dict(), "goal_time": report.goal_time, "min_dist": report.min_dist}

@@ -1,9 +1,11 @@
 """Quick reproduction: conformal coverage of the Theorem-1 regions over repeated splits.
 
-Generates recordings, calibrates the C table with the constant-velocity predictor at
-δ = 0.05 and T = H = 20, and checks eq. thm1_1 (all τ-step regions at t = 0) and
-eq. thm1_2 (all one-step regions) on held-out test recordings, repeated over seeded
-calibration/test splits. Writes results/quick/coverage.json and coverage.md.
+Generates scenario-1 recordings (ORCA circle crossing, 3 pedestrians, Δ = 1/8 s),
+calibrates the C table with the constant-velocity predictor at δ = 0.05 and
+T = H = 20, and checks eq. thm1_1 (all τ-step regions at t = 0) and eq. thm1_2 (all
+one-step regions) on held-out test recordings, repeated over seeded calibration/test
+splits of the same recordings (so the splits overlap and the s.e. is optimistic).
+Writes results/quick/coverage.json and coverage.md.
 
     python experiments/quick_coverage.py [--reps 20]
 """
@@ -17,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
-from cpjax.conformal import calibrate, evaluate_coverage, min_calibration_size
-from cpjax.predictors import ConstantVelocity
-from cpjax.provenance import provenance, write_json
-from cpjax.sim import WalkerConfig, random_walkers
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import ROOT, cached_orca  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
+from cpjax.conformal import calibrate, evaluate_coverage, min_calibration_size  # noqa: E402
+from cpjax.predictors import ConstantVelocity  # noqa: E402
+from cpjax.provenance import provenance, write_json  # noqa: E402
+from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -39,8 +42,7 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     out = Path(args.out)
 
-    cfg = WalkerConfig(num_steps=20 + args.T + 1, t0=20)
-    data = random_walkers(args.num, args.seed, cfg)
+    data, gen = cached_orca(args.num, args.seed, CircleCrossingConfig(T=args.T))
     cv = ConstantVelocity()
     rows = []
     for rep in range(args.reps):
@@ -83,7 +85,7 @@ def main(argv=None) -> int:
     }
     result = {
         "experiment": "quick_coverage",
-        "data": dict(data.meta),
+        "data": {k: v for k, v in data.meta.items()},
         "predictor": cv.config(),
         "min_calibration_size": min_calibration_size(args.delta, args.T),
         "summary": summary,
@@ -94,7 +96,8 @@ def main(argv=None) -> int:
     lines = [
         "# Quick reproduction: coverage of the Theorem-1 regions",
         "",
-        f"Data: {args.num} recordings from `{data.meta['generator']}` (seed {args.seed}), "
+        f"Data: {args.num} scenario-1 recordings (`{data.meta['generator']}`, seed "
+        f"{args.seed}; generation rejected {gen['rejected']} of {gen['simulated']}), "
         f"{args.reps} random splits into {args.cal} calibration / {args.test} test. "
         f"Predictor: constant velocity. δ = {args.delta}, T = H = {args.T}, "
         f"δ̄ = δ/T = {args.delta / args.T:g}.",

@@ -53,3 +53,29 @@ def test_bad_delta_is_a_clear_error(tmp_path, capsys):
     main(["data", "synthetic", "--num", "50", "--out", str(cal)])
     assert main(["calibrate", "--data", str(cal), "--delta", "1.5"]) == 2
     assert "delta must lie strictly between 0 and 1" in capsys.readouterr().err
+
+
+def test_data_orca(tmp_path, capsys):
+    out = tmp_path / "o.npz"
+    rc = main(
+        [
+            "data",
+            "orca",
+            "--num",
+            "12",
+            "--seed",
+            "0",
+            "--batch-size",
+            "8",
+            "--quiet",
+            "--out",
+            str(out),
+        ]
+    )
+    assert rc == 0
+    from cpjax.data import Trajectories
+
+    tr = Trajectories.load(out)
+    assert tr.pos.shape == (12, 41, 3, 2) and tr.dt == 0.125 and tr.t0 == 20
+    assert tr.meta["config"]["num_agents"] == 3 and tr.meta["seed"] == 0
+    assert "kept of" in capsys.readouterr().out
