@@ -9,6 +9,8 @@ from collections.abc import Sequence
 
 from cpjax._version import __version__
 
+TRAIN_LR = 3e-3  # the default of cpjax.predictors.train.TrainConfig (kept jax-free here)
+
 
 def _positive_int(s: str) -> int:
     v = int(s)
@@ -52,9 +54,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     start = time.perf_counter()
     cal = Trajectories.load(args.data)
-    if args.predictor != "cv":
-        raise SystemExit(f"unknown predictor {args.predictor!r}; available: cv")
-    predictor = ConstantVelocity()
+    if args.predictor == "cv":
+        predictor = ConstantVelocity()
+    else:
+        from cpjax.predictors.checkpoint import load
+
+        predictor = load(args.predictor, num_agents=cal.num_agents)
     table = calibrate(predictor, cal, args.delta, args.T, args.H, score=args.score)
     out = {"table": table.to_dict(), "data": str(args.data), "predictor": predictor.config()}
     print(f"calibrated on K={table.K}: p={table.p}, δ̄={table.delta_bar:.6g}")
@@ -68,6 +73,41 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         out["provenance"] = provenance(cfg, None, time.perf_counter() - start)
         write_json(args.out, out)
         print(f"wrote {args.out}")
+    return 0
+
+
+def _parse_split(text: str) -> list[int]:
+    try:
+        sizes = [int(x) for x in text.split(",")]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"--split wants counts like 2000,2000,500: {e}") from None
+    return sizes
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from cpjax.data import Trajectories
+    from cpjax.predictors.checkpoint import save
+    from cpjax.predictors.train import TrainConfig, train
+
+    data = Trajectories.load(args.data)
+    if args.split:
+        data = data.split(args.split, seed=args.split_seed)[0]
+    tcfg = TrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, batch_size=args.batch_size)
+    pred, log = train(data, args.model, config=tcfg, progress=not args.quiet)
+    extra = {
+        "train_log": log.to_dict(),
+        "train_config": tcfg.to_dict(),
+        "data": str(args.data),
+        "split": args.split,
+        "split_seed": args.split_seed,
+        "num_train_recordings": len(data),
+    }
+    save(pred, args.out, extra)
+    print(
+        f"trained {args.model} on {len(data)} recordings: best validation loss "
+        f"{log.best_val_loss:.4f} at epoch {log.best_epoch} ({log.wall_time_s:.0f} s); "
+        f"wrote {args.out}"
+    )
     return 0
 
 
@@ -105,13 +145,33 @@ def build_parser() -> argparse.ArgumentParser:
     cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
     cal.add_argument("--data", required=True, help="calibration recordings (.npz)")
     cal.add_argument("--test", help="optional test recordings (.npz) to report coverage")
-    cal.add_argument("--predictor", default="cv", help="cv (constant velocity)")
+    cal.add_argument(
+        "--predictor", default="cv", help="cv (constant velocity) or a checkpoint directory"
+    )
     cal.add_argument("--delta", type=float, default=0.05, help="failure probability δ")
     cal.add_argument("--T", type=_positive_int, default=20, help="mission length T")
     cal.add_argument("--H", type=_positive_int, default=None, help="horizon H (default T)")
     cal.add_argument("--score", choices=["max", "joint"], default="max")
     cal.add_argument("--out", help="write the table (and coverage) as JSON")
     cal.set_defaults(func=_cmd_calibrate)
+
+    tr = sub.add_parser("train", help="train an LSTM or social LSTM predictor")
+    tr.add_argument("--data", required=True, help="recordings (.npz)")
+    tr.add_argument("--model", choices=["lstm", "social_lstm"], default="lstm")
+    tr.add_argument("--out", required=True, help="checkpoint directory to write")
+    tr.add_argument(
+        "--split",
+        type=_parse_split,
+        default=None,
+        help="train on the first part of a seeded split, e.g. 2000,2000,500",
+    )
+    tr.add_argument("--split-seed", type=int, default=0)
+    tr.add_argument("--epochs", type=_positive_int, default=40)
+    tr.add_argument("--lr", type=float, default=TRAIN_LR)
+    tr.add_argument("--batch-size", type=_positive_int, default=64)
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(func=_cmd_train)
     return p
 
 

@@ -167,8 +167,8 @@ class _GenericCV(ConstantVelocity):
     def sweep(self, params, pos, valid, t0, T, horizon):
         return super(ConstantVelocity, self).sweep(params, pos, valid, t0, T, horizon)
 
-    def sweep_batch(self, params, pos, valid, t0, T, horizon):
-        return super(ConstantVelocity, self).sweep_batch(params, pos, valid, t0, T, horizon)
+    def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
+        return super(ConstantVelocity, self).sweep_batch(params, pos, valid, t0, T, horizon, limit)
 
 
 def test_default_protocol_paths_equal_fast_path():
@@ -185,7 +185,7 @@ def test_sweep_compiles_once():
     tr = random_walkers(50, seed=5)
     cv = ConstantVelocity()
     calibrate(cv, tr, 0.3, 5, 5)
-    fn = cv._jit_cache[("calibration_sweep", tr.t0, 5, 5, "max", True)]
+    fn = cv._jit_cache[("calibration_sweep", tr.t0, 5, 5, "max", True, None)]
     n = fn._cache_size()
     calibrate(cv, random_walkers(50, seed=6), 0.3, 5, 5)
     assert fn._cache_size() == n == 1

@@ -174,19 +174,19 @@ def _check_horizons(traj: Trajectories, T: int, H: int) -> None:
         )
 
 
-def _sweep_fn(predictor: Predictor, t0: int, T: int, H: int, score: str, squared: bool):
+def _sweep_fn(predictor: Predictor, t0: int, T: int, H: int, score: str, squared: bool, limit: int):
     """The jitted all-(t, κ) sweep: predictions and scores for a batch, one XLA call."""
 
     def build():
         # Batch-last in ([S, N, 2, K]); cells-major out ([T, H, K]), so the host-side
         # selection reads contiguous rows.
         def batch(params, pos, valid):
-            pred = predictor.sweep_batch(params, pos, valid, t0, T, H)
+            pred = predictor.sweep_batch(params, pos, valid, t0, T, H, limit)
             return episode_scores(pred, pos, valid, t0, score, squared)
 
         return jax.jit(batch)
 
-    return predictor.jitted(("calibration_sweep", t0, T, H, score, squared), build)
+    return predictor.jitted(("calibration_sweep", t0, T, H, score, squared, limit), build)
 
 
 def calibration_scores(
@@ -214,7 +214,8 @@ def _cells_major_scores(predictor, traj, T, H, score, squared):
         pad = t0 + T + H - traj.num_steps
         pos = jnp.pad(pos, ((0, pad), (0, 0), (0, 0), (0, 0)))
         valid = jnp.pad(valid, ((0, pad), (0, 0), (0, 0)))
-    fn = _sweep_fn(predictor, t0, T, H, score, squared)
+    limit = None if defined.all() else traj.num_steps
+    fn = _sweep_fn(predictor, t0, T, H, score, squared, limit)
     return fn(predictor.params, pos, valid), defined
 
 

@@ -67,9 +67,21 @@ class Predictor(abc.ABC):
         return jax.vmap(lambda t: self.predict(params, pos, valid, t, horizon))(ts)
 
     def sweep_batch(
-        self, params: Any, pos: jax.Array, valid: jax.Array, t0: int, T: int, horizon: int
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
     ) -> jax.Array:
-        """Batch-last sweep: pos f32[S, N, 2, K], valid bool[S, N, K] -> f32[T, H, N, 2, K]."""
+        """Batch-last sweep: pos f32[S, N, 2, K], valid bool[S, N, K] -> f32[T, H, N, 2, K].
+
+        ``limit`` (static, optional) is the length of the real recordings when ``pos`` is
+        padded: predictions of steps >= limit are never scored, so a predictor may skip
+        them (return anything finite). The default ignores it.
+        """
 
         def one(p, v):
             return self.sweep(params, p, v, t0, T, horizon)

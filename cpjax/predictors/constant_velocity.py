@@ -51,7 +51,7 @@ class ConstantVelocity(Predictor):
             return super().sweep(params, pos, valid, t0, T, horizon)
         return _cv_sweep(pos, valid, t0, T, horizon)
 
-    def sweep_batch(self, params, pos, valid, t0, T, horizon):
+    def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
         if t0 < 1:
-            return super().sweep_batch(params, pos, valid, t0, T, horizon)
+            return super().sweep_batch(params, pos, valid, t0, T, horizon, limit)
         return _cv_sweep(pos, valid, t0, T, horizon)
