@@ -1,0 +1,312 @@
+"""The MPC problem (the paper's eq. open_loop) as a sparse QP around a nominal trajectory.
+
+At mission step t the decision variables are the states x_{t+1..T} and inputs u_{t..T-1}
+(states are kept so the QP stays sparse), plus optional slacks s ≥ 0 on the region
+constraints. With M = T − t steps and n_r = min(H, M) region steps:
+
+    z = [x_1, ..., x_M (4M) | u_0, ..., u_{M-1} (2M) | s_{k,j}, k = 1..n_r, j = 1..N]
+
+(x_k is the state at τ = t + k). The rows of A, in order:
+
+* dynamics, 4M equalities: x_{k+1} − A_k x_k − B_k u_k = c_k (x_0 = x_t is data);
+* regions, N·n_r rows: n_{kj}ᵀ p_k + s_{kj} ≥ ε + L·C_{t+k|t} + n_{kj}ᵀ Ŷ_{t+k|t,j}, the
+  tangent half-plane of the disc at the current iterate (n = unit vector from Ŷ to the
+  iterate's position): an inner approximation of the disc's outside, so a point feasible
+  for the QP lies outside every disc;
+* goal (terminal mode), G rows: the inscribed G-gon of the disc ‖p_M − g‖ ≤ r_goal;
+* bounds, one identity row per variable: speed and workspace box on states, steering and
+  acceleration (intersected with the SQP trust region) on inputs, s ≥ 0.
+
+Cost ½zᵀPz + qᵀz: Σ_k w_v v_k² + w_u Σ_k (φ_k² + a_k²) + ρ Σ s (+ w_g ‖p_M − g‖² in
+"cost" goal mode). The sparsity pattern depends only on (M, n_r, N, slack, goal mode),
+so a solver workspace is set up once per pattern and updated with new values.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from functools import cached_property
+
+import numpy as np
+import scipy.sparse as sp
+
+INF = np.inf
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Planner settings. Defaults follow the paper's scenario 1 where it gives them.
+
+    Attributes:
+      dt, length: the bicycle's Δ and l (Sec. 5: l = 1).
+      eps: the safety distance ε in c(p, Y) = min_j ‖p − Y_j‖ − ε; L: Lipschitz constant
+        of c (1 for this c).
+      phi_max, a_max: steering (rad) and acceleration (m/s²) bounds.
+      v_min, v_max: speed bounds (m/s). box: workspace (x_min, x_max, y_min, y_max).
+      w_v: weight of Σ v² (the paper's J). w_u: small input regularisation.
+      goal_mode: "terminal" (‖p_T − g‖ ≤ r_goal as a polygon, scenario 1) or "cost"
+        (w_goal ‖p_T − g‖² in J, scenario 2). goal_sides: polygon sides.
+      slack: slack variables on the region constraints with L1 penalty rho.
+      w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
+        damps the iterates and vanishes at convergence (u = ū).
+      max_iter, tol: SQP iterations and step tolerance (on inputs).
+      trust_init, trust_max: trust-region radius on the inputs (scaled by the bounds).
+      feas_tol: nonlinear constraint tolerance for SOLVED (m).
+    """
+
+    dt: float = 0.125
+    length: float = 1.0
+    eps: float = 0.0
+    L: float = 1.0
+    phi_max: float = 0.6
+    a_max: float = 8.0
+    v_min: float = 0.0
+    v_max: float = 8.0
+    box: tuple[float, float, float, float] = (-10.0, 10.0, -10.0, 10.0)
+    w_v: float = 1.0
+    w_u: float = 1e-3
+    goal_mode: str = "terminal"
+    r_goal: float = 0.25
+    goal_sides: int = 16
+    w_goal: float = 10.0
+    slack: bool = False
+    rho: float = 1e3
+    w_prox: float = 1.0
+    max_iter: int = 30
+    tol: float = 1e-3
+    trust_init: float = 0.5
+    trust_max: float = 2.0
+    feas_tol: float = 1e-3
+
+    def __post_init__(self):
+        if self.goal_mode not in ("terminal", "cost"):
+            raise ValueError(f"goal_mode must be 'terminal' or 'cost'; got {self.goal_mode!r}.")
+        if self.dt <= 0 or self.length <= 0:
+            raise ValueError(f"dt and length must be positive; got {self.dt}, {self.length}.")
+        if self.v_min > self.v_max or self.phi_max <= 0 or self.a_max <= 0:
+            raise ValueError("need v_min <= v_max and positive phi_max, a_max.")
+        if self.goal_sides < 3:
+            raise ValueError(f"goal_sides must be >= 3; got {self.goal_sides}.")
+
+    @property
+    def input_scale(self) -> np.ndarray:
+        return np.array([self.phi_max, self.a_max])
+
+
+@dataclasses.dataclass(frozen=True)
+class QPStructure:
+    """Index bookkeeping and the fixed sparsity pattern of one problem shape."""
+
+    M: int  # steps t..T-1
+    n_r: int  # region steps
+    N: int  # agents
+    slack: bool
+    goal_rows: int  # 0 in "cost" goal mode
+
+    @property
+    def n_x(self) -> int:
+        return 4 * self.M
+
+    @property
+    def n_u(self) -> int:
+        return 2 * self.M
+
+    @property
+    def n_s(self) -> int:
+        return self.n_r * self.N if self.slack else 0
+
+    @property
+    def n(self) -> int:
+        return self.n_x + self.n_u + self.n_s
+
+    @property
+    def m(self) -> int:
+        return 4 * self.M + self.N * self.n_r + self.goal_rows + self.n
+
+    def xi(self, k, d):
+        """Variable index of state component d at step k = 1..M."""
+        return 4 * (np.asarray(k) - 1) + d
+
+    def ui(self, k, e):
+        """Variable index of input component e at step k = 0..M-1."""
+        return self.n_x + 2 * np.asarray(k) + e
+
+    def si(self, k, j):
+        return self.n_x + self.n_u + (np.asarray(k) - 1) * self.N + j
+
+    @cached_property
+    def coo(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column of every A entry, in the order :meth:`A_values` fills them."""
+        M, N, n_r = self.M, self.N, self.n_r
+        rows, cols = [], []
+        k = np.arange(M)
+        d = np.arange(4)
+        # dynamics: identity on x_{k+1}
+        rows.append((4 * k[:, None] + d).ravel())
+        cols.append(self.xi(k[:, None] + 1, d).ravel())
+        # dynamics: -A_k on x_k for k >= 1 (dense 4x4 blocks)
+        kk = np.arange(1, M)
+        r = 4 * kk[:, None, None] + d[None, :, None]
+        c = self.xi(kk[:, None, None], d[None, None, :])
+        rows.append(np.broadcast_to(r, (M - 1, 4, 4)).ravel())
+        cols.append(np.broadcast_to(c, (M - 1, 4, 4)).ravel())
+        # dynamics: -B_k on u_k (dense 4x2 blocks)
+        e = np.arange(2)
+        r = 4 * k[:, None, None] + d[None, :, None]
+        c = self.ui(k[:, None, None], e[None, None, :])
+        rows.append(np.broadcast_to(r, (M, 4, 2)).ravel())
+        cols.append(np.broadcast_to(c, (M, 4, 2)).ravel())
+        # regions: n_x, n_y on p_k (+ slack)
+        R0 = 4 * M
+        kr = np.arange(1, n_r + 1)
+        j = np.arange(N)
+        row = R0 + (kr[:, None] - 1) * N + j[None, :]  # [n_r, N]
+        for dim in (0, 1):
+            rows.append(row.ravel())
+            cols.append(np.broadcast_to(self.xi(kr[:, None], dim), row.shape).ravel())
+        if self.slack:
+            rows.append(row.ravel())
+            cols.append(self.si(kr[:, None], j[None, :]).ravel())
+        # goal polygon on p_M
+        G0 = R0 + N * n_r
+        g = np.arange(self.goal_rows)
+        for dim in (0, 1):
+            rows.append(G0 + g)
+            cols.append(np.full(self.goal_rows, self.xi(M, dim)))
+        # bounds: identity
+        B0 = G0 + self.goal_rows
+        rows.append(B0 + np.arange(self.n))
+        cols.append(np.arange(self.n))
+        return np.concatenate(rows).astype(np.int64), np.concatenate(cols).astype(np.int64)
+
+    @cached_property
+    def csc_pattern(self) -> tuple[sp.csc_matrix, np.ndarray]:
+        """The CSC matrix of the pattern and the permutation COO order -> CSC data."""
+        r, c = self.coo
+        order = np.arange(len(r), dtype=np.float64) + 1.0  # tag entries by COO position
+        A = sp.csc_matrix((order, (r, c)), shape=(self.m, self.n))
+        A.sort_indices()
+        if A.nnz != len(r):
+            raise AssertionError("duplicate entries in the QP pattern")
+        perm = A.data.astype(np.int64) - 1
+        return A, perm
+
+    def A_csc(self, values: np.ndarray) -> sp.csc_matrix:
+        A, perm = self.csc_pattern
+        out = A.copy()
+        out.data = np.asarray(values, np.float64)[perm]
+        return out
+
+
+@dataclasses.dataclass
+class QPData:
+    """Values of one QP: P's diagonal, q, A's COO values (pattern order), l, u."""
+
+    P_diag: np.ndarray
+    q: np.ndarray
+    A_vals: np.ndarray
+    l: np.ndarray
+    u: np.ndarray
+
+
+def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
+    """Outward normals f64[G, 2] and the apothem factor cos(π/G) of the inscribed G-gon."""
+    ang = (np.arange(sides) + 0.5) * 2 * np.pi / sides
+    return np.stack([np.cos(ang), np.sin(ang)], -1), float(np.cos(np.pi / sides))
+
+
+def structure_for(cfg: MPCConfig, M: int, H: int, N: int) -> QPStructure:
+    return QPStructure(
+        M=M,
+        n_r=min(H, M),
+        N=N,
+        slack=cfg.slack,
+        goal_rows=cfg.goal_sides if cfg.goal_mode == "terminal" else 0,
+    )
+
+
+def assemble(
+    cfg: MPCConfig,
+    st: QPStructure,
+    x0: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    c: np.ndarray,
+    xs_nom: np.ndarray,
+    us_nom: np.ndarray,
+    Y: np.ndarray,
+    present: np.ndarray,
+    radius: np.ndarray,
+    goal: np.ndarray,
+    trust: float,
+) -> QPData:
+    """The QP values around the nominal trajectory.
+
+    Args:
+      x0: f64[4] current state x_t. A, B, c: the linearisation along the nominal,
+        f64[M, 4, 4], [M, 4, 2], [M, 4]. xs_nom: f64[M+1, 4] nominal states (x0 first);
+        us_nom: f64[M, 2].
+      Y: f64[n_r, N, 2] predicted agent positions Ŷ_{t+k|t}; present: bool[n_r, N].
+      radius: f64[n_r] region radius ε + L·C_{t+k|t} (finite).
+      goal: f64[2]. trust: trust-region radius (fraction of the input bounds).
+    """
+    M, N, n_r = st.M, st.N, st.n_r
+    n = st.n
+    # cost
+    P = np.zeros(n)
+    q = np.zeros(n)
+    P[st.xi(np.arange(1, M + 1), 3)] = 2 * cfg.w_v
+    w_p = (cfg.w_prox / cfg.input_scale**2)[None, :]  # [1, 2]
+    P[st.n_x : st.n_x + st.n_u] = (2 * cfg.w_u + 2 * np.broadcast_to(w_p, us_nom.shape)).ravel()
+    q[st.n_x : st.n_x + st.n_u] = (-2 * w_p * us_nom).ravel()
+    if cfg.goal_mode == "cost":
+        for dim in (0, 1):
+            P[st.xi(M, dim)] += 2 * cfg.w_goal
+            q[st.xi(M, dim)] += -2 * cfg.w_goal * goal[dim]
+    if st.slack:
+        q[st.n_x + st.n_u :] = cfg.rho
+    # A values in the pattern's order
+    vals = [np.ones(4 * M), (-A[1:]).ravel(), (-B).ravel()]
+    p_nom = xs_nom[1 : n_r + 1, :2]  # [n_r, 2]
+    diff = p_nom[:, None, :] - Y  # [n_r, N, 2]
+    dist = np.linalg.norm(diff, axis=-1)
+    normal = np.where(dist[..., None] > 1e-9, diff / np.maximum(dist, 1e-9)[..., None], 0.0)
+    normal = np.where((dist > 1e-9)[..., None], normal, np.array([1.0, 0.0]))
+    vals += [normal[..., 0].ravel(), normal[..., 1].ravel()]
+    if st.slack:
+        vals.append(np.ones(n_r * N))
+    normals, apothem = goal_polygon(cfg.goal_sides)
+    if st.goal_rows:
+        vals += [normals[:, 0], normals[:, 1]]
+    vals.append(np.ones(n))
+    A_vals = np.concatenate(vals)
+    # bounds of the rows
+    m = st.m
+    lo = np.full(m, -INF)
+    hi = np.full(m, INF)
+    dyn = c.copy()
+    dyn[0] = dyn[0] + A[0] @ x0
+    lo[: 4 * M] = hi[: 4 * M] = dyn.ravel()
+    R0 = 4 * M
+    rhs = radius[:, None] + np.sum(normal * Y, axis=-1)  # [n_r, N]
+    lo[R0 : R0 + N * n_r] = np.where(present, rhs, -INF).ravel()
+    G0 = R0 + N * n_r
+    if st.goal_rows:
+        hi[G0 : G0 + st.goal_rows] = normals @ goal + cfg.r_goal * apothem
+    B0 = G0 + st.goal_rows
+    xlo = np.tile([cfg.box[0], cfg.box[2], -INF, cfg.v_min], M)
+    xhi = np.tile([cfg.box[1], cfg.box[3], INF, cfg.v_max], M)
+    scale = cfg.input_scale
+    ulo = np.maximum(-scale, us_nom - trust * scale).ravel()
+    uhi = np.minimum(scale, us_nom + trust * scale).ravel()
+    lo[B0 : B0 + n] = np.concatenate([xlo, ulo, np.zeros(st.n_s)])
+    hi[B0 : B0 + n] = np.concatenate([xhi, uhi, np.full(st.n_s, INF)])
+    return QPData(P, q, A_vals, lo, hi)
+
+
+def dense(st: QPStructure, data: QPData) -> tuple[np.ndarray, ...]:
+    """(P, q, A, l, u) as dense arrays, for tests and other solvers."""
+    A = np.zeros((st.m, st.n))
+    r, c = st.coo
+    np.add.at(A, (r, c), data.A_vals)
+    return np.diag(data.P_diag), data.q, A, data.l, data.u

@@ -1,0 +1,223 @@
+"""MPC: dynamics linearisation, QP assembly, solvers, and the planner's guarantees."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cpjax.dynamics import Bicycle
+from cpjax.mpc import (
+    MPCConfig,
+    OSQPBackend,
+    QPSolversBackend,
+    Status,
+    assemble,
+    dense,
+    solve_mpc,
+    structure_for,
+)
+from cpjax.mpc.problem import goal_polygon
+
+jax.config.update("jax_enable_x64", False)
+
+
+def test_step_is_the_paper_model_with_the_typo_fixed():
+    b = Bicycle(dt=0.5, length=1.0)
+    x = jnp.array([1.0, 2.0, 0.3, 2.0])
+    u = jnp.array([0.2, -1.0])
+    nx = np.asarray(b.step(x, u))
+    ref = [1 + 0.5 * 2 * np.cos(0.3), 2 + 0.5 * 2 * np.sin(0.3), 0.3 + 0.5 * 2 * np.tan(0.2), 1.5]
+    np.testing.assert_allclose(nx, ref, rtol=1e-6)
+
+
+def test_linearization_matches_finite_differences():
+    b = Bicycle(dt=0.125)
+    rng = np.random.default_rng(0)
+    xs = rng.normal(size=(5, 4)) * [2, 2, 1, 2]
+    us = rng.normal(size=(5, 2)) * [0.3, 2]
+    A, B, c = (np.asarray(a, np.float64) for a in b.linearize(jnp.asarray(xs), jnp.asarray(us)))
+    f = lambda x, u: np.asarray(b.step(jnp.asarray(x), jnp.asarray(u)), np.float64)  # noqa: E731
+    h = 1e-3
+    for k in range(5):
+        for i in range(4):
+            e = np.zeros(4)
+            e[i] = h
+            fd = (f(xs[k] + e, us[k]) - f(xs[k] - e, us[k])) / (2 * h)
+            np.testing.assert_allclose(A[k][:, i], fd, atol=2e-3)
+        for i in range(2):
+            e = np.zeros(2)
+            e[i] = h
+            fd = (f(xs[k], us[k] + e) - f(xs[k], us[k] - e)) / (2 * h)
+            np.testing.assert_allclose(B[k][:, i], fd, atol=2e-3)
+        # the affine model is exact at the nominal point
+        np.testing.assert_allclose(A[k] @ xs[k] + B[k] @ us[k] + c[k], f(xs[k], us[k]), atol=1e-4)
+
+
+def _tiny_problem(slack=True):
+    cfg = MPCConfig(slack=slack, goal_sides=4, w_u=0.1, w_prox=0.5)
+    st = structure_for(cfg, M=2, H=2, N=1)
+    x0 = np.array([0.0, 0.0, 0.1, 1.0])
+    us = np.array([[0.1, 0.5], [-0.1, 0.2]])
+    b = Bicycle(cfg.dt)
+    xs = np.asarray(b.rollout(jnp.asarray(x0), jnp.asarray(us)), np.float64)
+    A, B, c = (
+        np.asarray(a, np.float64) for a in b.linearize(jnp.asarray(xs[:-1]), jnp.asarray(us))
+    )
+    Y = np.array([[[1.0, 0.5]], [[1.0, 0.4]]])
+    radius = np.array([0.3, 0.35])
+    goal = np.array([0.3, 0.05])
+    data = assemble(cfg, st, x0, A, B, c, xs, us, Y, np.ones((2, 1), bool), radius, goal, 0.5)
+    return cfg, st, x0, A, B, c, xs, us, Y, radius, goal, data
+
+
+def test_assembled_qp_equals_hand_built_dense():
+    cfg, st, x0, A, B, c, xs, us, Y, radius, goal, data = _tiny_problem()
+    P, q, Amat, lo, hi = dense(st, data)
+    # variables: x1 (0-3), x2 (4-7), u0 (8-9), u1 (10-11), s11 (12), s21 (13)
+    n = 14
+    Pref = np.zeros((n, n))
+    Pref[3, 3] = Pref[7, 7] = 2 * cfg.w_v
+    wp = cfg.w_prox / np.array([cfg.phi_max, cfg.a_max]) ** 2
+    for k in range(2):
+        for e in range(2):
+            Pref[8 + 2 * k + e, 8 + 2 * k + e] = 2 * cfg.w_u + 2 * wp[e]
+    np.testing.assert_allclose(P, Pref)
+    qref = np.zeros(n)
+    qref[8:12] = (-2 * wp * us).ravel()
+    qref[12:] = cfg.rho
+    np.testing.assert_allclose(q, qref)
+    rows = []
+    # dynamics k=0: x1 - B0 u0 = c0 + A0 x0
+    for d in range(4):
+        r = np.zeros(n)
+        r[d] = 1
+        r[8:10] = -B[0][d]
+        rows.append((r, c[0][d] + A[0][d] @ x0, c[0][d] + A[0][d] @ x0))
+    # dynamics k=1: x2 - A1 x1 - B1 u1 = c1
+    for d in range(4):
+        r = np.zeros(n)
+        r[4 + d] = 1
+        r[0:4] = -A[1][d]
+        r[10:12] = -B[1][d]
+        rows.append((r, c[1][d], c[1][d]))
+    # regions: n·p_k + s_k >= radius + n·Y
+    for k in range(2):
+        p = xs[k + 1, :2]
+        nvec = (p - Y[k, 0]) / np.linalg.norm(p - Y[k, 0])
+        r = np.zeros(n)
+        r[4 * k : 4 * k + 2] = nvec
+        r[12 + k] = 1
+        rows.append((r, radius[k] + nvec @ Y[k, 0], np.inf))
+    # goal square on p_2
+    normals, apo = goal_polygon(4)
+    for a in normals:
+        r = np.zeros(n)
+        r[4:6] = a
+        rows.append((r, -np.inf, a @ goal + cfg.r_goal * apo))
+    # bounds
+    xlo = [cfg.box[0], cfg.box[2], -np.inf, cfg.v_min] * 2
+    xhi = [cfg.box[1], cfg.box[3], np.inf, cfg.v_max] * 2
+    scale = np.array([cfg.phi_max, cfg.a_max])
+    ulo = np.maximum(-scale, us - 0.5 * scale).ravel()
+    uhi = np.minimum(scale, us + 0.5 * scale).ravel()
+    for i in range(n):
+        r = np.zeros(n)
+        r[i] = 1
+        lo_i = (xlo + list(ulo) + [0, 0])[i]
+        hi_i = (xhi + list(uhi) + [np.inf, np.inf])[i]
+        rows.append((r, lo_i, hi_i))
+    np.testing.assert_allclose(Amat, np.stack([r for r, _, _ in rows]), atol=1e-12)
+    np.testing.assert_allclose(lo, [v for _, v, _ in rows], atol=1e-9)
+    np.testing.assert_allclose(hi, [v for _, _, v in rows], atol=1e-9)
+
+
+def test_osqp_agrees_with_a_second_solver():
+    cfg, st, *_, data = _tiny_problem()
+    a = OSQPBackend().solve(st, data)
+    for solver in ("piqp", "clarabel"):
+        b = QPSolversBackend(solver).solve(st, data)
+        np.testing.assert_allclose(a.x, b.x, atol=1e-4)
+
+
+def _pass_standing(cfg, C=0.5, start=(-5.0, 0.0)):
+    T = 20
+    x0 = np.array([start[0], start[1], 0.0, 0.0])
+    Y = np.tile(np.array([[0.0, 0.1]]), (T, 1, 1))
+    return solve_mpc(cfg, x0, Y, np.ones((T, 1), bool), np.full(T, C), np.array([5.0, 0.0])), Y
+
+
+def test_robot_passes_standing_agent_at_distance():
+    cfg = MPCConfig(eps=0.2)
+    sol, Y = _pass_standing(cfg)
+    assert sol.status in (Status.SOLVED, Status.MAX_ITER)
+    d = np.linalg.norm(sol.x[1:, :2] - Y[:, 0], axis=-1)
+    assert d.min() >= cfg.eps + 0.5 - cfg.feas_tol
+    assert np.linalg.norm(sol.x[-1, :2] - [5.0, 0.0]) <= cfg.r_goal + cfg.feas_tol
+    assert sol.slack <= cfg.feas_tol
+    # the dynamics hold exactly: x is the nonlinear rollout of u
+    b = Bicycle(cfg.dt)
+    np.testing.assert_allclose(
+        sol.x, b.rollout(jnp.asarray(sol.x[0]), jnp.asarray(sol.u)), atol=1e-4
+    )
+
+
+def test_infeasible_start_reported_not_raised_and_slack_recovers():
+    hard = MPCConfig(max_iter=8)
+    sol, _ = _pass_standing(hard, C=2.0, start=(-0.5, 0.1))  # starts inside the region
+    assert sol.status is Status.INFEASIBLE
+    soft = MPCConfig(max_iter=8, slack=True)
+    sol, _ = _pass_standing(soft, C=2.0, start=(-0.5, 0.1))
+    assert sol.status is not Status.INFEASIBLE and sol.u is not None
+    assert sol.slack > 0
+
+
+def test_infinite_region_is_infeasible():
+    sol, _ = _pass_standing(MPCConfig(), C=np.inf)
+    assert sol.status is Status.INFEASIBLE and sol.u is None
+
+
+def test_warm_start_needs_fewer_qp_iterations():
+    cfg, st, *_, data = _tiny_problem()
+    be = OSQPBackend()
+    first = be.solve(st, data)
+    data.q = data.q + 1e-3  # a nearby problem, same pattern
+    cold = OSQPBackend().solve(st, data)
+    warm = be.solve(st, data, first.x, first.y)
+    assert warm.iterations < cold.iterations
+    assert be.setups == 1
+
+
+def test_bad_config_raises():
+    with pytest.raises(ValueError, match="goal_mode"):
+        MPCConfig(goal_mode="soft")
+    with pytest.raises(ValueError, match="C must be"):
+        solve_mpc(
+            MPCConfig(),
+            np.zeros(4),
+            np.zeros((3, 1, 2)),
+            np.ones((3, 1), bool),
+            np.ones(2),
+            np.zeros(2),
+        )
+
+
+def test_open_and_closed_loop_episode_keep_distance_from_a_standing_agent():
+    from cpjax.conformal import table_from_scores
+    from cpjax.mpc import closed_loop, open_loop
+    from cpjax.predictors import ConstantVelocity
+
+    T = 8
+    cfg = MPCConfig(max_iter=15, dt=0.25)
+    # one standing agent at (0, 0.1); a table with C = 0.4 everywhere
+    pos = np.tile(np.array([[[0.0, 0.1]]], np.float32), (T + 2, 1, 1))
+    valid = np.ones((T + 2, 1), bool)
+    scores = np.full((50, T, T), 0.4)
+    table = table_from_scores(scores, 0.5, T)
+    x0 = np.array([-2.0, 0.0, 0.0, 0.0])
+    goal = np.array([2.0, 0.0])
+    for run in (open_loop, closed_loop):
+        res = run(cfg, ConstantVelocity(), table, pos, valid, 1, x0, goal)
+        assert res.x.shape == (T + 1, 4) and res.u.shape == (T, 2)
+        assert res.margin.min() >= 0.4 - cfg.feas_tol, run.__name__
+        assert not res.fallback.any() and res.goal_reached
+        assert res.cost == pytest.approx(float(np.sum(res.x[1:, 3] ** 2)))
