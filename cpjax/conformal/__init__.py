@@ -1,5 +1,6 @@
 """Conformal prediction regions: scores, the exact quantile, the C table, coverage."""
 
+from cpjax.conformal.aci import ACIResult, aci
 from cpjax.conformal.coverage import (
     CoverageReport,
     MeanEstimate,
@@ -7,6 +8,7 @@ from cpjax.conformal.coverage import (
     coverage_from_scores,
     evaluate_coverage,
 )
+from cpjax.conformal.joint import JointRegions, cell_mask, fit_normalisers, joint_table
 from cpjax.conformal.quantile import (
     InsufficientCalibrationData,
     bonferroni_delta,
@@ -19,6 +21,12 @@ from cpjax.conformal.scores import SCORES, episode_scores
 from cpjax.conformal.table import RegionTable, calibrate, calibration_scores, table_from_scores
 
 __all__ = [
+    "ACIResult",
+    "JointRegions",
+    "aci",
+    "cell_mask",
+    "fit_normalisers",
+    "joint_table",
     "SCORES",
     "CoverageReport",
     "InsufficientCalibrationData",

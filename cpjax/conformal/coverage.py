@@ -109,6 +109,8 @@ class CoverageReport:
     Attributes:
       joint_t0: all τ-step regions at t = 0 hold (eq. thm1_1), τ = 1..min(H, T).
       one_step: all one-step regions C_{t+1|t}, t = 0..T-1, hold (eq. thm1_2).
+      joint_all: every defined cell holds at once (the claim of a joint table over all
+        cells; Bonferroni tables promise only 1 − (#cells)·δ̄ for it).
       marginal: the mean over defined (t, κ) cells and test recordings; guaranteed 1−δ̄
         for each cell. Its interval takes the recording as the independent unit.
       marginal_covered, marginal_total: i64[T, H] per-cell counts.
@@ -118,6 +120,7 @@ class CoverageReport:
 
     joint_t0: RateEstimate
     one_step: RateEstimate
+    joint_all: RateEstimate
     marginal: MeanEstimate
     marginal_covered: np.ndarray
     marginal_total: np.ndarray
@@ -132,6 +135,7 @@ class CoverageReport:
         return {
             "joint_t0": self.joint_t0.to_dict(),
             "one_step": self.one_step.to_dict(),
+            "joint_all": self.joint_all.to_dict(),
             "marginal_pooled": self.marginal.to_dict(),
             "marginal_upper": self.marginal_upper,
             "marginal_rate": [
@@ -143,6 +147,7 @@ class CoverageReport:
         return (
             f"joint over τ at t=0 : {self.joint_t0}\n"
             f"joint one-step      : {self.one_step}\n"
+            f"joint all cells     : {self.joint_all}\n"
             f"marginal (pooled)   : {self.marginal}"
         )
 
@@ -166,6 +171,10 @@ def coverage_from_scores(table: RegionTable, scores: np.ndarray | jax.Array) -> 
     joint_t0 = inside[:, 0, :n_tau][:, j0].all(axis=1)
     steps = defined[:, 0]
     one_step = inside[:, :, 0][:, steps].all(axis=1)
+    all_cells = inside[:, defined].all(axis=1)
+    g_all = max(0.0, 1 - table.delta_bar * int(defined.sum()))
+    if table.method.startswith("joint") and table.delta_bar == table.delta:
+        g_all = 1 - table.delta
     mc = np.where(defined, inside.sum(axis=0), 0)
     mt = np.where(defined, M, 0)
     g = 1 - table.delta
@@ -174,6 +183,7 @@ def coverage_from_scores(table: RegionTable, scores: np.ndarray | jax.Array) -> 
     return CoverageReport(
         joint_t0=RateEstimate(int(joint_t0.sum()), M, g),
         one_step=RateEstimate(int(one_step.sum()), M, g),
+        joint_all=RateEstimate(int(all_cells.sum()), M, g_all),
         marginal=MeanEstimate(float(per_rec.mean()), sem, M, 1 - table.delta_bar),
         marginal_covered=mc,
         marginal_total=mt,

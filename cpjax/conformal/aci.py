@@ -1,0 +1,109 @@
+"""Adaptive conformal inference (Gibbs & Candès 2021), per horizon step with its lag.
+
+For each horizon κ a miscoverage level α^κ_t is tracked online. At time t the κ-step
+region is the (1 − α^κ_t) empirical quantile of the κ-step scores revealed so far (the
+most recent ``window`` of them, plus an optional warm-up set); the κ-step prediction made
+at t is scored only at t + κ, so the update that uses it happens κ steps later
+(Dixit et al., L4DC 2023):
+
+    α^κ_{t+1} = α^κ_t + γ (δ − err^κ_{t−κ+1}),   err = 1{score > region}.
+
+Gibbs & Candès' bound gives a long-run miscoverage within (max(α_1, 1−α_1) + γ)/(γ n) of
+δ for any sequence, without exchangeability, which is what makes ACI useful under
+distribution shift. Levels α ≤ 0 give an infinite region, α ≥ 1 an empty one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from cpjax.conformal.quantile import Number, check_delta
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ACIResult:
+    """Per step t and horizon κ: ``C`` f64[n, H] the regions used, ``alpha`` f64[n, H] the
+    levels, ``err`` bool[n, H] miscovered (only where ``scored``), ``scored`` bool[n, H]
+    (t + κ inside the sequence), and the running miscoverage f64[n, H] (NaN before the
+    first scored step)."""
+
+    C: np.ndarray
+    alpha: np.ndarray
+    err: np.ndarray
+    scored: np.ndarray
+    running_miscoverage: np.ndarray
+    delta: float
+    gamma: float
+
+    def miscoverage(self) -> np.ndarray:
+        """f64[H]: the long-run miscoverage of each horizon."""
+        with np.errstate(invalid="ignore"):
+            return self.err.sum(0) / self.scored.sum(0)
+
+
+def _quantile_region(past: np.ndarray, alpha: float) -> float:
+    if alpha <= 0 or past.size == 0:
+        return np.inf
+    if alpha >= 1:
+        return 0.0
+    n = past.size
+    k = int(np.ceil((n + 1) * (1 - alpha)))  # the finite-sample conformal rank
+    if k > n:
+        return np.inf
+    return float(np.partition(past, k - 1)[k - 1])
+
+
+def aci(
+    scores: np.ndarray,
+    delta: Number,
+    gamma: float = 0.005,
+    window: int | None = 500,
+    warmup: np.ndarray | None = None,
+) -> ACIResult:
+    """Run ACI over a sequence.
+
+    Args:
+      scores: f[n, H]; scores[t, κ-1] = the score of the κ-step prediction made at time t
+        (e.g. R_{t+κ|t}), revealed at time t + κ. Entries with t + κ ≥ n are never
+        revealed inside the sequence and are ignored.
+      delta: target miscoverage δ. gamma: step size γ > 0.
+      window: how many of the most recent revealed scores form the quantile (None: all).
+      warmup: optional f[K, H] scores revealed before t = 0 (e.g. a calibration set).
+    """
+    d = float(check_delta(delta))
+    if gamma <= 0:
+        raise ValueError(f"gamma must be positive; got {gamma}.")
+    R = np.asarray(scores, np.float64)
+    if R.ndim != 2:
+        raise ValueError(f"scores must be f[n, H]; got shape {R.shape}.")
+    n, H = R.shape
+    alpha = np.full(H, d)
+    C = np.zeros((n, H))
+    A = np.zeros((n, H))
+    err = np.zeros((n, H), bool)
+    scored = np.zeros((n, H), bool)
+    base = [
+        np.asarray(warmup[:, k], np.float64) if warmup is not None else np.zeros(0)
+        for k in range(H)
+    ]
+    for t in range(n):
+        for k in range(H):
+            kappa = k + 1
+            # reveal: the prediction made at t - κ is scored now; update with its error
+            s = t - kappa
+            if s >= 0:
+                e = R[s, k] > C[s, k]
+                err[s, k], scored[s, k] = e, True
+                alpha[k] += gamma * (d - e)
+            # region for the prediction made now, from the scores revealed so far
+            revealed = R[: max(0, t - kappa + 1), k]
+            past = np.concatenate([base[k], revealed])
+            if window is not None:
+                past = past[-window:]
+            A[t, k] = alpha[k]
+            C[t, k] = _quantile_region(past, alpha[k])
+    with np.errstate(invalid="ignore"):
+        running = np.cumsum(err, 0) / np.cumsum(scored, 0)
+    return ACIResult(C, A, err, scored, running, d, gamma)
