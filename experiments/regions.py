@@ -41,6 +41,7 @@ from cpjax.data import split_indices  # noqa: E402
 from cpjax.predictors import ConstantVelocity  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
+from cpjax.sim.orca import OrcaParams  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -114,13 +115,8 @@ def main(argv=None) -> int:
     summary["bonferroni"]["joint_coverage_t0_interval"] = list(bonf_cov.joint_t0.interval)
 
     # --- ACI under shift: pedestrians 1.5x faster than in the calibration data ----------
-    shifted, _ = cached_orca(
-        600,
-        args.seed + 7,
-        CircleCrossingConfig(
-            pref_speed=1.5, orca=CircleCrossingConfig().orca.__class__(max_speed=1.5)
-        ),
-    )
+    shift_cfg = CircleCrossingConfig(pref_speed=1.5, orca=OrcaParams(max_speed=1.5))
+    shifted, _ = cached_orca(600, args.seed + 7, shift_cfg)
     R_shift, _ = calibration_scores(pred, shifted, T, T)
     R_shift = np.asarray(R_shift, np.float64)[:, 0, :]  # τ-step scores at t = 0: [M, T]
     fixed_mis = (R_shift > bonf.C[0][None]).mean(axis=0)
