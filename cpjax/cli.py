@@ -46,6 +46,19 @@ def _cmd_data_orca(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_data_ethucy(args: argparse.Namespace) -> int:
+    from cpjax.data.ethucy import load_benchmark, load_files
+
+    kw = dict(obs=args.obs, pred=args.pred, num_agents=args.agents, dt=args.dt, stride=args.stride)
+    if args.benchmark:
+        traj = load_benchmark(args.path, args.benchmark, args.split, **kw)
+    else:
+        traj = load_files([args.path], **kw)
+    traj.save(args.out)
+    print(f"wrote {traj} to {args.out}")
+    return 0
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from cpjax.conformal import calibrate, evaluate_coverage
     from cpjax.data import Trajectories
@@ -141,6 +154,18 @@ def build_parser() -> argparse.ArgumentParser:
     orca.add_argument("--quiet", action="store_true", help="no progress bar")
     orca.add_argument("--out", required=True, help="output .npz path")
     orca.set_defaults(func=_cmd_data_orca)
+
+    eth = dsub.add_parser("ethucy", help="ETH/UCY pedestrians (frame ped x y text files)")
+    eth.add_argument("path", help="the ETH/UCY folder (with splits.json), or one scene file")
+    eth.add_argument("--benchmark", choices=["eth", "hotel", "univ", "zara1", "zara2"])
+    eth.add_argument("--split", choices=["train", "val", "test"], default="test")
+    eth.add_argument("--obs", type=_positive_int, default=8)
+    eth.add_argument("--pred", type=_positive_int, default=12)
+    eth.add_argument("--agents", type=_positive_int, default=3)
+    eth.add_argument("--dt", type=float, default=0.4, help="resample to this step (s)")
+    eth.add_argument("--stride", type=_positive_int, default=1)
+    eth.add_argument("--out", required=True, help="output .npz path")
+    eth.set_defaults(func=_cmd_data_ethucy)
 
     cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
     cal.add_argument("--data", required=True, help="calibration recordings (.npz)")

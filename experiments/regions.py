@@ -44,6 +44,55 @@ from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
 from cpjax.sim.orca import OrcaParams  # noqa: E402
 
 
+def ethucy_shift(root, pred, delta, gamma=0.005, window=500):
+    """Fixed Bonferroni regions (calibrated on a benchmark's train scenes) against ACI over
+    the held-out scene's windows in time order, per benchmark."""
+    import json
+
+    from cpjax.conformal import aci_stream
+    from cpjax.data import Trajectories
+    from cpjax.data.ethucy import BENCHMARKS, load_benchmark, read_scene, scene_grid, windows
+
+    T = 12
+    out = {}
+    root = Path(root)
+    splits = json.loads((root / "splits.json").read_text())["benchmarks"]
+    for b in BENCHMARKS:
+        tr = load_benchmark(root, b, "train", num_agents=3, stride=2)
+        R_tr = np.asarray(calibration_scores(pred, tr, T, T)[0], np.float64)[:, 0, :]
+        R_te, query = [], []
+        for f in splits[b]["test"]:
+            p, v, info = windows(scene_grid(read_scene(root / f)), 8, 12, 3)
+            te = Trajectories(p, v, dt=0.4, t0=7)
+            R_te.append(np.asarray(calibration_scores(pred, te, T, T)[0], np.float64)[:, 0, :])
+            # one file after the other: offset the frames so time keeps increasing
+            off = 0.0 if not query else float(np.max(query[-1])) + 1000.0
+            query.append(np.array([i["split_frame"] for i in info]) + off)
+        R_te, query = np.concatenate(R_te), np.concatenate(query)
+        order = np.argsort(query, kind="stable")
+        R_te, query = R_te[order], query[order]
+        level = delta / T
+        fixed = table_from_scores(R_tr[:, None, :], level, 1).C[0]  # per-τ 1 - δ/T quantile
+        reveal = query[:, None] + 10.0 * np.arange(1, T + 1)[None, :]
+        res = aci_stream(R_te, query, reveal, level, gamma, window, warmup=R_tr)
+        out[b] = {
+            "windows": int(len(R_te)),
+            "fixed_per_tau": (R_te > fixed[None]).mean(0).tolist(),
+            "fixed_per_tau_mean": float((R_te > fixed[None]).mean()),
+            "fixed_joint": float((R_te > fixed[None]).any(1).mean()),
+            "aci_per_tau": res.miscoverage().tolist(),
+            "aci_per_tau_mean": float(np.nanmean(res.miscoverage())),
+            "target_per_tau": level,
+            "gamma": gamma,
+        }
+        print(
+            f"ETH/UCY {b}: fixed {out[b]['fixed_per_tau_mean']:.4f} "
+            f"ACI {out[b]['aci_per_tau_mean']:.4f} (target {level:.4f})",
+            flush=True,
+        )
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--predictor", default="cv", help="cv or a checkpoint directory")
@@ -51,6 +100,7 @@ def main(argv=None) -> int:
     ap.add_argument("--T", type=int, default=20)
     ap.add_argument("--reps", type=int, default=10, help="fit/calibration partitions")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ethucy", default=None, help="ETH/UCY folder: adds its shifted setting")
     ap.add_argument("--out", default=str(ROOT / "results/regions"))
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
@@ -142,8 +192,12 @@ def main(argv=None) -> int:
             "cpjax; this shift is made with our own simulator instead"
         ),
     }
+    eth = ethucy_shift(args.ethucy, pred, delta) if args.ethucy else None
+    if eth is not None:
+        shift["note"] = "For real data, see the ETH/UCY shifted setting below"
     result = {
         "experiment": "regions",
+        "ethucy_shift": eth,
         "predictor": pred.config(),
         "delta": delta,
         "T": T,
@@ -233,6 +287,27 @@ def main(argv=None) -> int:
         f"(mean |error| to target {shift['aci_mean_abs_error_to_target']:.4f}).",
         "",
         shift["note"] + ".",
+        "",
+    ]
+    if eth is not None:
+        lines += [
+            "## ETH/UCY shifted setting (calibrate on the train scenes, test on the held-out"
+            " scene)",
+            "",
+            f"Constant velocity, 8 -> 12 samples, per-τ target δ/12 = {delta / 12:.4f}; ACI "
+            "runs over the held-out scene's windows in time order, each τ-step score "
+            "revealed only τ samples after its window's split frame.",
+            "",
+            "| benchmark | windows | fixed: mean per-τ miscoverage | fixed: joint miscoverage "
+            "| ACI: mean per-τ miscoverage |",
+            "|---|---|---|---|---|",
+        ]
+        for b, v in eth.items():
+            lines.append(
+                f"| {b} | {v['windows']} | {v['fixed_per_tau_mean']:.4f} | "
+                f"{v['fixed_joint']:.3f} | {v['aci_per_tau_mean']:.4f} |"
+            )
+    lines += [
         "",
         f"Written by `experiments/regions.py` in {time.perf_counter() - t_start:.0f} s.",
         "",

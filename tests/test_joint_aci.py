@@ -5,6 +5,7 @@ import pytest
 
 from cpjax.conformal import (
     aci,
+    aci_stream,
     cell_mask,
     coverage_from_scores,
     fit_normalisers,
@@ -126,3 +127,15 @@ def test_aci_bad_input():
         aci(np.ones((10, 1)), 0.1, gamma=0.0)
     with pytest.raises(ValueError, match="f\\[n, H\\]"):
         aci(np.ones(10), 0.1)
+
+
+def test_aci_stream_reproduces_aci_on_a_time_series():
+    R = _drifting(600, 3, seed=4)
+    warm = _drifting(100, 3, seed=5, drift=False)
+    a = aci(R, 0.1, gamma=0.01, window=200, warmup=warm)
+    t = np.arange(600, dtype=float)
+    reveal = t[:, None] + np.arange(1, 4)[None, :]
+    b = aci_stream(R, t, reveal, 0.1, gamma=0.01, window=200, warmup=warm)
+    np.testing.assert_array_equal(a.C, b.C)
+    np.testing.assert_array_equal(a.err, b.err)
+    np.testing.assert_array_equal(a.scored, b.scored)

@@ -1,6 +1,6 @@
 """Conformal prediction regions: scores, the exact quantile, the C table, coverage."""
 
-from cpjax.conformal.aci import ACIResult, aci
+from cpjax.conformal.aci import ACIResult, aci, aci_stream
 from cpjax.conformal.coverage import (
     CoverageReport,
     MeanEstimate,
@@ -24,6 +24,7 @@ __all__ = [
     "ACIResult",
     "JointRegions",
     "aci",
+    "aci_stream",
     "cell_mask",
     "fit_normalisers",
     "joint_table",

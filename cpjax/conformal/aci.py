@@ -107,3 +107,58 @@ def aci(
     with np.errstate(invalid="ignore"):
         running = np.cumsum(err, 0) / np.cumsum(scored, 0)
     return ACIResult(C, A, err, scored, running, d, gamma)
+
+
+def aci_stream(
+    scores: np.ndarray,
+    query: np.ndarray,
+    reveal: np.ndarray,
+    delta: Number,
+    gamma: float = 0.005,
+    window: int | None = 500,
+    warmup: np.ndarray | None = None,
+) -> ACIResult:
+    """ACI over a stream of items with explicit times (e.g. overlapping data windows).
+
+    Item i asks for its H regions at time ``query[i]`` (nondecreasing); its score for
+    horizon κ becomes known at ``reveal[i, κ-1]`` (> query[i]) and only then updates
+    α^κ and joins the quantile's history. Reveals after the last query are never seen.
+    With ``query = t`` and ``reveal = t + κ`` this is :func:`aci`.
+    """
+    d = float(check_delta(delta))
+    if gamma <= 0:
+        raise ValueError(f"gamma must be positive; got {gamma}.")
+    R = np.asarray(scores, np.float64)
+    q = np.asarray(query, np.float64)
+    rv = np.asarray(reveal, np.float64)
+    n, H = R.shape
+    if q.shape != (n,) or rv.shape != (n, H):
+        raise ValueError(f"query must be f[{n}] and reveal f[{n}, {H}].")
+    if np.any(np.diff(q) < 0) or np.any(rv <= q[:, None]):
+        raise ValueError("query must be nondecreasing and every reveal after its query.")
+    alpha = np.full(H, d)
+    C = np.zeros((n, H))
+    A = np.zeros((n, H))
+    err = np.zeros((n, H), bool)
+    scored = np.zeros((n, H), bool)
+    hist = [
+        list(np.asarray(warmup[:, k], np.float64)) if warmup is not None else [] for k in range(H)
+    ]
+    ev_i, ev_k = np.unravel_index(np.argsort(rv, axis=None, kind="stable"), rv.shape)
+    ev_t = rv[ev_i, ev_k]
+    e = 0
+    for i in range(n):
+        while e < len(ev_t) and ev_t[e] <= q[i]:
+            j, k = ev_i[e], ev_k[e]
+            miss = R[j, k] > C[j, k]
+            err[j, k], scored[j, k] = miss, True
+            alpha[k] += gamma * (d - miss)
+            hist[k].append(R[j, k])
+            e += 1
+        for k in range(H):
+            past = np.asarray(hist[k][-window:] if window is not None else hist[k])
+            A[i, k] = alpha[k]
+            C[i, k] = _quantile_region(past, alpha[k])
+    with np.errstate(invalid="ignore"):
+        running = np.cumsum(err, 0) / np.cumsum(scored, 0)
+    return ACIResult(C, A, err, scored, running, d, gamma)
