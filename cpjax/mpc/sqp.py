@@ -194,33 +194,14 @@ def solve_mpc(
         res = backend.solve(st, data, warm_x, warm_y)
         qp_it += res.iterations
         qp_time += res.solve_time_s
-        if res.status is QPStatus.INFEASIBLE:
-            if trust < cfg.trust_max:
-                trust = min(cfg.trust_max, 2 * trust)
+        if res.status is not QPStatus.SOLVED:
+            if res.status is QPStatus.INFEASIBLE and trust < cfg.trust_max:
+                trust = min(cfg.trust_max, 2 * trust)  # maybe the trust region is too tight
                 continue
-            return Solution(
-                Status.INFEASIBLE,
-                us,
-                xs,
-                it,
-                qp_it,
-                float(reg.max(initial=0)),
-                J,
-                time.perf_counter() - start,
-                qp_time,
-            )
-        if res.status is QPStatus.ERROR:
-            return Solution(
-                Status.SOLVER_ERROR,
-                us,
-                xs,
-                it,
-                qp_it,
-                float(reg.max(initial=0)),
-                J,
-                time.perf_counter() - start,
-                qp_time,
-            )
+            failed = Status.INFEASIBLE if res.status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
+            elapsed = time.perf_counter() - start
+            slack_now = float(reg.max(initial=0))
+            return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time)
         warm_x, warm_y = res.x, res.y
         u_new = res.x[st.n_x : st.n_x + st.n_u].reshape(M, 2)
         xs_n = np.concatenate([x0[None], res.x[: st.n_x].reshape(M, 4)])
