@@ -165,7 +165,7 @@ def test_infeasible_start_reported_not_raised_and_slack_recovers():
     hard = MPCConfig(max_iter=8)
     sol, _ = _pass_standing(hard, C=2.0, start=(-0.5, 0.1))  # starts inside the region
     assert sol.status is Status.INFEASIBLE
-    soft = MPCConfig(max_iter=8, slack=True)
+    soft = MPCConfig(max_iter=30, slack=True)
     sol, _ = _pass_standing(soft, C=2.0, start=(-0.5, 0.1))
     assert sol.status is not Status.INFEASIBLE and sol.u is not None
     assert sol.slack > 0

@@ -47,6 +47,8 @@ class MPCConfig:
       goal_mode: "terminal" (‖p_T − g‖ ≤ r_goal as a polygon, scenario 1) or "cost"
         (w_goal ‖p_T − g‖² in J, scenario 2). goal_sides: polygon sides.
       slack: slack variables on the region constraints with L1 penalty rho.
+      mu_hard: without slack, the SQP still solves elastic QPs with this penalty and
+        reports INFEASIBLE when the converged solution needs slack.
       w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
         damps the iterates and vanishes at convergence (u = ū).
       max_iter, tol: SQP iterations and step tolerance (on inputs).
@@ -71,6 +73,7 @@ class MPCConfig:
     w_goal: float = 10.0
     slack: bool = False
     rho: float = 1e3
+    mu_hard: float = 1e3
     w_prox: float = 1.0
     max_iter: int = 30
     tol: float = 1e-3

@@ -1,17 +1,18 @@
 """Sequential QP for the nonlinear MPC, with a trust region on the inputs.
 
 Each iteration linearises the bicycle along the nominal trajectory (the nonlinear rollout
-of the current inputs), linearises the region constraints as tangent half-planes at the
-nominal positions, solves the QP, and rolls the new inputs out through the *nonlinear*
-model. A two-criterion filter on (cost, nonlinear constraint violation) accepts the step
-(while infeasible the violation must fall; once feasible it must stay within
-``feas_tol`` and the cost must not rise); a rejected step halves the trust region, a box
-on the inputs scaled by their bounds, and an accepted step on its boundary whose rollout
-violates the constraints by < feas_tol/2 doubles it.
-A filter rather than an L1 merit function: the merit rejected good steps near the
-solution (the Maratos effect) and the SQP stalled. Because accepted iterates are nonlinear
-rollouts, the dynamics hold exactly; the region and goal constraints are checked on
-them. It stops when the accepted step is below ``tol`` or after ``max_iter`` iterations.
+of the current inputs: single shooting, so accepted iterates satisfy the dynamics
+exactly), linearises the region constraints as tangent half-planes at the nominal
+positions, and solves an *elastic* QP: the region rows carry slack priced at rho (user
+slack) or mu_hard (hard constraints). In the manner of SCvx (successive convexification
+with a trust region), the step is judged by the ratio of the actual decrease of the
+penalised merit J + mu (region + goal violation of the rollout) to the decrease the QP
+predicted: accept above 0.1, shrink the trust region (a box on the inputs, scaled by
+their bounds) below 0.25, grow it above 0.75 on the boundary. It stops when the QP
+predicts no further decrease (stationary), when the step falls below ``tol``, or after
+``max_iter`` iterations. The QP Hessian holds only the cost's curvature (no second
+derivatives of the dynamics or constraints), so convergence is linear: see
+docs/mpc.md.
 """
 
 from __future__ import annotations
@@ -41,10 +42,11 @@ class Solution:
     """One MPC solve.
 
     Attributes:
-      status: SOLVED (converged, nonlinear constraints met within feas_tol, slack aside),
-        MAX_ITER (iteration limit; ``u`` is the best accepted iterate), INFEASIBLE (the
-        QP is infeasible even at the largest trust region, or a region is infinite),
-        SOLVER_ERROR (the QP solver failed).
+      status: SOLVED (converged; the rollout meets the goal and, without slack, the
+        regions within feas_tol), MAX_ITER (iteration limit, constraints met: ``u`` is a
+        usable, not fully converged plan), INFEASIBLE (no trajectory meeting the hard
+        constraints was found, the QP is infeasible at the largest trust region, or a
+        region is infinite), SOLVER_ERROR (the QP solver failed).
       u: f64[M, 2] inputs u_t..u_{T-1}; x: f64[M+1, 4] their nonlinear rollout (x_t
         first). None when no iterate exists.
       iterations: SQP iterations; qp_iterations: solver iterations summed.
@@ -156,31 +158,23 @@ def solve_mpc(
             time.perf_counter() - start,
         )
     radius = np.where(np.isfinite(radius), radius, 0.0)
-    st = structure_for(cfg, M, n_r, N)
-    rollout, linearize, step_all = _model_fns(cfg)
-    small = cfg.feas_tol
+    # Elastic QP: the region rows always carry slack, priced at rho (the user's slack
+    # penalty) or at mu_hard for hard constraints; a hard problem whose solution still
+    # needs slack is reported INFEASIBLE below.
+    mu = cfg.rho if cfg.slack else cfg.mu_hard
+    qcfg = dataclasses.replace(cfg, slack=True, rho=mu)
+    st = structure_for(qcfg, M, n_r, N)
+    rollout, linearize, _ = _model_fns(cfg)
+    const = cfg.w_goal * float(goal @ goal) if cfg.goal_mode == "cost" else 0.0
+    w_p = cfg.w_prox / cfg.input_scale**2
 
-    def evaluate(xs, us):
-        """Cost and violation of an iterate (states and inputs: multiple shooting, so
-        the dynamics defects count towards the violation)."""
-        fx = np.asarray(step_all(jnp.asarray(xs[:-1]), jnp.asarray(us)), np.float64)
-        defect = float(np.abs(xs[1:] - fx).sum())
+    def evaluate(us):
+        xs = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(us)), np.float64)
         reg, gv = _violations(cfg, xs, Y, present, radius, goal)
-        # with slack, region violations are priced in the cost (rho per metre), as in
-        # the QP; without, they count towards the violation theta
-        J = _cost(cfg, xs, us, goal) + (cfg.rho * float(reg.sum()) if cfg.slack else 0.0)
-        theta = defect + gv + (0.0 if cfg.slack else float(reg.sum()))
-        return J, reg, gv, theta
+        J = _cost(cfg, xs, us, goal)
+        return xs, J, reg, gv, J + mu * (float(reg.sum()) + gv)
 
-    def acceptable(J, theta, J_n, theta_n):
-        """A two-criterion filter: while infeasible, the violation must fall (or hold
-        with a lower cost); once feasible, stay feasible and lower the cost."""
-        if theta > small:
-            return theta_n < 0.9 * theta or (theta_n <= theta and J_n < J)
-        return theta_n <= small and J_n <= J + 1e-9 * max(1.0, abs(J))
-
-    xs = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(us)), np.float64)
-    J, reg, gv, theta = evaluate(xs, us)
+    xs, J, reg, gv, merit = evaluate(us)
     trust = cfg.trust_init
     it, qp_it, qp_time = 0, 0, 0.0
     warm_x = warm_y = None
@@ -190,7 +184,7 @@ def solve_mpc(
         A, B, c = (
             np.asarray(a, np.float64) for a in linearize(jnp.asarray(xs[:-1]), jnp.asarray(us))
         )
-        data = assemble(cfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
+        data = assemble(qcfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
         res = backend.solve(st, data, warm_x, warm_y)
         qp_it += res.iterations
         qp_time += res.solve_time_s
@@ -203,22 +197,32 @@ def solve_mpc(
             slack_now = float(reg.max(initial=0))
             return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time)
         warm_x, warm_y = res.x, res.y
-        u_new = res.x[st.n_x : st.n_x + st.n_u].reshape(M, 2)
-        xs_n = np.concatenate([x0[None], res.x[: st.n_x].reshape(M, 4)])
+        z = res.x
+        u_new = z[st.n_x : st.n_x + st.n_u].reshape(M, 2)
+        prox = float(np.sum(w_p * (u_new - us) ** 2))
+        # the QP's model of the merit at its solution (proximal term excluded)
+        model = 0.5 * float(np.sum(data.P_diag * z * z)) + float(data.q @ z) + const
+        model += float(np.sum(w_p * us**2)) - prox + 0.0  # undo the prox terms in P and q
+        predicted = merit - model
+        if predicted <= 1e-7 * max(1.0, abs(merit)):
+            converged = True  # the linearisation sees no more descent: stationary
+            break
+        xs_n, J_n, reg_n, gv_n, merit_n = evaluate(u_new)
+        ratio = (merit - merit_n) / predicted
         step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
-        J_n, reg_n, gv_n, theta_n = evaluate(xs_n, u_new)
-        if acceptable(J, theta, J_n, theta_n):
-            us, xs, J, reg, gv, theta = u_new, xs_n, J_n, reg_n, gv_n, theta_n
-            # grow only when the linear model predicted the nonlinear rollout well
-            if step >= 0.9 * trust and theta_n <= 0.5 * small:
+        if ratio > 0.1:  # accept
+            us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
+            if ratio > 0.75 and step >= 0.9 * trust:
                 trust = min(cfg.trust_max, 2 * trust)
-            if step < cfg.tol and theta <= small:
+            elif ratio < 0.25:
+                trust *= 0.5
+            if step < cfg.tol:
                 converged = True
                 break
         else:
             trust = 0.5 * min(trust, max(step, cfg.tol))
-            if trust < cfg.tol:
-                converged = True  # no acceptable step at this resolution
+            if trust < 1e-6:
+                converged = True
                 break
     # report the true (nonlinear rollout) trajectory of the final inputs
     xs = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(us)), np.float64)
@@ -226,10 +230,10 @@ def solve_mpc(
     J = _cost(cfg, xs, us, goal)
     slack = float(reg.max(initial=0.0))
     feasible = gv <= cfg.feas_tol and (cfg.slack or slack <= cfg.feas_tol)
-    if converged and feasible:
-        status = Status.SOLVED
+    if not feasible:
+        status = Status.INFEASIBLE  # no trajectory meeting the hard constraints was found
     elif converged:
-        status = Status.INFEASIBLE
+        status = Status.SOLVED
     else:
         status = Status.MAX_ITER
     return Solution(status, us, xs, it, qp_it, slack, J, time.perf_counter() - start, qp_time)
