@@ -129,7 +129,7 @@ def test_aci_bad_input():
         aci(np.ones(10), 0.1)
 
 
-def test_aci_stream_reproduces_aci_on_a_time_series():
+def test_aci_stream_with_series_times_is_aci():
     R = _drifting(600, 3, seed=4)
     warm = _drifting(100, 3, seed=5, drift=False)
     a = aci(R, 0.1, gamma=0.01, window=200, warmup=warm)

@@ -72,41 +72,13 @@ def aci(
       window: how many of the most recent revealed scores form the quantile (None: all).
       warmup: optional f[K, H] scores revealed before t = 0 (e.g. a calibration set).
     """
-    d = float(check_delta(delta))
-    if gamma <= 0:
-        raise ValueError(f"gamma must be positive; got {gamma}.")
     R = np.asarray(scores, np.float64)
     if R.ndim != 2:
         raise ValueError(f"scores must be f[n, H]; got shape {R.shape}.")
     n, H = R.shape
-    alpha = np.full(H, d)
-    C = np.zeros((n, H))
-    A = np.zeros((n, H))
-    err = np.zeros((n, H), bool)
-    scored = np.zeros((n, H), bool)
-    base = [
-        np.asarray(warmup[:, k], np.float64) if warmup is not None else np.zeros(0)
-        for k in range(H)
-    ]
-    for t in range(n):
-        for k in range(H):
-            kappa = k + 1
-            # reveal: the prediction made at t - κ is scored now; update with its error
-            s = t - kappa
-            if s >= 0:
-                e = R[s, k] > C[s, k]
-                err[s, k], scored[s, k] = e, True
-                alpha[k] += gamma * (d - e)
-            # region for the prediction made now, from the scores revealed so far
-            revealed = R[: max(0, t - kappa + 1), k]
-            past = np.concatenate([base[k], revealed])
-            if window is not None:
-                past = past[-window:]
-            A[t, k] = alpha[k]
-            C[t, k] = _quantile_region(past, alpha[k])
-    with np.errstate(invalid="ignore"):
-        running = np.cumsum(err, 0) / np.cumsum(scored, 0)
-    return ACIResult(C, A, err, scored, running, d, gamma)
+    t = np.arange(n, dtype=np.float64)
+    reveal = t[:, None] + np.arange(1, H + 1)[None, :]
+    return aci_stream(R, t, reveal, delta, gamma, window, warmup)
 
 
 def aci_stream(
@@ -129,6 +101,8 @@ def aci_stream(
     if gamma <= 0:
         raise ValueError(f"gamma must be positive; got {gamma}.")
     R = np.asarray(scores, np.float64)
+    if R.ndim != 2:
+        raise ValueError(f"scores must be f[n, H]; got shape {R.shape}.")
     q = np.asarray(query, np.float64)
     rv = np.asarray(reveal, np.float64)
     n, H = R.shape
