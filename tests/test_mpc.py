@@ -221,3 +221,11 @@ def test_open_and_closed_loop_episode_keep_distance_from_a_standing_agent():
         assert res.margin.min() >= 0.4 - cfg.feas_tol, run.__name__
         assert not res.fallback.any() and res.goal_reached
         assert res.cost == pytest.approx(float(np.sum(res.x[1:, 3] ** 2)))
+
+
+def test_exact_hessian_converges_where_gauss_newton_crawls():
+    exact, _ = _pass_standing(MPCConfig(max_iter=30))
+    gn, _ = _pass_standing(MPCConfig(max_iter=30, exact_hessian=False))
+    assert exact.status is Status.SOLVED and exact.iterations < 30
+    assert exact.cost <= gn.cost + 1e-6
+    assert exact.slack <= MPCConfig().feas_tol

@@ -58,12 +58,9 @@ class OSQPBackend:
 
     @staticmethod
     def _P(st: QPStructure, data: QPData) -> sp.csc_matrix:
-        """The diagonal P with every diagonal entry stored (zeros too), so the pattern
-        never changes between updates."""
-        n = st.n
-        return sp.csc_matrix(
-            (data.P_diag.astype(np.float64), np.arange(n), np.arange(n + 1)), (n, n)
-        )
+        """P's upper triangle on the structure's fixed pattern (zeros stored too), so the
+        pattern never changes between updates."""
+        return st.P_csc(data)
 
     def solve(
         self,
@@ -91,7 +88,7 @@ class OSQPBackend:
             self._work[st] = work
             self.setups += 1
         else:
-            work.update(q=data.q, l=data.l, u=data.u, Px=data.P_diag, Ax=A.data)
+            work.update(q=data.q, l=data.l, u=data.u, Px=st.P_values(data), Ax=A.data)
         if warm_x is not None:
             if warm_y is not None:
                 work.warm_start(x=warm_x, y=warm_y)
@@ -129,7 +126,8 @@ class QPSolversBackend:
         import qpsolvers
 
         start = time.perf_counter()
-        P = sp.diags(data.P_diag, format="csc")
+        Pu = st.P_csc(data)
+        P = (Pu + Pu.T - sp.diags(Pu.diagonal())).tocsc()
         A = st.A_csc(data.A_vals)
         eq = np.isfinite(data.l) & np.isfinite(data.u) & (data.l == data.u)
         G = sp.vstack([A[~eq & np.isfinite(data.u)], -A[~eq & np.isfinite(data.l)]]).tocsc()

@@ -52,6 +52,11 @@ class MPCConfig:
       w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
         damps the iterates and vanishes at convergence (u = ū).
       max_iter, tol: SQP iterations and step tolerance (on inputs).
+      exact_hessian: add the dynamics' Lagrangian curvature (from the QP duals, per
+        stage, PSD-projected) to the QP Hessian; needs a backend that returns duals
+        (OSQP). Without it the SQP is Gauss-Newton-like and converges linearly.
+      tol_merit: stop when the QP predicts a relative merit decrease below this (it
+        should sit above the QP solver's accuracy).
       trust_init, trust_max: trust-region radius on the inputs (scaled by the bounds).
       feas_tol: nonlinear constraint tolerance for SOLVED (m).
     """
@@ -74,6 +79,8 @@ class MPCConfig:
     slack: bool = False
     rho: float = 1e3
     mu_hard: float = 1e3
+    exact_hessian: bool = True
+    tol_merit: float = 5e-5
     w_prox: float = 1.0
     max_iter: int = 30
     tol: float = 1e-3
@@ -194,6 +201,58 @@ class QPStructure:
         perm = A.data.astype(np.int64) - 1
         return A, perm
 
+    def stage_vars(self, k: int) -> np.ndarray:
+        """Variable indices of (x_k, u_k), -1 for x_0 (data, not a variable)."""
+        xs = self.xi(k, np.arange(4)) if k >= 1 else np.full(4, -1)
+        return np.concatenate([xs, self.ui(k, np.arange(2))])
+
+    @cached_property
+    def P_pattern(self):
+        """Upper-triangular P pattern: the diagonal plus the per-stage (x_k, u_k) blocks.
+
+        Returns (CSC template, index of each diagonal entry in its data, and for each
+        stage an int[6, 6] map to data indices, -1 where unused)."""
+        entries = {(i, i) for i in range(self.n)}
+        for k in range(self.M):
+            v = self.stage_vars(k)
+            for a in range(6):
+                for b in range(6):
+                    if v[a] >= 0 and v[b] >= 0 and v[a] <= v[b]:
+                        entries.add((int(v[a]), int(v[b])))
+        rc = np.array(sorted(entries, key=lambda e: (e[1], e[0])))  # CSC order
+        tmpl = sp.csc_matrix(
+            (np.arange(len(rc), dtype=np.float64) + 1, (rc[:, 0], rc[:, 1])), (self.n, self.n)
+        )
+        tmpl.sort_indices()
+        order = tmpl.data.astype(np.int64) - 1  # tag -> entry in rc
+        data_index = np.empty(len(rc), np.int64)
+        data_index[order] = np.arange(len(rc))
+        pos = {(int(r), int(c)): int(data_index[i]) for i, (r, c) in enumerate(rc)}
+        diag = np.array([pos[(i, i)] for i in range(self.n)])
+        blocks = np.full((self.M, 6, 6), -1, np.int64)
+        for k in range(self.M):
+            v = self.stage_vars(k)
+            for a in range(6):
+                for b in range(6):
+                    if v[a] >= 0 and v[b] >= 0 and v[a] <= v[b]:
+                        blocks[k, a, b] = pos[(int(v[a]), int(v[b]))]
+        return tmpl, diag, blocks
+
+    def P_values(self, data) -> np.ndarray:
+        tmpl, diag, blocks = self.P_pattern
+        vals = np.zeros(tmpl.nnz)
+        np.add.at(vals, diag, data.P_diag)
+        if data.P_blocks is not None:
+            m = blocks >= 0
+            np.add.at(vals, blocks[m], np.asarray(data.P_blocks)[m])
+        return vals
+
+    def P_csc(self, data) -> sp.csc_matrix:
+        tmpl, _, _ = self.P_pattern
+        out = tmpl.copy()
+        out.data = self.P_values(data)
+        return out
+
     def A_csc(self, values: np.ndarray) -> sp.csc_matrix:
         A, perm = self.csc_pattern
         out = A.copy()
@@ -203,13 +262,22 @@ class QPStructure:
 
 @dataclasses.dataclass
 class QPData:
-    """Values of one QP: P's diagonal, q, A's COO values (pattern order), l, u."""
+    """Values of one QP: P's diagonal, q, A's COO values (pattern order), l, u, and
+    optional per-stage Hessian blocks ``P_blocks`` f64[M, 6, 6] over (x_k, u_k) (the
+    Lagrangian curvature of the dynamics; for k = 0 only the u part counts, x_0 is data).
+    """
 
     P_diag: np.ndarray
     q: np.ndarray
     A_vals: np.ndarray
     l: np.ndarray
     u: np.ndarray
+    P_blocks: np.ndarray | None = None
+
+    def objective(self, st: QPStructure, z: np.ndarray) -> float:
+        """½ zᵀ P z + qᵀ z (P stored as its upper triangle)."""
+        P = st.P_csc(self)
+        return 0.5 * float(z @ (P @ z + P.T @ z - P.diagonal() * z)) + float(self.q @ z)
 
 
 def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
@@ -308,8 +376,10 @@ def assemble(
 
 
 def dense(st: QPStructure, data: QPData) -> tuple[np.ndarray, ...]:
-    """(P, q, A, l, u) as dense arrays, for tests and other solvers."""
+    """(P, q, A, l, u) as dense arrays (P symmetric), for tests and other solvers."""
     A = np.zeros((st.m, st.n))
     r, c = st.coo
     np.add.at(A, (r, c), data.A_vals)
-    return np.diag(data.P_diag), data.q, A, data.l, data.u
+    Pu = st.P_csc(data).toarray()
+    P = Pu + Pu.T - np.diag(np.diag(Pu))
+    return P, data.q, A, data.l, data.u

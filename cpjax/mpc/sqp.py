@@ -10,9 +10,10 @@ penalised merit J + mu (region + goal violation of the rollout) to the decrease 
 predicted: accept above 0.1, shrink the trust region (a box on the inputs, scaled by
 their bounds) below 0.25, grow it above 0.75 on the boundary. It stops when the QP
 predicts no further decrease (stationary), when the step falls below ``tol``, or after
-``max_iter`` iterations. The QP Hessian holds only the cost's curvature (no second
-derivatives of the dynamics or constraints), so convergence is linear: see
-docs/mpc.md.
+``max_iter`` iterations. With ``exact_hessian`` the QP Hessian also holds the dynamics'
+Lagrangian curvature, −Σ_d λ_{k,d} ∇²f_d(x_k, u_k) per stage, from the previous QP's
+duals (PSD-projected together with the stage's cost curvature); without it convergence
+is linear (see docs/mpc.md).
 """
 
 from __future__ import annotations
@@ -24,10 +25,11 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.sparse as sp
 
 from cpjax.dynamics import Bicycle
 from cpjax.mpc.backend import OSQPBackend, QPStatus
-from cpjax.mpc.problem import MPCConfig, assemble, goal_polygon, structure_for
+from cpjax.mpc.problem import MPCConfig, QPData, assemble, goal_polygon, structure_for
 
 
 class Status(enum.Enum):
@@ -73,7 +75,12 @@ def _model_fns(cfg: MPCConfig):
     key = (cfg.dt, cfg.length)
     if key not in _JIT:
         bike = Bicycle(cfg.dt, cfg.length)
-        _JIT[key] = (jax.jit(bike.rollout), jax.jit(bike.linearize), jax.jit(jax.vmap(bike.step)))
+
+        def stage_hessian(x, u):  # ∇²_{(x,u)} f_d, d = 0..3: f32[4, 6, 6]
+            return jax.hessian(lambda xu: bike.step(xu[:4], xu[4:]))(jnp.concatenate([x, u]))
+
+        hess = jax.jit(jax.vmap(stage_hessian))
+        _JIT[key] = (jax.jit(bike.rollout), jax.jit(bike.linearize), hess)
     return _JIT[key]
 
 
@@ -164,7 +171,7 @@ def solve_mpc(
     mu = cfg.rho if cfg.slack else cfg.mu_hard
     qcfg = dataclasses.replace(cfg, slack=True, rho=mu)
     st = structure_for(qcfg, M, n_r, N)
-    rollout, linearize, _ = _model_fns(cfg)
+    rollout, linearize, stage_hess = _model_fns(cfg)
     const = cfg.w_goal * float(goal @ goal) if cfg.goal_mode == "cost" else 0.0
     w_p = cfg.w_prox / cfg.input_scale**2
 
@@ -174,7 +181,26 @@ def solve_mpc(
         J = _cost(cfg, xs, us, goal)
         return xs, J, reg, gv, J + mu * (float(reg.sum()) + gv)
 
+    def curvature(xs, us, y):
+        """Per-stage Lagrangian Hessian blocks of the dynamics, −Σ_d y_{k,d} ∇²f_d,
+        plus the stage's cost curvature, projected to PSD; returned without the cost
+        part (which P's diagonal already holds)."""
+        Hf = np.asarray(stage_hess(jnp.asarray(xs[:-1]), jnp.asarray(us)), np.float64)
+        lam = y[: 4 * M].reshape(M, 4)
+        Bk = -np.einsum("kd,kdij->kij", lam, Hf)
+        D = np.zeros((M, 6))
+        D[:, 3] = 2 * cfg.w_v
+        D[:, 4:] = 2 * cfg.w_u + 2 * w_p
+        D[0, :4] = 0.0
+        S = Bk + np.einsum("ki,ij->kij", D, np.eye(6))
+        S[0, :4, :] = 0.0
+        S[0, :, :4] = 0.0
+        w, V = np.linalg.eigh(S)
+        S = np.einsum("kij,kj,klj->kil", V, np.maximum(w, 0.0), V)
+        return S - np.einsum("ki,ij->kij", D, np.eye(6))
+
     xs, J, reg, gv, merit = evaluate(us)
+    blocks = None
     trust = cfg.trust_init
     it, qp_it, qp_time = 0, 0, 0.0
     warm_x = warm_y = None
@@ -185,6 +211,16 @@ def solve_mpc(
             np.asarray(a, np.float64) for a in linearize(jnp.asarray(xs[:-1]), jnp.asarray(us))
         )
         data = assemble(qcfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
+        if blocks is not None and cfg.exact_hessian:
+            # ½ (z − z̄)ᵀ B (z − z̄): the blocks, and the linear term −B z̄
+            data.P_blocks = blocks
+            zbar = np.concatenate([xs[1:].ravel(), us.ravel(), np.zeros(st.n_s)])
+            Bz = st.P_csc(QPData(np.zeros(st.n), data.q, data.A_vals, data.l, data.u, blocks))
+            Bfull = Bz + Bz.T - sp.diags(Bz.diagonal())
+            data.q = data.q - Bfull @ zbar
+            hess_const = 0.5 * float(zbar @ (Bfull @ zbar))
+        else:
+            hess_const = 0.0
         res = backend.solve(st, data, warm_x, warm_y)
         qp_it += res.iterations
         qp_time += res.solve_time_s
@@ -201,10 +237,10 @@ def solve_mpc(
         u_new = z[st.n_x : st.n_x + st.n_u].reshape(M, 2)
         prox = float(np.sum(w_p * (u_new - us) ** 2))
         # the QP's model of the merit at its solution (proximal term excluded)
-        model = 0.5 * float(np.sum(data.P_diag * z * z)) + float(data.q @ z) + const
+        model = data.objective(st, z) + const + hess_const
         model += float(np.sum(w_p * us**2)) - prox + 0.0  # undo the prox terms in P and q
         predicted = merit - model
-        if predicted <= 1e-7 * max(1.0, abs(merit)):
+        if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
             converged = True  # the linearisation sees no more descent: stationary
             break
         xs_n, J_n, reg_n, gv_n, merit_n = evaluate(u_new)
@@ -212,6 +248,8 @@ def solve_mpc(
         step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
         if ratio > 0.1:  # accept
             us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
+            if res.y is not None:
+                blocks = curvature(xs, us, res.y)
             if ratio > 0.75 and step >= 0.9 * trust:
                 trust = min(cfg.trust_max, 2 * trust)
             elif ratio < 0.25:
