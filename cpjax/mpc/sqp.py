@@ -241,8 +241,19 @@ def solve_mpc(
         model += float(np.sum(w_p * us**2)) - prox + 0.0  # undo the prox terms in P and q
         predicted = merit - model
         if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
-            converged = True  # the linearisation sees no more descent: stationary
-            break
+            feasible_now = gv <= cfg.feas_tol and (
+                cfg.slack or float(reg.max(initial=0.0)) <= cfg.feas_tol
+            )
+            if feasible_now:
+                converged = True  # the linearisation sees no more descent: stationary
+                break
+            # infeasible yet no predicted descent: the model (curvature included) is too
+            # pessimistic at this radius; shrink and retry rather than give up
+            trust *= 0.5
+            if trust < 1e-6:
+                converged = True
+                break
+            continue
         xs_n, J_n, reg_n, gv_n, merit_n = evaluate(u_new)
         ratio = (merit - merit_n) / predicted
         step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
