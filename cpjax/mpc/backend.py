@@ -71,9 +71,9 @@ class OSQPBackend:
     ) -> QPResult:
         osqp = self._osqp
         start = time.perf_counter()
-        A = st.A_csc(data.A_vals)
         work = self._work.get(st)
         if work is None:
+            A = st.A_csc(data.A_vals)
             work = osqp.OSQP()
             work.setup(
                 P=self._P(st, data),
@@ -88,7 +88,9 @@ class OSQPBackend:
             self._work[st] = work
             self.setups += 1
         else:
-            work.update(q=data.q, l=data.l, u=data.u, Px=st.P_values(data), Ax=A.data)
+            _, perm = st.csc_pattern
+            Ax = np.asarray(data.A_vals, np.float64)[perm]
+            work.update(q=data.q, l=data.l, u=data.u, Px=st.P_values(data), Ax=Ax)
         if warm_x is not None:
             if warm_y is not None:
                 work.warm_start(x=warm_x, y=warm_y)

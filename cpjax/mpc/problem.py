@@ -274,11 +274,6 @@ class QPData:
     u: np.ndarray
     P_blocks: np.ndarray | None = None
 
-    def objective(self, st: QPStructure, z: np.ndarray) -> float:
-        """½ zᵀ P z + qᵀ z (P stored as its upper triangle)."""
-        P = st.P_csc(self)
-        return 0.5 * float(z @ (P @ z + P.T @ z - P.diagonal() * z)) + float(self.q @ z)
-
 
 def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
     """Outward normals f64[G, 2] and the apothem factor cos(π/G) of the inscribed G-gon."""

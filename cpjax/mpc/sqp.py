@@ -25,11 +25,10 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.sparse as sp
 
 from cpjax.dynamics import Bicycle
 from cpjax.mpc.backend import OSQPBackend, QPStatus
-from cpjax.mpc.problem import MPCConfig, QPData, assemble, goal_polygon, structure_for
+from cpjax.mpc.problem import MPCConfig, assemble, goal_polygon, structure_for
 
 
 class Status(enum.Enum):
@@ -200,6 +199,7 @@ def solve_mpc(
         return S - np.einsum("ki,ij->kij", D, np.eye(6))
 
     xs, J, reg, gv, merit = evaluate(us)
+    stage_idx = np.stack([np.maximum(st.stage_vars(k), 0) for k in range(M)])  # [M, 6]
     blocks = None
     trust = cfg.trust_init
     it, qp_it, qp_time = 0, 0, 0.0
@@ -211,14 +211,15 @@ def solve_mpc(
             np.asarray(a, np.float64) for a in linearize(jnp.asarray(xs[:-1]), jnp.asarray(us))
         )
         data = assemble(qcfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
-        if blocks is not None and cfg.exact_hessian:
-            # ½ (z − z̄)ᵀ B (z − z̄): the blocks, and the linear term −B z̄
+        use_blocks = blocks is not None and cfg.exact_hessian
+        if use_blocks:
+            # ½ (z − z̄)ᵀ B (z − z̄): the blocks, the linear term −B z̄ and a constant
             data.P_blocks = blocks
-            zbar = np.concatenate([xs[1:].ravel(), us.ravel(), np.zeros(st.n_s)])
-            Bz = st.P_csc(QPData(np.zeros(st.n), data.q, data.A_vals, data.l, data.u, blocks))
-            Bfull = Bz + Bz.T - sp.diags(Bz.diagonal())
-            data.q = data.q - Bfull @ zbar
-            hess_const = 0.5 * float(zbar @ (Bfull @ zbar))
+            zbar_k = np.concatenate([xs[:-1], us], axis=1)  # (x_k, u_k), x_0 rows unused
+            Bz = np.einsum("kij,kj->ki", blocks, zbar_k)  # [M, 6]
+            data.q[stage_idx[:, 4:]] -= Bz[:, 4:]
+            data.q[stage_idx[1:, :4]] -= Bz[1:, :4]
+            hess_const = 0.5 * float(np.sum(zbar_k * Bz))
         else:
             hess_const = 0.0
         res = backend.solve(st, data, warm_x, warm_y)
@@ -237,7 +238,13 @@ def solve_mpc(
         u_new = z[st.n_x : st.n_x + st.n_u].reshape(M, 2)
         prox = float(np.sum(w_p * (u_new - us) ** 2))
         # the QP's model of the merit at its solution (proximal term excluded)
-        model = data.objective(st, z) + const + hess_const
+        zk = np.zeros((M, 6))
+        zk[:, 4:] = z[stage_idx[:, 4:]]
+        zk[1:, :4] = z[stage_idx[1:, :4]]
+        quad = 0.5 * float(np.sum(data.P_diag * z * z))
+        if use_blocks:
+            quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
+        model = quad + float(data.q @ z) + const + hess_const
         model += float(np.sum(w_p * us**2)) - prox + 0.0  # undo the prox terms in P and q
         predicted = merit - model
         if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
