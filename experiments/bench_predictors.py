@@ -63,9 +63,9 @@ def per_t_table(predictor, cal, delta, T, H):
             pos, valid
         )  # [K, H, N, 2]
         # score the κ column of this t with the same kernel (a one-row sweep at t0 + t)
-        sl = jax.vmap(lambda q, v: jax.lax.dynamic_slice_in_dim(q, t, q.shape[0] - T + 1, 0))
+        sl = jax.vmap(lambda q: jax.lax.dynamic_slice_in_dim(q, t, q.shape[0] - T + 1, 0))
         R = jax.vmap(lambda pr_, q, v: episode_scores(pr_[None], q, v, t0))(
-            pr, sl(pos_p, None), sl(valid_p, None)
+            pr, sl(pos_p), sl(valid_p)
         )
         return R[:, 0]  # [K, H]
 

@@ -172,9 +172,7 @@ def coverage_from_scores(table: RegionTable, scores: np.ndarray | jax.Array) -> 
     steps = defined[:, 0]
     one_step = inside[:, :, 0][:, steps].all(axis=1)
     all_cells = inside[:, defined].all(axis=1)
-    g_all = max(0.0, 1 - table.delta_bar * int(defined.sum()))
-    if table.method.startswith("joint") and table.delta_bar == table.delta:
-        g_all = 1 - table.delta
+    g_all = 1 - table.delta if table.joint else max(0.0, 1 - table.delta_bar * int(defined.sum()))
     mc = np.where(defined, inside.sum(axis=0), 0)
     mt = np.where(defined, M, 0)
     g = 1 - table.delta

@@ -175,5 +175,6 @@ def joint_table(
         T=T,
         score=score,
         method=f"joint-{normaliser}-{cells if isinstance(cells, str) else 'mask'}",
+        joint=True,
     )
     return JointRegions(table, sigma, q, mask, normaliser)

@@ -35,7 +35,9 @@ class RegionTable:
       p: the quantile index ⌈(K+1)(1−δ̄)⌉.
       T: mission length used for δ̄.
       score: which nonconformity score ("max" or "joint").
-      method: how it was made ("bonferroni", or "bonferroni-min-over-t").
+      method: how it was made ("bonferroni", "bonferroni-min-over-t", "joint-...").
+      joint: whether one quantile covers all defined cells at once (joint tables of
+        cpjax.conformal.joint); Bonferroni tables promise 1 − (#cells)·δ̄ for that.
     """
 
     C: np.ndarray
@@ -46,6 +48,7 @@ class RegionTable:
     T: int
     score: str = "max"
     method: str = "bonferroni"
+    joint: bool = False  # True: all defined cells hold jointly with prob. >= 1 - delta
 
     @property
     def H(self) -> int:

@@ -54,7 +54,9 @@ def _margin(cfg, x, Y_true, present):
     return d.min(axis=1) - cfg.eps
 
 
-def _finish(cfg, bike, x, u, sols, fallback, Y_true, present, goal):
+def _finish(cfg, x, u, sols, fallback, pos, valid, t0, goal):
+    T = len(u)
+    Y_true, present = pos[t0 + 1 : t0 + T + 1], valid[t0 + 1 : t0 + T + 1]
     return EpisodeResult(
         x=x,
         u=u,
@@ -108,8 +110,7 @@ def open_loop(
         u = _braking(cfg, T, x0[3])
         fallback[:] = True
     x = np.asarray(bike.rollout(jnp.asarray(x0), jnp.asarray(u)), np.float64)
-    truth = pos[t0 + 1 : t0 + T + 1]
-    return _finish(cfg, bike, x, u, [sol], fallback, truth, valid[t0 + 1 : t0 + T + 1], goal)
+    return _finish(cfg, x, u, [sol], fallback, pos, valid, t0, goal)
 
 
 def closed_loop(
@@ -156,5 +157,4 @@ def closed_loop(
             plan = u_init if u_init is not None else _braking(cfg, M, x[t, 3])
         u_applied[t] = plan[0]
         x[t + 1] = np.asarray(bike.step(jnp.asarray(x[t]), jnp.asarray(plan[0])))
-    truth = pos[t0 + 1 : t0 + T + 1]
-    return _finish(cfg, bike, x, u_applied, sols, fallback, truth, valid[t0 + 1 : t0 + T + 1], goal)
+    return _finish(cfg, x, u_applied, sols, fallback, pos, valid, t0, goal)
