@@ -209,17 +209,54 @@ def _cells_major_scores(predictor, traj, T, H, score, squared):
     check_score(score)
     _check_horizons(traj, T, H)
     t0 = traj.t0
+    pos, valid, defined, limit = _padded(traj, T, H)
+    fn = _sweep_fn(predictor, t0, T, H, score, squared, limit)
+    return fn(predictor.params, pos, valid), defined
+
+
+def prediction_sweep(
+    predictor: Predictor, traj: Trajectories, T: int, H: int, score: str = "max"
+) -> tuple[jax.Array, jax.Array, np.ndarray]:
+    """Predictions and scores of every recording for t < T, κ <= H, in one jitted call.
+
+    The same sweep as :func:`calibration_scores`, keeping the predictions: the batch
+    runner plans on them and scores its test episodes with them.
+
+    Returns ``(pred f32[T, H, N, 2, K], scores f32[K, T, H], defined bool[T, H])`` with
+    pred[t, κ-1, :, :, k] = Ŷ_{t0+t+κ | t0+t} of recording k (finite but meaningless
+    where ``defined`` is False).
+    """
+    check_score(score)
+    _check_horizons(traj, T, H)
+    pos, valid, defined, limit = _padded(traj, T, H)
+    t0 = traj.t0
+
+    def build():
+        def batch(params, pos, valid):
+            pred = predictor.sweep_batch(params, pos, valid, t0, T, H, limit)
+            return pred, jnp.moveaxis(episode_scores(pred, pos, valid, t0, score), -1, 0)
+
+        return jax.jit(batch)
+
+    fn = predictor.jitted(("prediction_sweep", t0, T, H, score, limit), build)
+    pred, scores = fn(predictor.params, pos, valid)
+    return pred, scores, defined
+
+
+def _padded(traj: Trajectories, T: int, H: int):
+    """Batch-last arrays padded with invalid zeros so every (t, κ) slice exists, the
+    bool[T, H] of cells inside the recordings, and the ``limit`` hint."""
+    t0 = traj.t0
     t = np.arange(T)[:, None]
     kappa = np.arange(1, H + 1)[None, :]
     defined = t0 + t + kappa <= traj.num_steps - 1
     pos, valid = traj.batch_last_arrays()  # [S, N, 2, K], [S, N, K]
-    if not defined.all():  # pad the step axis with invalid zeros so every slice exists
+    if not defined.all():
         pad = t0 + T + H - traj.num_steps
         pos = jnp.pad(pos, ((0, pad), (0, 0), (0, 0), (0, 0)))
         valid = jnp.pad(valid, ((0, pad), (0, 0), (0, 0)))
     limit = None if defined.all() else traj.num_steps
-    fn = _sweep_fn(predictor, t0, T, H, score, squared, limit)
-    return fn(predictor.params, pos, valid), defined
+    return pos, valid, defined, limit
 
 
 def calibrate(

@@ -40,6 +40,21 @@ class OSQPSettings:
         return dataclasses.asdict(self)
 
 
+def _invalid(data: QPData) -> str:
+    """Why the QP values are unusable ('' when they are fine)."""
+    for name in ("P_diag", "q", "A_vals"):
+        if not np.all(np.isfinite(getattr(data, name))):
+            return f"non-finite {name}"
+    if data.P_blocks is not None and not np.all(np.isfinite(data.P_blocks)):
+        return "non-finite P_blocks"
+    if np.any(np.isnan(data.l)) or np.any(np.isnan(data.u)):
+        return "NaN in the constraint bounds"
+    if np.any(data.l > data.u):
+        i = int(np.argmax(data.l > data.u))
+        return f"l > u in row {i}: {data.l[i]} > {data.u[i]}"
+    return ""
+
+
 class OSQPBackend:
     """OSQP workspaces keyed by pattern; ``solve`` sets up once, then updates values.
 
@@ -48,11 +63,14 @@ class OSQPBackend:
 
     name = "osqp"
 
-    def __init__(self, settings: OSQPSettings = OSQPSettings()):
+    def __init__(self, settings: OSQPSettings = OSQPSettings(), max_workspaces: int | None = None):
+        """``max_workspaces`` bounds the kept workspaces (oldest dropped first): a closed
+        loop changes pattern every step, so a batch runner keeps one or two per episode."""
         import osqp
 
         self._osqp = osqp
         self.settings = settings
+        self.max_workspaces = max_workspaces
         self._work: dict[QPStructure, object] = {}
         self.setups = 0
 
@@ -71,6 +89,9 @@ class OSQPBackend:
     ) -> QPResult:
         osqp = self._osqp
         start = time.perf_counter()
+        bad = _invalid(data)
+        if bad:  # OSQP would reject the update and keep solving the previous data
+            return QPResult(QPStatus.ERROR, None, None, 0, time.perf_counter() - start, bad)
         work = self._work.get(st)
         if work is None:
             A = st.A_csc(data.A_vals)
@@ -87,6 +108,8 @@ class OSQPBackend:
             )
             self._work[st] = work
             self.setups += 1
+            if self.max_workspaces is not None and len(self._work) > self.max_workspaces:
+                del self._work[next(iter(self._work))]
         else:
             _, perm = st.csc_pattern
             Ax = np.asarray(data.A_vals, np.float64)[perm]
@@ -96,7 +119,7 @@ class OSQPBackend:
                 work.warm_start(x=warm_x, y=warm_y)
             else:
                 work.warm_start(x=warm_x)
-        res = work.solve()
+        res = work.solve(raise_error=False)
         st_val = res.info.status_val
         S = osqp.SolverStatus
         if st_val in (S.OSQP_SOLVED, S.OSQP_SOLVED_INACCURATE):
@@ -139,3 +162,114 @@ class QPSolversBackend:
         )
         status = QPStatus.SOLVED if x is not None else QPStatus.INFEASIBLE
         return QPResult(status, x, None, 0, time.perf_counter() - start, str(status))
+
+
+@dataclasses.dataclass(frozen=True)
+class PIQPSettings:
+    eps_abs: float = 1e-6
+    eps_rel: float = 1e-7
+    max_iter: int = 250
+
+
+class PIQPBackend:
+    """PIQP (a sparse proximal interior-point QP solver) with its native ``update``.
+
+    The same interface and dual convention as :class:`OSQPBackend` (y = y_upper −
+    y_lower per row of the stacked A, so the SQP's curvature from the dynamics duals is
+    unchanged). Interior-point methods take no useful warm start, so ``warm_x`` and
+    ``warm_y`` are ignored; in exchange a solve is ~10 iterations to 1e-6 where OSQP
+    takes hundreds to 1e-4 on these QPs (docs/mpc.md). Rows are split into the dynamics
+    equalities, the region/goal inequalities and the variable bounds PIQP takes natively.
+    """
+
+    name = "piqp"
+
+    def __init__(self, settings: PIQPSettings = PIQPSettings(), max_workspaces: int | None = None):
+        import piqp
+
+        self._piqp = piqp
+        self.settings = settings
+        self.max_workspaces = max_workspaces
+        self._work: dict[QPStructure, tuple] = {}
+        self.setups = 0
+
+    @staticmethod
+    def _split(st: QPStructure):
+        """Row-sliced A templates and the COO entries that fill them, per structure."""
+        A, perm = st.csc_pattern
+        tagged = A.copy()
+        tagged.data = perm.astype(np.float64) + 1.0  # COO position + 1 of each CSC entry
+        m_eq, B0 = 4 * st.M, st.m - st.n
+        out = []
+        for rows in (slice(0, m_eq), slice(m_eq, B0)):
+            sub = tagged[rows].tocsc()
+            sub.sort_indices()
+            out.append((sub, sub.data.astype(np.int64) - 1))
+        return out, m_eq, B0
+
+    def solve(self, st, data, warm_x=None, warm_y=None) -> QPResult:
+        piqp = self._piqp
+        start = time.perf_counter()
+        bad = _invalid(data)
+        if bad:
+            return QPResult(QPStatus.ERROR, None, None, 0, time.perf_counter() - start, bad)
+        entry = self._work.get(st)
+        fresh = entry is None
+        if fresh:
+            split, m_eq, B0 = self._split(st)
+            solver = piqp.SparseSolver()
+            solver.settings.verbose = False
+            solver.settings.eps_abs = self.settings.eps_abs
+            solver.settings.eps_rel = self.settings.eps_rel
+            solver.settings.max_iter = self.settings.max_iter
+            entry = (solver, split, m_eq, B0)
+            self._work[st] = entry
+            self.setups += 1
+            if self.max_workspaces is not None and len(self._work) > self.max_workspaces:
+                del self._work[next(iter(self._work))]
+        solver, ((Aeq_t, eq_idx), (G_t, g_idx)), m_eq, B0 = entry
+        vals = np.asarray(data.A_vals, np.float64)
+        Aeq = Aeq_t.copy()
+        Aeq.data = vals[eq_idx]
+        G = G_t.copy()
+        G.data = vals[g_idx]
+        P = st.P_csc(data)
+        args = dict(
+            P=P,
+            c=data.q,
+            A=Aeq,
+            b=data.l[:m_eq],
+            G=G,
+            h_l=data.l[m_eq:B0],
+            h_u=data.u[m_eq:B0],
+            x_l=data.l[B0:],
+            x_u=data.u[B0:],
+        )
+        if fresh:
+            solver.setup(**args)
+        else:
+            solver.update(**args)
+        status_val = solver.solve()
+        S = piqp.Status
+        if status_val == S.PIQP_SOLVED:
+            status = QPStatus.SOLVED
+        elif status_val == S.PIQP_PRIMAL_INFEASIBLE:
+            status = QPStatus.INFEASIBLE
+        else:
+            status = QPStatus.ERROR
+        res = solver.result
+        x = np.array(res.x)
+        ok = status is QPStatus.SOLVED and np.all(np.isfinite(x))
+        if status is QPStatus.SOLVED and not ok:
+            status = QPStatus.ERROR
+        y = None
+        if ok:
+            y = np.concatenate([res.y, res.z_u - res.z_l, res.z_bu - res.z_bl])
+        return QPResult(
+            status,
+            x if ok else None,
+            y,
+            int(res.info.iter),
+            time.perf_counter() - start,
+            str(status_val),
+        )

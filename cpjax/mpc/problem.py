@@ -25,6 +25,7 @@ so a solver workspace is set up once per pattern and updated with new values.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from functools import cached_property
 
 import numpy as np
@@ -52,6 +53,10 @@ class MPCConfig:
       w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
         damps the iterates and vanishes at convergence (u = ū).
       max_iter, tol: SQP iterations and step tolerance (on inputs).
+      max_iter_warm: the iteration cap of a warm-started solve (the closed loop's
+        re-solves from the shifted plan, in the manner of real-time iteration schemes);
+        None: max_iter. A capped solve whose plan meets the constraints is MAX_ITER,
+        a usable plan.
       exact_hessian: add the dynamics' Lagrangian curvature (from the QP duals, per
         stage, PSD-projected) to the QP Hessian; needs a backend that returns duals
         (OSQP). Without it the SQP is Gauss-Newton-like and converges linearly.
@@ -83,6 +88,7 @@ class MPCConfig:
     tol_merit: float = 5e-5
     w_prox: float = 1.0
     max_iter: int = 30
+    max_iter_warm: int | None = None
     tol: float = 1e-3
     trust_init: float = 0.5
     trust_max: float = 2.0
@@ -207,6 +213,11 @@ class QPStructure:
         return np.concatenate([xs, self.ui(k, np.arange(2))])
 
     @cached_property
+    def stage_index(self) -> np.ndarray:
+        """int[M, 6] variable indices of (x_k, u_k) per stage, 0 for x_0 (data)."""
+        return np.stack([np.maximum(self.stage_vars(k), 0) for k in range(self.M)])
+
+    @cached_property
     def P_pattern(self):
         """Upper-triangular P pattern: the diagonal plus the per-stage (x_k, u_k) blocks.
 
@@ -281,13 +292,68 @@ def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
     return np.stack([np.cos(ang), np.sin(ang)], -1), float(np.cos(np.pi / sides))
 
 
+@functools.lru_cache(maxsize=256)
+def _structure(M: int, n_r: int, N: int, slack: bool, goal_rows: int) -> QPStructure:
+    return QPStructure(M=M, n_r=n_r, N=N, slack=slack, goal_rows=goal_rows)
+
+
+@functools.lru_cache(maxsize=256)
+def _shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndarray]:
+    """Where each variable and row of ``new`` sits in ``old`` one stage earlier (-1: new).
+
+    ``new`` is the problem one mission step later: its stage k is ``old``'s stage k + 1.
+    """
+    if old.N != new.N or old.slack != new.slack or old.goal_rows != new.goal_rows:
+        raise ValueError(f"cannot shift a QP of {old} onto {new}: different layout.")
+    M, n_r, N = new.M, new.n_r, new.N
+    zs = np.full(new.n, -1, np.int64)
+    k = np.arange(1, M + 1)
+    if M + 1 <= old.M:
+        zs[new.xi(k[:, None], np.arange(4)).ravel()] = old.xi(k[:, None] + 1, np.arange(4)).ravel()
+    k0 = np.arange(M)
+    ok = k0 + 1 < old.M
+    zs[new.ui(k0[ok][:, None], np.arange(2)).ravel()] = old.ui(
+        k0[ok][:, None] + 1, np.arange(2)
+    ).ravel()
+    if new.slack:
+        kr = np.arange(1, n_r + 1)
+        ok = kr + 1 <= old.n_r
+        j = np.arange(N)
+        zs[new.si(kr[ok][:, None], j).ravel()] = old.si(kr[ok][:, None] + 1, j).ravel()
+    ys = np.full(new.m, -1, np.int64)
+    kd = np.arange(M)
+    ok = kd + 1 < old.M
+    ys[(4 * kd[ok][:, None] + np.arange(4)).ravel()] = (
+        4 * (kd[ok][:, None] + 1) + np.arange(4)
+    ).ravel()
+    R0n, R0o = 4 * M, 4 * old.M
+    kr = np.arange(1, n_r + 1)
+    ok = kr + 1 <= old.n_r
+    j = np.arange(N)
+    ys[(R0n + (kr[ok][:, None] - 1) * N + j).ravel()] = (R0o + kr[ok][:, None] * N + j).ravel()
+    G0n, G0o = R0n + N * n_r, R0o + N * old.n_r
+    g = np.arange(new.goal_rows)
+    ys[G0n + g] = G0o + g
+    B0n, B0o = G0n + new.goal_rows, G0o + old.goal_rows
+    has = zs >= 0
+    ys[B0n + np.arange(new.n)[has]] = B0o + zs[has]
+    return zs, ys
+
+
+def shift_qp(prev: tuple, st: QPStructure) -> tuple[np.ndarray, np.ndarray]:
+    """A primal-dual warm start f64[n], f64[m] for ``st`` from the previous step's QP
+    solution ``prev = (structure, x, y)``, shifted one stage (new entries 0)."""
+    old, x, y = prev
+    zs, ys = _shift_index(old, st)
+    return np.where(zs >= 0, x[np.maximum(zs, 0)], 0.0), np.where(
+        ys >= 0, y[np.maximum(ys, 0)], 0.0
+    )
+
+
 def structure_for(cfg: MPCConfig, M: int, H: int, N: int) -> QPStructure:
-    return QPStructure(
-        M=M,
-        n_r=min(H, M),
-        N=N,
-        slack=cfg.slack,
-        goal_rows=cfg.goal_sides if cfg.goal_mode == "terminal" else 0,
+    """The (cached, so its patterns are built once) structure of one problem shape."""
+    return _structure(
+        M, min(H, M), N, cfg.slack, cfg.goal_sides if cfg.goal_mode == "terminal" else 0
     )
 
 
@@ -363,8 +429,9 @@ def assemble(
     xlo = np.tile([cfg.box[0], cfg.box[2], -INF, cfg.v_min], M)
     xhi = np.tile([cfg.box[1], cfg.box[3], INF, cfg.v_max], M)
     scale = cfg.input_scale
-    ulo = np.maximum(-scale, us_nom - trust * scale).ravel()
-    uhi = np.minimum(scale, us_nom + trust * scale).ravel()
+    u_c = np.clip(us_nom, -scale, scale)  # a QP solution may overshoot a bound by ~1e-7
+    ulo = np.maximum(-scale, u_c - trust * scale).ravel()
+    uhi = np.minimum(scale, u_c + trust * scale).ravel()
     lo[B0 : B0 + n] = np.concatenate([xlo, ulo, np.zeros(st.n_s)])
     hi[B0 : B0 + n] = np.concatenate([xhi, uhi, np.full(st.n_s, INF)])
     return QPData(P, q, A_vals, lo, hi)

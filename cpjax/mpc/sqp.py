@@ -21,6 +21,9 @@ from __future__ import annotations
 import dataclasses
 import enum
 import time
+from collections.abc import Generator
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -28,7 +31,7 @@ import numpy as np
 
 from cpjax.dynamics import Bicycle
 from cpjax.mpc.backend import OSQPBackend, QPStatus
-from cpjax.mpc.problem import MPCConfig, assemble, goal_polygon, structure_for
+from cpjax.mpc.problem import MPCConfig, assemble, goal_polygon, shift_qp, structure_for
 
 
 class Status(enum.Enum):
@@ -65,12 +68,19 @@ class Solution:
     cost: float
     time_s: float
     qp_time_s: float = 0.0
+    qp: tuple | None = None  # (QPStructure, x, y, trust) of the last QP: the next warm start
 
 
 _JIT: dict = {}
 
 
 def _model_fns(cfg: MPCConfig):
+    """Jitted batched (rollout, model) of the bicycle.
+
+    rollout(x0 f32[b, 4], us f32[b, M, 2]) -> xs f32[b, M+1, 4];
+    model(x f32[n, 4], u f32[n, 2]) -> (A [n, 4, 4], B [n, 4, 2], c [n, 4],
+    Hf [n, 4, 6, 6]): per stage, the linearisation and ∇²_{(x,u)} f_d, d = 0..3.
+    """
     key = (cfg.dt, cfg.length)
     if key not in _JIT:
         bike = Bicycle(cfg.dt, cfg.length)
@@ -78,8 +88,11 @@ def _model_fns(cfg: MPCConfig):
         def stage_hessian(x, u):  # ∇²_{(x,u)} f_d, d = 0..3: f32[4, 6, 6]
             return jax.hessian(lambda xu: bike.step(xu[:4], xu[4:]))(jnp.concatenate([x, u]))
 
-        hess = jax.jit(jax.vmap(stage_hessian))
-        _JIT[key] = (jax.jit(bike.rollout), jax.jit(bike.linearize), hess)
+        def model(xs, us):
+            A, B, c = bike.linearize(xs, us)
+            return A, B, c, jax.vmap(stage_hessian)(xs, us)
+
+        _JIT[key] = (jax.jit(jax.vmap(bike.rollout)), jax.jit(model))
     return _JIT[key]
 
 
@@ -114,33 +127,39 @@ def initial_inputs(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> 
     return u
 
 
-def solve_mpc(
+def _sqp(
     cfg: MPCConfig,
     x0: np.ndarray,
     Y: np.ndarray,
     present: np.ndarray,
     C: np.ndarray,
     goal: np.ndarray,
-    u_init: np.ndarray | None = None,
-    backend: OSQPBackend | None = None,
-) -> Solution:
-    """Solve the MPC at one step.
+    u_init: np.ndarray | None,
+    backend: OSQPBackend,
+    warm_qp: tuple | None = None,
+) -> Generator[tuple, Any, Solution]:
+    """The SQP of one problem, written as a generator of requests.
 
-    Args:
-      x0: f64[4] current state. Y: f64[n_r, N, 2] predictions Ŷ_{t+k|t}, k = 1..n_r
-        (n_r = min(H, M)); present: bool[n_r, N] agents to avoid.
-      C: f64[n_r] region radii C_{t+k|t} (+∞ allowed: reported INFEASIBLE).
-      goal: f64[2]. u_init: f64[M, 2] initial inputs (warm start); M is its length, or
-        n_r when None, when :func:`initial_inputs` gives the guess.
-      backend: a QP backend (kept across calls to reuse workspaces).
+    It yields ``("rollout", x0, us)`` (answer: the states f64[M+1, 4]), ``("model", xs,
+    us)`` (answer: A, B, c, Hf, see :func:`_model_fns`) and ``("qp", backend, st, data,
+    warm_x, warm_y)`` (answer: a QPResult), and returns the Solution. A driver answers the
+    requests: :func:`solve_mpc` one by one, :func:`solve_mpc_batch` for many problems in
+    lock-step (one batched JAX call per request kind, QPs over a thread pool). The SQP
+    logic lives here only, so both drivers follow the same iterates.
     """
     start = time.perf_counter()
-    backend = backend or OSQPBackend()
     x0 = np.asarray(x0, np.float64)
     Y = np.asarray(Y, np.float64)
     present = np.asarray(present, bool)
+    goal = np.asarray(goal, np.float64)
+    if Y.ndim != 3 or Y.shape[2] != 2 or x0.shape != (4,) or goal.shape != (2,):
+        raise ValueError(
+            f"need x0 f[4], Y f[n_r, N, 2], goal f[2]; got {x0.shape}, {Y.shape}, {goal.shape}."
+        )
     n_r, N = Y.shape[:2]
     M = n_r if u_init is None else len(u_init)
+    if M < n_r:
+        raise ValueError(f"u_init has {M} steps but Y has {n_r} region steps; need M >= n_r.")
     if u_init is None:
         us = initial_inputs(cfg, x0, goal, M)
     else:
@@ -151,18 +170,15 @@ def solve_mpc(
             f"C must be f[n_r] and present bool[n_r, N] for Y of shape {Y.shape}; got "
             f"{C.shape}, {present.shape}."
         )
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
+        raise ValueError(f"x0 and goal must be finite; got x0={x0}, goal={goal}.")
+    if np.any(~np.isfinite(Y) & present[..., None]):
+        raise ValueError("Y holds NaN or inf for an agent marked present; mask it out.")
+    Y = np.where(present[..., None], Y, 0.0)
     radius = cfg.eps + cfg.L * C
     if np.any(~np.isfinite(radius) & present.any(axis=1)):
-        return Solution(
-            Status.INFEASIBLE,
-            None,
-            None,
-            0,
-            0,
-            float("inf"),
-            float("inf"),
-            time.perf_counter() - start,
-        )
+        inf = float("inf")
+        return Solution(Status.INFEASIBLE, None, None, 0, 0, inf, inf, time.perf_counter() - start)
     radius = np.where(np.isfinite(radius), radius, 0.0)
     # Elastic QP: the region rows always carry slack, priced at rho (the user's slack
     # penalty) or at mu_hard for hard constraints; a hard problem whose solution still
@@ -170,21 +186,19 @@ def solve_mpc(
     mu = cfg.rho if cfg.slack else cfg.mu_hard
     qcfg = dataclasses.replace(cfg, slack=True, rho=mu)
     st = structure_for(qcfg, M, n_r, N)
-    rollout, linearize, stage_hess = _model_fns(cfg)
     const = cfg.w_goal * float(goal @ goal) if cfg.goal_mode == "cost" else 0.0
     w_p = cfg.w_prox / cfg.input_scale**2
+    stage_idx = st.stage_index
 
-    def evaluate(us):
-        xs = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(us)), np.float64)
+    def merit_of(xs, us):
         reg, gv = _violations(cfg, xs, Y, present, radius, goal)
         J = _cost(cfg, xs, us, goal)
-        return xs, J, reg, gv, J + mu * (float(reg.sum()) + gv)
+        return J, reg, gv, J + mu * (float(reg.sum()) + gv)
 
-    def curvature(xs, us, y):
+    def curvature(Hf, y):
         """Per-stage Lagrangian Hessian blocks of the dynamics, −Σ_d y_{k,d} ∇²f_d,
         plus the stage's cost curvature, projected to PSD; returned without the cost
         part (which P's diagonal already holds)."""
-        Hf = np.asarray(stage_hess(jnp.asarray(xs[:-1]), jnp.asarray(us)), np.float64)
         lam = y[: 4 * M].reshape(M, 4)
         Bk = -np.einsum("kd,kdij->kij", lam, Hf)
         D = np.zeros((M, 6))
@@ -198,18 +212,31 @@ def solve_mpc(
         S = np.einsum("kij,kj,klj->kil", V, np.maximum(w, 0.0), V)
         return S - np.einsum("ki,ij->kij", D, np.eye(6))
 
-    xs, J, reg, gv, merit = evaluate(us)
-    stage_idx = np.stack([np.maximum(st.stage_vars(k), 0) for k in range(M)])  # [M, 6]
+    xs = yield ("rollout", x0, us)
+    J, reg, gv, merit = merit_of(xs, us)
     blocks = None
     trust = cfg.trust_init
-    it, qp_it, qp_time = 0, 0, 0.0
+    pending_y = None  # duals of the QP whose step was accepted: curvature at the new point
     warm_x = warm_y = None
+    if warm_qp is not None and u_init is not None:
+        # the previous step's QP solution, shifted one stage: a primal-dual warm start
+        # for OSQP and dynamics multipliers for the curvature of the first QP
+        warm_x, warm_y = shift_qp(warm_qp[:3], st)
+        pending_y = warm_y
+        if len(warm_qp) > 3:  # the trust radius the previous solve ended with
+            trust = min(cfg.trust_max, max(2 * warm_qp[3], 1e-3))
+    lin = None  # (A, B, c) at the current iterate; reused after a rejected step
+    it, qp_it, qp_time = 0, 0, 0.0
     converged = False
-    while it < cfg.max_iter:
+    cap = cfg.max_iter if u_init is None or cfg.max_iter_warm is None else cfg.max_iter_warm
+    while it < cap:
         it += 1
-        A, B, c = (
-            np.asarray(a, np.float64) for a in linearize(jnp.asarray(xs[:-1]), jnp.asarray(us))
-        )
+        if lin is None:
+            A, B, c, Hf = yield ("model", xs[:-1], us)
+            lin = (A, B, c)
+            if pending_y is not None and cfg.exact_hessian:
+                blocks = curvature(Hf, pending_y)
+        A, B, c = lin
         data = assemble(qcfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
         use_blocks = blocks is not None and cfg.exact_hessian
         if use_blocks:
@@ -222,7 +249,7 @@ def solve_mpc(
             hess_const = 0.5 * float(np.sum(zbar_k * Bz))
         else:
             hess_const = 0.0
-        res = backend.solve(st, data, warm_x, warm_y)
+        res = yield ("qp", backend, st, data, warm_x, warm_y)
         qp_it += res.iterations
         qp_time += res.solve_time_s
         if res.status is not QPStatus.SOLVED:
@@ -232,10 +259,12 @@ def solve_mpc(
             failed = Status.INFEASIBLE if res.status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
             elapsed = time.perf_counter() - start
             slack_now = float(reg.max(initial=0))
-            return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time)
+            return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time, None)
         warm_x, warm_y = res.x, res.y
         z = res.x
-        u_new = z[st.n_x : st.n_x + st.n_u].reshape(M, 2)
+        u_new = np.clip(
+            z[st.n_x : st.n_x + st.n_u].reshape(M, 2), -cfg.input_scale, cfg.input_scale
+        )
         prox = float(np.sum(w_p * (u_new - us) ** 2))
         # the QP's model of the merit at its solution (proximal term excluded)
         zk = np.zeros((M, 6))
@@ -245,7 +274,7 @@ def solve_mpc(
         if use_blocks:
             quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
         model = quad + float(data.q @ z) + const + hess_const
-        model += float(np.sum(w_p * us**2)) - prox + 0.0  # undo the prox terms in P and q
+        model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
         predicted = merit - model
         if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
             feasible_now = gv <= cfg.feas_tol and (
@@ -261,13 +290,13 @@ def solve_mpc(
                 converged = True
                 break
             continue
-        xs_n, J_n, reg_n, gv_n, merit_n = evaluate(u_new)
+        xs_n = yield ("rollout", x0, u_new)
+        J_n, reg_n, gv_n, merit_n = merit_of(xs_n, u_new)
         ratio = (merit - merit_n) / predicted
         step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
         if ratio > 0.1:  # accept
             us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
-            if res.y is not None:
-                blocks = curvature(xs, us, res.y)
+            lin, pending_y = None, res.y
             if ratio > 0.75 and step >= 0.9 * trust:
                 trust = min(cfg.trust_max, 2 * trust)
             elif ratio < 0.25:
@@ -280,10 +309,7 @@ def solve_mpc(
             if trust < 1e-6:
                 converged = True
                 break
-    # report the true (nonlinear rollout) trajectory of the final inputs
-    xs = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(us)), np.float64)
-    reg, gv = _violations(cfg, xs, Y, present, radius, goal)
-    J = _cost(cfg, xs, us, goal)
+    # xs is the nonlinear rollout of us (every accepted iterate is rolled out)
     slack = float(reg.max(initial=0.0))
     feasible = gv <= cfg.feas_tol and (cfg.slack or slack <= cfg.feas_tol)
     if not feasible:
@@ -292,4 +318,142 @@ def solve_mpc(
         status = Status.SOLVED
     else:
         status = Status.MAX_ITER
-    return Solution(status, us, xs, it, qp_it, slack, J, time.perf_counter() - start, qp_time)
+    qp = (st, warm_x, warm_y, trust) if warm_x is not None else None
+    elapsed = time.perf_counter() - start
+    return Solution(status, us, xs, it, qp_it, slack, J, elapsed, qp_time, qp)
+
+
+def solve_mpc(
+    cfg: MPCConfig,
+    x0: np.ndarray,
+    Y: np.ndarray,
+    present: np.ndarray,
+    C: np.ndarray,
+    goal: np.ndarray,
+    u_init: np.ndarray | None = None,
+    backend: OSQPBackend | None = None,
+) -> Solution:
+    """Solve the MPC at one step.
+
+    Args:
+      x0: f64[4] current state. Y: f64[n_r, N, 2] predictions Ŷ_{t+k|t}, k = 1..n_r
+        (n_r = min(H, M)); present: bool[n_r, N] agents to avoid (others may be NaN).
+      C: f64[n_r] region radii C_{t+k|t} (+∞ allowed: reported INFEASIBLE).
+      goal: f64[2]. u_init: f64[M, 2] initial inputs (warm start); M is its length, or
+        n_r when None, when :func:`initial_inputs` gives the guess.
+      backend: a QP backend (kept across calls to reuse workspaces).
+    """
+    backend = backend or OSQPBackend()
+    problem = dict(x0=x0, Y=Y, present=present, C=C, goal=goal, u_init=u_init)
+    return solve_mpc_batch(cfg, [problem], [backend])[0]
+
+
+def _bucket(n: int) -> int:
+    """Pad sizes to powers of two so the batched calls compile a few shapes only."""
+    return 1 << max(0, (n - 1).bit_length())
+
+
+def _pad0(a: np.ndarray, n: int) -> np.ndarray:
+    """Pad axis 0 to length n by repeating the first row."""
+    return a if len(a) == n else np.concatenate([a, np.repeat(a[:1], n - len(a), 0)])
+
+
+def _batched_rollouts(rollout, reqs: list[tuple]) -> list[np.ndarray]:
+    """All ("rollout", x0, us) requests in one call: inputs padded to a common length
+    (extra steps do not change the earlier states), batch padded to a bucket."""
+    Mb = _bucket(max(len(r[2]) for r in reqs))
+    us = np.zeros((len(reqs), Mb, 2))
+    for i, r in enumerate(reqs):
+        us[i, : len(r[2])] = r[2]
+    x0 = np.stack([r[1] for r in reqs])
+    nb = _bucket(len(reqs))
+    xs = np.asarray(rollout(jnp.asarray(_pad0(x0, nb)), jnp.asarray(_pad0(us, nb))), np.float64)
+    return [xs[i, : len(r[2]) + 1] for i, r in enumerate(reqs)]
+
+
+def _batched_models(model, reqs: list[tuple]) -> list[list[np.ndarray]]:
+    """All ("model", xs, us) requests in one call: the stages of every problem stacked
+    on one axis (the model is per stage), padded to a bucket."""
+    sizes = [len(r[2]) for r in reqs]
+    xs = np.concatenate([r[1] for r in reqs])
+    us = np.concatenate([r[2] for r in reqs])
+    nb = _bucket(len(xs))
+    outs = model(jnp.asarray(_pad0(xs, nb)), jnp.asarray(_pad0(us, nb)))
+    outs = [np.asarray(o, np.float64) for o in outs]
+    cuts = np.cumsum([0] + sizes)
+    return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+
+def solve_mpc_batch(
+    cfg: MPCConfig,
+    problems: list[dict],
+    backends: list,
+    pool: ThreadPoolExecutor | None = None,
+) -> list[Solution]:
+    """Solve many MPC problems in lock-step; the same iterates as :func:`solve_mpc`.
+
+    Each round gathers every unfinished problem's request and answers them by kind: one
+    vmapped JAX call for all rollouts of the same length, one for all linearisations, and
+    the QPs over ``pool`` (OSQP releases the GIL, so threads run them in parallel).
+
+    Args:
+      problems: one dict per problem with the keyword arguments of :func:`solve_mpc`
+        (x0, Y, present, C, goal, optional u_init).
+      backends: one QP backend per problem (a backend must not be shared between
+        threads; each holds that problem's warm-started workspace).
+      pool: optional thread pool for the QPs.
+    Returns:
+      Solutions in problem order. ``time_s`` is the batch's wall time divided by the
+      number of problems (the amortised time per solve); ``qp_time_s`` stays per problem.
+    """
+    if len(backends) != len(problems):
+        raise ValueError(f"need one backend per problem; got {len(backends)} for {len(problems)}.")
+    start = time.perf_counter()
+    rollout, model = _model_fns(cfg)
+    gens = [
+        _sqp(
+            cfg,
+            p["x0"],
+            p["Y"],
+            p["present"],
+            p["C"],
+            p["goal"],
+            p.get("u_init"),
+            b,
+            p.get("warm_qp"),
+        )
+        for p, b in zip(problems, backends, strict=True)
+    ]
+    results: list[Solution | None] = [None] * len(gens)
+    pending: dict[int, tuple] = {}
+
+    def advance(i, value, first=False):
+        try:
+            pending[i] = next(gens[i]) if first else gens[i].send(value)
+        except StopIteration as stop:
+            results[i] = stop.value
+            pending.pop(i, None)
+
+    for i in range(len(gens)):
+        advance(i, None, first=True)
+    while pending:
+        groups: dict[str, list[int]] = {}
+        for i, req in pending.items():
+            groups.setdefault(req[0], []).append(i)
+        answers: dict[int, Any] = {}
+        for kind, idx in groups.items():
+            if kind == "rollout":
+                outs = _batched_rollouts(rollout, [pending[i] for i in idx])
+            elif kind == "model":
+                outs = _batched_models(model, [pending[i] for i in idx])
+            else:
+
+                def solve(i):
+                    return pending[i][1].solve(*pending[i][2:])
+
+                outs = list(pool.map(solve, idx)) if pool is not None else [solve(i) for i in idx]
+            answers.update(zip(idx, outs, strict=True))
+        for i, out in answers.items():
+            advance(i, out)
+    share = (time.perf_counter() - start) / max(1, len(gens))
+    return [dataclasses.replace(s, time_s=share) for s in results]

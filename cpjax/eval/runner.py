@@ -1,0 +1,376 @@
+"""Lock-step Monte Carlo episodes: B test episodes planned and simulated together.
+
+One episode is a test recording of the agents (replayed: the agents do not react to the
+robot, as in the paper) plus the robot's start state and goal. Per mission step t the
+runner
+
+1. reads the predictions Ŷ_{t+κ|t} of all B episodes. A predictor is a function of the
+   agents' past only, so the runner makes *one* batched sweep for every t up front
+   (``prediction_sweep``: the encode-once path of recurrent predictors), which gives the
+   same Ŷ as B·T separate calls;
+2. solves the B MPC problems with :func:`~cpjax.mpc.sqp.solve_mpc_batch`: the SQP
+   iterations of all episodes in lock-step, one vmapped JAX call per request kind
+   (rollouts, linearisations with their Hessians), QPs on per-episode OSQP workspaces
+   over a thread pool (OSQP releases the GIL), each warm-started from its episode's
+   shifted previous plan;
+3. steps the true nonlinear plant of all B robots with one vmapped call.
+
+A failed solve (INFEASIBLE or SOLVER_ERROR) never drops an episode: it falls back to
+the shifted previous plan, else to braking, and the step is flagged in ``fallback``.
+
+The per-episode controllers of :mod:`cpjax.mpc.controllers` are this runner with B = 1,
+so the serial loop and the batch follow the same algorithm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from cpjax.conformal.table import RegionTable, prediction_sweep
+from cpjax.data.trajectories import Trajectories
+from cpjax.dynamics import Bicycle
+from cpjax.mpc.backend import OSQPBackend, OSQPSettings, PIQPBackend
+from cpjax.mpc.problem import MPCConfig
+from cpjax.mpc.sqp import Status, solve_mpc_batch
+
+MODES = ("open", "closed")
+_OK = (Status.SOLVED, Status.MAX_ITER)
+
+
+@dataclasses.dataclass
+class BatchResult:
+    """B episodes of one controller. Arrays are per episode (leading axis B).
+
+    Attributes:
+      mode: "open" (Theorem 2: one solve at t = 0 with H = T, the whole sequence applied)
+        or "closed" (Algorithm 1: re-solve every step, apply the first input).
+      x: f64[B, T+1, 4] robot states (x_0 first); u: f64[B, T, 2] applied inputs.
+      status: str[B, n] per solve (n = 1 open loop, T closed loop): a Status value.
+      iterations, qp_iterations: int[B, n]; slack: f64[B, n] the largest region
+        violation of each solve's own plan against its predictions (0: regions kept);
+        solve_time_s: f64[B, n] amortised wall time per solve (batch time / B).
+      fallback: bool[B, T] steps whose input came from a fallback (failed solve).
+      margin: f64[B, T] min_j ‖p_τ − Y_{τ,j}‖ − ε against the *actual* agents, τ = 1..T.
+      cost: f64[B] J = Σ_τ v_τ² of the executed trajectory (the paper's J).
+      goal_reached: bool[B] ‖p_T − g‖ ≤ r_goal + feas_tol.
+      scores: f32[B, T, H] test nonconformity scores R_{t+κ|t} of the predictions used.
+      covered: bool[B, T, H] R ≤ C cell by cell (True where the cell is undefined).
+      wall_s: wall time of the run (predictions included).
+    """
+
+    mode: str
+    x: np.ndarray
+    u: np.ndarray
+    status: np.ndarray
+    iterations: np.ndarray
+    qp_iterations: np.ndarray
+    slack: np.ndarray
+    solve_time_s: np.ndarray
+    fallback: np.ndarray
+    margin: np.ndarray
+    cost: np.ndarray
+    goal_reached: np.ndarray
+    scores: np.ndarray
+    covered: np.ndarray
+    wall_s: float
+
+    @property
+    def B(self) -> int:
+        return self.x.shape[0]
+
+    @property
+    def violated(self) -> np.ndarray:
+        """bool[B]: some τ with c < 0 against the actual agents."""
+        return np.any(self.margin < 0, axis=1)
+
+    @property
+    def failed(self) -> np.ndarray:
+        """bool[B]: some step ran on a fallback."""
+        return self.fallback.any(axis=1)
+
+    @property
+    def covered_t0(self) -> np.ndarray:
+        """bool[B]: every region C_{τ|0} held (the event of Theorems 1 and 2)."""
+        return self.covered[:, 0, :].all(axis=1)
+
+    @property
+    def covered_one_step(self) -> np.ndarray:
+        """bool[B, T]: the one-step regions C_{t+1|t} (what Algorithm 1 relies on)."""
+        return self.covered[:, :, 0]
+
+    def save_npz(self, path) -> None:
+        """All per-episode arrays (no pickle: status is a fixed-width string array)."""
+        arrays = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if isinstance(getattr(self, f.name), np.ndarray)
+        }
+        np.savez_compressed(path, mode=np.array(self.mode), wall_s=self.wall_s, **arrays)
+
+    @classmethod
+    def load_npz(cls, path) -> BatchResult:
+        with np.load(path, allow_pickle=False) as z:
+            kw = {k: z[k] for k in z.files}
+        kw["mode"] = str(kw["mode"])
+        kw["wall_s"] = float(kw["wall_s"])
+        return cls(**kw)
+
+    def take(self, idx) -> BatchResult:
+        """The episodes ``idx`` (an index array or slice) as a new result."""
+        kw = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            kw[f.name] = v[idx] if isinstance(v, np.ndarray) else v
+        return BatchResult(**kw)
+
+
+@dataclasses.dataclass(frozen=True)
+class Predictions:
+    """A prediction sweep over the test episodes, shared by every cell of a sweep that
+    changes only δ (the tables) or the controller: pred f32[T, H, N, 2, B], scores
+    f32[B, T, H], defined bool[T, H]."""
+
+    pred: np.ndarray
+    scores: np.ndarray
+    defined: np.ndarray
+
+    @classmethod
+    def of(cls, predictor, episodes: Trajectories, T: int, H: int) -> Predictions:
+        pred, scores, defined = prediction_sweep(predictor, episodes, T, H)
+        return cls(np.asarray(pred), np.asarray(scores), defined)
+
+
+_PLANT: dict = {}
+
+
+def _plant(cfg: MPCConfig):
+    key = (cfg.dt, cfg.length)
+    if key not in _PLANT:
+        bike = Bicycle(cfg.dt, cfg.length)
+        _PLANT[key] = (jax.jit(jax.vmap(bike.step)), jax.jit(jax.vmap(bike.rollout)))
+    return _PLANT[key]
+
+
+SOLVERS = ("osqp", "piqp")
+
+
+def make_backend(solver: str, osqp: OSQPSettings | None = None):
+    """A fresh per-episode QP backend keeping one workspace (the pattern changes each
+    closed-loop step)."""
+    if solver == "osqp":
+        return OSQPBackend(osqp or OSQPSettings(), max_workspaces=1)
+    if solver == "piqp":
+        return PIQPBackend(max_workspaces=1)
+    raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}.")
+
+
+def braking(cfg: MPCConfig, M: int, v0: float) -> np.ndarray:
+    """Inputs f64[M, 2] that brake from speed v0 to a stop (never reversing)."""
+    u = np.zeros((M, 2))
+    v = max(float(v0), 0.0)
+    for k in range(M):
+        a = -min(cfg.a_max, v / cfg.dt)
+        u[k, 1] = a
+        v += cfg.dt * a
+    return u
+
+
+def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
+    if mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES}; got {mode!r}.")
+    B = episodes.num_recordings
+    x0 = np.broadcast_to(np.asarray(x0, np.float64), (B, 4)).copy()
+    goal = np.broadcast_to(np.asarray(goal, np.float64), (B, 2)).copy()
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
+        raise ValueError("x0 and goal must be finite.")
+    T = table.T
+    H = table.H if H is None else int(H)
+    if not 1 <= H <= table.H:
+        raise ValueError(f"H={H} must be in 1..{table.H} (the table's horizon).")
+    if mode == "open" and table.H < T:
+        raise ValueError(
+            f"open loop applies C_{{τ|0}} for τ = 1..T={T}; the table's horizon is only "
+            f"H={table.H}. Calibrate with H = T."
+        )
+    if T > episodes.mission_steps:
+        raise ValueError(
+            f"the table has T={T} mission steps but the episodes hold only "
+            f"{episodes.mission_steps} after t0={episodes.t0}."
+        )
+    return x0, goal, T, H
+
+
+def run_episodes(
+    cfg: MPCConfig,
+    predictor,
+    table: RegionTable,
+    episodes: Trajectories,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    *,
+    mode: str = "closed",
+    H: int | None = None,
+    workers: int = 2,
+    predictions: Predictions | None = None,
+    solver: str = "osqp",
+    osqp: OSQPSettings | None = None,
+    progress: bool = False,
+) -> BatchResult:
+    """Run B episodes of one controller in lock-step.
+
+    Args:
+      cfg: the planner. predictor: any Predictor. table: the C table (RegionTable with
+        C f64[T, H]; T is the mission length).
+      episodes: B recordings (mission step 0 at ``episodes.t0``; T steps after it).
+      x0: f64[4] or f64[B, 4] robot start; goal: f64[2] or f64[B, 2].
+      mode: "closed" (Algorithm 1) or "open" (Theorem 2).
+      H: the closed loop's prediction horizon (default: the table's).
+      workers: threads for the QPs (1: serial).
+      predictions: a precomputed :class:`Predictions` of these episodes for (T, table.H).
+      solver: the QP backend, "osqp" (warm-started ADMM, settings ``osqp``) or "piqp"
+        (interior point; several times faster on these QPs, see docs/mpc.md).
+    """
+    start = time.perf_counter()
+    x0, goal, T, H = _check_inputs(cfg, table, episodes, x0, goal, mode, H)
+    B, N = episodes.num_recordings, episodes.num_agents
+    if predictions is None:
+        predictions = Predictions.of(predictor, episodes, T, table.H)
+    pred, scores = predictions.pred, predictions.scores
+    if pred.shape[:2] != (T, table.H) or pred.shape[-1] != B:
+        raise ValueError(
+            f"predictions of shape {pred.shape} do not match T={T}, H={table.H}, B={B}."
+        )
+    valid = np.asarray(episodes.valid)  # [B, S, N]
+    pos = np.asarray(episodes.pos, np.float64)
+    t0 = episodes.t0
+    step, rollout = _plant(cfg)
+    n_solves = 1 if mode == "open" else T
+    status = np.full((B, n_solves), "", dtype="<U12")
+    iters = np.zeros((B, n_solves), np.int64)
+    qp_iters = np.zeros((B, n_solves), np.int64)
+    slack = np.zeros((B, n_solves))
+    stime = np.zeros((B, n_solves))
+    fallback = np.zeros((B, T), bool)
+    x = np.zeros((B, T + 1, 4))
+    x[:, 0] = x0
+    u_applied = np.zeros((B, T, 2))
+    backends = [make_backend(solver, osqp) for _ in range(B)]
+    pool = ThreadPoolExecutor(workers) if workers > 1 else None
+    bar = _bar(progress, n_solves, mode)
+    try:
+        if mode == "open":
+            problems = [
+                dict(
+                    x0=x0[b],
+                    Y=pred[0, :T, :, :, b],
+                    present=np.broadcast_to(valid[b, t0], (T, N)),
+                    C=table.C[0, :T],
+                    goal=goal[b],
+                )
+                for b in range(B)
+            ]
+            sols = solve_mpc_batch(cfg, problems, backends, pool)
+            plans = np.zeros((B, T, 2))
+            for b, s in enumerate(sols):
+                _record(status, iters, qp_iters, slack, stime, b, 0, s)
+                if s.status in _OK and s.u is not None:
+                    plans[b] = s.u
+                else:
+                    plans[b] = braking(cfg, T, x0[b, 3])
+                    fallback[b] = True
+            u_applied = plans
+            x = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(plans)), np.float64)
+            bar.update(1)
+        else:
+            plans: list[np.ndarray | None] = [None] * B
+            qps: list[tuple | None] = [None] * B  # each episode's last QP solution
+            for t in range(T):
+                M = T - t
+                n_r = min(H, M)
+                problems = []
+                for b in range(B):
+                    prev = plans[b]
+                    problems.append(
+                        dict(
+                            x0=x[b, t],
+                            Y=pred[t, :n_r, :, :, b],
+                            present=np.broadcast_to(valid[b, t0 + t], (n_r, N)),
+                            C=table.C[t, :n_r],
+                            goal=goal[b],
+                            u_init=None if prev is None else prev[1:],
+                            warm_qp=qps[b],
+                        )
+                    )
+                sols = solve_mpc_batch(cfg, problems, backends, pool)
+                for b, s in enumerate(sols):
+                    _record(status, iters, qp_iters, slack, stime, b, t, s)
+                    shifted = problems[b]["u_init"]
+                    if s.status in _OK and s.u is not None:
+                        plans[b], qps[b] = s.u, s.qp
+                    else:
+                        qps[b] = None
+                        fallback[b, t] = True
+                        plans[b] = shifted if shifted is not None else braking(cfg, M, x[b, t, 3])
+                    u_applied[b, t] = plans[b][0]
+                x[:, t + 1] = np.asarray(
+                    step(jnp.asarray(x[:, t]), jnp.asarray(u_applied[:, t])), np.float64
+                )
+                bar.update(1)
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown()
+    Y_true = pos[:, t0 + 1 : t0 + T + 1]  # [B, T, N, 2]
+    present = valid[:, t0 + 1 : t0 + T + 1]
+    d = np.linalg.norm(x[:, 1:, None, :2] - Y_true, axis=-1)
+    margin = np.where(present, d, np.inf).min(axis=2) - cfg.eps
+    C = np.where(predictions.defined, table.C, np.inf)
+    covered = np.asarray(scores)[:, :, : table.H] <= C[None]
+    return BatchResult(
+        mode=mode,
+        x=x,
+        u=u_applied,
+        status=status,
+        iterations=iters,
+        qp_iterations=qp_iters,
+        slack=slack,
+        solve_time_s=stime,
+        fallback=fallback,
+        margin=margin,
+        cost=np.sum(x[:, 1:, 3] ** 2, axis=1),
+        goal_reached=np.linalg.norm(x[:, -1, :2] - goal, axis=-1) <= cfg.r_goal + cfg.feas_tol,
+        scores=np.asarray(scores),
+        covered=covered,
+        wall_s=time.perf_counter() - start,
+    )
+
+
+def _record(status, iters, qp_iters, slack, stime, b, j, s) -> None:
+    status[b, j] = s.status.value
+    iters[b, j] = s.iterations
+    qp_iters[b, j] = s.qp_iterations
+    slack[b, j] = s.slack
+    stime[b, j] = s.time_s
+
+
+class _NoBar:
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bar(progress: bool, total: int, mode: str) -> Any:
+    if not progress:
+        return _NoBar()
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=f"{mode}-loop steps", unit="step", leave=False)

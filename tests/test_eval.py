@@ -1,0 +1,141 @@
+"""The lock-step episode runner, its metrics, and the QP shift used for warm starts."""
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from cpjax.conformal import table_from_scores
+from cpjax.data import Trajectories
+from cpjax.dynamics import Bicycle
+from cpjax.eval import BatchResult, run_episodes
+from cpjax.eval.metrics import summarize
+from cpjax.mpc import MPCConfig, closed_loop
+from cpjax.mpc.problem import shift_qp, structure_for
+from cpjax.predictors import ConstantVelocity
+
+T = 8
+CFG = MPCConfig(max_iter=15, dt=0.25, slack=True, rho=1e4)
+
+
+def _episodes(B=3, seed=0):
+    """B recordings of 2 agents walking straight across the robot's path (t0 = 2)."""
+    rng = np.random.default_rng(seed)
+    S = 2 + T + 1
+    pos = np.zeros((B, S, 2, 2), np.float32)
+    for b in range(B):
+        for j in range(2):
+            p0 = np.array([rng.uniform(-1, 1), rng.uniform(-3, -2) * (1 if j else -1)])
+            v = np.array([rng.uniform(-0.2, 0.2), rng.uniform(0.5, 1.0) * (-1 if j else 1)])
+            pos[b, :, j] = p0 + (np.arange(S)[:, None] - 2) * CFG.dt * v
+    return Trajectories(pos, dt=CFG.dt, t0=2)
+
+
+def _table(C=0.3):
+    return table_from_scores(np.full((50, T, T), C), 0.5, T)
+
+
+X0 = np.array([-3.0, 0.0, 0.0, 0.0])
+GOAL = np.array([3.0, 0.0])
+
+
+def test_batch_equals_one_episode_at_a_time_and_metrics_match_a_loop():
+    ep = _episodes()
+    table = _table()
+    r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed", workers=2)
+    assert r.x.shape == (3, T + 1, 4) and r.status.shape == (3, T)
+    for b in range(3):
+        one = closed_loop(CFG, ConstantVelocity(), table, ep.pos[b], ep.valid[b], 2, X0, GOAL)
+        np.testing.assert_allclose(one.x, r.x[b], atol=1e-5)
+        assert list(one.status) == list(r.status[b])
+    # the executed trajectory is the nonlinear plant's rollout of the applied inputs
+    bike = Bicycle(CFG.dt, CFG.length)
+    for b in range(3):
+        xs = np.asarray(bike.rollout(jnp.asarray(X0), jnp.asarray(r.u[b])))
+        np.testing.assert_allclose(xs, r.x[b], atol=1e-4)
+    # margins, costs and violations by a plain loop
+    for b in range(3):
+        for tau in range(1, T + 1):
+            d = min(np.hypot(*(r.x[b, tau, :2] - ep.pos[b, 2 + tau, j])) for j in range(2))
+            assert r.margin[b, tau - 1] == pytest.approx(d - CFG.eps, abs=1e-5)
+        assert r.cost[b] == pytest.approx(sum(r.x[b, k, 3] ** 2 for k in range(1, T + 1)))
+    m = summarize(r, table)
+    assert m["violations"]["count"] == sum(bool((r.margin[b] < 0).any()) for b in range(3))
+    assert m["episodes"] == 3 and "guarantee" in m["verdict"]
+    assert r.goal_reached.all() and not r.failed.any()
+
+
+def test_open_loop_is_one_solve_and_closed_loop_is_cheaper_or_equal():
+    ep = _episodes(2, seed=1)
+    table = _table()
+    o = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="open")
+    c = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
+    assert o.status.shape == (2, 1)
+    assert (o.margin >= -1e-3).all() and (c.margin >= -1e-3).all()  # CV is exact here
+    assert c.cost.mean() <= o.cost.mean() * 1.02
+
+
+def test_failed_solves_fall_back_and_keep_the_episode():
+    ep = _episodes(2)
+    C = np.full((50, T, T), 0.3)
+    table = table_from_scores(C, 0.5, T)
+    table.C[3:5] = np.inf  # regions the planner cannot meet at t = 3, 4
+    r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
+    assert r.B == 2
+    assert (r.status[:, 3:5] == "infeasible").all()
+    assert r.fallback[:, 3:5].all() and not r.fallback[:, :3].any()
+    m = summarize(r, table)
+    assert m["infeasible_steps"]["count"] == 4 and m["episodes_with_fallback"]["count"] == 2
+    assert "fallback" in m["verdict"]
+
+
+def test_result_round_trip(tmp_path):
+    r = run_episodes(CFG, ConstantVelocity(), _table(), _episodes(2), X0, GOAL, mode="open")
+    r.save_npz(tmp_path / "r.npz")
+    back = BatchResult.load_npz(tmp_path / "r.npz")
+    np.testing.assert_array_equal(back.x, r.x)
+    np.testing.assert_array_equal(back.status, r.status)
+    assert back.mode == "open"
+
+
+def test_bad_runner_input_is_named():
+    with pytest.raises(ValueError, match="mode"):
+        run_episodes(CFG, ConstantVelocity(), _table(), _episodes(1), X0, GOAL, mode="loop")
+    short = table_from_scores(np.full((50, T, 3), 0.3), 0.5, T)
+    with pytest.raises(ValueError, match="open loop"):
+        run_episodes(CFG, ConstantVelocity(), short, _episodes(1), X0, GOAL, mode="open")
+    with pytest.raises(ValueError, match="solver"):
+        run_episodes(CFG, ConstantVelocity(), _table(), _episodes(1), X0, GOAL, solver="cplex")
+
+
+def test_qp_shift_moves_every_stage_one_step_earlier():
+    cfg = MPCConfig(slack=True)
+    old, new = structure_for(cfg, 4, 4, 2), structure_for(cfg, 3, 3, 2)
+    x = np.arange(old.n, dtype=float)
+    y = -np.arange(old.m, dtype=float)
+    xs, ys = shift_qp((old, x, y), new)
+    for k in range(1, 4):  # states: new x_k is old x_{k+1}
+        for d in range(4):
+            assert xs[new.xi(k, d)] == x[old.xi(k + 1, d)]
+    for k in range(3):
+        for e in range(2):
+            assert xs[new.ui(k, e)] == x[old.ui(k + 1, e)]
+    for k in range(1, 4):
+        for j in range(2):
+            assert xs[new.si(k, j)] == x[old.si(k + 1, j)]
+    # dynamics rows and region rows shift; bound rows follow their variables
+    assert ys[0] == y[4] and ys[4 * 3] == y[4 * 4 + 2]
+    B0n, B0o = new.m - new.n, old.m - old.n
+    assert ys[B0n + new.xi(1, 0)] == y[B0o + old.xi(2, 0)]
+
+
+def test_piqp_backend_matches_osqp_with_the_same_duals():
+    from cpjax.mpc import OSQPBackend
+    from cpjax.mpc.backend import PIQPBackend
+    from cpjax.mpc.sqp import solve_mpc
+
+    Y = np.tile(np.array([[0.0, 0.1]]), (20, 1, 1))
+    args = (MPCConfig(), np.array([-5.0, 0, 0, 0]), Y, np.ones((20, 1), bool), np.full(20, 0.5))
+    a = solve_mpc(*args, np.array([5.0, 0.0]), backend=OSQPBackend())
+    b = solve_mpc(*args, np.array([5.0, 0.0]), backend=PIQPBackend())
+    assert b.status.value in ("solved", "max_iter")
+    assert b.cost == pytest.approx(a.cost, rel=5e-3)
