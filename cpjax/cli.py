@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 from cpjax._version import __version__
 
@@ -124,6 +125,25 @@ def _cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from cpjax.reproduce import scenario1
+
+    cfg = scenario1.Scenario1Config.quick() if args.quick else scenario1.Scenario1Config()
+    over = {k: v for k, v in (("predictor", args.predictor), ("solver", args.solver)) if v}
+    if args.test_episodes:
+        s = cfg.split
+        over["split"] = (s[0], s[1], args.test_episodes)
+        over["recordings"] = max(cfg.recordings, s[0] + s[1] + args.test_episodes)
+    cfg = dataclasses.replace(cfg, **over)
+    out = args.out or f"results/scenario1{'_quick' if args.quick else ''}"
+    doc = scenario1.run(cfg, out, args.cache, progress=not args.quiet)
+    print((Path(out) / "table.md").read_text())
+    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="cpjax",
@@ -197,6 +217,17 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
+
+    rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
+    rep.add_argument("scenario", choices=["scenario1"])
+    rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
+    rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
+    rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
+    rep.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
+    rep.add_argument("--solver", choices=["piqp", "osqp"], default=None)
+    rep.add_argument("--test-episodes", type=_positive_int, default=None)
+    rep.add_argument("--quiet", action="store_true")
+    rep.set_defaults(func=_cmd_reproduce)
     return p
 
 

@@ -139,3 +139,26 @@ def test_piqp_backend_matches_osqp_with_the_same_duals():
     b = solve_mpc(*args, np.array([5.0, 0.0]), backend=PIQPBackend())
     assert b.status.value in ("solved", "max_iter")
     assert b.cost == pytest.approx(a.cost, rel=5e-3)
+
+
+def test_sweep_appends_cells_and_resumes_after_a_torn_line(tmp_path):
+    import json
+
+    from cpjax.eval.sweep import read_cells, run_sweep
+
+    cal = _episodes(60, seed=3)
+    test = _episodes(2, seed=4)
+    out = tmp_path / "sweep.jsonl"
+    kw = dict(T=T, deltas=[0.5, 0.9], horizons=[4], out=out, progress=False, solver="osqp")
+    rows = run_sweep(CFG, ConstantVelocity(), cal, test, X0, GOAL, **kw)
+    assert [(r["delta"], r["H"]) for r in rows] == [(0.5, 4), (0.9, 4)]
+    lines = out.read_text().splitlines()
+    first = json.loads(lines[0])
+    first["marker"] = "kept"  # a resumed sweep must not redo this cell
+    out.write_text(json.dumps(first) + "\n" + lines[1][: len(lines[1]) // 2])  # torn 2nd line
+    rows = run_sweep(CFG, ConstantVelocity(), cal, test, X0, GOAL, **kw)
+    cells = read_cells(out)
+    assert len(cells) == 2 and cells[0]["marker"] == "kept" and rows[0]["marker"] == "kept"
+    assert cells[1]["delta"] == 0.9 and "metrics" in cells[1]
+    # a larger δ gives smaller regions: C(δ = 0.9) <= C(δ = 0.5) cell by cell
+    assert np.all(np.array(cells[1]["C_t0"]) <= np.array(cells[0]["C_t0"]) + 1e-9)

@@ -141,6 +141,10 @@ class Predictions:
     scores: np.ndarray
     defined: np.ndarray
 
+    def take(self, idx) -> Predictions:
+        """The predictions of episodes ``idx``."""
+        return Predictions(self.pred[..., idx], self.scores[idx], self.defined)
+
     @classmethod
     def of(cls, predictor, episodes: Trajectories, T: int, H: int) -> Predictions:
         pred, scores, defined = prediction_sweep(predictor, episodes, T, H)
@@ -243,10 +247,11 @@ def run_episodes(
     if predictions is None:
         predictions = Predictions.of(predictor, episodes, T, table.H)
     pred, scores = predictions.pred, predictions.scores
-    if pred.shape[:2] != (T, table.H) or pred.shape[-1] != B:
+    if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
         raise ValueError(
-            f"predictions of shape {pred.shape} do not match T={T}, H={table.H}, B={B}."
+            f"predictions of shape {pred.shape} do not match T={T}, H>={table.H}, B={B}."
         )
+    scores = scores[:, :, : table.H]
     valid = np.asarray(episodes.valid)  # [B, S, N]
     pos = np.asarray(episodes.pos, np.float64)
     t0 = episodes.t0
@@ -331,8 +336,8 @@ def run_episodes(
     present = valid[:, t0 + 1 : t0 + T + 1]
     d = np.linalg.norm(x[:, 1:, None, :2] - Y_true, axis=-1)
     margin = np.where(present, d, np.inf).min(axis=2) - cfg.eps
-    C = np.where(predictions.defined, table.C, np.inf)
-    covered = np.asarray(scores)[:, :, : table.H] <= C[None]
+    C = np.where(predictions.defined[:, : table.H], table.C, np.inf)
+    covered = np.asarray(scores) <= C[None]
     return BatchResult(
         mode=mode,
         x=x,

@@ -303,7 +303,7 @@ def _shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.nda
 
     ``new`` is the problem one mission step later: its stage k is ``old``'s stage k + 1.
     """
-    if old.N != new.N or old.slack != new.slack or old.goal_rows != new.goal_rows:
+    if old.N != new.N or old.slack != new.slack or new.goal_rows not in (0, old.goal_rows):
         raise ValueError(f"cannot shift a QP of {old} onto {new}: different layout.")
     M, n_r, N = new.M, new.n_r, new.N
     zs = np.full(new.n, -1, np.int64)

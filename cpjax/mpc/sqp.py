@@ -31,7 +31,14 @@ import numpy as np
 
 from cpjax.dynamics import Bicycle
 from cpjax.mpc.backend import OSQPBackend, QPStatus
-from cpjax.mpc.problem import MPCConfig, assemble, goal_polygon, shift_qp, structure_for
+from cpjax.mpc.problem import (
+    MPCConfig,
+    _structure,
+    assemble,
+    goal_polygon,
+    shift_qp,
+    structure_for,
+)
 
 
 class Status(enum.Enum):
@@ -96,13 +103,13 @@ def _model_fns(cfg: MPCConfig):
     return _JIT[key]
 
 
-def _violations(cfg, xs, Y, present, radius, goal):
+def _violations(cfg, xs, Y, present, radius, goal, goal_rows=True):
     """(region violation f64[n_r, N], goal violation f64[]) of a rollout (m)."""
     n_r = Y.shape[0]
     d = np.linalg.norm(xs[1 : n_r + 1, None, :2] - Y, axis=-1)
     reg = np.where(present, np.maximum(radius[:, None] - d, 0.0), 0.0)
     goal_v = 0.0
-    if cfg.goal_mode == "terminal":
+    if cfg.goal_mode == "terminal" and goal_rows:
         normals, apothem = goal_polygon(cfg.goal_sides)
         goal_v = max(0.0, float(np.max(normals @ (xs[-1, :2] - goal))) - cfg.r_goal * apothem)
     return reg, goal_v
@@ -186,12 +193,17 @@ def _sqp(
     mu = cfg.rho if cfg.slack else cfg.mu_hard
     qcfg = dataclasses.replace(cfg, slack=True, rho=mu)
     st = structure_for(qcfg, M, n_r, N)
+    if M == 1 and st.goal_rows:
+        # p_T = p_{T-1} + Δ v cos θ is fixed by the current state: no input moves it, so
+        # the terminal constraint is data, not a constraint (it is still reported by the
+        # episode's goal_reached)
+        st = _structure(M, n_r, N, True, 0)
     const = cfg.w_goal * float(goal @ goal) if cfg.goal_mode == "cost" else 0.0
     w_p = cfg.w_prox / cfg.input_scale**2
     stage_idx = st.stage_index
 
     def merit_of(xs, us):
-        reg, gv = _violations(cfg, xs, Y, present, radius, goal)
+        reg, gv = _violations(cfg, xs, Y, present, radius, goal, st.goal_rows > 0)
         J = _cost(cfg, xs, us, goal)
         return J, reg, gv, J + mu * (float(reg.sum()) + gv)
 

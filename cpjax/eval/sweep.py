@@ -1,0 +1,134 @@
+"""δ × H (× controller) sweeps with shared work and resumable JSON-lines output.
+
+Shared across cells: the calibration scores (one sweep, sorted once; every δ's table is
+an order statistic of the same sorted scores) and the test predictions (one sweep at the
+largest H; a cell with a smaller H reads the first H steps). Each finished cell is
+appended to the JSONL file as one line and flushed; a rerun skips the cells already
+there, so an interrupted sweep resumes without repeating or losing a cell (a torn last
+line from a kill is dropped and that cell redone).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpjax.conformal.table import calibration_scores, table_from_scores
+from cpjax.data.trajectories import Trajectories
+from cpjax.eval.metrics import summarize
+from cpjax.eval.runner import Predictions, run_episodes
+from cpjax.mpc.problem import MPCConfig
+
+
+def cell_key(cell: dict[str, Any]) -> str:
+    return json.dumps({k: cell[k] for k in ("delta", "H", "mode")}, sort_keys=True)
+
+
+def read_cells(path: Path) -> list[dict[str, Any]]:
+    """The complete lines of a sweep file; a torn last line is dropped (and the file
+    truncated to the complete lines, so appends stay valid JSONL)."""
+    path = Path(path)
+    if not path.exists():
+        return []
+    good, text = [], path.read_text()
+    keep = 0
+    for line in text.splitlines(keepends=True):
+        try:
+            good.append(json.loads(line))
+        except json.JSONDecodeError:
+            break
+        keep += len(line.encode())
+    if keep != len(text.encode()):
+        with open(path, "r+b") as f:
+            f.truncate(keep)
+    return good
+
+
+def _append(path: Path, row: dict[str, Any]) -> None:
+    with open(path, "a") as f:
+        f.write(json.dumps(row) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def run_sweep(
+    cfg: MPCConfig,
+    predictor,
+    cal: Trajectories,
+    test: Trajectories,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    *,
+    T: int,
+    deltas: Iterable[float],
+    horizons: Iterable[int],
+    modes: Iterable[str] = ("closed",),
+    out: str | Path,
+    solver: str = "piqp",
+    workers: int = 2,
+    progress: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> list[dict[str, Any]]:
+    """Run every (δ, H, mode) cell not yet in ``out`` and return all cells' rows.
+
+    The open loop uses H = T whatever ``horizons`` says (Theorem 2), so it runs once per
+    δ. Each row holds δ, H, mode, the metrics of :func:`~cpjax.eval.metrics.summarize`
+    and ``extra`` (e.g. the predictor's name).
+    """
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = {cell_key(c): c for c in read_cells(out)}
+    deltas, horizons, modes = list(deltas), sorted(set(horizons)), list(modes)
+    cells = []
+    for mode in modes:
+        for d in deltas:
+            for H in [T] if mode == "open" else horizons:
+                cells.append({"delta": d, "H": H, "mode": mode})
+    todo = [c for c in cells if cell_key(c) not in done]
+    if todo:
+        H_max = max(c["H"] for c in cells)
+        scores, defined = calibration_scores(predictor, cal, T, H_max)
+        sorted_scores = np.sort(np.asarray(scores), axis=0)
+        preds = Predictions.of(predictor, test, T, H_max)
+        bar = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=len(todo), desc="sweep cells", unit="cell")
+        for c in todo:
+            H = c["H"]
+            table = table_from_scores(
+                sorted_scores[:, :, :H], c["delta"], T, defined=defined[:, :H]
+            )
+            r = run_episodes(
+                cfg,
+                predictor,
+                table,
+                test,
+                x0,
+                goal,
+                mode=c["mode"],
+                H=c["H"],
+                workers=workers,
+                predictions=preds,
+                solver=solver,
+            )
+            row = {
+                **c,
+                **(extra or {}),
+                "metrics": summarize(r, table),
+                "C_t0": table.C[0].tolist(),
+            }
+            _append(out, row)
+            done[cell_key(c)] = row
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")
+        if bar is not None:
+            bar.close()
+    return [done[cell_key(c)] for c in cells]

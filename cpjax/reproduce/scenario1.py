@@ -1,0 +1,241 @@
+"""The paper's scenario 1, end to end: ORCA data, a trained predictor, conformal regions
+at δ = 0.05 over T = 20, and open- and closed-loop MPC on every test episode.
+
+The robot (the kinematic bicycle, Δ = 1/8 s) starts at rest at (−5, 0) heading +x and
+must end within 0.25 m of (5, 0) after T = 20 steps, crossing the circle-crossing scene
+(radius 4 m, 3 pedestrians) while keeping ‖p_τ − Ŷ_{τ|t,j}‖ ≥ ε + C_{τ|t}. The paper
+does not print the robot's start and goal; these give a J of the paper's size. ε = 0 as
+in the paper's figure. Data and checkpoints are cached under ``cache_dir`` and rebuilt
+when missing; results go to ``out``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpjax.mpc.problem import MPCConfig
+
+PAPER = {
+    "coverage_t0": "498/500",
+    "cost_open_loop": 414.0,
+    "cost_closed_loop": 367.1,
+    "delta": 0.05,
+    "data": "4500 ORCA recordings (TrajNet++), 2000/2000/500",
+    "solver": "CasADi + Ipopt",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario1Config:
+    """Settings of the reproduction (defaults: the paper's full run).
+
+    Attributes:
+      recordings, split: ORCA recordings and the train/cal/test split sizes.
+      predictor: "social_lstm", "lstm" or "cv" (constant velocity, no training).
+      epochs: training epochs (early stopping on a validation part of the train split).
+      delta, T: failure probability and mission length (δ̄ = δ/T per region).
+      x0, goal: robot start state (x, y, θ, v) and goal position.
+      mpc: the planner. Slack on the regions with a large penalty keeps the closed loop
+        recursively feasible (a re-prediction can put p_{t+1}, which u_t cannot move,
+        inside a region); solves that use slack are counted in the metrics.
+      solver: QP backend ("piqp" or "osqp"). workers: QP threads.
+      seed: data, split and training seed. figure_episode: the test episode drawn in
+        Fig. 3 and the GIF.
+    """
+
+    recordings: int = 4500
+    split: tuple[int, int, int] = (2000, 2000, 500)
+    predictor: str = "social_lstm"
+    epochs: int = 30
+    delta: float = 0.05
+    T: int = 20
+    x0: tuple[float, float, float, float] = (-5.0, 0.0, 0.0, 0.0)
+    goal: tuple[float, float] = (5.0, 0.0)
+    mpc: MPCConfig = MPCConfig(eps=0.0, slack=True, rho=1e4, max_iter_warm=8)
+    solver: str = "piqp"
+    workers: int = 2
+    seed: int = 0
+    figure_episode: int = 0
+
+    @classmethod
+    def quick(cls) -> Scenario1Config:
+        """A reduced run (< 5 minutes on 2 CPU cores): 1200 recordings split 400/600/200,
+        a plain LSTM trained for 6 epochs. K = 600 calibration recordings still give
+        finite regions (p = ⌈601 · 0.9975⌉ = 600 ≤ K)."""
+        return cls(recordings=1200, split=(400, 600, 200), predictor="lstm", epochs=6)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["mpc"] = dataclasses.asdict(self.mpc)
+        return d
+
+
+def _key(obj: Any) -> str:
+    return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def load_data(cfg: Scenario1Config, cache_dir: Path, progress: bool = True):
+    """The ORCA recordings (cached) and their train/cal/test split."""
+    from cpjax.data import Trajectories
+    from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
+
+    sim = CircleCrossingConfig(T=cfg.T)
+    path = cache_dir / f"orca_{cfg.recordings}_{cfg.seed}_{_key(sim.to_dict())}.npz"
+    if path.exists():
+        traj = Trajectories.load(path)
+    else:
+        traj, _ = generate_circle_crossing(cfg.recordings, cfg.seed, sim, progress=progress)
+        traj.save(path)
+    return traj.split(list(cfg.split), seed=cfg.seed)
+
+
+def load_predictor(cfg: Scenario1Config, train_set, cache_dir: Path, progress: bool = True):
+    """The predictor: constant velocity, or an LSTM trained on the train split (the
+    checkpoint is cached by data, model, epochs and seed). Returns (predictor, info)."""
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.predictors import checkpoint as ckpt
+    from cpjax.predictors.train import TrainConfig, train
+
+    if cfg.predictor == "cv":
+        return ConstantVelocity(), {"name": "constant_velocity"}
+    if cfg.predictor not in ("lstm", "social_lstm"):
+        raise ValueError(f"predictor must be cv, lstm or social_lstm; got {cfg.predictor!r}.")
+    tcfg = TrainConfig(epochs=cfg.epochs, seed=cfg.seed)
+    key = _key([cfg.recordings, list(cfg.split), cfg.seed, cfg.predictor, tcfg.to_dict()])
+    d = cache_dir / "models" / f"scenario1_{cfg.predictor}_{key}"
+    if (d / "predictor.json").exists():
+        pred = ckpt.load(d)
+        log = pred.checkpoint_meta["extra"]["train_log"]
+        return pred, {"name": cfg.predictor, "train_log": log, "cached_checkpoint": True}
+    pred, log = train(train_set, cfg.predictor, config=tcfg, progress=progress)
+    ckpt.save(pred, d, {"train_log": log.to_dict(), "train_config": tcfg.to_dict()})
+    return pred, {"name": cfg.predictor, "train_log": log.to_dict(), "cached_checkpoint": False}
+
+
+def run(
+    cfg: Scenario1Config,
+    out: str | Path,
+    cache_dir: str | Path = "cache",
+    progress: bool = True,
+    figures: bool = True,
+) -> dict[str, Any]:
+    """Run the reproduction; write metrics.json, table.md and the figures to ``out``."""
+    from cpjax.conformal import calibrate, calibration_scores, table_from_scores
+    from cpjax.eval import Predictions, run_episodes
+    from cpjax.eval.metrics import summarize, table_rows
+    from cpjax.provenance import provenance, write_json
+
+    start = time.perf_counter()
+    out, cache_dir = Path(out), Path(cache_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+
+    def lap(name, t):
+        timings[name] = round(time.perf_counter() - t, 2)
+        if progress:
+            print(f"[scenario1] {name}: {timings[name]:.1f} s", flush=True)
+
+    t = time.perf_counter()
+    train_set, cal, test = load_data(cfg, cache_dir, progress)
+    lap("data", t)
+    t = time.perf_counter()
+    predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
+    lap("predictor", t)
+    t = time.perf_counter()
+    table = calibrate(predictor, cal, cfg.delta, cfg.T)
+    preds = Predictions.of(predictor, test, cfg.T, cfg.T)
+    lap("calibration_and_predictions", t)
+    x0, goal = np.array(cfg.x0), np.array(cfg.goal)
+    results, metrics = {}, {}
+    for mode in ("open", "closed"):
+        t = time.perf_counter()
+        r = run_episodes(
+            cfg.mpc,
+            predictor,
+            table,
+            test,
+            x0,
+            goal,
+            mode=mode,
+            workers=cfg.workers,
+            predictions=preds,
+            solver=cfg.solver,
+            progress=progress,
+        )
+        lap(f"{mode}_loop", t)
+        results[mode], metrics[mode] = r, summarize(r, table)
+        if progress:
+            print(f"[scenario1] {mode} loop: {metrics[mode]['verdict']}", flush=True)
+    cal_scores, _ = calibration_scores(predictor, cal, cfg.T, cfg.T)
+    fig_T = [1, 5, 10, 20]
+    C_by_T = {
+        T_: table_from_scores(np.asarray(cal_scores), cfg.delta, T_).C.tolist() for T_ in fig_T
+    }
+    if figures:
+        t = time.perf_counter()
+        from cpjax.reproduce import figures as figs
+
+        figs.score_histograms(np.asarray(cal_scores), C_by_T, out / "fig2_scores.png")
+        e = cfg.figure_episode
+        figs.snapshots(cfg, test, preds, table, results, e, out / "fig3_snapshots.png")
+        figs.animation(cfg, test, preds, table, results["closed"], e, out / "episode.gif")
+        lap("figures", t)
+    wall = time.perf_counter() - start
+    doc = {
+        "scenario": "scenario1",
+        "paper": PAPER,
+        "predictor": pinfo,
+        "table": table.to_dict(),
+        "metrics": metrics,
+        "timings_s": timings,
+        "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
+    }
+    write_json(out / "metrics.json", doc)
+    (out / "table.md").write_text(_table_md(cfg, metrics, pinfo, table_rows(metrics), wall))
+    return doc
+
+
+def _table_md(cfg, m, pinfo, rows, wall) -> str:
+    o, c = m["open"], m["closed"]
+    cov = c["coverage"]["joint_t0"]
+    lines = [
+        "# Scenario 1: ours beside the paper",
+        "",
+        f"Predictor: {pinfo['name']}; δ = {cfg.delta}, T = {cfg.T}, "
+        f"{cfg.split[0]}/{cfg.split[1]}/{cfg.split[2]} recordings (train/cal/test), "
+        f"QP solver {cfg.solver}; wall time {wall:.0f} s.",
+        "",
+        "| quantity | paper | cpjax |",
+        "|---|---|---|",
+        f"| test recordings inside all C_τ\\|0 | {PAPER['coverage_t0']} | "
+        f"{cov['covered']}/{cov['total']} (guarantee ≥ {1 - cfg.delta:.2f}) |",
+        f"| mean cost J, open loop | {PAPER['cost_open_loop']} | {o['cost']['mean']:.1f} |",
+        f"| mean cost J, closed loop | {PAPER['cost_closed_loop']} | {c['cost']['mean']:.1f} |",
+        f"| violations, open loop | — | {o['violations']['count']}/{o['violations']['n']} "
+        f"(bound δ = {cfg.delta}) |",
+        f"| violations, closed loop | — | {c['violations']['count']}/{c['violations']['n']} |",
+        "",
+        *rows,
+        "",
+        f"Open loop: {o['verdict']}.",
+        "",
+        f"Closed loop: {c['verdict']}.",
+        "",
+        "Why the numbers differ from the paper's: the recordings are ours (cpjax's ORCA "
+        "port of TrajNet++'s circle crossing; the authors' scenes are not public), the "
+        "robot's start and goal are not given in the paper (ours: (−5, 0) at rest to "
+        "(5, 0), 10 m in 2.5 s), the solver is SQP on sparse QPs instead of Ipopt, and the "
+        "closed loop carries an L1 slack (penalty 1e4) on the regions for recursive "
+        "feasibility; slack use is counted above. Costs are means over episodes without "
+        "a failed solve.",
+        "",
+    ]
+    return "\n".join(lines)
