@@ -60,20 +60,25 @@ def _cmd_data_ethucy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_predictor(spec: str, num_agents: int):
+    """'cv' or a checkpoint directory written by ``cpjax train``."""
+    if spec == "cv":
+        from cpjax.predictors import ConstantVelocity
+
+        return ConstantVelocity()
+    from cpjax.predictors.checkpoint import load
+
+    return load(spec, num_agents=num_agents)
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from cpjax.conformal import calibrate, evaluate_coverage
     from cpjax.data import Trajectories
-    from cpjax.predictors import ConstantVelocity
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
     cal = Trajectories.load(args.data)
-    if args.predictor == "cv":
-        predictor = ConstantVelocity()
-    else:
-        from cpjax.predictors.checkpoint import load
-
-        predictor = load(args.predictor, num_agents=cal.num_agents)
+    predictor = _load_predictor(args.predictor, cal.num_agents)
     table = calibrate(predictor, cal, args.delta, args.T, args.H, score=args.score)
     out = {"table": table.to_dict(), "data": str(args.data), "predictor": predictor.config()}
     print(f"calibrated on K={table.K}: p={table.p}, δ̄={table.delta_bar:.6g}")
@@ -88,6 +93,15 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         write_json(args.out, out)
         print(f"wrote {args.out}")
     return 0
+
+
+def _parse_floats(text: str) -> list[float]:
+    try:
+        return [float(x) for x in text.split(",")]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(
+            f"want comma-separated numbers like 0.05,0.1: {e}"
+        ) from None
 
 
 def _parse_split(text: str) -> list[int]:
@@ -141,6 +155,66 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     doc = scenario1.run(cfg, out, args.cache, progress=not args.quiet)
     print((Path(out) / "table.md").read_text())
     print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from cpjax.reproduce import sweep1
+
+    cfg = sweep1.config_for(args.quick, args.test_episodes)
+    if args.predictor:
+        cfg = dataclasses.replace(cfg, predictor=args.predictor)
+    out = args.out or f"results/sweeps{'_quick' if args.quick else ''}"
+    sweep1.run(cfg, out, args.cache, args.deltas, args.horizons, progress=not args.quiet)
+    print((Path(out) / "scenario1_delta_H.md").read_text())
+    return 0
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from cpjax.conformal import calibrate
+    from cpjax.data import Trajectories
+    from cpjax.eval import run_episodes
+    from cpjax.eval.metrics import summarize, table_rows
+    from cpjax.mpc import MPCConfig
+    from cpjax.provenance import provenance, write_json
+
+    start = time.perf_counter()
+    cal, test = Trajectories.load(args.cal), Trajectories.load(args.test)
+    predictor = _load_predictor(args.predictor, cal.num_agents)
+    table = calibrate(predictor, cal, args.delta, args.T, args.H)
+    cfg = MPCConfig(dt=test.dt, eps=args.eps, slack=args.slack, rho=args.rho)
+    x0, goal = np.array(args.x0), np.array(args.goal)
+    metrics = {}
+    for mode in args.modes:
+        r = run_episodes(
+            cfg,
+            predictor,
+            table,
+            test,
+            x0,
+            goal,
+            mode=mode,
+            solver=args.solver,
+            processes=args.processes,
+            progress=not args.quiet,
+        )
+        metrics[mode] = summarize(r, table)
+        print(f"{mode} loop: {metrics[mode]['verdict']}")
+    print("\n".join(table_rows(metrics)))
+    if args.out:
+        conf = {k: v for k, v in vars(args).items() if k != "func"}
+        doc = {
+            "metrics": metrics,
+            "provenance": provenance(conf, None, time.perf_counter() - start),
+        }
+        write_json(args.out, json.loads(json.dumps(doc, default=str)))
+        print(f"wrote {args.out}")
     return 0
 
 
@@ -228,6 +302,36 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--test-episodes", type=_positive_int, default=None)
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
+
+    sw = sub.add_parser("sweep", help="scenario-1 sweep over δ and H (resumable JSONL)")
+    sw.add_argument("--quick", action="store_true", help="the reduced data of --quick")
+    sw.add_argument("--deltas", type=_parse_floats, default=(0.01, 0.05, 0.1, 0.2))
+    sw.add_argument("--horizons", type=_parse_split, default=(5, 10, 20))
+    sw.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
+    sw.add_argument("--test-episodes", type=_positive_int, default=None)
+    sw.add_argument("--out", default=None, help="directory (default results/sweeps)")
+    sw.add_argument("--cache", default="cache")
+    sw.add_argument("--quiet", action="store_true")
+    sw.set_defaults(func=_cmd_sweep)
+
+    ev = sub.add_parser("evaluate", help="calibrate, then run MPC episodes on test recordings")
+    ev.add_argument("--cal", required=True, help="calibration recordings (.npz)")
+    ev.add_argument("--test", required=True, help="test recordings (.npz), one episode each")
+    ev.add_argument("--predictor", default="cv", help="cv or a checkpoint directory")
+    ev.add_argument("--delta", type=float, default=0.05)
+    ev.add_argument("--T", type=_positive_int, required=True, help="mission steps")
+    ev.add_argument("--H", type=_positive_int, default=None, help="horizon (default T)")
+    ev.add_argument("--x0", type=_parse_floats, required=True, help="robot x,y,theta,v")
+    ev.add_argument("--goal", type=_parse_floats, required=True, help="goal x,y")
+    ev.add_argument("--eps", type=float, default=0.0)
+    ev.add_argument("--no-slack", dest="slack", action="store_false")
+    ev.add_argument("--rho", type=float, default=1e4, help="slack penalty")
+    ev.add_argument("--modes", type=lambda s: s.split(","), default=["open", "closed"])
+    ev.add_argument("--solver", choices=["piqp", "osqp"], default="piqp")
+    ev.add_argument("--processes", type=_positive_int, default=1)
+    ev.add_argument("--out", default=None, help="metrics JSON to write")
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(func=_cmd_evaluate)
     return p
 
 

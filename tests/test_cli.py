@@ -79,3 +79,17 @@ def test_data_orca(tmp_path, capsys):
     assert tr.pos.shape == (12, 41, 3, 2) and tr.dt == 0.125 and tr.t0 == 20
     assert tr.meta["config"]["num_agents"] == 3 and tr.meta["seed"] == 0
     assert "kept of" in capsys.readouterr().out
+
+
+def test_evaluate_runs_episodes_and_writes_metrics(tmp_path, capsys):
+    cal, test, out = tmp_path / "c.npz", tmp_path / "t.npz", tmp_path / "m.json"
+    common = ["--agents", "2", "--steps", "12", "--t0", "3", "--dt", "0.25"]
+    assert main(["data", "synthetic", "--num", "60", "--seed", "1", "--out", str(cal), *common]) == 0
+    assert main(["data", "synthetic", "--num", "3", "--seed", "2", "--out", str(test), *common]) == 0
+    argv = ["evaluate", "--cal", str(cal), "--test", str(test), "--delta", "0.9", "--T", "6"]
+    argv += ["--x0=-3,0,0,0", "--goal", "3,0", "--out", str(out), "--quiet", "--solver", "osqp"]
+    assert main(argv) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["metrics"]) == {"open", "closed"}
+    assert doc["metrics"]["closed"]["episodes"] == 3
+    assert "guarantee" in capsys.readouterr().out

@@ -162,3 +162,13 @@ def test_sweep_appends_cells_and_resumes_after_a_torn_line(tmp_path):
     assert cells[1]["delta"] == 0.9 and "metrics" in cells[1]
     # a larger δ gives smaller regions: C(δ = 0.9) <= C(δ = 0.5) cell by cell
     assert np.all(np.array(cells[1]["C_t0"]) <= np.array(cells[0]["C_t0"]) + 1e-9)
+
+
+def test_worker_processes_give_the_same_episodes():
+    ep = _episodes(4, seed=5)
+    table = _table()
+    one = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
+    two = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed", processes=2)
+    np.testing.assert_allclose(two.x, one.x, atol=1e-6)
+    np.testing.assert_array_equal(two.status, one.status)
+    np.testing.assert_array_equal(two.covered, one.covered)

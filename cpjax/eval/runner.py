@@ -225,6 +225,7 @@ def run_episodes(
     predictions: Predictions | None = None,
     solver: str = "osqp",
     osqp: OSQPSettings | None = None,
+    processes: int = 1,
     progress: bool = False,
 ) -> BatchResult:
     """Run B episodes of one controller in lock-step.
@@ -240,12 +241,37 @@ def run_episodes(
       predictions: a precomputed :class:`Predictions` of these episodes for (T, table.H).
       solver: the QP backend, "osqp" (warm-started ADMM, settings ``osqp``) or "piqp"
         (interior point; several times faster on these QPs, see docs/mpc.md).
+      processes: split the batch over this many worker processes (spawned once and
+        kept, so later calls reuse their compiled code). The episodes are independent,
+        so the result is the same as one process; it pays when B is large, since each
+        worker starts JAX and compiles once (several seconds).
     """
     start = time.perf_counter()
     x0, goal, T, H = _check_inputs(cfg, table, episodes, x0, goal, mode, H)
     B, N = episodes.num_recordings, episodes.num_agents
     if predictions is None:
         predictions = Predictions.of(predictor, episodes, T, table.H)
+    if processes > 1 and B >= 2 * processes:
+        chunks = np.array_split(np.arange(B), processes)
+        t0_ = episodes.t0
+        pool = _process_pool(processes)
+        futures = [
+            pool.submit(
+                _run_chunk,
+                cfg,
+                table,
+                (np.asarray(episodes.pos[idx]), np.asarray(episodes.valid[idx]), episodes.dt, t0_),
+                x0[idx],
+                goal[idx],
+                dict(mode=mode, H=H, workers=workers, solver=solver, osqp=osqp),
+                predictions.take(idx),
+            )
+            for idx in chunks
+        ]
+        parts = [f.result() for f in futures]
+        merged = concatenate(parts)
+        merged.wall_s = time.perf_counter() - start
+        return merged
     pred, scores = predictions.pred, predictions.scores
     if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
         raise ValueError(
@@ -355,6 +381,38 @@ def run_episodes(
         covered=covered,
         wall_s=time.perf_counter() - start,
     )
+
+
+_POOLS: dict = {}
+
+
+def _process_pool(n: int):
+    """A kept pool of n spawned worker processes (fork is unsafe under JAX's threads)."""
+    if n not in _POOLS:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        _POOLS[n] = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+    return _POOLS[n]
+
+
+def _run_chunk(cfg, table, arrays, x0, goal, kw, predictions) -> BatchResult:
+    pos, valid, dt, t0 = arrays
+    episodes = Trajectories(pos, valid, dt, t0)
+    return run_episodes(cfg, None, table, episodes, x0, goal, predictions=predictions, **kw)
+
+
+def concatenate(parts: list[BatchResult]) -> BatchResult:
+    """Episodes of several results (same mode and T) as one result."""
+    kw = {}
+    for f in dataclasses.fields(BatchResult):
+        vals = [getattr(p, f.name) for p in parts]
+        if isinstance(vals[0], np.ndarray):
+            kw[f.name] = np.concatenate(vals)
+        else:
+            kw[f.name] = vals[0]
+    kw["wall_s"] = max(p.wall_s for p in parts)
+    return BatchResult(**kw)
 
 
 def _record(status, iters, qp_iters, slack, stime, b, j, s) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import time
 
 import numpy as np
@@ -194,6 +195,7 @@ class PIQPBackend:
         self.setups = 0
 
     @staticmethod
+    @functools.lru_cache(maxsize=256)
     def _split(st: QPStructure):
         """Row-sliced A templates and the COO entries that fill them, per structure."""
         A, perm = st.csc_pattern
@@ -222,18 +224,18 @@ class PIQPBackend:
             solver.settings.eps_abs = self.settings.eps_abs
             solver.settings.eps_rel = self.settings.eps_rel
             solver.settings.max_iter = self.settings.max_iter
-            entry = (solver, split, m_eq, B0)
+            split = [(sub.copy(), idx) for sub, idx in split]
+            entry = (solver, split, m_eq, B0, st.P_pattern[0].copy())
             self._work[st] = entry
             self.setups += 1
             if self.max_workspaces is not None and len(self._work) > self.max_workspaces:
                 del self._work[next(iter(self._work))]
-        solver, ((Aeq_t, eq_idx), (G_t, g_idx)), m_eq, B0 = entry
+        solver, ((Aeq, eq_idx), (G, g_idx)), m_eq, B0, P = entry
+        # refill this workspace's own matrices in place (PIQP copies what it is given)
         vals = np.asarray(data.A_vals, np.float64)
-        Aeq = Aeq_t.copy()
-        Aeq.data = vals[eq_idx]
-        G = G_t.copy()
-        G.data = vals[g_idx]
-        P = st.P_csc(data)
+        Aeq.data[:] = vals[eq_idx]
+        G.data[:] = vals[g_idx]
+        P.data[:] = st.P_values(data)
         args = dict(
             P=P,
             c=data.q,
