@@ -26,6 +26,7 @@ from _common import ROOT  # noqa: E402
 
 from cpjax.dynamics import Bicycle  # noqa: E402
 from cpjax.mpc import MPCConfig, OSQPBackend, Status, solve_mpc  # noqa: E402
+from cpjax.mpc.backend import PIQPBackend  # noqa: E402
 from cpjax.mpc.reference import IpoptMPC  # noqa: E402
 from cpjax.mpc.sqp import _violations, initial_inputs  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
@@ -59,12 +60,14 @@ def main(argv=None) -> int:
     cfg = MPCConfig()
     bike = Bicycle(cfg.dt, cfg.length)
     backend = OSQPBackend()
+    piqp = PIQPBackend()
     ipopt = IpoptMPC(cfg, T, T, 3)
     present = np.ones((T, 3), bool)
     rng = np.random.default_rng(args.seed)
     # warm-up (compilation of the jitted pieces, CasADi's first call)
     x0, goal, Y, C = instance(np.random.default_rng(999), T, cfg)
     solve_mpc(cfg, x0, Y, present, C, goal, backend=backend)
+    solve_mpc(cfg, x0, Y, present, C, goal, backend=piqp)
     rows = []
     for i in range(args.instances):
         x0, goal, Y, C = instance(rng, T, cfg)
@@ -73,7 +76,10 @@ def main(argv=None) -> int:
         s = solve_mpc(cfg, x0, Y, present, C, goal, backend=backend)
         r = ipopt.solve(x0, Y, present, C, goal, u0, xg)
         lam = ipopt.last_multipliers if r.success else None
-        sw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=s.u, backend=backend)
+        # warm: re-solve from the solution, with its QP's primal-dual point and trust radius
+        sw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=s.u, backend=backend, warm_qp=s.qp)
+        p = solve_mpc(cfg, x0, Y, present, C, goal, backend=piqp)
+        pw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=p.u, backend=piqp, warm_qp=p.qp)
         rw = ipopt.solve(x0, Y, present, C, goal, r.u, r.x, lam) if r.success else None
         # nonlinear check of Ipopt's inputs, rolled out through the same model
         xi = np.asarray(bike.rollout(jnp.asarray(x0), jnp.asarray(r.u)), np.float64)
@@ -87,6 +93,13 @@ def main(argv=None) -> int:
                 "sqp_time_s": s.time_s,
                 "sqp_warm_time_s": sw.time_s,
                 "sqp_warm_iterations": sw.iterations,
+                "piqp_status": p.status.value,
+                "piqp_cost": p.cost,
+                "piqp_iterations": p.iterations,
+                "piqp_violation": max(p.slack, 0.0),
+                "piqp_time_s": p.time_s,
+                "piqp_warm_time_s": pw.time_s,
+                "piqp_warm_iterations": pw.iterations,
                 "ipopt_success": r.success,
                 "ipopt_status": r.status,
                 "ipopt_cost": r.cost,
@@ -102,28 +115,40 @@ def main(argv=None) -> int:
             f"{r.time_s * 1e3:6.1f} ms",
             flush=True,
         )
-    both = [r for r in rows if r["ipopt_success"] and r["sqp_status"] in ("solved", "max_iter")]
-    ratio = np.array([r["sqp_cost"] / r["ipopt_cost"] for r in both])
-    viol = np.array([r["sqp_violation"] for r in both])
-    out = {
-        "benchmark": "SQP-OSQP vs CasADi+Ipopt, same MPC, 3 agents, H = T = 20",
-        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
-        "instances": args.instances,
-        "sqp_status_counts": {
-            k: sum(r["sqp_status"] == k for r in rows) for k in [s.value for s in Status]
-        },
-        "ipopt_success": int(sum(r["ipopt_success"] for r in rows)),
-        "agreement": {
+
+    def agreement(pre):
+        both = [
+            r for r in rows if r["ipopt_success"] and r[f"{pre}_status"] in ("solved", "max_iter")
+        ]
+        ratio = np.array([r[f"{pre}_cost"] / r["ipopt_cost"] for r in both])
+        viol = np.array([r[f"{pre}_violation"] for r in both])
+        return {
             "compared": len(both),
             "cost_ratio_median": float(np.median(ratio)) if len(ratio) else None,
             "cost_ratio_max": float(ratio.max()) if len(ratio) else None,
             "within_1pct_or_lower": int(np.sum(ratio <= 1.01)),
             "max_violation_m": float(viol.max()) if len(viol) else None,
             "violation_le_1e-3": int(np.sum(viol <= 1e-3)),
+        }
+
+    out = {
+        "benchmark": "SQP (OSQP and PIQP) vs CasADi+Ipopt, same MPC, 3 agents, H = T = 20",
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        "instances": args.instances,
+        "sqp_status_counts": {
+            k: sum(r["sqp_status"] == k for r in rows) for k in [s.value for s in Status]
+        },
+        "ipopt_success": int(sum(r["ipopt_success"] for r in rows)),
+        "agreement": agreement("sqp"),
+        "agreement_piqp": agreement("piqp"),
+        "piqp_status_counts": {
+            k: sum(r["piqp_status"] == k for r in rows) for k in [s.value for s in Status]
         },
         "time_per_solve": {
             "sqp_cold": stats([r["sqp_time_s"] for r in rows]),
             "sqp_warm": stats([r["sqp_warm_time_s"] for r in rows]),
+            "sqp_piqp_cold": stats([r["piqp_time_s"] for r in rows]),
+            "sqp_piqp_warm": stats([r["piqp_warm_time_s"] for r in rows]),
             "ipopt_cold": stats([r["ipopt_time_s"] for r in rows]),
             "ipopt_warm": stats([r["ipopt_warm_time_s"] for r in rows if r["ipopt_warm_time_s"]]),
         },
@@ -132,12 +157,18 @@ def main(argv=None) -> int:
     }
     tp = out["time_per_solve"]
     out["speedup_vs_warm_ipopt"] = tp["ipopt_warm"]["median_s"] / tp["sqp_warm"]["median_s"]
+    out["speedup_vs_warm_ipopt_piqp"] = (
+        tp["ipopt_warm"]["median_s"] / tp["sqp_piqp_warm"]["median_s"]
+    )
     write_json(args.out, out)
-    print({k: out[k] for k in ("sqp_status_counts", "ipopt_success", "agreement")})
+    print(
+        {k: out[k] for k in ("sqp_status_counts", "ipopt_success", "agreement", "agreement_piqp")}
+    )
     print(
         {k: round(v["median_s"] * 1e3, 2) for k, v in tp.items()},
         "ms median;",
-        f"speedup vs warm Ipopt {out['speedup_vs_warm_ipopt']:.2f}x",
+        f"speedup vs warm Ipopt {out['speedup_vs_warm_ipopt']:.2f}x (OSQP), "
+        f"{out['speedup_vs_warm_ipopt_piqp']:.2f}x (PIQP)",
     )
     return 0
 

@@ -71,6 +71,7 @@ def run_sweep(
     out: str | Path,
     solver: str = "piqp",
     workers: int = 2,
+    processes: int = 1,
     progress: bool = True,
     extra: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
@@ -115,6 +116,7 @@ def run_sweep(
                 mode=c["mode"],
                 H=c["H"],
                 workers=workers,
+                processes=processes,
                 predictions=preds,
                 solver=solver,
             )

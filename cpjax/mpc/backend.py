@@ -185,10 +185,20 @@ class PIQPBackend:
 
     name = "piqp"
 
-    def __init__(self, settings: PIQPSettings = PIQPSettings(), max_workspaces: int | None = None):
+    def __init__(
+        self,
+        settings: PIQPSettings = PIQPSettings(),
+        max_workspaces: int | None = None,
+        fallback_osqp: bool = True,
+    ):
+        """``fallback_osqp``: retry a QP that PIQP fails on (max iterations, numerics)
+        with OSQP; ``fallbacks`` counts those retries."""
         import piqp
 
         self._piqp = piqp
+        self.fallback_osqp = fallback_osqp
+        self._osqp_backend = None
+        self.fallbacks = 0
         self.settings = settings
         self.max_workspaces = max_workspaces
         self._work: dict[QPStructure, tuple] = {}
@@ -264,6 +274,16 @@ class PIQPBackend:
         ok = status is QPStatus.SOLVED and np.all(np.isfinite(x))
         if status is QPStatus.SOLVED and not ok:
             status = QPStatus.ERROR
+        if status is QPStatus.ERROR and self.fallback_osqp:
+            # PIQP stalls (max iterations) on a few near-degenerate subproblems; OSQP
+            # solves or classifies them, so one QP is retried there before giving up
+            if self._osqp_backend is None:
+                self._osqp_backend = OSQPBackend(max_workspaces=1)
+            r = self._osqp_backend.solve(st, data)
+            self.fallbacks += 1
+            return dataclasses.replace(
+                r, solve_time_s=time.perf_counter() - start, raw_status=f"osqp: {r.raw_status}"
+            )
         y = None
         if ok:
             y = np.concatenate([res.y, res.z_u - res.z_l, res.z_bu - res.z_bl])

@@ -205,7 +205,14 @@ def _sqp(
     def merit_of(xs, us):
         reg, gv = _violations(cfg, xs, Y, present, radius, goal, st.goal_rows > 0)
         J = _cost(cfg, xs, us, goal)
-        return J, reg, gv, J + mu * (float(reg.sum()) + gv)
+        # misses within half the tolerance are not penalised: the QP meets the goal polygon
+        # and the region half-planes exactly in its linearised states, and the rollout then
+        # misses them by the linearisation error (~1e-4 m), which, priced at mu, posed as
+        # a descent the QP predicted and never delivered (it stalled the SQP at tiny trust
+        # radii). SOLVED still needs the full misses within feas_tol.
+        dead = 0.5 * cfg.feas_tol
+        pen = float(np.maximum(reg - dead, 0.0).sum()) + max(gv - dead, 0.0)
+        return J, reg, gv, J + mu * pen
 
     def curvature(Hf, y):
         """Per-stage Lagrangian Hessian blocks of the dynamics, −Σ_d y_{k,d} ∇²f_d,
@@ -233,12 +240,16 @@ def _sqp(
     if warm_qp is not None and u_init is not None:
         # the previous step's QP solution, shifted one stage: a primal-dual warm start
         # for OSQP and dynamics multipliers for the curvature of the first QP
-        warm_x, warm_y = shift_qp(warm_qp[:3], st)
+        if warm_qp[0] == st:  # the same problem shape: a re-solve, nothing to shift
+            warm_x, warm_y = np.array(warm_qp[1]), np.array(warm_qp[2])
+        else:
+            warm_x, warm_y = shift_qp(warm_qp[:3], st)
         pending_y = warm_y
         if len(warm_qp) > 3:  # the trust radius the previous solve ended with
             trust = min(cfg.trust_max, max(2 * warm_qp[3], 1e-3))
     lin = None  # (A, B, c) at the current iterate; reused after a rejected step
     it, qp_it, qp_time = 0, 0, 0.0
+    qp_errors = 0
     converged = False
     cap = cfg.max_iter if u_init is None or cfg.max_iter_warm is None else cfg.max_iter_warm
     while it < cap:
@@ -268,6 +279,19 @@ def _sqp(
             if res.status is QPStatus.INFEASIBLE and trust < cfg.trust_max:
                 trust = min(cfg.trust_max, 2 * trust)  # maybe the trust region is too tight
                 continue
+            if res.status is QPStatus.ERROR:
+                qp_errors += 1
+                if it > 1 and qp_errors <= 2:
+                    # a numerical failure of the QP solver on one subproblem: retry a
+                    # smaller step from the current iterate (and drop the warm start)
+                    trust *= 0.5
+                    warm_x = warm_y = None
+                    continue
+                feasible_now = gv <= cfg.feas_tol and (
+                    cfg.slack or float(reg.max(initial=0.0)) <= cfg.feas_tol
+                )
+                if it > 1 and feasible_now:
+                    break  # keep the last good iterate; reported MAX_ITER below
             failed = Status.INFEASIBLE if res.status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
             elapsed = time.perf_counter() - start
             slack_now = float(reg.max(initial=0))
@@ -344,6 +368,7 @@ def solve_mpc(
     goal: np.ndarray,
     u_init: np.ndarray | None = None,
     backend: OSQPBackend | None = None,
+    warm_qp: tuple | None = None,
 ) -> Solution:
     """Solve the MPC at one step.
 
@@ -354,9 +379,12 @@ def solve_mpc(
       goal: f64[2]. u_init: f64[M, 2] initial inputs (warm start); M is its length, or
         n_r when None, when :func:`initial_inputs` gives the guess.
       backend: a QP backend (kept across calls to reuse workspaces).
+      warm_qp: ``Solution.qp`` of an earlier solve, with ``u_init``: its QP solution
+        (shifted one stage when that solve had one more step) warm-starts the QP solver
+        and gives the first QP its curvature and trust radius.
     """
     backend = backend or OSQPBackend()
-    problem = dict(x0=x0, Y=Y, present=present, C=C, goal=goal, u_init=u_init)
+    problem = dict(x0=x0, Y=Y, present=present, C=C, goal=goal, u_init=u_init, warm_qp=warm_qp)
     return solve_mpc_batch(cfg, [problem], [backend])[0]
 
 

@@ -45,7 +45,8 @@ class Scenario1Config:
       mpc: the planner. Slack on the regions with a large penalty keeps the closed loop
         recursively feasible (a re-prediction can put p_{t+1}, which u_t cannot move,
         inside a region); solves that use slack are counted in the metrics.
-      solver: QP backend ("piqp" or "osqp"). workers: QP threads.
+      solver: QP backend ("piqp" or "osqp"). workers: QP threads (they overlap OSQP
+        solves; PIQP holds the GIL). processes: worker processes the batch is split over.
       seed: data, split and training seed. figure_episode: the test episode drawn in
         Fig. 3 and the GIF.
     """
@@ -60,7 +61,8 @@ class Scenario1Config:
     goal: tuple[float, float] = (5.0, 0.0)
     mpc: MPCConfig = MPCConfig(eps=0.0, slack=True, rho=1e4, max_iter_warm=8)
     solver: str = "piqp"
-    workers: int = 2
+    workers: int = 1
+    processes: int = 2
     seed: int = 0
     figure_episode: int = 0
 
@@ -166,6 +168,7 @@ def run(
             goal,
             mode=mode,
             workers=cfg.workers,
+            processes=cfg.processes,
             predictions=preds,
             solver=cfg.solver,
             progress=progress,

@@ -44,6 +44,7 @@ def run(
         out=out_dir / "scenario1_delta_H.jsonl",
         solver=cfg.solver,
         workers=cfg.workers,
+        processes=cfg.processes,
         progress=progress,
         extra={"predictor": pinfo["name"]},
     )
