@@ -84,8 +84,9 @@ def test_data_orca(tmp_path, capsys):
 def test_evaluate_runs_episodes_and_writes_metrics(tmp_path, capsys):
     cal, test, out = tmp_path / "c.npz", tmp_path / "t.npz", tmp_path / "m.json"
     common = ["--agents", "2", "--steps", "12", "--t0", "3", "--dt", "0.25"]
-    assert main(["data", "synthetic", "--num", "60", "--seed", "1", "--out", str(cal), *common]) == 0
-    assert main(["data", "synthetic", "--num", "3", "--seed", "2", "--out", str(test), *common]) == 0
+    for num, seed, path in ((60, 1, cal), (3, 2, test)):
+        argv = ["data", "synthetic", "--num", str(num), "--seed", str(seed), "--out", str(path)]
+        assert main([*argv, *common]) == 0
     argv = ["evaluate", "--cal", str(cal), "--test", str(test), "--delta", "0.9", "--T", "6"]
     argv += ["--x0=-3,0,0,0", "--goal", "3,0", "--out", str(out), "--quiet", "--solver", "osqp"]
     assert main(argv) == 0

@@ -132,11 +132,19 @@ def test_assembled_qp_equals_hand_built_dense():
 
 
 def test_osqp_agrees_with_a_second_solver():
+    from cpjax.mpc.backend import OSQPSettings, PIQPBackend
+
     cfg, st, *_, data = _tiny_problem()
-    a = OSQPBackend().solve(st, data)
+    # tight OSQP tolerances: the test is that both solve the same QP (at the default
+    # eps = 1e-4 OSQP is accurate to ~1e-4 relative to the problem's scale)
+    a = OSQPBackend(OSQPSettings(eps_abs=1e-7, eps_rel=1e-7)).solve(st, data)
     for solver in ("piqp", "clarabel"):
         b = QPSolversBackend(solver).solve(st, data)
-        np.testing.assert_allclose(a.x, b.x, atol=1e-4)
+        np.testing.assert_allclose(a.x, b.x, atol=1e-5)
+    # the native PIQP backend returns the same primal and, in OSQP's convention, duals
+    c = PIQPBackend().solve(st, data)
+    np.testing.assert_allclose(c.x, a.x, atol=1e-5)
+    np.testing.assert_allclose(c.y, a.y, atol=1e-5)
 
 
 def _pass_standing(cfg, C=0.5, start=(-5.0, 0.0)):
