@@ -44,7 +44,10 @@ class Scenario1Config:
       x0, goal: robot start state (x, y, θ, v) and goal position.
       mpc: the planner. Slack on the regions with a large penalty keeps the closed loop
         recursively feasible (a re-prediction can put p_{t+1}, which u_t cannot move,
-        inside a region); solves that use slack are counted in the metrics.
+        inside a region); solves that use slack are counted in the metrics. Cold solves
+        (the open loop, the closed loop's first step) get up to 80 SQP iterations (from
+        rest they need ~50 to converge; at 30 two thirds stopped early, 5 % costlier),
+        warm re-solves 8.
       solver: QP backend ("piqp" or "osqp"). workers: QP threads (they overlap OSQP
         solves; PIQP holds the GIL). processes: worker processes the batch is split over.
       seed: data, split and training seed. figure_episode: the test episode drawn in
@@ -59,7 +62,7 @@ class Scenario1Config:
     T: int = 20
     x0: tuple[float, float, float, float] = (-5.0, 0.0, 0.0, 0.0)
     goal: tuple[float, float] = (5.0, 0.0)
-    mpc: MPCConfig = MPCConfig(eps=0.0, slack=True, rho=1e4, max_iter_warm=8)
+    mpc: MPCConfig = MPCConfig(eps=0.0, slack=True, rho=1e4, max_iter=80, max_iter_warm=8)
     solver: str = "piqp"
     workers: int = 1
     processes: int = 2
