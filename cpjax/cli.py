@@ -142,8 +142,19 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from cpjax.reproduce import scenario1
+    from cpjax.reproduce import scenario1, scenario2
 
+    if args.scenario == "scenario2":
+        cfg2 = scenario2.Scenario2Config.quick() if args.quick else scenario2.Scenario2Config()
+        if args.recordings:
+            cfg2 = dataclasses.replace(cfg2, recordings_path=args.recordings)
+        if args.solver:
+            cfg2 = dataclasses.replace(cfg2, solver=args.solver)
+        out = args.out or f"results/scenario2{'_quick' if args.quick else ''}"
+        doc = scenario2.run(cfg2, out, args.cache, progress=not args.quiet)
+        print((Path(out) / "table.md").read_text())
+        print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
+        return 0
     cfg = scenario1.Scenario1Config.quick() if args.quick else scenario1.Scenario1Config()
     over = {k: v for k, v in (("predictor", args.predictor), ("solver", args.solver)) if v}
     if args.test_episodes:
@@ -293,13 +304,16 @@ def build_parser() -> argparse.ArgumentParser:
     tr.set_defaults(func=_cmd_train)
 
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
-    rep.add_argument("scenario", choices=["scenario1"])
+    rep.add_argument("scenario", choices=["scenario1", "scenario2"])
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
     rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
     rep.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     rep.add_argument("--solver", choices=["piqp", "osqp"], default=None)
     rep.add_argument("--test-episodes", type=_positive_int, default=None)
+    rep.add_argument(
+        "--recordings", default=None, help="scenario2: your own CSV/npz recordings (data.recorded)"
+    )
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 

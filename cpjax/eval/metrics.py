@@ -33,7 +33,9 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
       on a fallback there), and the episodes with at least one.
     * slack steps: solves whose plan needed region slack > ``slack_tol`` (the guarantee
       assumes none).
-    * cost: J over the episodes without a failed solve (mean, median, s.e.).
+    * cost: J over the episodes without a failed solve (mean, median, s.e.); also over
+      all episodes and over those that reached the goal (a failed episode that braked
+      has a small J, so the feasible-episode mean is the one to compare).
     * coverage: of the table by these episodes' test scores (joint at t = 0, one-step,
       all cells, marginal), from :func:`cpjax.conformal.coverage_from_scores`.
     """
@@ -57,6 +59,16 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
             "median": float(np.median(cost)) if cost.size else float("nan"),
             "sem": float(cost.std(ddof=1) / np.sqrt(cost.size)) if cost.size > 1 else float("nan"),
             "n": int(cost.size),
+        },
+        "cost_all": {
+            "mean": float(result.cost.mean()),
+            "median": float(np.median(result.cost)),
+        },
+        "cost_goal_reached": {
+            "mean": float(result.cost[result.goal_reached].mean())
+            if result.goal_reached.any()
+            else float("nan"),
+            "n": int(result.goal_reached.sum()),
         },
         "min_margin": float(result.margin.min()),
         "sqp_iterations": {

@@ -337,6 +337,7 @@ def run_episodes(
                             goal=goal[b],
                             u_init=None if prev is None else prev[1:],
                             warm_qp=qps[b],
+                            steps=M,  # a cold solve plans to the end of the mission
                         )
                     )
                 sols = solve_mpc_batch(cfg, problems, backends, pool)

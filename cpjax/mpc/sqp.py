@@ -144,6 +144,7 @@ def _sqp(
     u_init: np.ndarray | None,
     backend: OSQPBackend,
     warm_qp: tuple | None = None,
+    steps: int | None = None,
 ) -> Generator[tuple, Any, Solution]:
     """The SQP of one problem, written as a generator of requests.
 
@@ -164,7 +165,7 @@ def _sqp(
             f"need x0 f[4], Y f[n_r, N, 2], goal f[2]; got {x0.shape}, {Y.shape}, {goal.shape}."
         )
     n_r, N = Y.shape[:2]
-    M = n_r if u_init is None else len(u_init)
+    M = (steps or n_r) if u_init is None else len(u_init)
     if M < n_r:
         raise ValueError(f"u_init has {M} steps but Y has {n_r} region steps; need M >= n_r.")
     if u_init is None:
@@ -369,6 +370,7 @@ def solve_mpc(
     u_init: np.ndarray | None = None,
     backend: OSQPBackend | None = None,
     warm_qp: tuple | None = None,
+    steps: int | None = None,
 ) -> Solution:
     """Solve the MPC at one step.
 
@@ -377,14 +379,16 @@ def solve_mpc(
         (n_r = min(H, M)); present: bool[n_r, N] agents to avoid (others may be NaN).
       C: f64[n_r] region radii C_{t+k|t} (+∞ allowed: reported INFEASIBLE).
       goal: f64[2]. u_init: f64[M, 2] initial inputs (warm start); M is its length, or
-        n_r when None, when :func:`initial_inputs` gives the guess.
+        ``steps`` (default n_r) when None, when :func:`initial_inputs` gives the guess.
       backend: a QP backend (kept across calls to reuse workspaces).
       warm_qp: ``Solution.qp`` of an earlier solve, with ``u_init``: its QP solution
         (shifted one stage when that solve had one more step) warm-starts the QP solver
         and gives the first QP its curvature and trust radius.
     """
     backend = backend or OSQPBackend()
-    problem = dict(x0=x0, Y=Y, present=present, C=C, goal=goal, u_init=u_init, warm_qp=warm_qp)
+    problem = dict(
+        x0=x0, Y=Y, present=present, C=C, goal=goal, u_init=u_init, warm_qp=warm_qp, steps=steps
+    )
     return solve_mpc_batch(cfg, [problem], [backend])[0]
 
 
@@ -461,6 +465,7 @@ def solve_mpc_batch(
             p.get("u_init"),
             b,
             p.get("warm_qp"),
+            p.get("steps"),
         )
         for p, b in zip(problems, backends, strict=True)
     ]

@@ -43,7 +43,7 @@ def score_histograms(
 def _draw(ax, x, agents, valid, Yhat, C, t, goal, r_goal, title, box):
     from matplotlib.patches import Circle
 
-    ax.plot(x[: t + 1, 0], x[: t + 1, 1], "k^-", ms=4, lw=1, label="robot")
+    ax.plot(x[: t + 1, 0], x[: t + 1, 1], "^-", color="tab:blue", ms=4, lw=1, label="robot")
     for j in range(agents.shape[1]):
         seen = valid[: t + 1, j]
         ax.plot(agents[: t + 1, j, 0][seen], agents[: t + 1, j, 1][seen], "k*", ms=4)
@@ -59,20 +59,34 @@ def _draw(ax, x, agents, valid, Yhat, C, t, goal, r_goal, title, box):
     ax.set_title(title, fontsize=9)
 
 
-def snapshots(cfg, test, preds, table, results, e, path, times=(4, 8, 15), box=(-6, 6, -5, 5)):
+def snapshots(
+    T,
+    goal,
+    r_goal,
+    test,
+    preds,
+    table,
+    results,
+    e,
+    path,
+    times=(4, 8, 15),
+    box=(-6, 6, -5, 5),
+    modes=("closed", "open"),
+):
     """Robot, agents (black stars), predictions (red) and regions (green) at the given
     times of episode e; closed loop (Ŷ_{τ|t}, C_{τ|t}) on top, open loop (Ŷ_{τ|0}, C_{τ|0})
     below, as in the paper's Fig. 3."""
     plt = _plt()
-    t0, T = test.t0, cfg.T
+    t0 = test.t0
     agents = np.asarray(test.pos[e, t0 : t0 + T + 1])
     valid = np.asarray(test.valid[e, t0 : t0 + T + 1])
-    fig, axes = plt.subplots(2, len(times), figsize=(4 * len(times), 7))
-    for row, mode in enumerate(("closed", "open")):
+    fig, axes = plt.subplots(len(modes), len(times), figsize=(4 * len(times), 3.5 * len(modes)))
+    axes = np.atleast_2d(axes)
+    for row, mode in enumerate(modes):
         r = results[mode]
         for col, t in enumerate(times):
             if mode == "closed":
-                n = T - t
+                n = min(T - t, table.H)
                 Yhat, C = preds.pred[t, :n, :, :, e], table.C[t, :n]
             else:
                 Yhat, C = preds.pred[0, t:T, :, :, e], table.C[0, t:T]
@@ -85,8 +99,8 @@ def snapshots(cfg, test, preds, table, results, e, path, times=(4, 8, 15), box=(
                 Yhat,
                 C,
                 t,
-                cfg.goal,
-                cfg.mpc.r_goal,
+                goal,
+                r_goal,
                 title,
                 box,
             )
@@ -95,12 +109,12 @@ def snapshots(cfg, test, preds, table, results, e, path, times=(4, 8, 15), box=(
     plt.close(fig)
 
 
-def animation(cfg, test, preds, table, result, e, path, box=(-6, 6, -5, 5)) -> None:
+def animation(T, goal, r_goal, test, preds, table, result, e, path, box=(-6, 6, -5, 5)) -> None:
     """A GIF of episode e under the closed loop (one frame per step)."""
     plt = _plt()
     from matplotlib.animation import FuncAnimation, PillowWriter
 
-    t0, T = test.t0, cfg.T
+    t0 = test.t0
     agents = np.asarray(test.pos[e, t0 : t0 + T + 1])
     valid = np.asarray(test.valid[e, t0 : t0 + T + 1])
     fig, ax = plt.subplots(figsize=(4.5, 4))
@@ -118,8 +132,8 @@ def animation(cfg, test, preds, table, result, e, path, box=(-6, 6, -5, 5)) -> N
             Yhat,
             C,
             t,
-            cfg.goal,
-            cfg.mpc.r_goal,
+            goal,
+            r_goal,
             f"closed loop, t = {t}",
             box,
         )

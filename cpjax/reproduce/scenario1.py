@@ -191,8 +191,9 @@ def run(
 
         figs.score_histograms(np.asarray(cal_scores), C_by_T, out / "fig2_scores.png")
         e = cfg.figure_episode
-        figs.snapshots(cfg, test, preds, table, results, e, out / "fig3_snapshots.png")
-        figs.animation(cfg, test, preds, table, results["closed"], e, out / "episode.gif")
+        g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
+        figs.snapshots(*g, test, preds, table, results, e, out / "fig3_snapshots.png")
+        figs.animation(*g, test, preds, table, results["closed"], e, out / "episode.gif")
         lap("figures", t)
     wall = time.perf_counter() - start
     doc = {

@@ -70,9 +70,9 @@ def markdown(rows, cfg) -> str:
         "against the actual agents (bound δ); infeasible: solves that failed (fallback); "
         "slack: solves whose plan used region slack.",
         "",
-        "| mode | δ | H | violations | infeasible steps | slack steps | cost mean | "
-        "coverage t=0 | verdict |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| mode | δ | H | violations | infeasible steps | slack steps | goal reached | "
+        "cost mean (goal reached) | coverage t=0 | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         m = r["metrics"]
@@ -80,7 +80,8 @@ def markdown(rows, cfg) -> str:
         lines.append(
             f"| {r['mode']} | {r['delta']} | {r['H']} | {m['violations']['count']}/"
             f"{m['violations']['n']} | {m['infeasible_steps']['rate']:.4f} | "
-            f"{m['slack_steps']['count']} | {m['cost']['mean']:.1f} | {c0['covered']}/"
+            f"{m['slack_steps']['count']} | {m['goal_reached']['count']}/{m['episodes']} | "
+            f"{m['cost_goal_reached']['mean']:.1f} | {c0['covered']}/"
             f"{c0['total']} | {m['verdict'].split(':')[0]} |"
         )
     return "\n".join(lines) + "\n"
@@ -96,7 +97,7 @@ def plot(rows, path: Path) -> None:
     keys = [
         ("violation rate", lambda m: m["violations"]["rate"]),
         ("infeasible-step rate", lambda m: m["infeasible_steps"]["rate"]),
-        ("mean cost J", lambda m: m["cost"]["mean"]),
+        ("mean cost J (episodes reaching the goal)", lambda m: m["cost_goal_reached"]["mean"]),
     ]
     groups: dict[tuple, list] = {}
     for r in rows:
