@@ -77,6 +77,8 @@ def snapshots(
     times of episode e; closed loop (Ŷ_{τ|t}, C_{τ|t}) on top, open loop (Ŷ_{τ|0}, C_{τ|0})
     below, as in the paper's Fig. 3."""
     plt = _plt()
+    if max(times) >= T:  # a short mission: three evenly spaced steps instead
+        times = (T // 4, T // 2, T - 1)
     t0 = test.t0
     agents = np.asarray(test.pos[e, t0 : t0 + T + 1])
     valid = np.asarray(test.valid[e, t0 : t0 + T + 1])

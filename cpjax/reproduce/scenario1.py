@@ -189,7 +189,11 @@ def run(
         t = time.perf_counter()
         from cpjax.reproduce import figures as figs
 
-        figs.score_histograms(np.asarray(cal_scores), C_by_T, out / "fig2_scores.png")
+        # the paper's Fig. 2 cells (t = 10, τ = 15, 18); shorter missions use their middle
+        ft, taus = (10, (15, 18)) if cfg.T >= 18 else (cfg.T // 2, (cfg.T // 2 + 1, cfg.T))
+        figs.score_histograms(
+            np.asarray(cal_scores), C_by_T, out / "fig2_scores.png", ft, taus, cfg.mpc.dt
+        )
         e = cfg.figure_episode
         g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
         figs.snapshots(*g, test, preds, table, results, e, out / "fig3_snapshots.png")

@@ -1,0 +1,65 @@
+"""Smoke tests of the scripted reproductions on tiny configurations: every output is
+written and the table agrees with the metrics."""
+
+import dataclasses
+import json
+
+import pytest
+
+from cpjax.reproduce import scenario1, scenario2
+
+
+def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
+    cfg = dataclasses.replace(
+        scenario1.Scenario1Config(),
+        recordings=175,
+        split=(1, 170, 4),
+        predictor="cv",
+        T=8,
+        delta=0.05,
+        processes=1,
+    )
+    doc = scenario1.run(cfg, tmp_path / "out", tmp_path / "cache", progress=False)
+    out = tmp_path / "out"
+    for f in ("table.md", "metrics.json", "fig2_scores.png", "fig3_snapshots.png", "episode.gif"):
+        assert (out / f).stat().st_size > 0, f
+    m = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert m["open"]["episodes"] == m["closed"]["episodes"] == 4
+    table = (out / "table.md").read_text()
+    assert f"{m['closed']['cost']['mean']:.1f}" in table
+    c0 = m["closed"]["coverage"]["joint_t0"]
+    assert f"{c0['covered']}/{c0['total']}" in table
+    assert doc["provenance"]["seed"] == 0 and "versions" in doc["provenance"]
+
+
+def test_scenario2_pipeline_on_imported_recordings(tmp_path):
+    from cpjax.data.recorded import records_from_trajectories, write_records
+    from cpjax.sim.intersection import IntersectionConfig, generate_intersection
+
+    raw, _ = generate_intersection(
+        110, seed=5, cfg=IntersectionConfig(duration=12.0, history=5.0), batch=128
+    )
+    path = write_records(tmp_path / "rec.npz", records_from_trajectories(raw))
+    cfg = dataclasses.replace(
+        scenario2.Scenario2Config(),
+        recordings_path=str(path),
+        split=(2, 105, 3),
+        epochs=1,
+        T_cal=5,
+        H=3,
+        mission_steps=6,
+        processes=1,
+    )
+    scenario2.run(cfg, tmp_path / "out", tmp_path / "cache", progress=False)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())["metrics"]
+    assert m["episodes"] == 3
+    pooled = m["one_step_pooled"]
+    assert pooled["all_steps"]["total"] == 3 * 6
+    assert 0.0 <= pooled["all_steps"]["rate"] <= 1.0
+    assert (tmp_path / "out" / "fig5_snapshots.png").stat().st_size > 0
+
+
+def test_too_few_recordings_is_a_clear_error(tmp_path):
+    cfg = dataclasses.replace(scenario2.Scenario2Config(), recordings_path=str(tmp_path / "x.csv"))
+    with pytest.raises(FileNotFoundError):
+        scenario2.load_data(cfg, tmp_path)
