@@ -411,7 +411,8 @@ def _batched_rollouts(rollout, reqs: list[tuple]) -> list[np.ndarray]:
         us[i, : len(r[2])] = r[2]
     x0 = np.stack([r[1] for r in reqs])
     nb = _bucket(len(reqs))
-    xs = np.asarray(rollout(jnp.asarray(_pad0(x0, nb)), jnp.asarray(_pad0(us, nb))), np.float64)
+    f32 = np.float32  # numpy straight into the jitted call: no op-by-op conversions
+    xs = np.asarray(rollout(_pad0(x0, nb).astype(f32), _pad0(us, nb).astype(f32)), np.float64)
     return [xs[i, : len(r[2]) + 1] for i, r in enumerate(reqs)]
 
 
@@ -422,7 +423,7 @@ def _batched_models(model, reqs: list[tuple]) -> list[list[np.ndarray]]:
     xs = np.concatenate([r[1] for r in reqs])
     us = np.concatenate([r[2] for r in reqs])
     nb = _bucket(len(xs))
-    outs = model(jnp.asarray(_pad0(xs, nb)), jnp.asarray(_pad0(us, nb)))
+    outs = model(_pad0(xs, nb).astype(np.float32), _pad0(us, nb).astype(np.float32))
     outs = [np.asarray(o, np.float64) for o in outs]
     cuts = np.cumsum([0] + sizes)
     return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
