@@ -47,6 +47,46 @@ def _cmd_data_orca(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_data_intersection(args: argparse.Namespace) -> int:
+    from cpjax.data.recorded import records_from_trajectories, to_trajectories, write_records
+    from cpjax.sim.intersection import IntersectionConfig, generate_intersection
+
+    cfg = IntersectionConfig(num_agents=args.agents, duration=args.duration, history=args.history)
+    start = time.perf_counter()
+    raw, report = generate_intersection(args.num, args.seed, cfg)
+    rec = records_from_trajectories(raw)
+    if args.records:
+        write_records(args.records, rec)
+        print(f"wrote the {cfg.rate:g} Hz samples as records to {args.records}")
+    traj = to_trajectories(
+        rec, args.dt, t_start=0.0, t0=int(round(cfg.history / args.dt)), source="intersection"
+    )
+    traj.save(args.out)
+    print(
+        f"wrote {traj} to {args.out} (resampled {cfg.rate:g} Hz -> {1 / args.dt:g} Hz): "
+        f"{report['goal_reached'].mean():.1%} of pedestrians reached their goals, min pair "
+        f"distance {report['min_dist'].min():.3f} m, {time.perf_counter() - start:.1f} s"
+    )
+    return 0
+
+
+def _cmd_data_import(args: argparse.Namespace) -> int:
+    from cpjax.data.recorded import read_records, to_trajectories
+
+    rec = read_records(args.path)
+    traj = to_trajectories(
+        rec,
+        args.dt,
+        t0=args.t0,
+        max_gap=args.max_gap,
+        allow_gaps=args.allow_gaps,
+        source=str(args.path),
+    )
+    traj.save(args.out)
+    print(f"read {len(rec)} samples from {args.path}; wrote {traj} to {args.out}")
+    return 0
+
+
 def _cmd_data_ethucy(args: argparse.Namespace) -> int:
     from cpjax.data.ethucy import load_benchmark, load_files
 
@@ -259,6 +299,26 @@ def build_parser() -> argparse.ArgumentParser:
     orca.add_argument("--quiet", action="store_true", help="no progress bar")
     orca.add_argument("--out", required=True, help="output .npz path")
     orca.set_defaults(func=_cmd_data_orca)
+
+    inter = dsub.add_parser("intersection", help="scenario 2: pedestrians at an intersection")
+    inter.add_argument("--num", type=_positive_int, default=2600)
+    inter.add_argument("--seed", type=int, default=0)
+    inter.add_argument("--agents", type=_positive_int, default=4)
+    inter.add_argument("--duration", type=float, default=35.0, help="s, history included")
+    inter.add_argument("--history", type=float, default=5.0, help="s before the mission")
+    inter.add_argument("--dt", type=float, default=0.5, help="output step (MPC rate), s")
+    inter.add_argument("--records", default=None, help="also write the 20 Hz samples (CSV/npz)")
+    inter.add_argument("--out", required=True, help="output .npz path")
+    inter.set_defaults(func=_cmd_data_intersection)
+
+    imp = dsub.add_parser("import", help="recorded trajectories (CSV/npz: agent_id,time,x,y)")
+    imp.add_argument("path", help="recording file (see cpjax.data.recorded)")
+    imp.add_argument("--dt", type=float, required=True, help="output step, s")
+    imp.add_argument("--t0", type=int, default=0, help="index of mission step 0")
+    imp.add_argument("--max-gap", type=float, default=None, help="s (default 2.5 dt)")
+    imp.add_argument("--allow-gaps", action="store_true", help="mark long gaps missing")
+    imp.add_argument("--out", required=True, help="output .npz path")
+    imp.set_defaults(func=_cmd_data_import)
 
     eth = dsub.add_parser("ethucy", help="ETH/UCY pedestrians (frame ped x y text files)")
     eth.add_argument("path", help="the ETH/UCY folder (with splits.json), or one scene file")

@@ -94,3 +94,23 @@ def test_evaluate_runs_episodes_and_writes_metrics(tmp_path, capsys):
     assert set(doc["metrics"]) == {"open", "closed"}
     assert doc["metrics"]["closed"]["episodes"] == 3
     assert "guarantee" in capsys.readouterr().out
+
+
+def test_data_intersection_and_import(tmp_path, capsys):
+    out, rec, back = tmp_path / "i.npz", tmp_path / "rec.csv", tmp_path / "b.npz"
+    argv = ["data", "intersection", "--num", "3", "--duration", "6", "--history", "2"]
+    assert main([*argv, "--out", str(out), "--records", str(rec)]) == 0
+    from cpjax.data import Trajectories
+
+    a = Trajectories.load(out)
+    assert a.pos.shape == (3, 13, 4, 2) and a.t0 == 4  # 6 s at 2 Hz, 2 s of history
+    assert main(["data", "import", str(rec), "--dt", "0.5", "--t0", "4", "--out", str(back)]) == 0
+    b = Trajectories.load(back)
+    assert b.pos.shape == a.pos.shape
+    import numpy as np
+
+    np.testing.assert_allclose(b.pos, a.pos, atol=1e-6)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("agent_id,time,x\n1,0,0\n")
+    assert main(["data", "import", str(bad), "--dt", "0.5", "--out", str(back)]) == 2
+    assert "lacks" in capsys.readouterr().err
