@@ -57,6 +57,11 @@ class MPCConfig:
         re-solves from the shifted plan, in the manner of real-time iteration schemes);
         None: max_iter. A capped solve whose plan meets the constraints is MAX_ITER,
         a usable plan.
+      cold_restarts: when a cold solve (no u_init) ends other than SOLVED, it is
+        restarted from guesses that steer by ±these angles (rad) in the first half of the
+        mission and back in the second (a detour left or right); the best result is
+        kept (SOLVED over MAX_ITER over failures, then lower cost). From rest the
+        straight guess can leave the SQP in a poor basin next to an agent.
       exact_hessian: add the dynamics' Lagrangian curvature (from the QP duals, per
         stage, PSD-projected) to the QP Hessian; needs a backend that returns duals
         (OSQP). Without it the SQP is Gauss-Newton-like and converges linearly.
@@ -89,6 +94,7 @@ class MPCConfig:
     w_prox: float = 1.0
     max_iter: int = 30
     max_iter_warm: int | None = None
+    cold_restarts: tuple[float, ...] = (0.15, -0.15, 0.3, -0.3)
     tol: float = 1e-3
     trust_init: float = 0.5
     trust_max: float = 2.0

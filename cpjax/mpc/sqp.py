@@ -145,6 +145,7 @@ def _sqp(
     backend: OSQPBackend,
     warm_qp: tuple | None = None,
     steps: int | None = None,
+    cold: bool = False,
 ) -> Generator[tuple, Any, Solution]:
     """The SQP of one problem, written as a generator of requests.
 
@@ -252,7 +253,8 @@ def _sqp(
     it, qp_it, qp_time = 0, 0, 0.0
     qp_errors = 0
     converged = False
-    cap = cfg.max_iter if u_init is None or cfg.max_iter_warm is None else cfg.max_iter_warm
+    warm = u_init is not None and not cold and cfg.max_iter_warm is not None
+    cap = cfg.max_iter_warm if warm else cfg.max_iter
     while it < cap:
         it += 1
         if lin is None:
@@ -429,6 +431,33 @@ def _batched_models(model, reqs: list[tuple]) -> list[list[np.ndarray]]:
     return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
 
 
+_RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
+
+
+def _sqp_restarts(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp=None, steps=None):
+    """:func:`_sqp`, and for a cold solve that does not end SOLVED, the restarts of
+    ``cfg.cold_restarts``; the best solution is returned (iterations and times summed)."""
+    best = yield from _sqp(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp, steps)
+    if u_init is not None or best.status is Status.SOLVED or not cfg.cold_restarts:
+        return best
+    if best.u is None:  # an infinite region: no restart can help
+        return best
+    M = len(best.u)
+    base = initial_inputs(cfg, np.asarray(x0, np.float64), np.asarray(goal, np.float64), M)
+    its, qp_its, qp_time = best.iterations, best.qp_iterations, best.qp_time_s
+    for phi in cfg.cold_restarts:
+        guess = base.copy()
+        guess[: M // 2, 0] = phi
+        guess[M // 2 :, 0] = -phi
+        s = yield from _sqp(cfg, x0, Y, present, C, goal, guess, backend, None, steps, cold=True)
+        its, qp_its, qp_time = its + s.iterations, qp_its + s.qp_iterations, qp_time + s.qp_time_s
+        if (_RANK[s.status], s.cost) < (_RANK[best.status], best.cost):
+            best = s
+        if best.status is Status.SOLVED:
+            break
+    return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)
+
+
 def solve_mpc_batch(
     cfg: MPCConfig,
     problems: list[dict],
@@ -456,7 +485,7 @@ def solve_mpc_batch(
     start = time.perf_counter()
     rollout, model = _model_fns(cfg)
     gens = [
-        _sqp(
+        _sqp_restarts(
             cfg,
             p["x0"],
             p["Y"],
