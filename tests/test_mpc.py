@@ -237,3 +237,26 @@ def test_exact_hessian_converges_where_gauss_newton_crawls():
     assert exact.status is Status.SOLVED and exact.iterations < 30
     assert exact.cost <= gn.cost + 1e-6
     assert exact.slack <= MPCConfig().feas_tol
+
+
+def test_cold_restart_recovers_a_solve_the_straight_guess_loses():
+    # instance 0 of experiments/bench_mpc.py: from the straight guess the SQP stalls
+    # 1.7 m short of the goal; a detour guess solves it (below Ipopt's J = 354.9)
+    import dataclasses
+
+    rng = np.random.default_rng(0)
+    T = 20
+    cfg = MPCConfig()
+    x0 = np.array([-5 + rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), rng.uniform(-0.2, 0.2), 0.0])
+    goal = np.array([5 + rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)])
+    p = np.stack([rng.uniform(-2.5, 2.5, 3), rng.uniform(-2, 2, 3)], -1)
+    ang = rng.uniform(0, 2 * np.pi, 3)
+    v = rng.uniform(0, 1, 3)[:, None] * np.stack([np.cos(ang), np.sin(ang)], -1)
+    Y = p[None] + np.arange(1, T + 1)[:, None, None] * cfg.dt * v[None]
+    C = 0.3 + 0.02 * np.arange(T)
+    present = np.ones((T, 3), bool)
+    once = solve_mpc(dataclasses.replace(cfg, cold_restarts=()), x0, Y, present, C, goal)
+    assert once.status is Status.INFEASIBLE
+    best = solve_mpc(cfg, x0, Y, present, C, goal)
+    assert best.status is Status.SOLVED and best.cost < 355.0
+    assert best.iterations > once.iterations  # the restarts' iterations are counted
