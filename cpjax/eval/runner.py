@@ -25,6 +25,7 @@ so the serial loop and the batch follow the same algorithm.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -393,8 +394,27 @@ def _process_pool(n: int):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        _POOLS[n] = ProcessPoolExecutor(n, mp_context=multiprocessing.get_context("spawn"))
+        _POOLS[n] = ProcessPoolExecutor(
+            n,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_exit_with_parent,
+            initargs=(os.getpid(),),
+        )
     return _POOLS[n]
+
+
+def _exit_with_parent(parent: int) -> None:
+    """In a worker: exit as soon as the parent process is gone (a killed run must not
+    leave workers computing an orphaned chunk)."""
+    import threading
+
+    def watch():
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def _run_chunk(cfg, table, arrays, x0, goal, kw, predictions) -> BatchResult:

@@ -52,12 +52,13 @@ class MPCConfig:
         reports INFEASIBLE when the converged solution needs slack.
       w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
         damps the iterates and vanishes at convergence (u = ū).
-      max_iter, tol: SQP iterations and step tolerance (on inputs).
+      max_iter, tol: SQP iterations and step tolerance (on inputs). From rest a cold
+        solve needs ~25–50 iterations (docs/mpc.md), hence 80.
       max_iter_warm: the iteration cap of a warm-started solve (the closed loop's
         re-solves from the shifted plan, in the manner of real-time iteration schemes);
         None: max_iter. A capped solve whose plan meets the constraints is MAX_ITER,
         a usable plan.
-      cold_restarts: when a cold solve (no u_init) ends other than SOLVED, it is
+      cold_restarts: when a cold solve (no u_init) fails (INFEASIBLE, SOLVER_ERROR), it is
         restarted from guesses that steer by ±these angles (rad) in the first half of the
         mission and back in the second (a detour left or right); the best result is
         kept (SOLVED over MAX_ITER over failures, then lower cost). From rest the
@@ -92,7 +93,7 @@ class MPCConfig:
     exact_hessian: bool = True
     tol_merit: float = 5e-5
     w_prox: float = 1.0
-    max_iter: int = 30
+    max_iter: int = 80
     max_iter_warm: int | None = None
     cold_restarts: tuple[float, ...] = (0.15, -0.15, 0.3, -0.3)
     tol: float = 1e-3

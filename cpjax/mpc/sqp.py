@@ -431,15 +431,16 @@ def _batched_models(model, reqs: list[tuple]) -> list[list[np.ndarray]]:
     return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
 
 
+_OK_STATUS = (Status.SOLVED, Status.MAX_ITER)
 _RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
 
 
 def _sqp_restarts(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp=None, steps=None):
-    """:func:`_sqp`, and for a cold solve that does not end SOLVED, the restarts of
+    """:func:`_sqp`, and for a cold solve that fails (INFEASIBLE, SOLVER_ERROR), the restarts of
     ``cfg.cold_restarts``; the best solution is returned (iterations and times summed)."""
     best = yield from _sqp(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp, steps)
-    if u_init is not None or best.status is Status.SOLVED or not cfg.cold_restarts:
-        return best
+    if u_init is not None or best.status in _OK_STATUS or not cfg.cold_restarts:
+        return best  # a usable plan (MAX_ITER included) is kept: restarts cost time
     if best.u is None:  # an infinite region: no restart can help
         return best
     M = len(best.u)
@@ -453,7 +454,7 @@ def _sqp_restarts(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp=None, s
         its, qp_its, qp_time = its + s.iterations, qp_its + s.qp_iterations, qp_time + s.qp_time_s
         if (_RANK[s.status], s.cost) < (_RANK[best.status], best.cost):
             best = s
-        if best.status is Status.SOLVED:
+        if best.status in _OK_STATUS:
             break
     return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)
 
