@@ -195,27 +195,28 @@ def to_trajectories(
     if not dt > 0:
         raise ValueError(f"dt must be positive; got {dt}.")
     max_gap = 2.5 * dt if max_gap is None else max_gap
-    episodes = np.unique(rec.episode)
-    per_ep = []
-    for e in episodes:
-        m = rec.episode == e
-        per_ep.append((e, np.unique(rec.agent[m])))
-    N = max(len(a) for _, a in per_ep)
-    starts = {}
-    spans = []
-    for e, _ in per_ep:
-        te = rec.time[rec.episode == e]
-        starts[e] = float(te.min()) if t_start is None else float(t_start)
-        spans.append(float(te.max()) - starts[e])
+    # one sort groups the samples by episode, then agent, then time; every track is a
+    # contiguous slice (masks per episode and agent would cost O(episodes × samples))
+    o = np.lexsort((rec.time, rec.agent, rec.episode))
+    ep, ag, tt, xx, yy = rec.episode[o], rec.agent[o], rec.time[o], rec.x[o], rec.y[o]
+    episodes, ep_start = np.unique(ep, return_index=True)
+    ep_bounds = np.append(ep_start, len(ep))
+    tracks = []  # per episode: (agent ids, their slice bounds)
+    for a0, a1 in zip(ep_bounds[:-1], ep_bounds[1:], strict=True):
+        agents, first = np.unique(ag[a0:a1], return_index=True)
+        tracks.append((agents, np.append(first, a1 - a0) + a0))
+    N = max(len(agents) for agents, _ in tracks)
+    t_first, t_last = np.minimum.reduceat(tt, ep_start), np.maximum.reduceat(tt, ep_start)
+    starts = t_first if t_start is None else np.full(len(episodes), float(t_start))
+    spans = t_last - starts
     S = int(np.floor(max(spans) / dt + 1e-9)) + 1 if num_steps is None else int(num_steps)
     pos = np.zeros((len(episodes), S, N, 2), np.float32)
     valid = np.zeros((len(episodes), S, N), bool)
-    for i, (e, agents) in enumerate(per_ep):
-        grid = starts[e] + dt * np.arange(S)
+    for i, (e, (agents, bounds)) in enumerate(zip(episodes, tracks, strict=True)):
+        grid = starts[i] + dt * np.arange(S)
         for j, a in enumerate(agents):
-            m = (rec.episode == e) & (rec.agent == a)
-            o = np.argsort(rec.time[m])
-            t, x, y = rec.time[m][o], rec.x[m][o], rec.y[m][o]
+            sl = slice(bounds[j], bounds[j + 1])
+            t, x, y = tt[sl], xx[sl], yy[sl]
             inside = (grid >= t[0] - 1e-9) & (grid <= t[-1] + 1e-9)
             if len(t) > 1:
                 gaps = np.diff(t)
