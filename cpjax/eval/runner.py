@@ -39,10 +39,9 @@ from cpjax.data.trajectories import Trajectories
 from cpjax.dynamics import Bicycle
 from cpjax.mpc.backend import OSQPBackend, OSQPSettings, PIQPBackend
 from cpjax.mpc.problem import MPCConfig
-from cpjax.mpc.sqp import Status, solve_mpc_batch
+from cpjax.mpc.sqp import USABLE, solve_mpc_batch
 
 MODES = ("open", "closed")
-_OK = (Status.SOLVED, Status.MAX_ITER)
 
 
 @dataclasses.dataclass
@@ -312,7 +311,7 @@ def run_episodes(
             plans = np.zeros((B, T, 2))
             for b, s in enumerate(sols):
                 _record(status, iters, qp_iters, slack, stime, b, 0, s)
-                if s.status in _OK and s.u is not None:
+                if s.status in USABLE and s.u is not None:
                     plans[b] = s.u
                 else:
                     plans[b] = braking(cfg, T, x0[b, 3])
@@ -345,7 +344,7 @@ def run_episodes(
                 for b, s in enumerate(sols):
                     _record(status, iters, qp_iters, slack, stime, b, t, s)
                     shifted = problems[b]["u_init"]
-                    if s.status in _OK and s.u is not None:
+                    if s.status in USABLE and s.u is not None:
                         plans[b], qps[b] = s.u, s.qp
                     else:
                         qps[b] = None

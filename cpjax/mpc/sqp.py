@@ -48,6 +48,10 @@ class Status(enum.Enum):
     SOLVER_ERROR = "solver_error"
 
 
+#: statuses whose plan meets the constraints and may be applied
+USABLE = (Status.SOLVED, Status.MAX_ITER)
+
+
 @dataclasses.dataclass
 class Solution:
     """One MPC solve.
@@ -204,6 +208,10 @@ def _sqp(
     w_p = cfg.w_prox / cfg.input_scale**2
     stage_idx = st.stage_index
 
+    def feasible(reg, gv):
+        """The hard constraints within feas_tol (the regions count only without slack)."""
+        return gv <= cfg.feas_tol and (cfg.slack or float(reg.max(initial=0.0)) <= cfg.feas_tol)
+
     def merit_of(xs, us):
         reg, gv = _violations(cfg, xs, Y, present, radius, goal, st.goal_rows > 0)
         J = _cost(cfg, xs, us, goal)
@@ -290,10 +298,7 @@ def _sqp(
                     trust *= 0.5
                     warm_x = warm_y = None
                     continue
-                feasible_now = gv <= cfg.feas_tol and (
-                    cfg.slack or float(reg.max(initial=0.0)) <= cfg.feas_tol
-                )
-                if it > 1 and feasible_now:
+                if it > 1 and feasible(reg, gv):
                     break  # keep the last good iterate; reported MAX_ITER below
             failed = Status.INFEASIBLE if res.status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
             elapsed = time.perf_counter() - start
@@ -316,10 +321,7 @@ def _sqp(
         model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
         predicted = merit - model
         if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
-            feasible_now = gv <= cfg.feas_tol and (
-                cfg.slack or float(reg.max(initial=0.0)) <= cfg.feas_tol
-            )
-            if feasible_now:
+            if feasible(reg, gv):
                 converged = True  # the linearisation sees no more descent: stationary
                 break
             # infeasible yet no predicted descent: the model (curvature included) is too
@@ -350,8 +352,7 @@ def _sqp(
                 break
     # xs is the nonlinear rollout of us (every accepted iterate is rolled out)
     slack = float(reg.max(initial=0.0))
-    feasible = gv <= cfg.feas_tol and (cfg.slack or slack <= cfg.feas_tol)
-    if not feasible:
+    if not feasible(reg, gv):
         status = Status.INFEASIBLE  # no trajectory meeting the hard constraints was found
     elif converged:
         status = Status.SOLVED
@@ -431,7 +432,6 @@ def _batched_models(model, reqs: list[tuple]) -> list[list[np.ndarray]]:
     return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
 
 
-_OK_STATUS = (Status.SOLVED, Status.MAX_ITER)
 _RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
 
 
@@ -439,7 +439,7 @@ def _sqp_restarts(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp=None, s
     """:func:`_sqp`, and for a cold solve that fails (INFEASIBLE, SOLVER_ERROR), the restarts of
     ``cfg.cold_restarts``; the best solution is returned (iterations and times summed)."""
     best = yield from _sqp(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp, steps)
-    if u_init is not None or best.status in _OK_STATUS or not cfg.cold_restarts:
+    if u_init is not None or best.status in USABLE or not cfg.cold_restarts:
         return best  # a usable plan (MAX_ITER included) is kept: restarts cost time
     if best.u is None:  # an infinite region: no restart can help
         return best
@@ -454,7 +454,7 @@ def _sqp_restarts(cfg, x0, Y, present, C, goal, u_init, backend, warm_qp=None, s
         its, qp_its, qp_time = its + s.iterations, qp_its + s.qp_iterations, qp_time + s.qp_time_s
         if (_RANK[s.status], s.cost) < (_RANK[best.status], best.cost):
             best = s
-        if best.status in _OK_STATUS:
+        if best.status in USABLE:
             break
     return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)
 
