@@ -12,8 +12,6 @@ when missing; results go to ``out``.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.mpc.problem import MPCConfig
+from cpjax.reproduce._common import Laps, cache_key, folders
 
 PAPER = {
     "coverage_t0": "498/500",
@@ -82,17 +81,13 @@ class Scenario1Config:
         return d
 
 
-def _key(obj: Any) -> str:
-    return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:10]
-
-
 def load_data(cfg: Scenario1Config, cache_dir: Path, progress: bool = True):
     """The ORCA recordings (cached) and their train/cal/test split."""
     from cpjax.data import Trajectories
     from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
 
     sim = CircleCrossingConfig(T=cfg.T)
-    path = cache_dir / f"orca_{cfg.recordings}_{cfg.seed}_{_key(sim.to_dict())}.npz"
+    path = cache_dir / f"orca_{cfg.recordings}_{cfg.seed}_{cache_key(sim.to_dict())}.npz"
     if path.exists():
         traj = Trajectories.load(path)
     else:
@@ -113,7 +108,7 @@ def load_predictor(cfg: Scenario1Config, train_set, cache_dir: Path, progress: b
     if cfg.predictor not in ("lstm", "social_lstm"):
         raise ValueError(f"predictor must be cv, lstm or social_lstm; got {cfg.predictor!r}.")
     tcfg = TrainConfig(epochs=cfg.epochs, seed=cfg.seed)
-    key = _key([cfg.recordings, list(cfg.split), cfg.seed, cfg.predictor, tcfg.to_dict()])
+    key = cache_key([cfg.recordings, list(cfg.split), cfg.seed, cfg.predictor, tcfg.to_dict()])
     d = cache_dir / "models" / f"scenario1_{cfg.predictor}_{key}"
     if (d / "predictor.json").exists():
         pred = ckpt.load(d)
@@ -132,73 +127,60 @@ def run(
     figures: bool = True,
 ) -> dict[str, Any]:
     """Run the reproduction; write metrics.json, table.md and the figures to ``out``."""
-    from cpjax.conformal import calibrate, calibration_scores, table_from_scores
+    from cpjax.conformal import calibration_scores, table_from_scores
     from cpjax.eval import Predictions, run_episodes
     from cpjax.eval.metrics import summarize, table_rows
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
-    out, cache_dir = Path(out), Path(cache_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
-
-    def lap(name, t):
-        timings[name] = round(time.perf_counter() - t, 2)
-        if progress:
-            print(f"[scenario1] {name}: {timings[name]:.1f} s", flush=True)
-
-    t = time.perf_counter()
-    train_set, cal, test = load_data(cfg, cache_dir, progress)
-    lap("data", t)
-    t = time.perf_counter()
-    predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
-    lap("predictor", t)
-    t = time.perf_counter()
-    table = calibrate(predictor, cal, cfg.delta, cfg.T)
-    preds = Predictions.of(predictor, test, cfg.T, cfg.T)
-    lap("calibration_and_predictions", t)
+    out, cache_dir = folders(out, cache_dir)
+    laps = Laps("scenario1", progress)
+    with laps("data"):
+        train_set, cal, test = load_data(cfg, cache_dir, progress)
+    with laps("predictor"):
+        predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
+    with laps("calibration_and_predictions"):
+        # one sweep of the calibration set: the table, and the scores Fig. 2 shows
+        cal_scores, defined = calibration_scores(predictor, cal, cfg.T, cfg.T)
+        cal_scores = np.asarray(cal_scores)
+        table = table_from_scores(cal_scores, cfg.delta, cfg.T, defined=defined)
+        preds = Predictions.of(predictor, test, cfg.T, cfg.T)
     x0, goal = np.array(cfg.x0), np.array(cfg.goal)
     results, metrics = {}, {}
     for mode in ("open", "closed"):
-        t = time.perf_counter()
-        r = run_episodes(
-            cfg.mpc,
-            predictor,
-            table,
-            test,
-            x0,
-            goal,
-            mode=mode,
-            workers=cfg.workers,
-            processes=cfg.processes,
-            predictions=preds,
-            solver=cfg.solver,
-            progress=progress,
-        )
-        lap(f"{mode}_loop", t)
+        with laps(f"{mode}_loop"):
+            r = run_episodes(
+                cfg.mpc,
+                predictor,
+                table,
+                test,
+                x0,
+                goal,
+                mode=mode,
+                workers=cfg.workers,
+                processes=cfg.processes,
+                predictions=preds,
+                solver=cfg.solver,
+                progress=progress,
+            )
         results[mode], metrics[mode] = r, summarize(r, table)
         if progress:
             print(f"[scenario1] {mode} loop: {metrics[mode]['verdict']}", flush=True)
-    cal_scores, _ = calibration_scores(predictor, cal, cfg.T, cfg.T)
-    fig_T = [1, 5, 10, 20]
-    C_by_T = {
-        T_: table_from_scores(np.asarray(cal_scores), cfg.delta, T_).C.tolist() for T_ in fig_T
-    }
     if figures:
-        t = time.perf_counter()
         from cpjax.reproduce import figures as figs
 
-        # the paper's Fig. 2 cells (t = 10, τ = 15, 18); shorter missions use their middle
-        ft, taus = (10, (15, 18)) if cfg.T >= 18 else (cfg.T // 2, (cfg.T // 2 + 1, cfg.T))
-        figs.score_histograms(
-            np.asarray(cal_scores), C_by_T, out / "fig2_scores.png", ft, taus, cfg.mpc.dt
-        )
-        e = cfg.figure_episode
-        g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
-        figs.snapshots(*g, test, preds, table, results, e, out / "fig3_snapshots.png")
-        figs.animation(*g, test, preds, table, results["closed"], e, out / "episode.gif")
-        lap("figures", t)
+        with laps("figures"):
+            C_by_T = {
+                T_: table_from_scores(cal_scores, cfg.delta, T_, defined=defined).C.tolist()
+                for T_ in (1, 5, 10, 20)
+            }
+            # the paper's Fig. 2 cells (t = 10, τ = 15, 18); short missions: their middle
+            ft, taus = (10, (15, 18)) if cfg.T >= 18 else (cfg.T // 2, (cfg.T // 2 + 1, cfg.T))
+            figs.score_histograms(cal_scores, C_by_T, out / "fig2_scores.png", ft, taus, cfg.mpc.dt)
+            e = cfg.figure_episode
+            g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
+            figs.snapshots(*g, test, preds, table, results, e, out / "fig3_snapshots.png")
+            figs.animation(*g, test, preds, table, results["closed"], e, out / "episode.gif")
     wall = time.perf_counter() - start
     doc = {
         "scenario": "scenario1",
@@ -206,7 +188,7 @@ def run(
         "predictor": pinfo,
         "table": table.to_dict(),
         "metrics": metrics,
-        "timings_s": timings,
+        "timings_s": laps.timings,
         "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
     }
     write_json(out / "metrics.json", doc)

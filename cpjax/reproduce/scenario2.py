@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.mpc.problem import MPCConfig
-from cpjax.reproduce.scenario1 import _key
+from cpjax.reproduce._common import Laps, cache_key, folders
 
 PAPER = {
     "violations": "1/100",
@@ -89,7 +89,9 @@ def load_data(cfg: Scenario2Config, cache_dir: Path, progress: bool = True):
         traj = to_trajectories(rec, cfg.dt, t0=int(round(5.0 / cfg.dt)), source=cfg.recordings_path)
     else:
         sim = IntersectionConfig()
-        path = cache_dir / f"intersection_{cfg.recordings}_{cfg.seed}_{_key(sim.to_dict())}.npz"
+        path = (
+            cache_dir / f"intersection_{cfg.recordings}_{cfg.seed}_{cache_key(sim.to_dict())}.npz"
+        )
         if path.exists():
             traj = Trajectories.load(path)
         else:
@@ -122,7 +124,7 @@ def load_predictor(cfg: Scenario2Config, train_set, cache_dir: Path, progress: b
 
     tcfg = TrainConfig(epochs=cfg.epochs, seed=cfg.seed, rollout_horizon=cfg.H)
     src = cfg.recordings_path or cfg.recordings
-    key = _key([src, list(cfg.split), cfg.seed, tcfg.to_dict()])
+    key = cache_key([src, list(cfg.split), cfg.seed, tcfg.to_dict()])
     d = cache_dir / "models" / f"scenario2_lstm_{key}"
     if (d / "predictor.json").exists():
         pred = ckpt.load(d, num_agents=train_set.num_agents)
@@ -140,93 +142,77 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
     from cpjax.reproduce import figures as figs
 
     start = time.perf_counter()
-    out, cache_dir = Path(out), Path(cache_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    cache_dir.mkdir(parents=True, exist_ok=True)
-    timings = {}
-
-    def lap(name, t):
-        timings[name] = round(time.perf_counter() - t, 2)
-        if progress:
-            print(f"[scenario2] {name}: {timings[name]:.1f} s", flush=True)
-
-    t = time.perf_counter()
-    train_set, cal, test = load_data(cfg, cache_dir, progress)
-    lap("data", t)
-    t = time.perf_counter()
-    predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
-    lap("predictor", t)
-    t = time.perf_counter()
-    table = calibrate(predictor, cal, cfg.delta, cfg.T_cal, cfg.H)
-    kappa = table.min_over_t()
-    # the mission table: the κ-step region min_t C[t, κ] at every one of the 60 steps
-    mission = dataclasses.replace(
-        kappa, C=np.tile(kappa.C[0], (cfg.mission_steps, 1)), T=cfg.mission_steps
-    )
-    mission = dataclasses.replace(mission, delta_bar=table.delta_bar)
-    preds = Predictions.of(predictor, test, cfg.mission_steps, cfg.H)
-    lap("calibration_and_predictions", t)
-    t = time.perf_counter()
-    r = run_episodes(
-        cfg.mpc,
-        predictor,
-        mission,
-        test,
-        np.array(cfg.x0),
-        np.array(cfg.goal),
-        mode="closed",
-        H=cfg.H,
-        workers=1,
-        processes=cfg.processes,
-        predictions=preds,
-        solver=cfg.solver,
-        progress=progress,
-    )
-    lap("closed_loop", t)
+    out, cache_dir = folders(out, cache_dir)
+    laps = Laps("scenario2", progress)
+    with laps("data"):
+        train_set, cal, test = load_data(cfg, cache_dir, progress)
+    with laps("predictor"):
+        predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
+    with laps("calibration_and_predictions"):
+        table = calibrate(predictor, cal, cfg.delta, cfg.T_cal, cfg.H)
+        kappa = table.min_over_t()
+        # the mission table: the κ-step region min_t C[t, κ] at every one of the 60 steps
+        # (δ̄ stays δ/T_cal, the level the regions were calibrated at)
+        mission = dataclasses.replace(
+            kappa, C=np.tile(kappa.C[0], (cfg.mission_steps, 1)), T=cfg.mission_steps
+        )
+        preds = Predictions.of(predictor, test, cfg.mission_steps, cfg.H)
+    with laps("closed_loop"):
+        r = run_episodes(
+            cfg.mpc,
+            predictor,
+            mission,
+            test,
+            np.array(cfg.x0),
+            np.array(cfg.goal),
+            mode="closed",
+            H=cfg.H,
+            workers=1,
+            processes=cfg.processes,
+            predictions=preds,
+            solver=cfg.solver,
+            progress=progress,
+        )
     m = summarize(r, mission)
+
     # one-step coverage pooled over (episode, t) cells: the paper's 99.985 %
+    def pooled_rate(inside):
+        return {
+            "covered": int(inside.sum()),
+            "total": int(inside.size),
+            "rate": float(inside.mean()),
+        }
+
     ok = preds.defined[:, 0]
-    cells = r.covered[:, ok, 0]
-    cal_rows = ok.copy()
-    cal_rows[cfg.T_cal :] = False
+    first = ok & (np.arange(len(ok)) < cfg.T_cal)
     pooled = {
-        "all_steps": {"covered": int(cells.sum()), "total": int(cells.size)},
-        "first_T_cal_steps": {
-            "covered": int(r.covered[:, cal_rows, 0].sum()),
-            "total": int(r.covered[:, cal_rows, 0].size),
-        },
+        "all_steps": pooled_rate(r.covered[:, ok, 0]),
+        "first_T_cal_steps": pooled_rate(r.covered[:, first, 0]),
+        # the same cells under Theorem 1's own table (C[t, 1] per t, t < T_cal)
+        "theorem1_table_first_T_cal_steps": pooled_rate(
+            r.scores[:, : cfg.T_cal, 0] <= table.C[:, 0][None]
+        ),
         "bound": 1 - table.delta_bar,
-    }
-    for v in pooled.values():
-        if isinstance(v, dict):
-            v["rate"] = v["covered"] / v["total"]
-    # the same cells under Theorem 1's own table (C[t, 1] per t, t < T_cal), for contrast
-    proper = r.scores[:, : cfg.T_cal, 0] <= table.C[:, 0][None]
-    pooled["theorem1_table_first_T_cal_steps"] = {
-        "covered": int(proper.sum()),
-        "total": int(proper.size),
-        "rate": float(proper.mean()),
     }
     m["one_step_pooled"] = pooled
     if progress:
         print(f"[scenario2] {m['verdict']}", flush=True)
-    t = time.perf_counter()
-    box = (-25, 25, -35, 45)
-    figs.snapshots(
-        cfg.mission_steps,
-        cfg.goal,
-        cfg.mpc.r_goal,
-        test,
-        preds,
-        mission,
-        {"closed": r},
-        cfg.figure_episode,
-        out / "fig5_snapshots.png",
-        times=(4, 8, 36),
-        box=box,
-        modes=("closed",),
-    )
-    lap("figures", t)
+    with laps("figures"):
+        box = (-25, 25, -35, 45)
+        figs.snapshots(
+            cfg.mission_steps,
+            cfg.goal,
+            cfg.mpc.r_goal,
+            test,
+            preds,
+            mission,
+            {"closed": r},
+            cfg.figure_episode,
+            out / "fig5_snapshots.png",
+            times=(4, 8, 36),
+            box=box,
+            modes=("closed",),
+        )
     wall = time.perf_counter() - start
     doc = {
         "scenario": "scenario2",
@@ -235,7 +221,7 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
         "table": table.to_dict(),
         "kappa_regions": kappa.C[0].tolist(),
         "metrics": m,
-        "timings_s": timings,
+        "timings_s": laps.timings,
         "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
     }
     write_json(out / "metrics.json", doc)

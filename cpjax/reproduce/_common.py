@@ -1,0 +1,44 @@
+"""What the reproductions share: cache keys, output folders, and stage timings."""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+
+def cache_key(obj: Any) -> str:
+    """A short stable hash of a JSON-serialisable description (cache file names)."""
+    return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def folders(out, cache_dir) -> tuple[Path, Path]:
+    """The results and cache folders, created."""
+    out, cache_dir = Path(out), Path(cache_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    return out, cache_dir
+
+
+class Laps:
+    """Wall time of each named stage of a run, printed as it ends when ``progress``.
+
+    with laps("data"):
+        ...
+    laps.timings  # {"data": 1.23, ...}
+    """
+
+    def __init__(self, tag: str, progress: bool):
+        self.tag, self.progress = tag, progress
+        self.timings: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        start = time.perf_counter()
+        yield
+        self.timings[name] = round(time.perf_counter() - start, 2)
+        if self.progress:
+            print(f"[{self.tag}] {name}: {self.timings[name]:.1f} s", flush=True)
