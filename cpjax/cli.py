@@ -185,25 +185,16 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from cpjax.reproduce import scenario1, scenario2
 
     if args.scenario == "scenario2":
-        cfg2 = scenario2.Scenario2Config.quick() if args.quick else scenario2.Scenario2Config()
-        if args.recordings:
-            cfg2 = dataclasses.replace(cfg2, recordings_path=args.recordings)
-        if args.solver:
-            cfg2 = dataclasses.replace(cfg2, solver=args.solver)
-        out = args.out or f"results/scenario2{'_quick' if args.quick else ''}"
-        doc = scenario2.run(cfg2, out, args.cache, progress=not args.quiet)
-        print((Path(out) / "table.md").read_text())
-        print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
-        return 0
-    cfg = scenario1.Scenario1Config.quick() if args.quick else scenario1.Scenario1Config()
-    over = {k: v for k, v in (("predictor", args.predictor), ("solver", args.solver)) if v}
-    if args.test_episodes:
-        s = cfg.split
-        over["split"] = (s[0], s[1], args.test_episodes)
-        over["recordings"] = max(cfg.recordings, s[0] + s[1] + args.test_episodes)
-    cfg = dataclasses.replace(cfg, **over)
-    out = args.out or f"results/scenario1{'_quick' if args.quick else ''}"
-    doc = scenario1.run(cfg, out, args.cache, progress=not args.quiet)
+        mod = scenario2
+        cfg = scenario2.Scenario2Config.quick() if args.quick else scenario2.Scenario2Config()
+        over = {"recordings_path": args.recordings, "solver": args.solver}
+    else:
+        mod = scenario1
+        cfg = scenario1.Scenario1Config.make(args.quick, args.test_episodes)
+        over = {"predictor": args.predictor, "solver": args.solver}
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v})
+    out = args.out or f"results/{args.scenario}{'_quick' if args.quick else ''}"
+    doc = mod.run(cfg, out, args.cache, progress=not args.quiet)
     print((Path(out) / "table.md").read_text())
     print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
     return 0
@@ -213,8 +204,9 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     import dataclasses
 
     from cpjax.reproduce import sweep1
+    from cpjax.reproduce.scenario1 import Scenario1Config
 
-    cfg = sweep1.config_for(args.quick, args.test_episodes)
+    cfg = Scenario1Config.make(args.quick, args.test_episodes)
     if args.predictor:
         cfg = dataclasses.replace(cfg, predictor=args.predictor)
     out = args.out or f"results/sweeps{'_quick' if args.quick else ''}"
@@ -370,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
     rep.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     rep.add_argument("--solver", choices=["piqp", "osqp"], default=None)
-    rep.add_argument("--test-episodes", type=_positive_int, default=None)
+    rep.add_argument("--test-episodes", type=_positive_int, default=None, help="scenario1 only")
     rep.add_argument(
         "--recordings", default=None, help="scenario2: your own CSV/npz recordings (data.recorded)"
     )

@@ -15,11 +15,11 @@ from cpjax.stats import clopper_pearson
 FAILED = ("infeasible", "solver_error")
 
 
-def _rate(k: int, n: int, bound: float | None, kind: str) -> dict[str, Any]:
+def _rate(k: int, n: int, bound: float | None = None) -> dict[str, Any]:
     lo, hi = clopper_pearson(int(k), int(n))
     out = {"count": int(k), "n": int(n), "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
     if bound is not None:
-        out[kind] = bound
+        out["bound"] = bound
     return out
 
 
@@ -45,15 +45,15 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
     ok = ~result.failed
     cost = result.cost[ok]
     cov = coverage_from_scores(table, result.scores)
-    viol = _rate(int(result.violated.sum()), B, delta, "bound")
+    viol = _rate(int(result.violated.sum()), B, delta)
     out: dict[str, Any] = {
         "mode": result.mode,
         "episodes": B,
         "violations": viol,
-        "infeasible_steps": _rate(int(failed_solve.sum()), failed_solve.size, None, ""),
-        "episodes_with_fallback": _rate(int(result.failed.sum()), B, None, ""),
-        "slack_steps": _rate(int((result.slack > slack_tol).sum()), result.slack.size, None, ""),
-        "goal_reached": _rate(int(result.goal_reached.sum()), B, None, ""),
+        "infeasible_steps": _rate(int(failed_solve.sum()), failed_solve.size),
+        "episodes_with_fallback": _rate(int(result.failed.sum()), B),
+        "slack_steps": _rate(int((result.slack > slack_tol).sum()), result.slack.size),
+        "goal_reached": _rate(int(result.goal_reached.sum()), B),
         "cost": {
             "mean": float(cost.mean()) if cost.size else float("nan"),
             "median": float(np.median(cost)) if cost.size else float("nan"),

@@ -80,6 +80,20 @@ class Scenario1Config:
         d["mpc"] = dataclasses.asdict(self.mpc)
         return d
 
+    @classmethod
+    def make(cls, quick: bool = False, test_episodes: int | None = None) -> Scenario1Config:
+        """The full or quick run, optionally with another number of test episodes (more
+        recordings are simulated when the split needs them)."""
+        cfg = cls.quick() if quick else cls()
+        if test_episodes:
+            s = cfg.split
+            cfg = dataclasses.replace(
+                cfg,
+                split=(s[0], s[1], test_episodes),
+                recordings=max(cfg.recordings, s[0] + s[1] + test_episodes),
+            )
+        return cfg
+
 
 def load_data(cfg: Scenario1Config, cache_dir: Path, progress: bool = True):
     """The ORCA recordings (cached) and their train/cal/test split."""

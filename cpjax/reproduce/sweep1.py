@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -119,15 +118,3 @@ def plot(rows, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def config_for(quick: bool, test_episodes: int | None) -> Scenario1Config:
-    cfg = Scenario1Config.quick() if quick else Scenario1Config()
-    if test_episodes:
-        s = cfg.split
-        cfg = dataclasses.replace(
-            cfg,
-            split=(s[0], s[1], test_episodes),
-            recordings=max(cfg.recordings, s[0] + s[1] + test_episodes),
-        )
-    return cfg
