@@ -30,16 +30,13 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
 from cpjax.conformal.table import RegionTable, prediction_sweep
 from cpjax.data.trajectories import Trajectories
-from cpjax.dynamics import Bicycle
 from cpjax.mpc.backend import OSQPBackend, OSQPSettings, PIQPBackend
 from cpjax.mpc.problem import MPCConfig
-from cpjax.mpc.sqp import USABLE, solve_mpc_batch
+from cpjax.mpc.sqp import USABLE, _model_fns, solve_mpc_batch
 
 MODES = ("open", "closed")
 
@@ -149,17 +146,6 @@ class Predictions:
     def of(cls, predictor, episodes: Trajectories, T: int, H: int) -> Predictions:
         pred, scores, defined = prediction_sweep(predictor, episodes, T, H)
         return cls(np.asarray(pred), np.asarray(scores), defined)
-
-
-_PLANT: dict = {}
-
-
-def _plant(cfg: MPCConfig):
-    key = (cfg.dt, cfg.length)
-    if key not in _PLANT:
-        bike = Bicycle(cfg.dt, cfg.length)
-        _PLANT[key] = (jax.jit(jax.vmap(bike.step)), jax.jit(jax.vmap(bike.rollout)))
-    return _PLANT[key]
 
 
 SOLVERS = ("osqp", "piqp")
@@ -281,7 +267,8 @@ def run_episodes(
     valid = np.asarray(episodes.valid)  # [B, S, N]
     pos = np.asarray(episodes.pos, np.float64)
     t0 = episodes.t0
-    step, rollout = _plant(cfg)
+    rollout = _model_fns(cfg)[0]  # the SQP's batched bicycle rollout is the true plant
+    f32 = np.float32
     n_solves = 1 if mode == "open" else T
     status = np.full((B, n_solves), "", dtype="<U12")
     iters = np.zeros((B, n_solves), np.int64)
@@ -317,7 +304,7 @@ def run_episodes(
                     plans[b] = braking(cfg, T, x0[b, 3])
                     fallback[b] = True
             u_applied = plans
-            x = np.asarray(rollout(jnp.asarray(x0), jnp.asarray(plans)), np.float64)
+            x = np.asarray(rollout(x0.astype(f32), plans.astype(f32)), np.float64)
             bar.update(1)
         else:
             plans: list[np.ndarray | None] = [None] * B
@@ -351,9 +338,8 @@ def run_episodes(
                         fallback[b, t] = True
                         plans[b] = shifted if shifted is not None else braking(cfg, M, x[b, t, 3])
                     u_applied[b, t] = plans[b][0]
-                x[:, t + 1] = np.asarray(
-                    step(jnp.asarray(x[:, t]), jnp.asarray(u_applied[:, t])), np.float64
-                )
+                one = rollout(x[:, t].astype(f32), u_applied[:, t, None].astype(f32))  # [B, 2, 4]
+                x[:, t + 1] = np.asarray(one, np.float64)[:, 1]
                 bar.update(1)
     finally:
         bar.close()
