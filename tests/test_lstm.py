@@ -9,8 +9,8 @@ import pytest
 
 from cpjax.conformal import calibrate
 from cpjax.data import Trajectories
-from cpjax.predictors import checkpoint
-from cpjax.predictors.lstm import LSTMConfig, LSTMPredictor, social_grid
+from cpjax.predictors import ConstantVelocity, checkpoint
+from cpjax.predictors.lstm import LSTMConfig, LSTMPredictor, branch_schedule, social_grid
 from cpjax.predictors.train import TrainConfig, train
 from cpjax.sim import WalkerConfig, random_walkers
 
@@ -31,17 +31,92 @@ def walkers():
 
 
 @pytest.mark.parametrize("model", ["lstm", "social_lstm"])
-def test_sweep_equals_per_t_calls(model, walkers):
+@pytest.mark.parametrize("H, limit", [(6, 22), (8, 19)])  # 19: a triangle packed in pairs
+def test_sweep_equals_per_t_calls(model, H, limit, walkers):
     pr = _random_predictor(model)
     pos, valid = jnp.asarray(walkers.pos[0]), jnp.asarray(walkers.valid[0])
-    sweep = jax.jit(lambda p, v: pr.sweep(pr.params, p, v, 10, 8, 6))(pos, valid)
-    limited = jax.jit(lambda p, v: pr.sweep(pr.params, p, v, 10, 8, 6, limit=22))(pos, valid)
-    one = jax.jit(lambda p, v, t: pr.predict(pr.params, p, v, t, 6))
+    sweep = jax.jit(lambda p, v: pr.sweep(pr.params, p, v, 10, 8, H))(pos, valid)
+    limited = jax.jit(lambda p, v: pr.sweep(pr.params, p, v, 10, 8, H, limit=limit))(pos, valid)
+    one = jax.jit(lambda p, v, t: pr.predict(pr.params, p, v, t, H))
     for i in range(8):
         ref = one(pos, valid, 10 + i)
         np.testing.assert_allclose(sweep[i], ref, rtol=1e-5, atol=1e-5)
-        n = min(6, 22 - 1 - (10 + i))  # steps below the limit
+        n = min(H, limit - 1 - (10 + i))  # steps below the limit
         np.testing.assert_allclose(limited[i, :n], ref[:n], rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(limited[i, n:], 0.0)
+
+
+@pytest.mark.parametrize(
+    "T, H, t0, limit",
+    [
+        (20, 20, 20, 41),
+        (20, 20, 20, None),
+        (8, 6, 10, 22),
+        (30, 10, 10, 71),
+        (7, 5, 3, 9),
+        (5, 1, 2, None),
+        (6, 4, 2, 6),
+    ],
+)
+def test_branch_schedule_emits_every_needed_cell_once(T, H, t0, limit):
+    """Replay the packed rows: every (t, κ >= 2) inside the recordings is computed in
+    exactly one slot, at the place ``cell`` names, and nothing else is asked for."""
+    s = branch_schedule(T, H, t0, limit)
+    L = np.full(T, H) if limit is None else np.clip(limit - 1 - t0 - np.arange(T), 0, H)
+    need = {(t, k) for t in range(T) for k in range(2, L[t] + 1)}
+    assert s.width * s.rows >= len(need)
+    seen = {}
+    for r in range(s.rows):
+        assert s.start[0, r]  # every row starts a branch at step 0
+        for step in range(s.width):
+            if s.start[step, r]:
+                b, k = int(s.load[step, r]), 2
+            else:
+                k += 1
+            if k <= L[b]:
+                assert (b, k) not in seen
+                seen[(b, k)] = step * s.rows + r
+    assert set(seen) == need
+    for t in range(T):
+        for k in range(2, H + 1):
+            assert s.cell[t, k - 2] == seen.get((t, k), s.width * s.rows)
+    if (T, H, t0, limit) == (20, 20, 20, 41):  # scenario 1: 190 calls, no idle slot
+        assert (s.width, s.rows) == (19, 10)
+
+
+@pytest.mark.parametrize("model", ["lstm", "social_lstm"])
+def test_sweep_batch_chunks_equal_per_recording_sweeps(model, walkers):
+    pr = _random_predictor(model)
+    pr.ROWS = 40  # 1 recording per chunk at limit 19 (4 rows x 3 agents): 6 chunks
+    pos, valid = walkers.batch_last_arrays()
+    out = jax.jit(lambda p, v: pr.sweep_batch(pr.params, p, v, 10, 8, 8, 19))(pos, valid)
+    one = jax.jit(lambda p, v: pr.sweep(pr.params, p, v, 10, 8, 8, 19))
+    for k in range(len(walkers)):
+        ref = one(jnp.asarray(walkers.pos[k]), jnp.asarray(walkers.valid[k]))
+        np.testing.assert_allclose(out[..., k], ref, rtol=1e-5, atol=1e-5)
+
+
+def test_plain_lstm_learns_what_its_own_past_holds():
+    """Walkers on circles: constant velocity drifts off, a trained LSTM follows the turn
+    (scenario 1's ORCA walkers hold almost nothing of this kind; see docs/predictors.md)."""
+    rng = np.random.default_rng(0)
+    shape = (400, 1, 2)
+    w, v = rng.uniform(-0.15, 0.15, shape), rng.uniform(0.05, 0.15, shape)
+    th = rng.uniform(0, 2 * np.pi, shape) + w * np.arange(24)[None, :, None]
+    pos = np.cumsum(np.stack([v * np.cos(th), v * np.sin(th)], -1), axis=1).astype(np.float32)
+    data = Trajectories(pos, np.ones(pos.shape[:3], bool), t0=12)
+    tr, te = data.split([300, 100], seed=0)
+    tcfg = TrainConfig(epochs=25, batch_size=32, rollout_horizon=11, warmup_steps=20)
+    pr, _ = train(tr, model_config=LSTMConfig(hidden=32, embed=16), config=tcfg)
+
+    def ade(f):
+        pred = jax.vmap(lambda p, v: f(p, v, 12, 11))(jnp.asarray(te.pos), jnp.asarray(te.valid))
+        return float(np.linalg.norm(np.asarray(pred) - te.pos[:, 13:24], axis=-1).mean())
+
+    cv = ConstantVelocity()
+    ade_cv = ade(lambda p, v, t, h: cv.predict((), p, v, t, h))
+    ade_lstm = ade(lambda p, v, t, h: pr.predict(pr.params, p, v, t, h))
+    assert ade_lstm < 0.5 * ade_cv, (ade_lstm, ade_cv)
 
 
 @pytest.mark.parametrize("model", ["lstm", "social_lstm"])

@@ -31,6 +31,7 @@ zero increment at s; absent agents are never pooled.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any
 
 import flax.linen as nn
@@ -86,6 +87,13 @@ def social_grid(pos: jax.Array, present: jax.Array, n: int, cell_side: float) ->
     return (cell[..., None] == jnp.arange(n * n)) & inside[..., None]
 
 
+def _sigmoid(z):
+    """The logistic function as 0.5 tanh(z / 2) + 0.5: the same function, and on CPU
+    XLA's tanh is markedly faster than its logistic (the sweep's gates are a third of
+    its time)."""
+    return 0.5 * jnp.tanh(0.5 * z) + 0.5
+
+
 class RecurrentCore(nn.Module):
     """One time step for all agents of an episode."""
 
@@ -106,7 +114,7 @@ class RecurrentCore(nn.Module):
             x = jnp.concatenate(
                 [x, nn.relu(nn.Dense(cfg.embed, name="pool_embedding")(pooled))], -1
             )
-        new_carry, h = nn.OptimizedLSTMCell(cfg.hidden, name="lstm")(carry, x)
+        new_carry, h = nn.OptimizedLSTMCell(cfg.hidden, gate_fn=_sigmoid, name="lstm")(carry, x)
         keep = present[:, None]
         new_carry = jax.tree.map(lambda n_, o: jnp.where(keep, n_, o), new_carry, carry)
         # residual output: the next increment is the input increment plus a learned
@@ -127,7 +135,7 @@ class LSTMPredictor(Predictor):
     :func:`cpjax.predictors.train.train` or :func:`cpjax.predictors.checkpoint.load`.
     """
 
-    CHUNK = 64  # recordings per chunk of the calibration sweep
+    ROWS = 2048  # core rows per step of one chunk of the calibration sweep
 
     def __init__(self, cfg: LSTMConfig, params: Any):
         self.cfg = cfg
@@ -190,18 +198,22 @@ class LSTMPredictor(Predictor):
           out: f32[N, 2] its predicted normalised increment; pos: f32[N, 2] the last
             observed positions; present: bool[N].
         Returns:
-          f32[H, N, 2] predicted positions.
+          f32[H, N, 2] predicted positions (H - 1 core calls: the first position comes
+          from ``out``, each later one from the core fed the previous prediction).
         """
         scale = self.cfg.scale
+        p1 = pos + scale * out
+        if horizon == 1:
+            return p1[None]
 
         def step(c, _):
             carry, out, p = c
-            p = p + scale * out
             carry, out = self.core.apply(params, carry, out, p, present)
+            p = p + scale * out
             return (carry, out, p), p
 
-        _, preds = jax.lax.scan(step, (carry, out, pos), None, length=horizon)
-        return preds
+        _, rest = jax.lax.scan(step, (carry, out, p1), None, length=horizon - 1)
+        return jnp.concatenate([p1[None], rest])
 
     # --- the predictor protocol ----------------------------------------------------------
     def predict(self, params, pos, valid, t, horizon):
@@ -213,40 +225,58 @@ class LSTMPredictor(Predictor):
         """Encode once, then branch a rollout from every t (see the protocol).
 
         ``limit``: optional static length of the real recording; predictions of steps
-        >= limit are not computed (they are returned as 0). The branches still running
-        at rollout step κ are those with t0 + t + κ < limit, a prefix of the branches,
-        so each step runs on a static slice.
+        >= limit are not computed (they are returned as 0).
+
+        The branches' rollouts (branch t needs ``L_t - 1`` core calls for its ``L_t``
+        predictions) are packed back to back into rows of equal length by
+        :func:`branch_schedule`, so one ``lax.scan`` of ``W`` steps over ``R`` rows
+        runs every needed core call and no other (the scenario-1 triangle, L_t = 20 - t,
+        packs into 10 rows of 19 calls with no idle slot). A row that starts a branch
+        loads that branch's encoder state.
         """
         S_enc = t0 + T
         carries, outs = self.encode(params, pos[:S_enc], valid[:S_enc])
         carry = jax.tree.map(lambda x: x[t0:S_enc], carries)  # [T, N, hidden]
-        out, p, present = outs[t0:S_enc], pos[t0:S_enc], valid[t0:S_enc]
-        if limit is None:
-            return jax.vmap(lambda c, o, q, v: self.rollout(params, c, o, q, v, horizon))(
-                carry, out, p, present
-            )
+        out, present = outs[t0:S_enc], valid[t0:S_enc]
         scale = self.cfg.scale
+        p1 = pos[t0:S_enc] + scale * out  # κ = 1 of every branch: [T, N, 2]
+        sched = branch_schedule(T, horizon, t0, limit)
+        if sched.width == 0:  # horizon 1 or nothing past κ = 1 inside the recordings
+            rest = jnp.zeros((T, horizon - 1) + p1.shape[1:], p1.dtype)
+            return jnp.concatenate([p1[:, None], rest], axis=1)
         step = jax.vmap(lambda c, o, q, v: self.core.apply(params, c, o, q, v))
-        preds = []
-        for k in range(1, horizon + 1):
-            n = int(np.clip(limit - t0 - k, 0, T))  # branches whose τ = t0+t+k < limit
-            if n == 0:
-                preds.append(jnp.zeros((T,) + p.shape[1:], p.dtype))
-                continue
-            carry, out, p, present = jax.tree.map(lambda x, n=n: x[:n], (carry, out, p, present))
-            p = p + scale * out
-            preds.append(jnp.pad(p, ((0, T - n), (0, 0), (0, 0))))
-            if k < horizon:
-                carry, out = step(carry, out, p, present)
-        return jnp.stack(preds, axis=1)  # [T, H, N, 2]
+
+        def body(state, xs):
+            start, load = xs  # bool[R]: a branch starts here; i32[R]: which one
+            init = (jax.tree.map(lambda x: x[load], carry), out[load], p1[load], present[load])
+            state = jax.tree.map(
+                lambda a, b: jnp.where(start.reshape((-1,) + (1,) * (a.ndim - 1)), a, b),
+                init,
+                state,
+            )
+            c, o, q, v = state
+            c, o = step(c, o, q, v)
+            q = q + scale * o
+            return (c, o, q, v), q
+
+        R = sched.rows
+        zero = jax.tree.map(
+            lambda x: jnp.zeros((R,) + x.shape[1:], x.dtype), (carry, out, p1, present)
+        )
+        _, emitted = jax.lax.scan(body, zero, (jnp.asarray(sched.start), jnp.asarray(sched.load)))
+        flat = emitted.reshape((-1,) + p1.shape[1:])  # [W * R, N, 2]
+        flat = jnp.concatenate([flat, jnp.zeros((1,) + p1.shape[1:], p1.dtype)])
+        rest = flat[jnp.asarray(sched.cell)]  # [T, H - 1, N, 2]; undefined cells -> 0
+        return jnp.concatenate([p1[:, None], rest], axis=1)
 
     def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
-        # The recurrent kernel wants recordings on a leading axis; chunks of CHUNK
-        # recordings (lax.map) keep the gate tensors of one step in cache and bound memory.
+        # The recurrent kernel wants recordings on a leading axis; chunks of recordings
+        # (lax.map) sized so one step's gate tensors (about ROWS rows) stay in cache.
         p = jnp.moveaxis(pos, -1, 0)
         v = jnp.moveaxis(valid, -1, 0)
-        K = p.shape[0]
-        C = min(self.CHUNK, K)
+        K, N = p.shape[0], p.shape[2]
+        rows_per_recording = max(1, branch_schedule(T, horizon, t0, limit).rows) * N
+        C = int(np.clip(self.ROWS // rows_per_recording, 1, K))
         pad = (-K) % C
         if pad:
             p = jnp.concatenate([p, jnp.zeros((pad,) + p.shape[1:], p.dtype)])
@@ -260,3 +290,67 @@ class LSTMPredictor(Predictor):
         )
         pred = pred.reshape((-1,) + pred.shape[2:])[:K]
         return jnp.moveaxis(pred, 0, -1)
+
+
+@dataclasses.dataclass(frozen=True)
+class BranchSchedule:
+    """Static packing of the sweep's rollout branches into rows (see ``branch_schedule``).
+
+    ``start``/``load`` bool/i32[W, R]: at scan step s, row r starts branch ``load[s, r]``
+    (when ``start``); ``cell`` i32[T, H-1]: where the prediction of branch t at κ = j + 2
+    lands in the flattened scan output [W * R] (``W * R``, one past the end, for cells
+    the recordings do not reach).
+    """
+
+    width: int
+    rows: int
+    start: np.ndarray
+    load: np.ndarray
+    cell: np.ndarray
+
+
+@functools.lru_cache(maxsize=64)
+def branch_schedule(T: int, horizon: int, t0: int, limit: int | None) -> BranchSchedule:
+    """Pack the rollout branches of a sweep into rows of equal length.
+
+    Branch t (absolute step t0 + t) predicts κ = 1..L_t with L_t = H, or
+    min(H, limit - 1 - t0 - t) when the recordings end at ``limit``; it needs L_t - 1
+    core calls (κ = 1 comes from the encoder). Branches are placed back to back, longest
+    first, into the first row with room (first-fit decreasing) for each row length W
+    from max(L_t - 1) up, and the (W, rows) with the fewest slots W * rows is kept, then
+    the shortest W. Branches with no call (L_t <= 1) take no slot.
+    """
+    L = np.full(T, horizon, np.int64)
+    if limit is not None:
+        L = np.clip(limit - 1 - t0 - np.arange(T), 0, horizon)
+    calls = np.maximum(L - 1, 0)
+    order = sorted((b for b in range(T) if calls[b] > 0), key=lambda b: (-calls[b], b))
+    cell = np.zeros((T, max(horizon - 1, 0)), np.int64)
+    if not order:
+        cell[:] = 0
+        return BranchSchedule(0, 0, np.zeros((0, 0), bool), np.zeros((0, 0), np.int32), cell)
+    best = None
+    lo = int(calls.max())
+    for W in range(lo, 2 * lo + 1):
+        fill: list[int] = []
+        place = {}
+        for b in order:
+            r = next((i for i, f in enumerate(fill) if f + calls[b] <= W), None)
+            if r is None:
+                r = len(fill)
+                fill.append(0)
+            place[b] = (r, fill[r])
+            fill[r] += int(calls[b])
+        if best is None or W * len(fill) < best[0] * len(best[1]):
+            best = (W, fill, place)
+    W, fill, place = best
+    R = len(fill)
+    start = np.zeros((W, R), bool)
+    load = np.zeros((W, R), np.int32)
+    cell[:] = W * R
+    for b, (r, s) in place.items():
+        start[s, r] = True
+        load[s, r] = b
+        for j in range(calls[b]):  # the j-th call of branch b emits its κ = j + 2
+            cell[b, j] = (s + j) * R + r
+    return BranchSchedule(W, R, start, load, cell)
