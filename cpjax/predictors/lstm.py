@@ -327,7 +327,6 @@ def branch_schedule(T: int, horizon: int, t0: int, limit: int | None) -> BranchS
     order = sorted((b for b in range(T) if calls[b] > 0), key=lambda b: (-calls[b], b))
     cell = np.zeros((T, max(horizon - 1, 0)), np.int64)
     if not order:
-        cell[:] = 0
         return BranchSchedule(0, 0, np.zeros((0, 0), bool), np.zeros((0, 0), np.int32), cell)
     best = None
     lo = int(calls.max())
