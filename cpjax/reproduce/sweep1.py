@@ -22,13 +22,15 @@ def run(
     horizons=HORIZONS,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    from cpjax.eval.sweep import run_sweep
+    from cpjax.eval.sweep import read_cells, run_sweep
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
     out_dir, cache_dir = Path(out_dir), Path(cache_dir)
     train_set, cal, test = load_data(cfg, cache_dir, progress)
     predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
+    jsonl = out_dir / "scenario1_delta_H.jsonl"
+    resumed = len(read_cells(jsonl))  # cells a previous run left in the file (not redone)
     rows = run_sweep(
         cfg.mpc,
         predictor,
@@ -40,7 +42,7 @@ def run(
         deltas=deltas,
         horizons=horizons,
         modes=("closed", "open"),
-        out=out_dir / "scenario1_delta_H.jsonl",
+        out=jsonl,
         solver=cfg.solver,
         workers=cfg.workers,
         processes=cfg.processes,
@@ -52,7 +54,14 @@ def run(
     write_json(
         out_dir / "scenario1_delta_H_provenance.json",
         provenance(
-            {**cfg.to_dict(), "deltas": list(deltas), "horizons": list(horizons)},
+            {
+                **cfg.to_dict(),
+                "deltas": list(deltas),
+                "horizons": list(horizons),
+                # a resumed run's wall time covers only the cells it computed
+                "cells": len(rows),
+                "cells_resumed_from_file": resumed,
+            },
             cfg.seed,
             time.perf_counter() - start,
         ),
