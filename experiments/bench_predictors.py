@@ -5,9 +5,15 @@
   κ = 1..20 (2.5 s) from the 20 history samples and the current one, for constant
   velocity, the LSTM and the social LSTM (trained on the 2000 train recordings, 10 % of
   them held out for early stopping); also ADE averaged over every t = 0..19 (the cells the
-  calibration uses).
+  calibration uses), and a paired bootstrap of each LSTM's ADE minus constant velocity's
+  over the test recordings.
+* What an agent's own past holds (the plain LSTM's only input): simple rules that
+  extrapolate it beyond constant velocity on scenario 1, and the plain LSTM trained on
+  walkers that turn at constant rates (where the past does tell the future).
 * Speed: the full calibration sweep (predictions, scores and the table) at K = 2000,
-  T = 20, H = 20, N = 3 against calling the predictor once per t, in one run.
+  T = 20, H = 20, N = 3 against calling the predictor once per t (the protocol's call
+  with a traced t, and calls on histories sliced to t), interleaved in one run, with
+  the LSTM core steps each must run.
 * Training time to convergence (early stopping).
 
 Writes results/bench/predictors.json; checkpoints go to cache/models/ (git-ignored).
