@@ -38,12 +38,12 @@ from _common import CACHE, ROOT, cached_orca, time_interleaved  # noqa: E402
 
 from cpjax.conformal import calibrate, quantile_index  # noqa: E402
 from cpjax.conformal.scores import episode_scores  # noqa: E402
-from cpjax.data import Trajectories  # noqa: E402
 from cpjax.predictors import ConstantVelocity  # noqa: E402
 from cpjax.predictors import checkpoint as ckpt  # noqa: E402
 from cpjax.predictors.lstm import branch_schedule  # noqa: E402
 from cpjax.predictors.train import TrainConfig, train  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
+from cpjax.sim import WalkerConfig, random_walkers  # noqa: E402
 
 
 def ade_fde(predictor, test, t: int, H: int, per_recording: bool = False):
@@ -76,18 +76,9 @@ def paired_bootstrap(a, b, n_boot: int = 4000, seed: int = 0):
     return {"ade_minus_cv_m": float(point), "ci95_m": [float(lo), float(hi)], "n_boot": n_boot}
 
 
-def turning_walkers(num: int, seed: int, steps: int = 41, t0: int = 20, agents: int = 3):
-    """Independent walkers on circles (turn rate U(-0.15, 0.15) rad/step, speed U(0.05,
-    0.15) m/step): their own past tells their future and constant velocity is wrong; the
-    check that the plain LSTM learns what an agent's own history holds."""
-    rng = np.random.default_rng(seed)
-    shape = (num, 1, agents)
-    w = rng.uniform(-0.15, 0.15, shape)
-    v = rng.uniform(0.05, 0.15, shape)
-    th = rng.uniform(0, 2 * np.pi, shape) + w * np.arange(steps)[None, :, None]
-    inc = np.stack([v * np.cos(th), v * np.sin(th)], -1)
-    pos = np.cumsum(inc, axis=1).astype(np.float32)
-    return Trajectories(pos=pos, valid=np.ones(pos.shape[:3], bool), t0=t0)
+# walkers on circles (no heading noise): the check that the plain LSTM learns what an
+# agent's own history holds, where scenario 1's history holds nearly nothing
+TURNING = WalkerConfig(heading_noise=0.0, turn_rate=1.2, speed_range=(0.4, 1.2))
 
 
 def own_history_rules(train_set, test, t: int, H: int) -> dict[str, float]:
@@ -217,7 +208,7 @@ def main(argv=None) -> int:
     per_rec = {}
     for name, pr in predictors.items():
         ade0, fde0, *per_rec[name] = ade_fde(pr, test, 0, H, per_recording=True)
-        ades = [ade_fde(pr, test, t, H)[0] for t in range(0, T, 4)]
+        ades = [ade0] + [ade_fde(pr, test, t, H)[0] for t in range(4, T, 4)]
         accuracy[name] = {"ade_t0": ade0, "fde_t0": fde0, "ade_mean_over_t": float(np.mean(ades))}
         if name != "constant_velocity":
             accuracy[name]["vs_cv_t0"] = paired_bootstrap(
@@ -228,12 +219,12 @@ def main(argv=None) -> int:
         )
 
     # does the plain LSTM learn what an agent's own past holds? (scenario 1 holds little)
-    walk = turning_walkers(1500, args.seed)
+    walk = random_walkers(1500, args.seed, TURNING)
     w_train, w_test = walk.split([1000, 500], seed=args.seed)
     c0 = time.perf_counter()
     w_lstm, w_log = train(w_train, "lstm", config=TrainConfig(epochs=8, seed=args.seed))
     learn = {
-        "data": "turning_walkers(1500): 1000 train / 500 test, 20 history + 21 steps",
+        "data": f"random_walkers(1500, {TURNING}): 1000 train / 500 test",
         "train_epochs": 8,
         "train_wall_s": time.perf_counter() - c0,
         "ade_t0_m": {

@@ -99,12 +99,8 @@ def test_sweep_batch_chunks_equal_per_recording_sweeps(model, walkers):
 def test_plain_lstm_learns_what_its_own_past_holds():
     """Walkers on circles: constant velocity drifts off, a trained LSTM follows the turn
     (scenario 1's ORCA walkers hold almost nothing of this kind; see docs/predictors.md)."""
-    rng = np.random.default_rng(0)
-    shape = (400, 1, 2)
-    w, v = rng.uniform(-0.15, 0.15, shape), rng.uniform(0.05, 0.15, shape)
-    th = rng.uniform(0, 2 * np.pi, shape) + w * np.arange(24)[None, :, None]
-    pos = np.cumsum(np.stack([v * np.cos(th), v * np.sin(th)], -1), axis=1).astype(np.float32)
-    data = Trajectories(pos, np.ones(pos.shape[:3], bool), t0=12)
+    cfg = WalkerConfig(num_agents=2, num_steps=24, t0=12, heading_noise=0.0, turn_rate=1.2)
+    data = random_walkers(400, seed=0, config=cfg)
     tr, te = data.split([300, 100], seed=0)
     tcfg = TrainConfig(epochs=25, batch_size=32, rollout_horizon=11, warmup_steps=20)
     pr, _ = train(tr, model_config=LSTMConfig(hidden=32, embed=16), config=tcfg)

@@ -1,7 +1,9 @@
 """A simple seeded stand-in for pedestrian data: walkers with a drifting heading.
 
 Each agent starts uniformly in a square, walks at a speed drawn once per agent, and its
-heading performs a Gaussian random walk. It has no interaction; it exists so that the
+heading performs a Gaussian random walk, optionally on top of a constant turn rate drawn
+once per agent (``turn_rate`` > 0: walkers on circles, whose own past tells their
+future where constant velocity drifts off). It has no interaction; it exists so that the
 conformal core, its tests and its benchmark have realistic-looking data of any size
 without the ORCA simulator.
 """
@@ -24,6 +26,7 @@ class WalkerConfig:
     arena: float = 8.0  # start positions in [-arena/2, arena/2]^2 (m)
     speed_range: tuple[float, float] = (0.8, 1.6)  # m/s
     heading_noise: float = 0.6  # rad / sqrt(s)
+    turn_rate: float = 0.0  # constant turn rate per agent ~ U(-turn_rate, turn_rate) rad/s
 
 
 def random_walkers(num: int, seed: int, config: WalkerConfig = WalkerConfig()) -> Trajectories:
@@ -36,6 +39,9 @@ def random_walkers(num: int, seed: int, config: WalkerConfig = WalkerConfig()) -
     h0 = rng.uniform(-np.pi, np.pi, size=(num, N))
     dh = rng.normal(0.0, c.heading_noise * np.sqrt(c.dt), size=(num, S - 1, N))
     heading = h0[:, None] + np.concatenate([np.zeros((num, 1, N)), np.cumsum(dh, 1)], 1)
+    if c.turn_rate > 0:  # drawn last, so the other draws do not depend on it
+        w = rng.uniform(-c.turn_rate, c.turn_rate, size=(num, N))
+        heading = heading + w[:, None] * c.dt * np.arange(S)[None, :, None]
     step = (speed[:, None] * c.dt)[..., None] * np.stack([np.cos(heading), np.sin(heading)], -1)
     pos = start[:, None] + np.concatenate([np.zeros((num, 1, N, 2)), np.cumsum(step, 1)[:, :-1]], 1)
     return Trajectories(
