@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import datetime
 import importlib.metadata
-import json
 import os
 import platform
 from pathlib import Path
@@ -52,9 +51,8 @@ def provenance(config: dict[str, Any], seed: int | None, wall_time_s: float | No
 
 
 def write_json(path: str | Path, obj: Any) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
-    return path
+    """Write ``obj`` as strict JSON, atomically (:func:`cpjax.io.atomic_write_json`):
+    NaN becomes null, ±∞ the strings "inf" / "-inf"; see docs/reliability.md."""
+    from cpjax.io import atomic_write_json
+
+    return atomic_write_json(path, obj, indent=2)

@@ -42,6 +42,7 @@ def cached_orca(num: int, seed: int, cfg=None, progress: bool = True):
     import json
 
     from cpjax.data import Trajectories
+    from cpjax.io import atomic_save_npz
     from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
 
     cfg = cfg or CircleCrossingConfig()
@@ -57,5 +58,5 @@ def cached_orca(num: int, seed: int, cfg=None, progress: bool = True):
         return traj, {**traj.meta["report"], **arrays}
     traj, report = generate_circle_crossing(num, seed, cfg, progress=progress)
     traj.save(path)
-    np.savez(walk, goal_time=report.goal_time, min_dist=report.min_dist)
+    atomic_save_npz(walk, goal_time=report.goal_time, min_dist=report.min_dist)
     return traj, {**report.to_dict(), "goal_time": report.goal_time, "min_dist": report.min_dist}

@@ -42,6 +42,7 @@ from cpjax.conformal import (  # noqa: E402
 )
 from cpjax.data import split_indices  # noqa: E402
 from cpjax.data.ethucy import BENCHMARKS, load_benchmark  # noqa: E402
+from cpjax.io import atomic_write_text, save_figure  # noqa: E402
 from cpjax.predictors import ConstantVelocity  # noqa: E402
 from cpjax.predictors import checkpoint as ckpt  # noqa: E402
 from cpjax.predictors.train import TrainConfig, train  # noqa: E402
@@ -177,7 +178,7 @@ def main(argv=None) -> int:
     axes[0].set_ylabel("C_{τ|0} (m), δ = 0.05")
     axes[-1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(out / "radius_vs_horizon.png", dpi=80)
+    save_figure(fig, out / "radius_vs_horizon.png", dpi=80)
 
     kmin = min_calibration_size(delta, T)
     lines = [
@@ -214,7 +215,7 @@ def main(argv=None) -> int:
         f"Written by `experiments/ethucy_coverage.py` in {time.perf_counter() - t_start:.0f} s.",
         "",
     ]
-    (out / "table.md").write_text("\n".join(lines))
+    atomic_write_text(out / "table.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import ROOT, cached_orca  # noqa: E402
 
+from cpjax.io import save_figure  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
 
@@ -99,7 +100,7 @@ def main(argv=None) -> int:
         "t = 0..20, Δ = 1/8 s; o start, > last sample, disc = radius 0.3 m"
     )
     fig.tight_layout()
-    fig.savefig(out / "orca_scenes.png", dpi=80)
+    save_figure(fig, out / "orca_scenes.png", dpi=80)
     print(f"wrote {out / 'orca_stats.json'} and {out / 'orca_scenes.png'}")
     print(
         f"speed median {stats['speed_m_per_s']['percentiles']['p50']:.2f} m/s, "

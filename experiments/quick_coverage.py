@@ -23,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import ROOT, cached_orca  # noqa: E402
 
 from cpjax.conformal import calibrate, evaluate_coverage, min_calibration_size  # noqa: E402
+from cpjax.io import atomic_write_text  # noqa: E402
 from cpjax.predictors import ConstantVelocity  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
@@ -121,7 +122,7 @@ def main(argv=None) -> int:
         "`experiments/quick_coverage.py`.",
         "",
     ]
-    (out / "coverage.md").write_text("\n".join(lines))
+    atomic_write_text(out / "coverage.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -38,6 +38,7 @@ from cpjax.conformal import (  # noqa: E402
     table_from_scores,
 )
 from cpjax.data import split_indices  # noqa: E402
+from cpjax.io import atomic_write_text, save_figure  # noqa: E402
 from cpjax.predictors import ConstantVelocity  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
@@ -240,7 +241,7 @@ def main(argv=None) -> int:
     ax[1].legend()
     ax[1].grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "radius_vs_horizon.png", dpi=90)
+    save_figure(fig, out / "radius_vs_horizon.png", dpi=90)
 
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(tau, fixed_mis, "k-o", ms=3, label="fixed Bonferroni regions")
@@ -252,7 +253,7 @@ def main(argv=None) -> int:
     ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "aci.png", dpi=90)
+    save_figure(fig, out / "aci.png", dpi=90)
 
     lines = [
         "# Regions beyond the union bound (scenario 1)",
@@ -312,7 +313,7 @@ def main(argv=None) -> int:
         f"Written by `experiments/regions.py` in {time.perf_counter() - t_start:.0f} s.",
         "",
     ]
-    (out / "table.md").write_text("\n".join(lines))
+    atomic_write_text(out / "table.md", "\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -187,6 +187,10 @@ def test_checkpoint_mismatch_is_a_clear_error(tmp_path):
     with pytest.raises(ValueError, match="does not match the model"):
         checkpoint.load(tmp_path / "m")
     (tmp_path / "m/params.msgpack").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="SHA-256 differs"):
+        checkpoint.load(tmp_path / "m")
+    del meta["params_sha256"]  # a checkpoint from before the hash: the structure check
+    (tmp_path / "m/predictor.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="does not match the model"):
         checkpoint.load(tmp_path / "m")
     with pytest.raises(FileNotFoundError, match="not a cpjax predictor checkpoint"):

@@ -174,20 +174,21 @@ class Trajectories:
 
     # --- persistence ---------------------------------------------------------------------
     def save(self, path: str | Path) -> Path:
-        """Write a compressed ``.npz`` (no pickle: metadata is stored as JSON text)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(path, "wb") as f:
-            np.savez_compressed(
-                f,
-                pos=self.pos,
-                valid=self.valid,
-                dt=np.float64(self.dt),
-                t0=np.int64(self.t0),
-                meta=np.array(json.dumps(dict(self.meta))),
-                format_version=np.int64(FORMAT_VERSION),
-            )
-        return path
+        """Write a compressed ``.npz`` (no pickle: metadata is stored as strict JSON text).
+
+        The write is atomic (a temporary file in the same folder, fsynced, then renamed
+        over ``path``) and byte-reproducible: equal data give equal files."""
+        from cpjax.io import atomic_save_npz, dumps_strict
+
+        return atomic_save_npz(
+            path,
+            pos=self.pos,
+            valid=self.valid,
+            dt=np.float64(self.dt),
+            t0=np.int64(self.t0),
+            meta=np.array(dumps_strict(dict(self.meta), indent=None)),
+            format_version=np.int64(FORMAT_VERSION),
+        )
 
     @classmethod
     def load(cls, path: str | Path) -> Trajectories:

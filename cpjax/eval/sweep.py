@@ -11,7 +11,6 @@ line from a kill is dropped and that cell redone).
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from cpjax.conformal.table import calibration_scores, table_from_scores
 from cpjax.data.trajectories import Trajectories
 from cpjax.eval.metrics import summarize
 from cpjax.eval.runner import Predictions, run_episodes
+from cpjax.io import append_jsonl, read_jsonl
 from cpjax.mpc.problem import MPCConfig
 
 
@@ -30,30 +30,22 @@ def cell_key(cell: dict[str, Any]) -> str:
 
 
 def read_cells(path: Path) -> list[dict[str, Any]]:
-    """The complete lines of a sweep file; a torn last line is dropped (and the file
-    truncated to the complete lines, so appends stay valid JSONL)."""
-    path = Path(path)
-    if not path.exists():
-        return []
-    good, text = [], path.read_text()
-    keep = 0
-    for line in text.splitlines(keepends=True):
-        try:
-            good.append(json.loads(line))
-        except json.JSONDecodeError:
-            break
-        keep += len(line.encode())
-    if keep != len(text.encode()):
-        with open(path, "r+b") as f:
-            f.truncate(keep)
-    return good
+    """The rows of a sweep file (:func:`cpjax.io.read_jsonl`): a corrupt line in the
+    middle raises ``ValueError`` naming the file and line; a torn last line (a kill during
+    an append) is dropped and the file truncated to its complete lines, so appends stay
+    valid JSONL and that cell is redone."""
+    rows = read_jsonl(path)
+    for i, row in enumerate(rows, start=1):
+        if not isinstance(row, dict) or any(k not in row for k in ("delta", "H", "mode")):
+            raise ValueError(
+                f"{path}:{i}: not a sweep cell (needs delta, H and mode); is this the right file?"
+            )
+    return rows
 
 
 def _append(path: Path, row: dict[str, Any]) -> None:
-    with open(path, "a") as f:
-        f.write(json.dumps(row) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
+    """Append one cell as a strict JSON line (NaN → null, ±∞ → "inf"/"-inf"), fsynced."""
+    append_jsonl(path, row)
 
 
 def run_sweep(

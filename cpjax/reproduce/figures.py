@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from cpjax.io import atomic_path, save_figure
+
 
 def _plt():
     import matplotlib
@@ -36,7 +38,7 @@ def score_histograms(
     axes = np.atleast_1d(axes)
     axes[0].set_ylabel("calibration recordings")
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -107,7 +109,7 @@ def snapshots(
                 box,
             )
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    save_figure(fig, path, dpi=100)
     plt.close(fig)
 
 
@@ -141,5 +143,6 @@ def animation(T, goal, r_goal, test, preds, table, result, e, path, box=(-6, 6, 
         )
 
     anim = FuncAnimation(fig, frame, frames=T + 1)
-    anim.save(path, writer=PillowWriter(fps=4), dpi=60)
+    with atomic_path(path) as tmp:
+        anim.save(tmp, writer=PillowWriter(fps=4), dpi=60)
     plt.close(fig)

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.io import atomic_write_text
 from cpjax.mpc.problem import MPCConfig
 from cpjax.reproduce._common import Laps, cache_key, folders
 
@@ -206,7 +207,7 @@ def run(
         "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
     }
     write_json(out / "metrics.json", doc)
-    (out / "table.md").write_text(_table_md(cfg, metrics, pinfo, table_rows(metrics), wall))
+    atomic_write_text(out / "table.md", _table_md(cfg, metrics, pinfo, table_rows(metrics), wall))
     return doc
 
 

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.io import atomic_write_text
 from cpjax.mpc.problem import MPCConfig
 from cpjax.reproduce._common import Laps, cache_key, folders
 
@@ -225,7 +226,7 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
         "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
     }
     write_json(out / "metrics.json", doc)
-    (out / "table.md").write_text(_table_md(cfg, m, table_rows({"closed": m}), wall))
+    atomic_write_text(out / "table.md", _table_md(cfg, m, table_rows({"closed": m}), wall))
     return doc
 
 

@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.io import atomic_write_text, save_figure
 from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
 
 DELTAS = (0.01, 0.05, 0.1, 0.2)
@@ -50,7 +51,7 @@ def run(
         extra={"predictor": pinfo["name"]},
     )
     plot(rows, out_dir / "scenario1_delta_H.png")
-    (out_dir / "scenario1_delta_H.md").write_text(markdown(rows, cfg))
+    atomic_write_text(out_dir / "scenario1_delta_H.md", markdown(rows, cfg))
     write_json(
         out_dir / "scenario1_delta_H_provenance.json",
         provenance(
@@ -125,5 +126,5 @@ def plot(rows, path: Path) -> None:
         ax.set_title(name)
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)

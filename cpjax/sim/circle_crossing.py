@@ -422,7 +422,8 @@ def generate_circle_crossing(
         "generator": "circle_crossing_orca",
         "seed": seed,
         "config": cfg.to_dict(),
-        "report": report.to_dict(),
+        # run timings stay out of the data (same seed, same bytes); see GenerationReport
+        "report": {k: v for k, v in report.to_dict().items() if k != "wall_time_s"},
     }
     pos = np.stack([r["pos"] for r in kept])
     return Trajectories(pos, dt=cfg.sample_dt, t0=cfg.t0, meta=meta), report
