@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import math
 import sys
 import time
 from collections.abc import Sequence
@@ -13,10 +15,68 @@ from cpjax._version import __version__
 TRAIN_LR = 3e-3  # the default of cpjax.predictors.train.TrainConfig (kept jax-free here)
 
 
+class UsageError(Exception):
+    """A bad command line (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with errors as one ``cpjax: error: ...`` line (exit code 2) instead of the
+    usage text; subcommand parsers inherit it."""
+
+    def error(self, message: str):  # type: ignore[override]
+        where = self.prog.removeprefix("cpjax").strip()
+        hint = f" (see cpjax {where + ' ' if where else ''}--help)"
+        raise UsageError(f"{where + ': ' if where else ''}{message}{hint}")
+
+
+def _int(text: str, lo: int | None = None) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want an integer, got {text!r}") from None
+    if lo is not None and v < lo:
+        raise argparse.ArgumentTypeError(f"must be an integer >= {lo}, got {text}")
+    return v
+
+
 def _positive_int(s: str) -> int:
-    v = int(s)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
+    return _int(s, 1)
+
+
+def _nonneg_int(s: str) -> int:
+    return _int(s, 0)
+
+
+def _float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"want a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    v = _float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, got {text}")
+    return v
+
+
+def _nonneg_float(text: str) -> float:
+    v = _float(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be a number >= 0, got {text}")
+    return v
+
+
+def _probability(text: str) -> float:
+    v = _float(text)
+    if not 0 < v < 1:
+        raise argparse.ArgumentTypeError(
+            f"delta must lie strictly between 0 and 1 (a failure probability), got {text}"
+        )
     return v
 
 
@@ -39,6 +99,11 @@ def _cmd_data_orca(args: argparse.Namespace) -> int:
     )
     traj.save(args.out)
     r = report.to_dict()
+    from cpjax.provenance import provenance, write_json
+
+    side = Path(args.out).with_suffix(".run.json")  # timings live here, not in the data
+    prov = provenance(cfg.to_dict(), args.seed, r["wall_time_s"])
+    write_json(side, {"report": r, "provenance": prov})
     print(
         f"wrote {traj} to {args.out}: {r['accepted']} kept of {r['simulated']} simulated "
         f"({r['rejected_goal']} never reached the goal, {r['rejected_smooth']} not smooth) "
@@ -136,20 +201,61 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 
 def _parse_floats(text: str) -> list[float]:
+    """Comma-separated finite numbers."""
     try:
-        return [float(x) for x in text.split(",")]
+        vals = [float(x) for x in text.split(",")]
     except ValueError as e:
         raise argparse.ArgumentTypeError(
             f"want comma-separated numbers like 0.05,0.1: {e}"
         ) from None
+    bad = [x for x in vals if not math.isfinite(x)]
+    if bad:
+        raise argparse.ArgumentTypeError(f"want finite numbers, got {bad[0]} in {text!r}")
+    return vals
+
+
+def _floats_n(n: int, what: str):
+    """A parser type for exactly ``n`` comma-separated finite numbers (e.g. x,y)."""
+
+    def parse(text: str) -> list[float]:
+        vals = _parse_floats(text)
+        if len(vals) != n:
+            raise argparse.ArgumentTypeError(
+                f"want {n} comma-separated numbers ({what}), got {len(vals)}: {text!r}"
+            )
+        return vals
+
+    return parse
+
+
+def _parse_deltas(text: str) -> list[float]:
+    vals = _parse_floats(text)
+    bad = [d for d in vals if not 0 < d < 1]
+    if bad:
+        raise argparse.ArgumentTypeError(
+            f"each delta must lie strictly between 0 and 1, got {bad[0]:g} in {text!r}"
+        )
+    return vals
 
 
 def _parse_split(text: str) -> list[int]:
     try:
         sizes = [int(x) for x in text.split(",")]
     except ValueError as e:
-        raise argparse.ArgumentTypeError(f"--split wants counts like 2000,2000,500: {e}") from None
+        raise argparse.ArgumentTypeError(f"want counts like 2000,2000,500: {e}") from None
+    if any(c < 0 for c in sizes):
+        raise argparse.ArgumentTypeError(f"counts must be >= 0, got {text!r}")
     return sizes
+
+
+def _parse_horizons(text: str) -> list[int]:
+    try:
+        hs = [int(x) for x in text.split(",")]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"want horizons like 5,10,20: {e}") from None
+    if any(h < 1 for h in hs):
+        raise argparse.ArgumentTypeError(f"each horizon H must be >= 1, got {text!r}")
+    return hs
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -157,10 +263,10 @@ def _cmd_train(args: argparse.Namespace) -> int:
     from cpjax.predictors.checkpoint import save
     from cpjax.predictors.train import TrainConfig, train
 
+    tcfg = TrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, batch_size=args.batch_size)
     data = Trajectories.load(args.data)
     if args.split:
         data = data.split(args.split, seed=args.split_seed)[0]
-    tcfg = TrainConfig(epochs=args.epochs, lr=args.lr, seed=args.seed, batch_size=args.batch_size)
     pred, log = train(data, args.model, config=tcfg, progress=not args.quiet)
     extra = {
         "train_log": log.to_dict(),
@@ -193,7 +299,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         cfg = scenario1.Scenario1Config.make(args.quick, args.test_episodes)
         over = {"predictor": args.predictor, "solver": args.solver}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v})
-    out = args.out or f"results/{args.scenario}{'_quick' if args.quick else ''}"
+    out = _default_out(args)
     doc = mod.run(cfg, out, args.cache, progress=not args.quiet)
     print((Path(out) / "table.md").read_text())
     print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
@@ -209,7 +315,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     cfg = Scenario1Config.make(args.quick, args.test_episodes)
     if args.predictor:
         cfg = dataclasses.replace(cfg, predictor=args.predictor)
-    out = args.out or f"results/sweeps{'_quick' if args.quick else ''}"
+    out = _default_out(args)
     sweep1.run(cfg, out, args.cache, args.deltas, args.horizons, progress=not args.quiet)
     print((Path(out) / "scenario1_delta_H.md").read_text())
     return 0
@@ -262,30 +368,31 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="cpjax",
         description="Safe planning among moving agents with conformal prediction (JAX).",
     )
     p.add_argument("--version", action="version", version=f"cpjax {__version__}")
+    p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
     data = sub.add_parser("data", help="generate or convert trajectory data")
     dsub = data.add_subparsers(dest="source", metavar="SOURCE", required=True)
     syn = dsub.add_parser("synthetic", help="random walkers (no interaction), for testing")
     syn.add_argument("--num", type=_positive_int, default=1000)
-    syn.add_argument("--seed", type=int, default=0)
+    syn.add_argument("--seed", type=_nonneg_int, default=0)
     syn.add_argument("--agents", type=_positive_int, default=3)
     syn.add_argument("--steps", type=_positive_int, default=41)
-    syn.add_argument("--t0", type=int, default=20)
-    syn.add_argument("--dt", type=float, default=0.125)
+    syn.add_argument("--t0", type=_nonneg_int, default=20)
+    syn.add_argument("--dt", type=_positive_float, default=0.125)
     syn.add_argument("--out", required=True, help="output .npz path")
     syn.set_defaults(func=_cmd_data_synthetic)
 
     orca = dsub.add_parser("orca", help="scenario 1: ORCA circle-crossing pedestrians")
     orca.add_argument("--num", type=_positive_int, default=4500, help="recordings to keep")
-    orca.add_argument("--seed", type=int, default=0)
+    orca.add_argument("--seed", type=_nonneg_int, default=0)
     orca.add_argument("--agents", type=_positive_int, default=3)
-    orca.add_argument("--t0", type=int, default=20, help="history samples before t = 0")
+    orca.add_argument("--t0", type=_nonneg_int, default=20, help="history samples before t = 0")
     orca.add_argument("--T", type=_positive_int, default=20, help="mission steps")
     orca.add_argument("--batch-size", type=_positive_int, default=1024)
     orca.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -294,20 +401,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     inter = dsub.add_parser("intersection", help="scenario 2: pedestrians at an intersection")
     inter.add_argument("--num", type=_positive_int, default=2600)
-    inter.add_argument("--seed", type=int, default=0)
+    inter.add_argument("--seed", type=_nonneg_int, default=0)
     inter.add_argument("--agents", type=_positive_int, default=4)
-    inter.add_argument("--duration", type=float, default=35.0, help="s, history included")
-    inter.add_argument("--history", type=float, default=5.0, help="s before the mission")
-    inter.add_argument("--dt", type=float, default=0.5, help="output step (MPC rate), s")
+    inter.add_argument("--duration", type=_positive_float, default=35.0, help="s, with history")
+    inter.add_argument("--history", type=_nonneg_float, default=5.0, help="s before the mission")
+    inter.add_argument("--dt", type=_positive_float, default=0.5, help="output step (MPC rate), s")
     inter.add_argument("--records", default=None, help="also write the 20 Hz samples (CSV/npz)")
     inter.add_argument("--out", required=True, help="output .npz path")
     inter.set_defaults(func=_cmd_data_intersection)
 
     imp = dsub.add_parser("import", help="recorded trajectories (CSV/npz: agent_id,time,x,y)")
     imp.add_argument("path", help="recording file (see cpjax.data.recorded)")
-    imp.add_argument("--dt", type=float, required=True, help="output step, s")
-    imp.add_argument("--t0", type=int, default=0, help="index of mission step 0")
-    imp.add_argument("--max-gap", type=float, default=None, help="s (default 2.5 dt)")
+    imp.add_argument("--dt", type=_positive_float, required=True, help="output step, s")
+    imp.add_argument("--t0", type=_nonneg_int, default=0, help="index of mission step 0")
+    imp.add_argument("--max-gap", type=_positive_float, default=None, help="s (default 2.5 dt)")
     imp.add_argument("--allow-gaps", action="store_true", help="mark long gaps missing")
     imp.add_argument("--out", required=True, help="output .npz path")
     imp.set_defaults(func=_cmd_data_import)
@@ -319,7 +426,7 @@ def build_parser() -> argparse.ArgumentParser:
     eth.add_argument("--obs", type=_positive_int, default=8)
     eth.add_argument("--pred", type=_positive_int, default=12)
     eth.add_argument("--agents", type=_positive_int, default=3)
-    eth.add_argument("--dt", type=float, default=0.4, help="resample to this step (s)")
+    eth.add_argument("--dt", type=_positive_float, default=0.4, help="resample to this step (s)")
     eth.add_argument("--stride", type=_positive_int, default=1)
     eth.add_argument("--out", required=True, help="output .npz path")
     eth.set_defaults(func=_cmd_data_ethucy)
@@ -330,7 +437,7 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument(
         "--predictor", default="cv", help="cv (constant velocity) or a checkpoint directory"
     )
-    cal.add_argument("--delta", type=float, default=0.05, help="failure probability δ")
+    cal.add_argument("--delta", type=_probability, default=0.05, help="failure probability δ")
     cal.add_argument("--T", type=_positive_int, default=20, help="mission length T")
     cal.add_argument("--H", type=_positive_int, default=None, help="horizon H (default T)")
     cal.add_argument("--score", choices=["max", "joint"], default="max")
@@ -347,11 +454,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="train on the first part of a seeded split, e.g. 2000,2000,500",
     )
-    tr.add_argument("--split-seed", type=int, default=0)
+    tr.add_argument("--split-seed", type=_nonneg_int, default=0)
     tr.add_argument("--epochs", type=_positive_int, default=40)
-    tr.add_argument("--lr", type=float, default=TRAIN_LR)
+    tr.add_argument("--lr", type=float, default=TRAIN_LR, help="learning rate (finite, > 0)")
     tr.add_argument("--batch-size", type=_positive_int, default=64)
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--seed", type=_nonneg_int, default=0)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
@@ -371,8 +478,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="scenario-1 sweep over δ and H (resumable JSONL)")
     sw.add_argument("--quick", action="store_true", help="the reduced data of --quick")
-    sw.add_argument("--deltas", type=_parse_floats, default=(0.01, 0.05, 0.1, 0.2))
-    sw.add_argument("--horizons", type=_parse_split, default=(5, 10, 20))
+    sw.add_argument("--deltas", type=_parse_deltas, default=(0.01, 0.05, 0.1, 0.2))
+    sw.add_argument("--horizons", type=_parse_horizons, default=(5, 10, 20))
     sw.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     sw.add_argument("--test-episodes", type=_positive_int, default=None)
     sw.add_argument("--out", default=None, help="directory (default results/sweeps)")
@@ -401,17 +508,83 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _default_out(args: argparse.Namespace) -> str:
+    """The results folder of ``reproduce`` / ``sweep`` when ``--out`` is not given."""
+    if args.command == "sweep":
+        return args.out or f"results/sweeps{'_quick' if args.quick else ''}"
+    return args.out or f"results/{args.scenario}{'_quick' if args.quick else ''}"
+
+
+def _outputs(args: argparse.Namespace) -> list[tuple[Path, str, bool]]:
+    """What a command will write, as (path, kind, lock beside it): checked and locked
+    before any work starts."""
+    cmd = args.command
+    if cmd in ("reproduce", "sweep"):
+        return [(Path(_default_out(args)), "dir", False)]
+    if cmd == "train":  # the checkpoint folder is made only when training succeeded
+        return [(Path(args.out), "dir", True)]
+    outs = []
+    for attr in ("out", "records"):
+        v = getattr(args, attr, None)
+        if v:
+            outs.append((Path(v), "file", True))
+    return outs
+
+
+# Exit codes (docs/reliability.md): 0 success; 2 bad input (the command line, a parameter
+# value, an input file: change what you pass); 1 the run failed otherwise (output in use,
+# an OS error, training diverged, an internal error); 130 interrupted (Ctrl-C).
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+_BAD_INPUT = (UsageError, ValueError, FileNotFoundError, IsADirectoryError, NotADirectoryError)
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split()) or type(e).__name__
+    if isinstance(e, FileNotFoundError) and e.filename and str(e.filename) not in text:
+        text += f": {e.filename}"
+    return text
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``cpjax`` command; returns the exit code (see ``EXIT_*``).
+
+    Expected failures print one ``cpjax: error: ...`` line on stderr; ``--debug``
+    (anywhere on the line) re-raises with the traceback instead.
+    """
+    from cpjax.io import OutputLock, check_dir_target, check_file_target
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 0
     try:
-        return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"cpjax: error: {e}", file=sys.stderr)
-        return 2
+        args = parser.parse_args(argv)
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return EXIT_OK
+        with contextlib.ExitStack() as stack:
+            for path, kind, beside in _outputs(args):
+                (check_dir_target if kind == "dir" else check_file_target)(path)
+                stack.enter_context(OutputLock(path, "file" if beside else "dir"))
+            return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print(
+            "cpjax: interrupted; files already written are complete (every write is "
+            "atomic), the one in progress was discarded.",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    except Exception as e:
+        if debug:
+            raise
+        code = EXIT_BAD_INPUT if isinstance(e, _BAD_INPUT) else EXIT_FAILED
+        known = isinstance(e, (*_BAD_INPUT, OSError, RuntimeError, ArithmeticError))
+        prefix = "" if known else f"internal error ({type(e).__name__}): "
+        suffix = "" if known else " (rerun with --debug for the traceback)"
+        print(f"cpjax: error: {prefix}{_one_line(e)}{suffix}", file=sys.stderr)
+        return code
 
 
 if __name__ == "__main__":  # pragma: no cover

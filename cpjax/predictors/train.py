@@ -33,6 +33,7 @@ import optax
 
 from cpjax.data.trajectories import Trajectories, split_indices
 from cpjax.predictors.lstm import LSTMConfig, LSTMPredictor
+from cpjax.validate import check_int, check_real, check_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,8 +52,31 @@ class TrainConfig:
     seed: int = 0
     branch_from_t0: bool = True  # rollout branches start in the mission window [t0, S-2]
 
+    def __post_init__(self):
+        n = "TrainConfig."
+        check_int(n + "epochs", self.epochs, 1)
+        check_int(n + "batch_size", self.batch_size, 1)
+        check_real(n + "lr", self.lr, 0.0, lo_open=True)
+        check_int(n + "warmup_steps", self.warmup_steps, 0)
+        check_real(n + "clip_norm", self.clip_norm, 0.0, lo_open=True)
+        check_int(n + "rollout_horizon", self.rollout_horizon, 1)
+        check_int(n + "rollout_branches", self.rollout_branches, 1)
+        check_real(n + "teacher_weight", self.teacher_weight, 0.0)
+        check_real(n + "rollout_weight", self.rollout_weight, 0.0)
+        if self.teacher_weight == 0 and self.rollout_weight == 0:
+            raise ValueError(
+                "TrainConfig.teacher_weight and rollout_weight are both 0: nothing to train."
+            )
+        check_real(n + "val_fraction", self.val_fraction, 0.0, 1.0, hi_open=True)
+        check_int(n + "patience", self.patience, 1)
+        check_seed(n + "seed", self.seed)
+
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
+
+
+class TrainingDiverged(FloatingPointError):
+    """The training loss became NaN or infinite; nothing is returned or written."""
 
 
 @dataclasses.dataclass
@@ -212,12 +236,19 @@ def train(
             params, opt_state, loss = update(params, opt_state, tr_pos[b], tr_valid[b], k)
             losses.append(float(loss))
             log.steps += 1
-        if not np.isfinite(losses[-1]):
-            raise FloatingPointError(
-                f"training diverged at epoch {epoch} (loss {losses[-1]}); lower the learning "
-                f"rate (now {tcfg.lr})."
+        if not np.isfinite(losses).all():
+            first = int(np.argmin(np.isfinite(losses)))
+            raise TrainingDiverged(
+                f"training diverged: the loss is {losses[first]} at epoch {epoch}, step "
+                f"{log.steps - len(losses) + first}; lower the learning rate (now "
+                f"{tcfg.lr:g}) or check the data. No model was kept."
             )
         vl = val_loss(params)
+        if not np.isfinite(vl):
+            raise TrainingDiverged(
+                f"training diverged: the validation loss is {vl} after epoch {epoch}; lower "
+                f"the learning rate (now {tcfg.lr:g}) or check the data. No model was kept."
+            )
         log.train_loss.append(float(np.mean(losses)))
         log.val_loss.append(vl)
         if vl < log.best_val_loss:
@@ -232,5 +263,7 @@ def train(
             break
     if bar is not None:
         bar.close()
+    if log.best_epoch < 0:  # unreachable with finite losses; kept as the last guard
+        raise TrainingDiverged("training kept no epoch (no finite validation loss).")
     log.wall_time_s = time.perf_counter() - start
     return LSTMPredictor(mcfg, best), log
