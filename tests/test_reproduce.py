@@ -26,9 +26,17 @@ def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
     m = json.loads((out / "metrics.json").read_text())["metrics"]
     assert m["open"]["episodes"] == m["closed"]["episodes"] == 4
     table = (out / "table.md").read_text()
-    assert f"{m['closed']['cost']['mean']:.1f}" in table
+    # the paper's cost comparison runs at ε = 0; the headline safety at ε > 0
+    assert f"{m['closed_eps0']['cost']['all']['mean']:.1f}" in table
+    assert m["closed_eps0"]["eps"] == 0 and m["closed"]["eps"] == cfg.mpc.eps > 0
+    assert m["closed_eps0"]["verdict"]["value"] in ("NOT_ESTABLISHED", "VIOLATED")
+    assert "not measurable at ε = 0" in table
     c0 = m["closed"]["coverage"]["joint_t0"]
     assert f"{c0['covered']}/{c0['total']}" in table
+    for mode in ("open", "closed"):
+        v = m[mode]["verdict"]
+        assert v["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
+        assert f"**{mode.capitalize()} loop: {v['value']}**" in table
     assert doc["provenance"]["seed"] == 0 and "versions" in doc["provenance"]
 
 

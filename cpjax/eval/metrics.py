@@ -1,5 +1,6 @@
 """Statistics of a batch of episodes: safety, feasibility, cost and coverage, each with a
-95 % interval and the bound the theory gives, plus a one-line verdict."""
+95 % interval and the bound the theory gives, plus the typed safety verdict
+(:mod:`cpjax.eval.safety`)."""
 
 from __future__ import annotations
 
@@ -7,70 +8,125 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.coverage import RateEstimate, coverage_from_scores
+from cpjax.conformal.coverage import coverage_from_scores
 from cpjax.conformal.table import RegionTable
 from cpjax.eval.runner import BatchResult
+from cpjax.eval.safety import SafetyVerdict, Verdict, safety_verdict
 from cpjax.stats import clopper_pearson
 
 FAILED = ("infeasible", "solver_error")
+COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
 
 
 def _rate(k: int, n: int, bound: float | None = None) -> dict[str, Any]:
     lo, hi = clopper_pearson(int(k), int(n))
-    out = {"count": int(k), "n": int(n), "rate": k / n if n else float("nan"), "ci95": [lo, hi]}
+    out = {"count": int(k), "n": int(n), "rate": k / n if n else None, "ci95": [lo, hi]}
     if bound is not None:
         out["bound"] = bound
     return out
 
 
+def _cost(c: np.ndarray) -> dict[str, Any]:
+    n = int(c.size)
+    return {
+        "mean": float(c.mean()) if n else None,
+        "median": float(np.median(c)) if n else None,
+        "sem": float(c.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
+        "n": n,
+    }
+
+
+def regions_used(table: RegionTable, mode: str) -> np.ndarray:
+    """The radii a controller plans with: C_{τ|0}, τ = 1..T (open loop), or every
+    C_{t+κ|t} with κ ≤ min(H, T − t) (closed loop)."""
+    T = min(table.T, table.C.shape[0])
+    if mode == "open":
+        return table.C[0, :T]
+    t, k = np.meshgrid(np.arange(table.C.shape[0]), np.arange(table.H), indexing="ij")
+    return table.C[k < np.minimum(table.H, T - t)]
+
+
+def event_cells(table: RegionTable, mode: str) -> np.ndarray:
+    """bool[T, H]: the regions of the coverage event a controller's theorem rests on:
+    row 0, τ = 1..T (Theorem 2, open loop) or column 0, the one-step regions (Theorem 3,
+    closed loop)."""
+    cells = np.zeros(table.C.shape, bool)
+    if mode == "open":
+        cells[0, : table.T] = True
+    else:
+        cells[:, 0] = True
+    return cells
+
+
+def verdict_of(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) -> SafetyVerdict:
+    """The typed safety verdict of one controller's episodes (see
+    :func:`cpjax.eval.safety.safety_verdict` for the rules)."""
+    cells = event_cells(table, result.mode)
+    failed_solve = np.isin(result.status, FAILED)
+    return safety_verdict(
+        mode=result.mode,
+        delta=table.delta,
+        eps=result.eps,
+        violated=result.violated,
+        covered_event=result.covered[:, cells].all(axis=1),
+        guaranteed=table.event_level(cells),
+        regions_used=regions_used(table, result.mode),
+        margin=result.margin_cont,
+        fallback_episodes=result.failed,
+        # slack of a plan that was applied (a failed solve's plan never is)
+        slack_episodes=((result.slack > slack_tol) & ~failed_solve).any(axis=1),
+        method=table.method,
+    )
+
+
 def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) -> dict[str, Any]:
     """Metrics of one controller over B episodes.
 
-    * violations: episodes with some τ where c = min_j ‖p_τ − Y_{τ,j}‖ − ε < 0 against the
-      actual agents; Theorems 2 and 3 bound the rate by δ (when every solve is feasible
-      without slack).
+    * violations: episodes where c = min_j ‖p − Y_j‖ − ε < 0 against the actual agents at
+      some instant (the continuous margin, between samples too); ``violations_at_samples``
+      counts the sample times τ = 1..T only. Theorems 2 and 3 bound the rate by δ when
+      their premises hold. ε is recorded beside them: at ε = 0 they cannot be measured.
     * infeasible steps: solves that came back INFEASIBLE or SOLVER_ERROR (the episode ran
       on a fallback there), and the episodes with at least one.
-    * slack steps: solves whose plan needed region slack > ``slack_tol`` (the guarantee
-      assumes none).
-    * cost: J over the episodes without a failed solve (mean, median, s.e.); also over
-      all episodes and over those that reached the goal (a failed episode that braked
-      has a small J, so the feasible-episode mean is the one to compare).
+    * slack: solves whose applied plan needed region slack > ``slack_tol``, and the
+      episodes with at least one (the guarantee assumes none).
+    * cost: the paper's J = Σ v² over all episodes (the headline, ``COST_HEADLINE``), over
+      the episodes that reached the goal, and over those without a fallback step.
     * coverage: of the table by these episodes' test scores (joint at t = 0, one-step,
-      all cells, marginal), from :func:`cpjax.conformal.coverage_from_scores`.
+      all cells, marginal), each with the level a theorem guarantees (None where none
+      does); ``coverage_event``: the event the controller's theorem rests on.
+    * verdict: :class:`~cpjax.eval.safety.SafetyVerdict` as a dict (value, reasons,
+      counts); ``verdict_line``: the same in one line.
     """
     B = result.B
     delta = table.delta
     failed_solve = np.isin(result.status, FAILED)
-    ok = ~result.failed
-    cost = result.cost[ok]
+    slack_solve = (result.slack > slack_tol) & ~failed_solve
     cov = coverage_from_scores(table, result.scores)
-    viol = _rate(int(result.violated.sum()), B, delta)
+    v = verdict_of(result, table, slack_tol)
+    goal = result.goal_reached
+    margin_c = result.margin_cont
     out: dict[str, Any] = {
         "mode": result.mode,
         "episodes": B,
-        "violations": viol,
+        "eps": result.eps,
+        "violations": _rate(int(result.violated.sum()), B, delta),
+        "violations_at_samples": _rate(int(result.violated_at_samples.sum()), B, delta),
         "infeasible_steps": _rate(int(failed_solve.sum()), failed_solve.size),
         "episodes_with_fallback": _rate(int(result.failed.sum()), B),
-        "slack_steps": _rate(int((result.slack > slack_tol).sum()), result.slack.size),
-        "goal_reached": _rate(int(result.goal_reached.sum()), B),
+        "slack_steps": _rate(int(slack_solve.sum()), slack_solve.size),
+        "episodes_with_slack": _rate(int(slack_solve.any(axis=1).sum()), B),
+        "goal_reached": _rate(int(goal.sum()), B),
         "cost": {
-            "mean": float(cost.mean()) if cost.size else float("nan"),
-            "median": float(np.median(cost)) if cost.size else float("nan"),
-            "sem": float(cost.std(ddof=1) / np.sqrt(cost.size)) if cost.size > 1 else float("nan"),
-            "n": int(cost.size),
+            "headline": COST_HEADLINE,
+            "all": _cost(result.cost),
+            "goal_reached": _cost(result.cost[goal]),
+            "no_fallback": _cost(result.cost[~result.failed]),
         },
-        "cost_all": {
-            "mean": float(result.cost.mean()),
-            "median": float(np.median(result.cost)),
+        "min_margin": {
+            "continuous": float(margin_c.min()) if margin_c.size else None,
+            "at_samples": float(result.margin.min()) if result.margin.size else None,
         },
-        "cost_goal_reached": {
-            "mean": float(result.cost[result.goal_reached].mean())
-            if result.goal_reached.any()
-            else float("nan"),
-            "n": int(result.goal_reached.sum()),
-        },
-        "min_margin": float(result.margin.min()),
         "sqp_iterations": {
             "mean": float(result.iterations.mean()),
             "p95": float(np.percentile(result.iterations, 95)),
@@ -80,64 +136,88 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
             "p95": float(np.percentile(result.solve_time_s, 95)),
         },
         "status_counts": {
-            str(k): int(v)
-            for k, v in zip(*np.unique(result.status, return_counts=True), strict=True)
+            str(k): int(n)
+            for k, n in zip(*np.unique(result.status, return_counts=True), strict=True)
         },
         "coverage": cov.to_dict(),
+        "coverage_event": v.to_dict()["coverage_event"] | {"theorem": v.theorem},
+        "certification": v.certification,
+        "verdict": v.to_dict(),
+        "verdict_line": v.line(),
         "wall_s": result.wall_s,
     }
-    out["verdict"] = verdict(out, cov.joint_t0, cov.one_step, delta)
     return out
 
 
-def verdict(m: dict[str, Any], joint_t0: RateEstimate, one_step: RateEstimate, delta: float) -> str:
-    """One line: did the guarantee hold on these episodes?
+def fmt_rate(r: dict[str, Any], digits: int = 3) -> str:
+    """ "k/n = rate [lo, hi]" of a :func:`_rate` dict."""
+    lo, hi = r["ci95"]
+    rate = r["rate"]
+    rate_s = "—" if rate is None else f"{rate:.{digits}f}"
+    return f"{r['count']}/{r['n']} = {rate_s} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
-    "held" when the point estimates meet the bounds (violations ≤ δ, coverage ≥ 1 − δ);
-    "within noise" when an estimate misses but its 95 % interval reaches the bound;
-    "failed" otherwise. Fallback and slack steps are named, since the theorems assume
-    every step feasible without slack.
-    """
-    v = m["violations"]
-    parts = []
-    checks = [
-        ("violations", v["rate"] <= delta, v["ci95"][0] <= delta, f"{v['count']}/{v['n']}"),
-        (
-            "coverage(t=0)",
-            joint_t0.rate >= 1 - delta,
-            joint_t0.interval[1] >= 1 - delta,
-            f"{joint_t0.covered}/{joint_t0.total}",
-        ),
-    ]
-    worst = "held"
-    for name, met, near, txt in checks:
-        parts.append(f"{name} {txt}")
-        if not met:
-            worst = "within noise" if near and worst == "held" else "failed"
-    line = f"guarantee {worst} at δ={delta:g}: " + ", ".join(parts)
-    fb, sl = m["episodes_with_fallback"]["count"], m["slack_steps"]["count"]
-    if fb or sl:
-        line += (
-            f" ({fb} episodes ran a fallback, {sl} solves needed slack: "
-            "the theorems assume neither)"
-        )
-    return line
+
+def guarantee_text(g: float | None) -> str:
+    return "no guarantee" if g is None else f"guaranteed ≥ {g:.3f}"
+
+
+def _num(x: float | None, digits: int = 1) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
 
 
 def table_rows(metrics: dict[str, dict[str, Any]]) -> list[str]:
     """A markdown table of several controllers' metrics (keys: row labels)."""
     head = (
-        "| controller | episodes | violations | infeasible steps | slack steps | goal | "
-        "cost mean | cost median | coverage t=0 |"
+        "| controller | ε (m) | episodes | violations (95 % CI) | at samples | coverage event "
+        "(95 % CI) | fallback episodes | slack episodes | goal | cost J, all | cost J, goal "
+        "reached | verdict |"
     )
-    rows = [head, "|" + "---|" * 9]
+    rows = [head, "|" + "---|" * 12]
     for name, m in metrics.items():
-        c0 = m["coverage"]["joint_t0"]
+        ev = m["coverage_event"]
+        eps = m["eps"]
+        viol = fmt_rate(m["violations"]) if eps > 0 else "not measurable at ε = 0"
+        samples = (
+            f"{m['violations_at_samples']['count']}/{m['violations_at_samples']['n']}"
+            if eps > 0
+            else "—"
+        )
         rows.append(
-            f"| {name} | {m['episodes']} | {m['violations']['count']}/{m['violations']['n']} | "
-            f"{m['infeasible_steps']['count']}/{m['infeasible_steps']['n']} | "
-            f"{m['slack_steps']['count']} | {m['goal_reached']['count']}/{m['episodes']} | "
-            f"{m['cost']['mean']:.1f} | {m['cost']['median']:.1f} | "
-            f"{c0['covered']}/{c0['total']} |"
+            f"| {name} | {eps:g} | {m['episodes']} | {viol} | {samples} | "
+            f"{fmt_rate(ev)} ({guarantee_text(ev['guaranteed'])}) | "
+            f"{m['episodes_with_fallback']['count']} | {m['episodes_with_slack']['count']} | "
+            f"{m['goal_reached']['count']}/{m['episodes']} | {_num(m['cost']['all']['mean'])} | "
+            f"{_num(m['cost']['goal_reached']['mean'])} | {m['verdict']['value']} |"
         )
     return rows
+
+
+def verdict_md(name: str, m: dict[str, Any]) -> list[str]:
+    """Markdown lines: a controller's verdict, its reasons, premise counts and the
+    certification count."""
+    v = m["verdict"]
+    c = v["certification"]
+    lines = [f"**{name}: {v['value']}** — {v['theorem']}."]
+    lines += [f"- {r}" for r in v["reasons"]] or ["- every premise held"]
+    lines.append(
+        f"- certifying “violation rate ≤ δ = {v['delta']:g}” at 95 % needs "
+        f"{c['violation_free_needed']} violation-free episodes; this run has "
+        f"{c['violation_free_episodes']} ({'enough' if c['enough_episodes'] else 'not enough'}"
+        f"; one-sided 95 % upper bound {c['upper_one_sided95']:.4f}, "
+        f"{'certified' if c['certified_rate_le_delta'] else 'not certified'})."
+    )
+    return lines
+
+
+__all__ = [
+    "COST_HEADLINE",
+    "Verdict",
+    "event_cells",
+    "fmt_rate",
+    "guarantee_text",
+    "regions_used",
+    "summarize",
+    "table_rows",
+    "verdict_md",
+    "verdict_of",
+]

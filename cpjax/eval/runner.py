@@ -34,6 +34,7 @@ import numpy as np
 
 from cpjax.conformal.table import RegionTable, prediction_sweep
 from cpjax.data.trajectories import Trajectories
+from cpjax.eval.safety import continuous_margin, sample_margin
 from cpjax.mpc.backend import OSQPBackend, OSQPSettings, PIQPBackend
 from cpjax.mpc.problem import MPCConfig
 from cpjax.mpc.sqp import USABLE, _model_fns, solve_mpc_batch
@@ -54,7 +55,13 @@ class BatchResult:
         violation of each solve's own plan against its predictions (0: regions kept);
         solve_time_s: f64[B, n] amortised wall time per solve (batch time / B).
       fallback: bool[B, T] steps whose input came from a fallback (failed solve).
-      margin: f64[B, T] min_j ‖p_τ − Y_{τ,j}‖ − ε against the *actual* agents, τ = 1..T.
+      margin: f64[B, T] the sample-time margin c(p_τ, Y_τ) = min_j ‖p_τ − Y_{τ,j}‖ − ε
+        against the *actual* agents, τ = 1..T (+∞ where no agent is present).
+      margin_cont: f64[B, T] the continuous margin: entry τ−1 is the minimum of c over
+        the interval [τ−1, τ] with the robot and the agents moving linearly between
+        samples (:func:`cpjax.eval.safety.continuous_margin`); ≤ the sample margin.
+        Violations count this one.
+      eps: the safety distance ε both margins subtract (the planner's ``cfg.eps``).
       cost: f64[B] J = Σ_τ v_τ² of the executed trajectory (the paper's J).
       goal_reached: bool[B] ‖p_T − g‖ ≤ r_goal + feas_tol.
       scores: f32[B, T, H] test nonconformity scores R_{t+κ|t} of the predictions used.
@@ -72,11 +79,13 @@ class BatchResult:
     solve_time_s: np.ndarray
     fallback: np.ndarray
     margin: np.ndarray
+    margin_cont: np.ndarray
     cost: np.ndarray
     goal_reached: np.ndarray
     scores: np.ndarray
     covered: np.ndarray
     wall_s: float
+    eps: float = 0.0
 
     @property
     def B(self) -> int:
@@ -84,7 +93,13 @@ class BatchResult:
 
     @property
     def violated(self) -> np.ndarray:
-        """bool[B]: some τ with c < 0 against the actual agents."""
+        """bool[B]: some instant with c < 0 against the actual agents (continuous margin:
+        between samples too)."""
+        return np.any(self.margin_cont < 0, axis=1)
+
+    @property
+    def violated_at_samples(self) -> np.ndarray:
+        """bool[B]: some sample time τ = 1..T with c < 0 (what the theorems speak of)."""
         return np.any(self.margin < 0, axis=1)
 
     @property
@@ -109,7 +124,9 @@ class BatchResult:
             for f in dataclasses.fields(self)
             if isinstance(getattr(self, f.name), np.ndarray)
         }
-        np.savez_compressed(path, mode=np.array(self.mode), wall_s=self.wall_s, **arrays)
+        np.savez_compressed(
+            path, mode=np.array(self.mode), wall_s=self.wall_s, eps=self.eps, **arrays
+        )
 
     @classmethod
     def load_npz(cls, path) -> BatchResult:
@@ -117,6 +134,7 @@ class BatchResult:
             kw = {k: z[k] for k in z.files}
         kw["mode"] = str(kw["mode"])
         kw["wall_s"] = float(kw["wall_s"])
+        kw["eps"] = float(kw["eps"])
         return cls(**kw)
 
     def take(self, idx) -> BatchResult:
@@ -180,6 +198,22 @@ def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
     goal = np.broadcast_to(np.asarray(goal, np.float64), (B, 2)).copy()
     if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
         raise ValueError("x0 and goal must be finite.")
+    x_lo, x_hi, y_lo, y_hi = cfg.box
+    for name, pts in (("x0", x0[:, :2]), ("goal", goal)):
+        out = (pts[:, 0] < x_lo) | (pts[:, 0] > x_hi) | (pts[:, 1] < y_lo) | (pts[:, 1] > y_hi)
+        if out.any():
+            b = int(np.argmax(out))
+            raise ValueError(
+                f"{name}[{b}] = {tuple(float(v) for v in pts[b])} lies outside the planner's "
+                f"workspace box (x in [{x_lo}, {x_hi}], y in [{y_lo}, {y_hi}]); every solve "
+                "would be infeasible. Move it inside or widen MPCConfig.box."
+            )
+    speed = x0[:, 3]
+    if ((speed < cfg.v_min) | (speed > cfg.v_max)).any():
+        b = int(np.argmax((speed < cfg.v_min) | (speed > cfg.v_max)))
+        raise ValueError(
+            f"x0[{b}] has speed {speed[b]} outside [v_min, v_max] = [{cfg.v_min}, {cfg.v_max}]."
+        )
     T = table.T
     H = table.H if H is None else int(H)
     if not 1 <= H <= table.H:
@@ -345,10 +379,10 @@ def run_episodes(
         bar.close()
         if pool is not None:
             pool.shutdown()
-    Y_true = pos[:, t0 + 1 : t0 + T + 1]  # [B, T, N, 2]
-    present = valid[:, t0 + 1 : t0 + T + 1]
-    d = np.linalg.norm(x[:, 1:, None, :2] - Y_true, axis=-1)
-    margin = np.where(present, d, np.inf).min(axis=2) - cfg.eps
+    Y_true = pos[:, t0 : t0 + T + 1]  # [B, T+1, N, 2], mission steps 0..T
+    present = valid[:, t0 : t0 + T + 1]
+    margin = sample_margin(x[:, 1:, :2], Y_true[:, 1:], present[:, 1:], cfg.eps)
+    margin_cont = continuous_margin(x[:, :, :2], Y_true, present, cfg.eps)
     C = np.where(predictions.defined[:, : table.H], table.C, np.inf)
     covered = np.asarray(scores) <= C[None]
     return BatchResult(
@@ -362,11 +396,13 @@ def run_episodes(
         solve_time_s=stime,
         fallback=fallback,
         margin=margin,
+        margin_cont=margin_cont,
         cost=np.sum(x[:, 1:, 3] ** 2, axis=1),
         goal_reached=np.linalg.norm(x[:, -1, :2] - goal, axis=-1) <= cfg.r_goal + cfg.feas_tol,
         scores=np.asarray(scores),
         covered=covered,
         wall_s=time.perf_counter() - start,
+        eps=float(cfg.eps),
     )
 
 

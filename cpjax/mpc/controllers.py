@@ -26,6 +26,8 @@ class EpisodeResult:
         iterations, slack, time_s likewise. fallback: bool[T], True where a failed solve
         was replaced by the shifted previous plan or by braking.
       margin: f64[T] min_j ‖p_τ − Y_{τ,j}‖ − ε against the actual agents, τ = 1..T.
+      margin_cont: f64[T] the same over each interval [τ−1, τ], robot and agents moving
+        linearly between samples (violations count this one).
       cost: J = Σ_τ v_τ² of the executed trajectory. goal_reached: ‖p_T − g‖ ≤ r_goal
         (+ feas_tol).
     """
@@ -38,12 +40,13 @@ class EpisodeResult:
     time_s: list
     fallback: np.ndarray
     margin: np.ndarray
+    margin_cont: np.ndarray
     cost: float
     goal_reached: bool
 
     @property
     def violated(self) -> bool:
-        return bool(np.any(self.margin < 0))
+        return bool(np.any(self.margin_cont < 0))
 
 
 def _one(mode, cfg, predictor, table, pos, valid, t0, x0, goal, H=None) -> EpisodeResult:
@@ -62,6 +65,7 @@ def _one(mode, cfg, predictor, table, pos, valid, t0, x0, goal, H=None) -> Episo
         time_s=list(r.solve_time_s[0]),
         fallback=r.fallback[0],
         margin=r.margin[0],
+        margin_cont=r.margin_cont[0],
         cost=float(r.cost[0]),
         goal_reached=bool(r.goal_reached[0]),
     )

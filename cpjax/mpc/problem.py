@@ -102,6 +102,39 @@ class MPCConfig:
     feas_tol: float = 1e-3
 
     def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            for x in vals:
+                if isinstance(x, float | int) and not isinstance(x, bool) and not np.isfinite(x):
+                    raise ValueError(
+                        f"MPCConfig.{f.name} must be finite; got {v!r}. (For the safety "
+                        "distance use eps = cpjax.eval.safety.SAFETY_DISTANCE.)"
+                        if f.name == "eps"
+                        else f"MPCConfig.{f.name} must be finite; got {v!r}."
+                    )
+        if self.eps < 0:
+            raise ValueError(
+                f"MPCConfig.eps (the safety distance ε in c = min‖p − Y‖ − ε) must be >= 0; "
+                f"got {self.eps}. A negative ε shifts the margin so that no collision can be "
+                "counted; use the bodies' radii (cpjax.eval.safety.SAFETY_DISTANCE = 0.5 m)."
+            )
+        for name in ("L", "rho", "mu_hard", "w_v", "w_u", "w_goal", "w_prox", "r_goal"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"MPCConfig.{name} must be >= 0; got {getattr(self, name)}.")
+        for name in ("tol", "tol_merit", "trust_init", "trust_max", "feas_tol"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MPCConfig.{name} must be > 0; got {getattr(self, name)}.")
+        if self.max_iter < 1 or (self.max_iter_warm is not None and self.max_iter_warm < 1):
+            raise ValueError(
+                f"MPCConfig.max_iter and max_iter_warm must be >= 1; got {self.max_iter}, "
+                f"{self.max_iter_warm}."
+            )
+        bx = self.box
+        if len(bx) != 4 or not (bx[0] < bx[1] and bx[2] < bx[3]):
+            raise ValueError(
+                f"MPCConfig.box must be (x_min, x_max, y_min, y_max) with min < max; got {bx}."
+            )
         if self.goal_mode not in ("terminal", "cost"):
             raise ValueError(f"goal_mode must be 'terminal' or 'cost'; got {self.goal_mode!r}.")
         if self.dt <= 0 or self.length <= 0:

@@ -4,9 +4,15 @@ at δ = 0.05 over T = 20, and open- and closed-loop MPC on every test episode.
 The robot (the kinematic bicycle, Δ = 1/8 s) starts at rest at (−5, 0) heading +x and
 must end within 0.25 m of (5, 0) after T = 20 steps, crossing the circle-crossing scene
 (radius 4 m, 3 pedestrians) while keeping ‖p_τ − Ŷ_{τ|t,j}‖ ≥ ε + C_{τ|t}. The paper
-does not print the robot's start and goal; these give a J of the paper's size. ε = 0 as
-in the paper's figure. Data and checkpoints are cached under ``cache_dir`` and rebuilt
-when missing; results go to ``out``.
+does not print the robot's start and goal; these give a J of the paper's size.
+
+The safety distance is ε = 0.5 m (:data:`cpjax.eval.safety.SAFETY_DISTANCE`: ORCA's
+pedestrian radius 0.3 m plus the robot's 0.2 m, the paper's own example c = ‖x − y‖ − 0.5),
+used by the planner and by the violation metric alike. The paper's figure uses ε = 0,
+where c is a distance and can never be negative; that run is repeated (``paper_eps0``)
+only to compare J with the paper, and its violation column reads "not measurable at
+ε = 0". Data and checkpoints are cached under ``cache_dir`` and rebuilt when missing;
+results go to ``out``.
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.io import atomic_write_text
 from cpjax.mpc.problem import MPCConfig
 from cpjax.reproduce._common import Laps, cache_key, folders
@@ -42,16 +49,18 @@ class Scenario1Config:
       epochs: training epochs (early stopping on a validation part of the train split).
       delta, T: failure probability and mission length (δ̄ = δ/T per region).
       x0, goal: robot start state (x, y, θ, v) and goal position.
-      mpc: the planner. Slack on the regions with a large penalty keeps the closed loop
-        recursively feasible (a re-prediction can put p_{t+1}, which u_t cannot move,
-        inside a region); solves that use slack are counted in the metrics. Cold solves
-        (the open loop, the closed loop's first step) get up to 80 SQP iterations (from
-        rest they need ~50 to converge; at 30 two thirds stopped early, 5 % costlier),
-        warm re-solves 8.
+      mpc: the planner, with ε = SAFETY_DISTANCE (0.5 m). Slack on the regions with a
+        large penalty keeps the closed loop recursively feasible (a re-prediction can
+        put p_{t+1}, which u_t cannot move, inside a region); solves that use slack are
+        counted in the metrics. Cold solves (the open loop, the closed loop's first
+        step) get up to 80 SQP iterations (from rest they need ~50 to converge; at 30
+        two thirds stopped early, 5 % costlier), warm re-solves 8.
       solver: QP backend ("piqp" or "osqp"). workers: QP threads (they overlap OSQP
         solves; PIQP holds the GIL). processes: worker processes the batch is split over.
       seed: data, split and training seed. figure_episode: the test episode drawn in
         Fig. 3 and the GIF.
+      paper_eps0: also run both controllers at the paper's ε = 0, for the cost
+        comparison with the paper only (violations cannot be measured there).
     """
 
     recordings: int = 4500
@@ -62,12 +71,15 @@ class Scenario1Config:
     T: int = 20
     x0: tuple[float, float, float, float] = (-5.0, 0.0, 0.0, 0.0)
     goal: tuple[float, float] = (5.0, 0.0)
-    mpc: MPCConfig = MPCConfig(eps=0.0, slack=True, rho=1e4, max_iter=80, max_iter_warm=8)
+    mpc: MPCConfig = MPCConfig(
+        eps=SAFETY_DISTANCE, slack=True, rho=1e4, max_iter=80, max_iter_warm=8
+    )
     solver: str = "piqp"
     workers: int = 1
     processes: int = 2
     seed: int = 0
     figure_episode: int = 0
+    paper_eps0: bool = True
 
     @classmethod
     def quick(cls) -> Scenario1Config:
@@ -162,10 +174,14 @@ def run(
         preds = Predictions.of(predictor, test, cfg.T, cfg.T)
     x0, goal = np.array(cfg.x0), np.array(cfg.goal)
     results, metrics = {}, {}
-    for mode in ("open", "closed"):
-        with laps(f"{mode}_loop"):
+    runs = [(mode, mode, cfg.mpc) for mode in ("open", "closed")]
+    if cfg.paper_eps0:  # the paper's ε = 0, for its cost comparison only
+        eps0 = dataclasses.replace(cfg.mpc, eps=0.0)
+        runs += [(f"{m}_eps0", m, eps0) for m in ("open", "closed")]
+    for key, mode, mpc in runs:
+        with laps(f"{key}_loop"):
             r = run_episodes(
-                cfg.mpc,
+                mpc,
                 predictor,
                 table,
                 test,
@@ -178,9 +194,9 @@ def run(
                 solver=cfg.solver,
                 progress=progress,
             )
-        results[mode], metrics[mode] = r, summarize(r, table)
+        results[key], metrics[key] = r, summarize(r, table)
         if progress:
-            print(f"[scenario1] {mode} loop: {metrics[mode]['verdict']}", flush=True)
+            print(f"[scenario1] {key} loop: {metrics[key]['verdict_line']}", flush=True)
     if figures:
         from cpjax.reproduce import figures as figs
 
@@ -194,7 +210,8 @@ def run(
             figs.score_histograms(cal_scores, C_by_T, out / "fig2_scores.png", ft, taus, cfg.mpc.dt)
             e = cfg.figure_episode
             g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
-            figs.snapshots(*g, test, preds, table, results, e, out / "fig3_snapshots.png")
+            shown = {m: results[m] for m in ("open", "closed")}
+            figs.snapshots(*g, test, preds, table, shown, e, out / "fig3_snapshots.png")
             figs.animation(*g, test, preds, table, results["closed"], e, out / "episode.gif")
     wall = time.perf_counter() - start
     doc = {
@@ -212,38 +229,58 @@ def run(
 
 
 def _table_md(cfg, m, pinfo, rows, wall) -> str:
+    from cpjax.eval.metrics import fmt_rate, guarantee_text, verdict_md
+
     o, c = m["open"], m["closed"]
     cov = c["coverage"]["joint_t0"]
+    one = c["coverage"]["one_step"]
+    eps = cfg.mpc.eps
+    paper_cost = {k: m.get(f"{k}_eps0", m[k])["cost"]["all"]["mean"] for k in ("open", "closed")}
+    cost_note = "ε = 0, as the paper" if cfg.paper_eps0 else f"ε = {eps:g}"
     lines = [
         "# Scenario 1: ours beside the paper",
         "",
         f"Predictor: {pinfo['name']}; δ = {cfg.delta}, T = {cfg.T}, "
         f"{cfg.split[0]}/{cfg.split[1]}/{cfg.split[2]} recordings (train/cal/test), "
-        f"QP solver {cfg.solver}; wall time {wall:.0f} s.",
+        f"QP solver {cfg.solver}; safety distance ε = {eps:g} m (pedestrian 0.3 m + robot "
+        f"0.2 m); wall time {wall:.0f} s.",
         "",
         "| quantity | paper | cpjax |",
         "|---|---|---|",
         f"| test recordings inside all C_τ\\|0 | {PAPER['coverage_t0']} | "
-        f"{cov['covered']}/{cov['total']} (guarantee ≥ {1 - cfg.delta:.2f}) |",
-        f"| mean cost J, open loop | {PAPER['cost_open_loop']} | {o['cost']['mean']:.1f} |",
-        f"| mean cost J, closed loop | {PAPER['cost_closed_loop']} | {c['cost']['mean']:.1f} |",
-        f"| violations, open loop | — | {o['violations']['count']}/{o['violations']['n']} "
-        f"(bound δ = {cfg.delta}) |",
-        f"| violations, closed loop | — | {c['violations']['count']}/{c['violations']['n']} |",
+        f"{cov['covered']}/{cov['total']} ({guarantee_text(cov['guaranteed'])}) |",
+        f"| test recordings inside all one-step C_t+1\\|t (Theorem 3's event) | — | "
+        f"{one['covered']}/{one['total']} [{one['ci95'][0]:.3f}, {one['ci95'][1]:.3f}] "
+        f"({guarantee_text(one['guaranteed'])}) |",
+        f"| mean cost J, open loop ({cost_note}) | {PAPER['cost_open_loop']} | "
+        f"{paper_cost['open']:.1f} |",
+        f"| mean cost J, closed loop ({cost_note}) | {PAPER['cost_closed_loop']} | "
+        f"{paper_cost['closed']:.1f} |",
+        f"| runs with a violation at ε = {eps:g}, open loop (95 % CI) | — | "
+        f"{fmt_rate(o['violations'])} (bound δ = {cfg.delta}) |",
+        f"| runs with a violation at ε = {eps:g}, closed loop (95 % CI) | — | "
+        f"{fmt_rate(c['violations'])} (bound δ = {cfg.delta}) |",
+        f"| verdict, open / closed loop | — | {o['verdict']['value']} / {c['verdict']['value']} |",
+        "",
+        "Violations count the continuous margin (the robot and the pedestrians moving "
+        "linearly between samples); “at samples” counts τ = 1..T only. Costs are the "
+        "paper's J = Σ v² averaged over all episodes (the headline); the mean over the "
+        "episodes that reached the goal is beside it. At ε = 0 the margin is a distance, "
+        "so violations are not measurable there.",
         "",
         *rows,
         "",
-        f"Open loop: {o['verdict']}.",
+        *verdict_md("Open loop", o),
         "",
-        f"Closed loop: {c['verdict']}.",
+        *verdict_md("Closed loop", c),
         "",
         "Why the numbers differ from the paper's: the recordings are ours (cpjax's ORCA "
         "port of TrajNet++'s circle crossing; the authors' scenes are not public), the "
         "robot's start and goal are not given in the paper (ours: (−5, 0) at rest to "
         "(5, 0), 10 m in 2.5 s), the solver is SQP on sparse QPs instead of Ipopt, and the "
-        "closed loop carries an L1 slack (penalty 1e4) on the regions for recursive "
-        "feasibility; slack use is counted above. Costs are means over episodes without "
-        "a failed solve.",
+        "planner carries an L1 slack (penalty 1e4) on the regions for recursive "
+        "feasibility; the episodes that applied a plan with slack are counted above and "
+        "keep the verdict from HELD, since the theorems assume none.",
         "",
     ]
     return "\n".join(lines)

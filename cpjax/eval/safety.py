@@ -1,0 +1,331 @@
+"""Safety margins and the typed safety verdict of a batch of episodes.
+
+The safety distance
+-------------------
+The paper's constraint is c(p, Y) = min_j ‖p − Y_j‖ − ε ≥ 0. With ε = 0 the margin is a
+distance and can never be negative, so a violation count at ε = 0 measures nothing.
+cpjax's studies use ε = the sum of the two bodies' radii (:mod:`cpjax.bodies`): ORCA's
+pedestrians have radius 0.3 m, the robot is a disc of radius 0.2 m, so
+ε = :data:`SAFETY_DISTANCE` = 0.5 m: the paper's own example c(x, y) = ‖x − y‖ − 0.5.
+The planner keeps ‖p − Ŷ‖ ≥ ε + L·C with the same ε the metric uses (one
+:class:`~cpjax.mpc.problem.MPCConfig` field).
+
+Margins between samples
+-----------------------
+The theorems speak of the sample times τ = 1..T. Between two samples the robot and an
+agent can pass closer, so cpjax also reports the *continuous* margin: over each interval
+[τ−1, τ] both move linearly between their samples, their difference is d(s) = d₀ + s·Δ,
+s ∈ [0, 1], and min ‖d(s)‖ is the minimum of a quadratic in s, attained at
+s* = clip(−d₀·Δ / ‖Δ‖², 0, 1). Violations count the continuous margin; the sample-time
+margin is reported beside it. The first interval starts at the robot's start state and
+the agents' positions at mission step 0.
+
+The verdict
+-----------
+:func:`safety_verdict` gives one typed verdict per controller: ``HELD``, ``VIOLATED`` or
+``NOT_ESTABLISHED``, with its reasons and counts. See its docstring for the rules.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import Any
+
+import numpy as np
+
+from cpjax.bodies import PEDESTRIAN_RADIUS, ROBOT_RADIUS, SAFETY_DISTANCE
+from cpjax.stats import clopper_pearson
+
+__all__ = [
+    "PEDESTRIAN_RADIUS",
+    "ROBOT_RADIUS",
+    "SAFETY_DISTANCE",
+    "SafetyVerdict",
+    "Verdict",
+    "continuous_margin",
+    "episodes_to_certify",
+    "one_sided_upper",
+    "safety_verdict",
+    "sample_margin",
+    "segment_min_distance",
+]
+
+
+# ---------------------------------------------------------------------------- margins
+
+
+def segment_min_distance(d0: np.ndarray, d1: np.ndarray) -> np.ndarray:
+    """min over s ∈ [0, 1] of ‖d0 + s (d1 − d0)‖ for difference vectors f[..., 2]."""
+    D = d1 - d0
+    DD = np.sum(D * D, axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = np.where(DD > 0, -np.sum(d0 * D, axis=-1) / np.where(DD > 0, DD, 1.0), 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(d0 + s[..., None] * D, axis=-1)
+
+
+def sample_margin(p: np.ndarray, Y: np.ndarray, present: np.ndarray, eps: float) -> np.ndarray:
+    """c(p_τ, Y_τ) = min_j ‖p_τ − Y_{τ,j}‖ − ε at the sample times.
+
+    Args:
+      p: f[B, T, 2] robot positions; Y: f[B, T, N, 2] agents; present: bool[B, T, N].
+    Returns f64[B, T] (+∞ where no agent is present).
+    """
+    d = np.linalg.norm(np.asarray(p, np.float64)[:, :, None] - Y, axis=-1)
+    return np.where(present, d, np.inf).min(axis=2) - eps
+
+
+def continuous_margin(p: np.ndarray, Y: np.ndarray, present: np.ndarray, eps: float) -> np.ndarray:
+    """The margin over each interval between samples, both moving linearly.
+
+    Args:
+      p: f[B, T+1, 2] robot positions at τ = 0..T; Y: f[B, T+1, N, 2] agents at the same
+        steps; present: bool[B, T+1, N].
+    Returns f64[B, T]: entry τ−1 is min over [τ−1, τ] of min_j ‖p(s) − Y_j(s)‖ − ε. An
+      agent present at only one end of an interval counts at that end alone; +∞ where no
+      agent is present at either end.
+    """
+    p = np.asarray(p, np.float64)
+    Y = np.asarray(Y, np.float64)
+    d = p[:, :, None, :] - Y  # [B, T+1, N, 2]
+    both = present[:, :-1] & present[:, 1:]
+    seg = segment_min_distance(d[:, :-1], d[:, 1:])
+    end = np.linalg.norm(d, axis=-1)
+    inf = np.inf
+    dist = np.where(
+        both,
+        seg,
+        np.minimum(
+            np.where(present[:, :-1], end[:, :-1], inf), np.where(present[:, 1:], end[:, 1:], inf)
+        ),
+    )
+    return dist.min(axis=2) - eps
+
+
+# ---------------------------------------------------------------------------- verdict
+
+
+class Verdict(str, enum.Enum):
+    """What a batch of episodes says about the theorem a controller relies on."""
+
+    HELD = "HELD"  # consistent measurement, every premise of the theorem held
+    VIOLATED = "VIOLATED"  # the data refute the claim (violations or coverage)
+    NOT_ESTABLISHED = "NOT_ESTABLISHED"  # consistent, but a premise broke (or unmeasurable)
+
+
+THEOREMS = {
+    "open": "Theorem 2 (open loop): all regions C_{τ|0}, τ = 1..T, hold jointly",
+    "closed": "Theorem 3 (closed loop): all one-step regions C_{t+1|t}, t = 0..T-1, hold jointly",
+}
+
+
+def episodes_to_certify(delta: float, confidence: float = 0.95) -> int:
+    """Violation-free episodes needed to certify "violation rate ≤ δ" at ``confidence``:
+    the smallest n with (1 − δ)^n ≤ 1 − confidence, n ≥ ln(1 − conf) / ln(1 − δ)."""
+    if not 0 < delta < 1:
+        raise ValueError(f"delta must be in (0, 1); got {delta}.")
+    n = math.log(1 - confidence) / math.log(1 - delta)
+    return int(math.ceil(n - 1e-12))
+
+
+def one_sided_upper(k: int, n: int, confidence: float = 0.95) -> float:
+    """The one-sided Clopper–Pearson upper bound of a rate k/n (1 when n = 0)."""
+    return clopper_pearson(k, n, level=2 * confidence - 1)[1]
+
+
+@dataclasses.dataclass(frozen=True)
+class RateCheck:
+    """k of n with its 95 % Clopper–Pearson interval."""
+
+    count: int
+    n: int
+
+    @property
+    def rate(self) -> float | None:
+        return self.count / self.n if self.n else None
+
+    @property
+    def ci95(self) -> tuple[float, float]:
+        return clopper_pearson(self.count, self.n)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"count": self.count, "n": self.n, "rate": self.rate, "ci95": list(self.ci95)}
+
+
+@dataclasses.dataclass(frozen=True)
+class SafetyVerdict:
+    """One controller's verdict.
+
+    Attributes:
+      value: HELD, VIOLATED or NOT_ESTABLISHED.
+      reasons: why (every failed check and broken premise, in words).
+      theorem: the theorem the controller relies on (``THEOREMS``).
+      delta: the failure probability the claim is about.
+      violations: episodes with a continuous-margin violation, of B.
+      coverage_event: episodes inside the theorem's coverage event, of B.
+      coverage_guaranteed: the level the theorem gives that event, None where no theorem
+        gives one (then the coverage figure is reported but not judged).
+      premises: premise name → episodes breaking it (run-level premises: B or 0).
+      certification: episodes needed to certify "rate ≤ δ" at 95 % with no violation,
+        the violation-free episodes of this run, and whether the one-sided upper bound
+        is ≤ δ.
+    """
+
+    value: Verdict
+    reasons: tuple[str, ...]
+    theorem: str
+    delta: float
+    violations: RateCheck
+    coverage_event: RateCheck
+    coverage_guaranteed: float | None
+    premises: dict[str, int]
+    certification: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "value": self.value.value,
+            "reasons": list(self.reasons),
+            "theorem": self.theorem,
+            "delta": self.delta,
+            "violations": self.violations.to_dict(),
+            "coverage_event": {
+                **self.coverage_event.to_dict(),
+                "guaranteed": self.coverage_guaranteed,
+            },
+            "premises_broken_episodes": dict(self.premises),
+            "certification": dict(self.certification),
+        }
+
+    def line(self) -> str:
+        """One line for a table or a terminal."""
+        v, c = self.violations, self.coverage_event
+        lo, hi = v.ci95
+        g = (
+            "no guarantee"
+            if self.coverage_guaranteed is None
+            else (f"guaranteed ≥ {self.coverage_guaranteed:.3f}")
+        )
+        text = (
+            f"{self.value.value} at δ={self.delta:g}: violations {v.count}/{v.n} "
+            f"[{lo:.3f}, {hi:.3f}], coverage event {c.count}/{c.n} ({g})"
+        )
+        if self.value is not Verdict.HELD:
+            text += " — " + "; ".join(self.reasons)
+        return text
+
+
+PREMISE_TEXT = {
+    "eps_positive": "ε = {eps:g}: the margin min‖p − Y‖ − ε cannot be negative, so "
+    "violations are not measurable at ε = 0",
+    "guarantee_defined": "no theorem gives the coverage event a level for this table "
+    "(method {method})",
+    "regions_finite": "{n} regions the controller uses are infinite (too little calibration "
+    "data for δ/T)",
+    "margins_finite": "{n} episodes have a non-finite margin (no agent measured, or NaN)",
+    "no_fallback": "{n} episodes ran a fallback step (a failed solve)",
+    "no_slack": "{n} episodes applied a plan that used region slack",
+}
+
+
+def safety_verdict(
+    *,
+    mode: str,
+    delta: float,
+    eps: float,
+    violated: np.ndarray,
+    covered_event: np.ndarray,
+    guaranteed: float | None,
+    regions_used: np.ndarray,
+    margin: np.ndarray,
+    fallback_episodes: np.ndarray,
+    slack_episodes: np.ndarray,
+    method: str = "bonferroni",
+) -> SafetyVerdict:
+    """The verdict of one controller on B episodes.
+
+    Args:
+      mode: "open" (Theorem 2) or "closed" (Theorem 3).
+      delta: the claimed failure probability.
+      eps: the safety distance the margins used.
+      violated: bool[B] episodes with a (continuous-margin) violation.
+      covered_event: bool[B] episodes inside the theorem's coverage event.
+      guaranteed: that event's guaranteed level (None: no theorem gives one).
+      regions_used: f[...] the region radii the controller plans with.
+      margin: f[B, T] the continuous margins.
+      fallback_episodes, slack_episodes: bool[B].
+
+    Rules:
+      * VIOLATED when the violation rate's 95 % lower bound exceeds δ, or the coverage
+        event's 95 % upper bound lies below its guarantee (the regions failed, whatever
+        the collisions did).
+      * Otherwise the measurement is consistent. It is HELD only when every premise
+        holds: ε > 0 (else violations cannot be measured), a theorem gives the coverage
+        event a level, every region used is finite, every episode's margin is finite, no
+        episode ran a fallback step, no episode applied a plan that used region slack.
+      * A consistent measurement with a broken premise is NOT_ESTABLISHED, naming each
+        broken premise and how many episodes broke it.
+    """
+    if mode not in THEOREMS:
+        raise ValueError(f"mode must be one of {tuple(THEOREMS)}; got {mode!r}.")
+    violated = np.asarray(violated, bool)
+    B = int(violated.size)
+    viol = RateCheck(int(violated.sum()), B)
+    cov = RateCheck(int(np.asarray(covered_event, bool).sum()), B)
+    margin = np.asarray(margin, np.float64).reshape(B, -1)
+    premises = {
+        "eps_positive": B if not eps > 0 else 0,
+        "guarantee_defined": B if guaranteed is None else 0,
+        "regions_finite": int(np.size(regions_used) - np.isfinite(regions_used).sum()),
+        "margins_finite": int((~np.isfinite(margin.min(axis=1, initial=np.inf))).sum())
+        if margin.size
+        else B,
+        "no_fallback": int(np.asarray(fallback_episodes, bool).sum()),
+        "no_slack": int(np.asarray(slack_episodes, bool).sum()),
+    }
+    reasons: list[str] = []
+    refuted = False
+    if B == 0:
+        reasons.append("no episode was run")
+    if viol.n and viol.ci95[0] > delta:
+        refuted = True
+        reasons.append(
+            f"violation rate {viol.count}/{viol.n}: its 95 % lower bound {viol.ci95[0]:.4f} "
+            f"exceeds δ = {delta:g}"
+        )
+    if guaranteed is not None and cov.n and cov.ci95[1] < guaranteed:
+        refuted = True
+        reasons.append(
+            f"coverage event {cov.count}/{cov.n}: its 95 % upper bound {cov.ci95[1]:.4f} lies "
+            f"below the guarantee {guaranteed:.4f} (the regions failed)"
+        )
+    broken = [k for k, n in premises.items() if n]
+    for k in broken:
+        reasons.append(PREMISE_TEXT[k].format(n=premises[k], eps=eps, method=method))
+    if refuted:
+        value = Verdict.VIOLATED
+    elif broken or B == 0:
+        value = Verdict.NOT_ESTABLISHED
+    else:
+        value = Verdict.HELD
+    upper = one_sided_upper(viol.count, B) if B else 1.0
+    need = episodes_to_certify(delta)
+    certification = {
+        "violation_free_needed": need,
+        "violation_free_episodes": B - viol.count,
+        "enough_episodes": B - viol.count >= need,
+        "upper_one_sided95": upper,
+        "certified_rate_le_delta": bool(upper <= delta),
+    }
+    return SafetyVerdict(
+        value,
+        tuple(reasons),
+        THEOREMS[mode],
+        float(delta),
+        viol,
+        cov,
+        guaranteed,
+        premises,
+        certification,
+    )

@@ -1,0 +1,338 @@
+"""Safety metrics that can fail: the continuous margin, the typed verdict, and runs built
+so that the regions are wrong.
+
+Every metric here is checked against an independent computation (dense sampling of the
+interval, a plain loop, Clopper–Pearson by scipy) and in a case that must make it fail.
+"""
+
+import dataclasses
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+from cpjax.conformal import table_from_scores
+from cpjax.data import Trajectories
+from cpjax.eval import run_episodes
+from cpjax.eval.metrics import summarize
+from cpjax.eval.safety import (
+    SAFETY_DISTANCE,
+    Verdict,
+    continuous_margin,
+    episodes_to_certify,
+    one_sided_upper,
+    safety_verdict,
+    sample_margin,
+    segment_min_distance,
+)
+from cpjax.mpc import MPCConfig
+from cpjax.predictors import ConstantVelocity
+from cpjax.predictors.base import Predictor
+
+T = 8
+DT = 0.25
+CFG = MPCConfig(max_iter=15, dt=DT, slack=True, rho=1e4, eps=SAFETY_DISTANCE)
+X0 = np.array([-3.0, 0.0, 0.0, 0.0])
+GOAL = np.array([3.0, 0.0])
+
+
+# ---------------------------------------------------------------------- margins
+
+
+def test_segment_minimum_matches_dense_sampling():
+    rng = np.random.default_rng(0)
+    d0 = rng.normal(size=(500, 2)) * 2
+    d1 = rng.normal(size=(500, 2)) * 2
+    d1[:20] = d0[:20]  # no relative motion
+    got = segment_min_distance(d0, d1)
+    s = np.linspace(0, 1, 20001)[:, None, None]
+    dense = np.linalg.norm(d0 + s * (d1 - d0), axis=-1).min(axis=0)
+    # the closed form is never above dense sampling, and at most a grid step below it
+    assert np.all(got <= dense + 1e-12)
+    np.testing.assert_allclose(got, dense, atol=5e-4)
+
+
+def test_continuous_margin_equals_a_plain_loop_over_intervals_and_agents():
+    rng = np.random.default_rng(1)
+    B, N = 3, 4
+    p = rng.normal(size=(B, T + 1, 2))
+    Y = rng.normal(size=(B, T + 1, N, 2))
+    present = rng.random((B, T + 1, N)) > 0.2
+    got = continuous_margin(p, Y, present, 0.5)
+    s = np.linspace(0, 1, 4001)
+    for b in range(B):
+        for k in range(T):
+            best = np.inf
+            for j in range(N):
+                a, c = present[b, k, j], present[b, k + 1, j]
+                if a and c:
+                    path = (p[b, k] - Y[b, k, j]) + s[:, None] * (
+                        (p[b, k + 1] - Y[b, k + 1, j]) - (p[b, k] - Y[b, k, j])
+                    )
+                    best = min(best, np.linalg.norm(path, axis=-1).min())
+                elif a:
+                    best = min(best, np.linalg.norm(p[b, k] - Y[b, k, j]))
+                elif c:
+                    best = min(best, np.linalg.norm(p[b, k + 1] - Y[b, k + 1, j]))
+            assert got[b, k] == pytest.approx(best - 0.5, abs=2e-3)
+    # never above the sample-time margin at the interval's end
+    assert np.all(got <= sample_margin(p[:, 1:], Y[:, 1:], present[:, 1:], 0.5) + 1e-12)
+
+
+def test_a_pedestrian_crossing_between_samples_is_caught_only_by_the_continuous_margin():
+    # the robot moves 0.5 m along x in one step; a pedestrian crosses its path, 1 m away
+    # at both samples, and is where the robot is half way through the step
+    p = np.array([[[0.0, 0.0], [0.5, 0.0]]])  # [B=1, 2, 2]
+    Y = np.array([[[[0.25, 1.0]], [[0.25, -1.0]]]])  # [B=1, 2, N=1, 2]
+    present = np.ones((1, 2, 1), bool)
+    cont = continuous_margin(p, Y, present, SAFETY_DISTANCE)
+    samp = sample_margin(p[:, 1:], Y[:, 1:], present[:, 1:], SAFETY_DISTANCE)
+    assert samp[0, 0] == pytest.approx(np.hypot(0.25, 1.0) - SAFETY_DISTANCE)
+    assert samp[0, 0] > 0  # the sample-time margin misses it
+    assert cont[0, 0] == pytest.approx(-SAFETY_DISTANCE)  # they meet at s = 1/2
+
+
+def test_the_runner_counts_a_crossing_between_samples_as_a_violation():
+    """A real episode: a fast pedestrian crosses the robot's straight path between two
+    samples. The planner never sees it (its region is far away), the sample-time margin
+    misses it, and the continuous margin, which the violation count uses, catches it."""
+    cfg = dataclasses.replace(CFG, slack=True)
+    # plan once without agents to learn where the robot is at each step
+    far = _recording(np.array([[[0.0, 9.0]]]), 1)
+    free = run_episodes(cfg, ConstantVelocity(), _table(0.0), far, X0, GOAL, mode="open")
+    xs = free.x[0, :, :2]
+    k = int(np.argmax(xs[:, 0] > 0.0))  # first step past x = 0
+    mid = 0.5 * (xs[k - 1] + xs[k])
+    # the pedestrian: 1.2 m on one side at sample k-1, 1.2 m on the other at sample k,
+    # passing through the robot's mid-interval position
+    S = 2 + T + 1
+    ped = np.zeros((S, 1, 2))
+    steps = np.arange(S) - 2  # mission step of each recording step
+    ped[:, 0, 0] = mid[0]
+    ped[:, 0, 1] = mid[1] + 2.4 * (0.5 - (steps - (k - 1)))  # y: +1.2 at k-1, -1.2 at k
+    ep = Trajectories(ped[None].astype(np.float32), dt=DT, t0=2)
+    r = run_episodes(cfg, _Offset((0.0, 30.0)), _table(0.0), ep, X0, GOAL, mode="open")
+    np.testing.assert_allclose(r.x, free.x, atol=1e-5)  # the planner did not react
+    assert not r.violated_at_samples[0]
+    assert r.violated[0]
+    assert r.margin_cont[0, k - 1] < 0 <= r.margin[0].min()
+    m = summarize(r, _table(0.0))
+    assert m["violations"]["count"] == 1 and m["violations_at_samples"]["count"] == 0
+
+
+# ---------------------------------------------------------------------- ε validation
+
+
+@pytest.mark.parametrize("eps", [float("nan"), -0.1, float("inf")])
+def test_bad_safety_distance_is_rejected(eps):
+    with pytest.raises(ValueError, match="eps"):
+        MPCConfig(eps=eps)
+
+
+def test_dropping_eps_from_the_margin_is_noticed():
+    """A near-miss: the robot passes 0.4 m from a pedestrian's centre, inside ε = 0.5."""
+    p = np.array([[[0.0, 0.0], [0.5, 0.0]]])
+    Y = np.array([[[[0.5, 0.4]], [[0.5, 0.4]]]])
+    present = np.ones((1, 2, 1), bool)
+    assert sample_margin(p[:, 1:], Y[:, 1:], present[:, 1:], 0.5)[0, 0] == pytest.approx(-0.1)
+    assert continuous_margin(p, Y, present, 0.5)[0, 0] == pytest.approx(-0.1)
+
+
+# ---------------------------------------------------------------------- verdict rules
+
+
+def _verdict(**kw):
+    B = kw.pop("B", 200)
+    base = dict(
+        mode="closed",
+        delta=0.05,
+        eps=0.5,
+        violated=np.zeros(B, bool),
+        covered_event=np.ones(B, bool),
+        guaranteed=0.95,
+        regions_used=np.full(10, 0.4),
+        margin=np.full((B, 5), 0.3),
+        fallback_episodes=np.zeros(B, bool),
+        slack_episodes=np.zeros(B, bool),
+    )
+    base.update(kw)
+    return safety_verdict(**base)
+
+
+def test_verdict_held_only_when_every_premise_holds():
+    v = _verdict()
+    assert v.value is Verdict.HELD and v.reasons == ()
+    assert all(n == 0 for n in v.premises.values())
+
+
+@pytest.mark.parametrize(
+    "change, premise, count",
+    [
+        (dict(fallback_episodes=np.arange(200) < 7), "no_fallback", 7),
+        (dict(slack_episodes=np.arange(200) < 44), "no_slack", 44),
+        (dict(regions_used=np.array([0.4, np.inf, np.inf])), "regions_finite", 2),
+        (
+            dict(margin=np.where(np.arange(200)[:, None] < 3, np.nan, 0.3) * np.ones((200, 5))),
+            "margins_finite",
+            3,
+        ),
+        (dict(eps=0.0), "eps_positive", 200),
+        (dict(guaranteed=None), "guarantee_defined", 200),
+    ],
+)
+def test_a_broken_premise_gives_not_established_with_its_count(change, premise, count):
+    v = _verdict(**change)
+    assert v.value is Verdict.NOT_ESTABLISHED
+    assert v.premises[premise] == count
+    assert sum(1 for n in v.premises.values() if n) == 1
+    assert len(v.reasons) == 1
+
+
+def test_too_many_violations_give_violated():
+    # 30/200 = 0.15, lower bound ≈ 0.10 > δ = 0.05
+    v = _verdict(violated=np.arange(200) < 30)
+    assert v.value is Verdict.VIOLATED
+    lo = binomtest(30, 200).proportion_ci(0.95, method="exact").low
+    assert v.violations.ci95[0] == pytest.approx(lo, rel=1e-9) and lo > 0.05
+    assert "violation rate" in v.reasons[0]
+    # within noise: 14/200 = 0.07 > δ, but its interval reaches δ -> consistent
+    assert _verdict(violated=np.arange(200) < 14).value is Verdict.HELD
+
+
+def test_coverage_below_its_guarantee_gives_violated_without_any_collision():
+    v = _verdict(covered_event=np.arange(200) < 170)  # 0.85, upper ≈ 0.90 < 0.95
+    assert v.value is Verdict.VIOLATED and v.violations.count == 0
+    assert "regions failed" in v.reasons[0]
+    # no guarantee, no judgement of the coverage figure
+    assert _verdict(covered_event=np.arange(200) < 170, guaranteed=None).value is (
+        Verdict.NOT_ESTABLISHED
+    )
+
+
+def test_certification_count_and_bound():
+    assert episodes_to_certify(0.01) == 299 and episodes_to_certify(0.05) == 59
+    for d in (0.01, 0.05, 0.1, 0.2):
+        n = episodes_to_certify(d)
+        assert one_sided_upper(0, n) <= d < one_sided_upper(0, n - 1)
+    assert one_sided_upper(3, 100) == pytest.approx(
+        binomtest(3, 100, alternative="less").proportion_ci(0.95, method="exact").high
+    )
+    v = _verdict(B=58)
+    assert not v.certification["enough_episodes"] and not v.certification["certified_rate_le_delta"]
+    v = _verdict(B=59)
+    assert v.certification["enough_episodes"] and v.certification["certified_rate_le_delta"]
+
+
+# ---------------------------------------------------------------------- runs that must fail
+
+
+class _Offset(Predictor):
+    """A deliberately wrong predictor: constant velocity moved by a fixed offset (m)."""
+
+    name = "offset"
+
+    def __init__(self, offset):
+        self.offset = jnp.asarray(offset, jnp.float32)
+
+    def predict(self, params, pos, valid, t, horizon):
+        return ConstantVelocity().predict(params, pos, valid, t, horizon) + self.offset
+
+
+def _table(C):
+    """A Bonferroni table at δ = 0.1 from constant scores C (CV's exact calibration)."""
+    return table_from_scores(np.full((100, T, T), C), 0.1, T)  # K = 100 ≥ 79: finite
+
+
+def _recording(agents: np.ndarray, B: int) -> Trajectories:
+    """B copies of agent tracks f[S, N, 2] (t0 = 2)."""
+    S = 2 + T + 1
+    pos = np.broadcast_to(agents, (S,) + agents.shape[1:]).astype(np.float32)
+    return Trajectories(np.repeat(pos[None], B, axis=0), dt=DT, t0=2)
+
+
+def _head_on(B: int, seed: int) -> Trajectories:
+    """Pedestrians walking along the robot's path towards it (1 m/s), a few cm off it."""
+    rng = np.random.default_rng(seed)
+    S = 2 + T + 1
+    pos = np.zeros((B, S, 2, 2), np.float32)
+    steps = (np.arange(S) - 2) * DT
+    for b in range(B):
+        for j, x_start in enumerate((2.0, 3.5)):
+            y = rng.uniform(-0.1, 0.1)
+            pos[b, :, j, 0] = x_start + rng.uniform(-0.2, 0.2) - 1.0 * steps
+            pos[b, :, j, 1] = y
+    return Trajectories(pos, dt=DT, t0=2)
+
+
+@pytest.mark.parametrize("mode", ["open", "closed"])
+def test_wrong_regions_with_agents_in_the_path_must_give_violated(mode):
+    """Calibrated for a predictor that is exact (C = 0.05 m), then run with one that puts
+    every pedestrian 8 m to the side: the planner drives straight into pedestrians that
+    walk along its path. The violation rate must exceed δ and the verdict be VIOLATED for
+    both reasons (violations and coverage)."""
+    table = _table(0.05)
+    ep = _head_on(20, seed=2)
+    r = run_episodes(CFG, _Offset((0.0, 8.0)), table, ep, X0, GOAL, mode=mode)
+    m = summarize(r, table)
+    v = m["verdict"]
+    assert m["violations"]["rate"] > table.delta
+    assert m["violations"]["ci95"][0] > table.delta
+    assert r.margin_cont.min() < 0 and m["min_margin"]["continuous"] < 0
+    assert m["coverage_event"]["count"] == 0
+    assert v["value"] == "VIOLATED"
+    assert any("violation rate" in x for x in v["reasons"])
+    assert any("regions failed" in x for x in v["reasons"])
+
+
+def test_wrong_regions_far_from_the_path_fail_on_coverage_alone():
+    """Pedestrians far from the robot, mispredicted by 8 m: no collision can happen, but
+    the coverage event fails, so the regions are refuted: VIOLATED."""
+    table = _table(0.05)
+    far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
+    r = run_episodes(CFG, _Offset((3.0, 0.0)), table, far, X0, GOAL, mode="closed")
+    m = summarize(r, table)
+    assert m["violations"]["count"] == 0
+    assert m["coverage_event"]["count"] == 0
+    assert m["verdict"]["value"] == "VIOLATED"
+
+
+def test_correct_regions_on_the_same_scene_hold():
+    """The control of the test above: the exact predictor on the same scene covers every
+    region, no collision happens, every premise holds: HELD."""
+    table = _table(0.05)
+    far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
+    r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode="closed")
+    m = summarize(r, table)
+    assert m["coverage_event"]["count"] == 15 and m["violations"]["count"] == 0
+    assert m["verdict"]["value"] == "HELD", m["verdict"]["reasons"]
+
+
+def test_exact_regions_can_still_be_tunnelled_between_samples():
+    """Exact predictions and regions that all hold, pedestrians walking head-on along the
+    robot's path: the planner keeps every sample-time margin ≥ 0 yet jumps across the
+    pedestrians between two samples (1 m of relative motion per step against a 0.55 m
+    radius). Only the continuous margin sees it, and the verdict is VIOLATED: the
+    sample-time theorem held, the robot's safety did not."""
+    table = _table(0.05)
+    ep = _head_on(20, seed=2)
+    r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
+    m = summarize(r, table)
+    assert m["coverage_event"]["count"] == 20  # the regions held
+    assert m["violations_at_samples"]["count"] == 0
+    assert m["min_margin"]["at_samples"] >= -CFG.feas_tol
+    assert m["violations"]["ci95"][0] > table.delta
+    assert m["verdict"]["value"] == "VIOLATED"
+
+
+def test_a_run_with_fallbacks_is_not_established():
+    """A goal the robot cannot reach in T steps: every solve fails and falls back."""
+    table = _table(0.05)
+    far = _recording(np.array([[[0.0, 6.0]]]), 3)
+    cfg = dataclasses.replace(CFG, slack=False, max_iter=8, cold_restarts=())
+    r = run_episodes(cfg, ConstantVelocity(), table, far, X0, np.array([9.5, 9.5]), mode="open")
+    m = summarize(r, table)
+    assert r.failed.all()
+    v = m["verdict"]
+    assert v["value"] == "NOT_ESTABLISHED"
+    assert v["premises_broken_episodes"]["no_fallback"] == 3
