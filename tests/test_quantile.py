@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from cpjax.conformal import (
+    InfiniteRegionsWarning,
     InsufficientCalibrationData,
     bonferroni_delta,
     conformal_quantile,
@@ -47,9 +48,10 @@ def test_tiny_delta_bar_and_p_equal_K_and_p_above_K():
     assert quantile_index(18, 0.05) == 19  # p > K
     s = np.arange(1.0, 20.0)[:, None]  # K = 19
     assert conformal_quantile(s, 0.05)[0] == 19.0  # the largest score
-    assert np.isinf(conformal_quantile(s[:-1], 0.05)[0])
+    with pytest.warns(InfiniteRegionsWarning, match="K=18"):
+        assert np.isinf(conformal_quantile(s[:-1], 0.05, on_infinite="warn")[0])
     with pytest.raises(InsufficientCalibrationData, match="K=18.*at least K=19"):
-        conformal_quantile(s[:-1], 0.05, on_infinite="raise")
+        conformal_quantile(s[:-1], 0.05)  # the default
 
 
 @pytest.mark.parametrize("delta,T", [(0.05, 1), (0.05, 20), (0.05, 30), (0.1, 7), (0.01, 3)])
@@ -80,7 +82,7 @@ def test_bad_T_raises(T):
 
 
 def test_quantile_is_pth_smallest(rng):
-    s = rng.normal(size=(501, 4, 3))
+    s = np.abs(rng.normal(size=(501, 4, 3)))
     p = quantile_index(501, 0.1)
     C = conformal_quantile(s, 0.1)
     np.testing.assert_array_equal(C, np.sort(s, axis=0)[p - 1])

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from cpjax.conformal import (
+    InfiniteRegionsWarning,
+    InsufficientCalibrationData,
     calibrate,
     calibration_scores,
     coverage_from_scores,
@@ -65,17 +67,19 @@ def test_table_equals_naive_loop(score):
 def test_scores_path_equals_predictor_path():
     tr = random_walkers(200, seed=2)
     R, defined = calibration_scores(ConstantVelocity(), tr, 20, 20)
-    a = calibrate(ConstantVelocity(), tr, 0.05, 20)
-    b = table_from_scores(R, 0.05, 20, defined=defined)
+    a = calibrate(ConstantVelocity(), tr, 0.2, 20)  # K = 200 >= 99: finite regions
+    b = table_from_scores(R, 0.2, 20, defined=defined)
+    assert a.finite
     np.testing.assert_array_equal(a.C, b.C)
 
 
 def test_infinite_and_raise_when_K_too_small():
     tr = random_walkers(100, seed=0)
-    table = calibrate(ConstantVelocity(), tr, 0.05, 20)  # K=100 < 399
+    with pytest.warns(InfiniteRegionsWarning, match="K=100.*K=399"):
+        table = calibrate(ConstantVelocity(), tr, 0.05, 20, on_infinite="warn")  # K < 399
     assert np.isinf(table.C[table.defined]).all() and not table.finite
-    with pytest.raises(ValueError, match="too few"):
-        calibrate(ConstantVelocity(), tr, 0.05, 20, on_infinite="raise")
+    with pytest.raises(InsufficientCalibrationData, match=r"too few.*min_calibration_size"):
+        calibrate(ConstantVelocity(), tr, 0.05, 20)  # the default raises
 
 
 def test_min_over_t():
@@ -94,9 +98,10 @@ def test_min_over_t():
         (lambda tr: calibrate(ConstantVelocity(), tr, 0.1, 50), "T=50.*longer"),
         (lambda tr: calibrate(ConstantVelocity(), tr, 0.1, 5, 0), "H must"),
         (lambda tr: calibrate(ConstantVelocity(), tr, 0.1, 5, score="l1"), "unknown score"),
-        (lambda tr: table_from_scores(np.zeros((4, 3)), 0.1), r"\[K, T, H\]"),
-        (lambda tr: table_from_scores(np.full((4, 3, 2), np.nan), 0.1), "finite"),
-        (lambda tr: table_from_scores(-np.ones((4, 3, 2)), 0.1), "non-negative"),
+        (lambda tr: table_from_scores(np.zeros((4, 3)), 0.1, 3), r"\[K, T, H\]"),
+        (lambda tr: table_from_scores(np.full((4, 3, 2), np.nan), 0.9, 3), "finite"),
+        (lambda tr: table_from_scores(-np.ones((4, 3, 2)), 0.9, 3), "non-negative"),
+        (lambda tr: table_from_scores(np.ones((4, 3, 2)), 0.9, None), "T .* is required"),
     ],
 )
 def test_bad_input(call, match):

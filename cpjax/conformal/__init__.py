@@ -10,6 +10,7 @@ from cpjax.conformal.coverage import (
 )
 from cpjax.conformal.joint import JointRegions, cell_mask, fit_normalisers, joint_table
 from cpjax.conformal.quantile import (
+    InfiniteRegionsWarning,
     InsufficientCalibrationData,
     bonferroni_delta,
     conformal_quantile,
@@ -30,6 +31,7 @@ __all__ = [
     "joint_table",
     "SCORES",
     "CoverageReport",
+    "InfiniteRegionsWarning",
     "InsufficientCalibrationData",
     "MeanEstimate",
     "RateEstimate",

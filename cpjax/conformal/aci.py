@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from cpjax.conformal.quantile import Number, check_delta
+from cpjax.conformal.quantile import Number, check_delta, check_scores, quantile_index
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -44,12 +44,14 @@ class ACIResult:
 
 
 def _quantile_region(past: np.ndarray, alpha: float) -> float:
+    """The (1 − α) conformal region of the ``past`` scores: the p-th smallest with
+    p = ⌈(n+1)(1−α)⌉ (:func:`~cpjax.conformal.quantile.quantile_index`), +∞ when p > n."""
     if alpha <= 0 or past.size == 0:
         return np.inf
     if alpha >= 1:
         return 0.0
     n = past.size
-    k = int(np.ceil((n + 1) * (1 - alpha)))  # the finite-sample conformal rank
+    k = quantile_index(n, float(alpha))
     if k > n:
         return np.inf
     return float(np.partition(past, k - 1)[k - 1])
@@ -98,11 +100,18 @@ def aci_stream(
     With ``query = t`` and ``reveal = t + κ`` this is :func:`aci`.
     """
     d = float(check_delta(delta))
-    if gamma <= 0:
-        raise ValueError(f"gamma must be positive; got {gamma}.")
+    if not np.isfinite(gamma) or gamma <= 0:
+        raise ValueError(f"gamma must be a finite number > 0; got {gamma}.")
     R = np.asarray(scores, np.float64)
     if R.ndim != 2:
         raise ValueError(f"scores must be f[n, H]; got shape {R.shape}.")
+    check_scores(R, "ACI scores")
+    if warmup is not None:
+        warmup = check_scores(np.asarray(warmup, np.float64), "ACI warm-up scores")
+        if warmup.ndim != 2 or warmup.shape[1] != R.shape[1]:
+            raise ValueError(f"warmup must be f[K, {R.shape[1]}]; got shape {warmup.shape}.")
+    if window is not None and (int(window) != window or window < 1):
+        raise ValueError(f"window must be a positive integer or None; got {window}.")
     q = np.asarray(query, np.float64)
     rv = np.asarray(reveal, np.float64)
     n, H = R.shape

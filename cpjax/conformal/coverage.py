@@ -8,6 +8,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from cpjax.conformal.quantile import check_scores
 from cpjax.conformal.table import RegionTable, calibration_scores
 from cpjax.data.trajectories import Trajectories
 from cpjax.predictors.base import Predictor
@@ -152,8 +153,17 @@ class CoverageReport:
         )
 
 
-def coverage_from_scores(table: RegionTable, scores: np.ndarray | jax.Array) -> CoverageReport:
-    """Coverage of ``table`` by test scores f[M, T, H] (same T, H and score as the table)."""
+def coverage_from_scores(
+    table: RegionTable, scores: np.ndarray | jax.Array, mask: np.ndarray | None = None
+) -> CoverageReport:
+    """Coverage of ``table`` by test scores f[M, T, H] (same T, H and score as the table).
+
+    Scores must be finite and non-negative on the table's defined cells (NaN, inf or
+    negative raise ``ValueError``). ``mask`` (optional bool[M, T, H]) marks the cells
+    each test recording reaches: missing cells are ignored (any value), the joint events
+    are over the cells a recording reaches, and the per-cell counts over the recordings
+    that reach the cell.
+    """
     R = np.asarray(scores)
     if R.ndim != 3 or R.shape[1:] != table.C.shape:
         raise ValueError(
@@ -162,6 +172,9 @@ def coverage_from_scores(table: RegionTable, scores: np.ndarray | jax.Array) -> 
         )
     if R.shape[0] == 0:
         raise ValueError("no test recordings (M = 0).")
+    if mask is not None:
+        return _masked_coverage(table, R, mask)
+    check_scores(R, "test scores", table.defined[None])
     defined = table.defined
     inside = R <= np.where(defined, table.C, np.inf)[None]  # [M, T, H]
     M = R.shape[0]
@@ -186,6 +199,34 @@ def coverage_from_scores(table: RegionTable, scores: np.ndarray | jax.Array) -> 
         marginal_covered=mc,
         marginal_total=mt,
         marginal_upper=1 - table.delta_bar + 1 / (table.K + 1),
+    )
+
+
+def _masked_coverage(table: RegionTable, R: np.ndarray, mask: np.ndarray) -> CoverageReport:
+    """:func:`coverage_from_scores` with a per-recording mask: a missing cell counts as
+    covered in the joint events (it is not part of that recording's event) and is left
+    out of the per-cell and per-recording marginal counts."""
+    m = np.asarray(mask)
+    if m.dtype != bool or m.shape != R.shape:
+        raise ValueError(f"mask must be bool[M, T, H] = bool{list(R.shape)}; got {m.shape}.")
+    defined = table.defined
+    check_scores(R, "test scores", m & defined[None])
+    report = coverage_from_scores(table, np.where(m, R, 0.0))  # C >= 0: missing = inside
+    inside = (R <= np.where(defined, table.C, np.inf)[None]) & m
+    present = m & defined[None]
+    n_rec = present.sum(axis=(1, 2))
+    used = n_rec > 0
+    per_rec = inside.sum(axis=(1, 2))[used] / n_rec[used]
+    M = int(used.sum())
+    sem = float(per_rec.std(ddof=1) / np.sqrt(M)) if M > 1 else float("inf")
+    mean = float(per_rec.mean()) if M else float("nan")
+    K_min = table.K if table.K_cell is None else int(table.K_cell[defined].min())
+    return dataclasses.replace(
+        report,
+        marginal=MeanEstimate(mean, sem, M, 1 - table.delta_bar),
+        marginal_covered=np.where(defined, inside.sum(axis=0), 0),
+        marginal_total=np.where(defined, m.sum(axis=0), 0),
+        marginal_upper=1 - table.delta_bar + 1 / (K_min + 1),
     )
 
 

@@ -30,7 +30,13 @@ import dataclasses
 
 import numpy as np
 
-from cpjax.conformal.quantile import Number, check_delta, conformal_quantile, quantile_index
+from cpjax.conformal.quantile import (
+    Number,
+    check_delta,
+    check_scores,
+    conformal_quantile,
+    quantile_index,
+)
 from cpjax.conformal.table import RegionTable
 
 NORMALISERS = ("quantile", "std", "lp")
@@ -68,6 +74,7 @@ def fit_normalisers(
     R = np.asarray(fit_scores, np.float64)
     if R.ndim != 3 or R.shape[1:] != mask.shape:
         raise ValueError(f"fit scores must be [K, T, H] = [K, *{mask.shape}]; got {R.shape}.")
+    check_scores(R, "fit scores", np.asarray(mask, bool)[None])
     if R.shape[0] < 2:
         raise ValueError(f"need at least 2 recordings to fit normalisers; got {R.shape[0]}.")
     cells = R[:, mask]  # [K, n]
@@ -137,7 +144,7 @@ def joint_table(
     normaliser: str = "quantile",
     defined: np.ndarray | None = None,
     score: str = "max",
-    on_infinite: str = "inf",
+    on_infinite: str = "raise",
 ) -> JointRegions:
     """Joint regions over ``cells`` from fit-split and calibration-split scores.
 
@@ -148,6 +155,7 @@ def joint_table(
       cells: "t0", "one_step", "all", or a bool[T, H] mask.
       normaliser: "quantile" (simple), "std", or "lp" (optimised).
       defined: bool[T, H] cells the data cover (default all).
+      on_infinite: "raise" (default) or "warn", as in :func:`table_from_scores`.
     """
     d = check_delta(delta)
     cal = np.asarray(cal_scores, np.float64)
@@ -159,8 +167,7 @@ def joint_table(
     mask = cell_mask(cells, T, H, defined) if isinstance(cells, str) else np.asarray(cells)
     if mask.shape != (T, H) or not mask.any():
         raise ValueError(f"the cell mask must be a non-empty bool[{T}, {H}].")
-    if not np.isfinite(cal[:, mask]).all():
-        raise ValueError("calibration scores must be finite on the chosen cells.")
+    check_scores(cal, "calibration scores", mask[None])
     sigma = fit_normalisers(fit_scores, mask, d, normaliser)
     S = (cal[:, mask] / sigma[mask]).max(axis=1)  # [K]
     q = float(conformal_quantile(S[:, None], d, on_infinite=on_infinite)[0])

@@ -12,6 +12,7 @@ binary value would make ``(K+1)(1−δ)`` land just above an integer and round p
 from __future__ import annotations
 
 import math
+import warnings
 from fractions import Fraction
 from numbers import Rational
 
@@ -75,42 +76,135 @@ def min_calibration_size(delta: Number, T: int = 1) -> int:
 
 
 class InsufficientCalibrationData(ValueError):
-    """Raised when p > K and the caller asked for an error instead of C = +∞."""
+    """Raised when p > K (an infinite region) and the caller did not ask to continue."""
+
+
+class InfiniteRegionsWarning(UserWarning):
+    """Emitted with ``on_infinite="warn"`` when some regions are infinite (p > K)."""
+
+
+ON_INFINITE = ("raise", "warn")
+
+
+def check_on_infinite(on_infinite: str) -> str:
+    if on_infinite not in ON_INFINITE:
+        raise ValueError(
+            f"on_infinite must be 'raise' (the default: too little calibration data is an "
+            f"error) or 'warn' (continue with C = +inf, loudly); got {on_infinite!r}."
+        )
+    return on_infinite
+
+
+def check_scores(
+    scores: np.ndarray, what: str = "scores", mask: np.ndarray | None = None
+) -> np.ndarray:
+    """Refuse NaN, ±inf and negative scores (they are distances), naming the first one.
+
+    ``mask`` (bool, broadcastable to ``scores``) limits the check to the entries that
+    exist; the others may hold anything. Returns the host array.
+    """
+    host = np.asarray(scores)
+    checked = host if mask is None else np.where(mask, host, 0.0)
+    if checked.size == 0:
+        return host
+    # NaN propagates through min and max; +inf shows in the max, negatives in the min.
+    if not (checked.min() >= 0 and checked.max() < np.inf):
+        bad = tuple(np.argwhere(~np.isfinite(checked) | (checked < 0))[0])
+        idx = ", ".join(map(str, bad))
+        raise ValueError(
+            f"{what} must be finite and non-negative (they are distances); {what}[{idx}] = "
+            f"{checked[bad]}. Check the predictions and the data for NaN; mark cells a "
+            "recording does not reach with a mask instead of NaN."
+        )
+    return host
+
+
+def _infinite_message(K: int, delta_bar: Number, context: str = "") -> str:
+    need = math.ceil(1 / as_fraction(delta_bar)) - 1
+    return (
+        f"K={K} calibration recordings are too few for δ̄={float(delta_bar):.6g}{context}: "
+        f"p=⌈(K+1)(1−δ̄)⌉={quantile_index(K, delta_bar)} > K, so the region is infinite "
+        f"(vacuous). Use at least K={need} recordings (min_calibration_size), a larger δ, "
+        "or pass on_infinite='warn' to continue with infinite regions."
+    )
+
+
+def masked_quantile(
+    scores: np.ndarray, delta_bar: Number, mask: np.ndarray, axis: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-cell conformal quantiles when recordings reach different cells.
+
+    ``mask`` (bool, the shape of ``scores``) marks the scores that exist. Each cell uses
+    its own K_c = the number of recordings that reach it and p_c = quantile_index(K_c,
+    δ̄); C = +∞ where p_c > K_c, NaN where K_c = 0. Returns ``(C, K_c)``.
+
+    Validity needs the missingness to be independent of the score (e.g. a pedestrian
+    leaving the scene for reasons unrelated to how well it was predicted); then the
+    recordings reaching a cell are still exchangeable with a test recording reaching it.
+    """
+    R = np.moveaxis(np.asarray(scores, np.float64), axis, 0)
+    m = np.moveaxis(np.asarray(mask, bool), axis, 0)
+    if m.shape != R.shape:
+        raise ValueError(f"mask must have the scores' shape {R.shape}; got {m.shape}.")
+    Kc = m.sum(axis=0)
+    srt = np.sort(np.where(m, R, np.inf), axis=0)
+    p = np.zeros(Kc.shape, np.int64)
+    for k in np.unique(Kc[Kc > 0]):
+        p[Kc == k] = quantile_index(int(k), delta_bar)
+    take = np.clip(p - 1, 0, R.shape[0] - 1)
+    C = np.take_along_axis(srt, take[None], axis=0)[0]
+    C = np.where(p > Kc, np.inf, C)
+    return np.where(Kc == 0, np.nan, C), Kc
 
 
 def conformal_quantile(
     scores: np.ndarray | jax.Array,
     delta_bar: Number,
     *,
-    on_infinite: str = "inf",
+    on_infinite: str = "raise",
     axis: int = 0,
+    mask: np.ndarray | None = None,
 ) -> np.ndarray:
     """C = the p-th smallest of the K scores along ``axis``, for every other cell.
 
     Args:
-      scores: f[K, ...] finite calibration scores (``axis`` indexes recordings, 0 by
-        default).
+      scores: f[K, ...] finite, non-negative calibration scores (``axis`` indexes
+        recordings, 0 by default). NaN, inf or negative scores raise ``ValueError``.
       delta_bar: the per-cell failure probability δ̄ ∈ (0, 1).
-      on_infinite: ``"inf"`` (default) returns +∞ when p > K, as Lemma 1 prescribes;
-        ``"raise"`` raises :class:`InsufficientCalibrationData` instead.
+      on_infinite: ``"raise"`` (default) raises :class:`InsufficientCalibrationData`
+        when p > K (Lemma 1's region is then +∞, a vacuous guarantee; the message gives
+        the K needed); ``"warn"`` returns +∞ there with an
+        :class:`InfiniteRegionsWarning`.
+      mask: optional bool of the scores' shape: the scores that exist (cells a
+        recording does not reach are False); each cell then has its own K (see
+        :func:`masked_quantile` for the caveat).
     Returns:
-      f[...] the regions C (float64 when +∞, else the scores' dtype).
+      f[...] the regions C (float64 when +∞ or masked, else the scores' dtype).
     """
-    if on_infinite not in ("inf", "raise"):
-        raise ValueError(f"on_infinite must be 'inf' or 'raise'; got {on_infinite!r}.")
+    check_on_infinite(on_infinite)
     if not hasattr(scores, "shape"):
         scores = np.asarray(scores)
     if scores.ndim < 1 or scores.shape[axis] == 0:
         raise ValueError(f"scores must have shape [K, ...] with K >= 1; got {scores.shape}.")
+    check_scores(scores, "scores", mask)
     K = scores.shape[axis]
+    if mask is not None:
+        C, Kc = masked_quantile(scores, delta_bar, mask, axis)
+        inf = np.isinf(C)
+        if inf.any():
+            k = int(Kc[inf].max())
+            msg = f"{int(inf.sum())} of {C.size} cells are infinite: " + _infinite_message(
+                k, delta_bar, " (the most recordings any infinite cell has)"
+            )
+            if on_infinite == "raise":
+                raise InsufficientCalibrationData(msg)
+            warnings.warn(msg, InfiniteRegionsWarning, stacklevel=2)
+        return C
     p = quantile_index(K, delta_bar)
     if p > K:
         if on_infinite == "raise":
-            raise InsufficientCalibrationData(
-                f"K={K} calibration samples are too few for delta_bar={float(delta_bar):.6g}: "
-                f"p=⌈(K+1)(1−δ̄)⌉={p} > K, so the region is infinite. Use at least "
-                f"K={math.ceil(1 / as_fraction(delta_bar)) - 1} samples, or a larger δ."
-            )
+            raise InsufficientCalibrationData(_infinite_message(K, delta_bar))
+        warnings.warn(_infinite_message(K, delta_bar), InfiniteRegionsWarning, stacklevel=2)
         rest = list(scores.shape)
         del rest[axis]
         return np.full(rest, np.inf)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from typing import Any
 
 import jax
@@ -10,9 +11,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from cpjax.conformal.quantile import (
+    InfiniteRegionsWarning,
+    InsufficientCalibrationData,
     Number,
+    _infinite_message,
     bonferroni_delta,
     check_delta,
+    check_on_infinite,
+    check_scores,
     conformal_quantile,
     quantile_index,
 )
@@ -38,6 +44,9 @@ class RegionTable:
       method: how it was made ("bonferroni", "bonferroni-min-over-t", "joint-...").
       joint: whether one quantile covers all defined cells at once (joint tables of
         cpjax.conformal.joint); Bonferroni tables promise 1 − (#cells)·δ̄ for that.
+      K_cell: i64[T, H] per-cell calibration sizes when the scores carried a
+        per-recording mask (``table_from_scores(..., mask=)``), else None (every cell
+        has K).
     """
 
     C: np.ndarray
@@ -49,6 +58,7 @@ class RegionTable:
     score: str = "max"
     method: str = "bonferroni"
     joint: bool = False  # True: all defined cells hold jointly with prob. >= 1 - delta
+    K_cell: np.ndarray | None = None  # i64[T, H] per-cell calibration size (masked scores)
 
     @property
     def H(self) -> int:
@@ -64,8 +74,13 @@ class RegionTable:
         return bool(np.isfinite(self.C[self.defined]).all())
 
     def radius(self, t: int, kappa: int) -> float:
-        """C_{t+κ|t}."""
-        return float(self.C[t, kappa - 1])
+        """C_{t+κ|t} for mission step t ∈ [0, T) and horizon step κ ∈ [1, H]."""
+        T, H = self.C.shape
+        if isinstance(t, bool) or int(t) != t or not 0 <= t < T:
+            raise IndexError(f"mission step t={t} is outside the table's [0, {T - 1}].")
+        if isinstance(kappa, bool) or int(kappa) != kappa or not 1 <= kappa <= H:
+            raise IndexError(f"horizon step kappa={kappa} is outside the table's [1, {H}].")
+        return float(self.C[int(t), int(kappa) - 1])
 
     def min_over_t(self) -> RegionTable:
         """The scenario-2 variant: C_κ = min_t C[t, κ] for every t (over defined cells).
@@ -91,27 +106,37 @@ class RegionTable:
             "H": self.H,
             "score": self.score,
             "method": self.method,
+            **({} if self.K_cell is None else {"K_cell": self.K_cell.tolist()}),
         }
 
 
 def table_from_scores(
     scores: np.ndarray | jax.Array,
     delta: Number,
-    T: int | None = None,
+    T: int,
     *,
     defined: np.ndarray | None = None,
+    mask: np.ndarray | None = None,
     score: str = "max",
-    on_infinite: str = "inf",
+    on_infinite: str = "raise",
 ) -> RegionTable:
     """The Bonferroni table from precomputed scores, for any external predictor.
 
     Args:
-      scores: f[K, T, H] calibration scores R^{(i)}_{t+κ|t}; must be finite and >= 0.
+      scores: f[K, T_s, H] calibration scores R^{(i)}_{t+κ|t}; must be finite and >= 0
+        where they exist (NaN, inf or negative raise ``ValueError``).
       delta: overall failure probability δ; each cell uses δ̄ = δ / T.
-      T: the mission length that δ is split over (default: scores.shape[1]).
-      defined: optional bool[T, H] of cells the data cover; others become NaN.
+      T: the mission length that δ is split over. Required: scores for t = 0 only
+        (T_s = 1) of a T-step mission still need δ̄ = δ/T, and guessing T_s would make
+        every region too small.
+      defined: optional bool[T_s, H] of cells the data cover; others become NaN.
+      mask: optional bool[K, T_s, H], False where recording k does not reach the cell
+        (e.g. a pedestrian leaves before the horizon ends); those scores are ignored
+        (any value) and each cell gets its own calibration size ``K_cell``. Valid only
+        if the missingness does not depend on the score.
       score: the name of the score, recorded in the table.
-      on_infinite: "inf" (C = +∞ when p > K) or "raise".
+      on_infinite: "raise" (default; the message gives the K needed) or "warn"
+        (continue with C = +∞ where p > K, with an ``InfiniteRegionsWarning``).
     """
     if not hasattr(scores, "shape"):
         scores = np.asarray(scores)
@@ -122,7 +147,42 @@ def table_from_scores(
         )
     if scores.shape[0] == 0:
         raise ValueError("scores hold no calibration recording (K = 0).")
+    if T is None:
+        raise ValueError(
+            "T (the mission length δ is split over) is required: scores for t = 0 only "
+            "would otherwise get δ̄ = δ and too small regions."
+        )
+    if mask is not None:
+        return _masked_table(scores, mask, delta, T, defined, score, on_infinite)
     return _table(scores, 0, delta, T, defined, score, on_infinite)
+
+
+def _masked_table(scores, mask, delta, T, defined, score, on_infinite) -> RegionTable:
+    """As :func:`_table`, with per-recording masks: per-cell K (see ``masked_quantile``)."""
+    check_score(score)
+    host = np.asarray(scores)
+    m = np.asarray(mask)
+    if m.dtype != bool or m.shape != host.shape:
+        raise ValueError(f"mask must be bool[K, T, H] = bool{list(host.shape)}; got {m.shape}.")
+    dbar = bonferroni_delta(check_delta(delta), T)
+    check_scores(host, "calibration scores", m)
+    C = np.asarray(
+        conformal_quantile(host, dbar, on_infinite=on_infinite, mask=m), dtype=np.float64
+    )
+    K_cell = m.sum(axis=0)
+    if defined is not None:
+        C = np.where(defined, C, np.nan)
+    K = host.shape[0]
+    return RegionTable(
+        C=C,
+        delta=float(delta),
+        delta_bar=float(dbar),
+        K=K,
+        p=quantile_index(K, dbar),
+        T=int(T),
+        score=score,
+        K_cell=K_cell,
+    )
 
 
 def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False) -> RegionTable:
@@ -132,26 +192,35 @@ def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False)
     array rather than masking it first.
     """
     check_score(score)
+    check_on_infinite(on_infinite)
     shape = list(scores.shape)
     K = shape.pop(axis)
-    T = shape[0] if T is None else T
     dbar = bonferroni_delta(check_delta(delta), T)
     host = np.asarray(scores)
-    checked = (
-        host if defined is None or check_all else np.where(np.expand_dims(defined, axis), host, 0.0)
+    where = "" if axis == 0 else f" (recordings on axis {axis})"
+    check_scores(
+        host,
+        "calibration scores" + where,
+        None if defined is None or check_all else np.expand_dims(defined, axis),
     )
-    # NaN propagates through min and max; +inf shows in the max, negatives in the min.
-    if not (checked.min() >= 0 and checked.max() < np.inf):
-        bad = np.argwhere(~np.isfinite(checked) | (checked < 0))[0]
-        idx = ", ".join(map(str, bad))
-        raise ValueError(
-            f"calibration scores must be finite and non-negative (they are distances); "
-            f"score[{idx}] = {checked[tuple(bad)]} (recordings on axis {axis}). Check the "
-            "predictions and the data for NaN."
+    p = quantile_index(K, dbar)
+    if p > K and on_infinite == "raise":
+        raise InsufficientCalibrationData(
+            _infinite_message(K, dbar, f" (δ={float(delta):g} over T={T})")
         )
-    C = np.asarray(
-        conformal_quantile(host, dbar, on_infinite=on_infinite, axis=axis), dtype=np.float64
-    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InfiniteRegionsWarning)  # warned once, below
+        C = np.asarray(
+            conformal_quantile(host, dbar, on_infinite="warn", axis=axis), dtype=np.float64
+        )
+    if p > K:
+        warnings.warn(
+            _infinite_message(K, dbar, f" (δ={float(delta):g} over T={T})")
+            + " Continuing with C = +inf everywhere, as asked (on_infinite='warn'): every "
+            "region is vacuous and the planner cannot avoid it.",
+            InfiniteRegionsWarning,
+            stacklevel=3,
+        )
     if defined is not None:
         C = np.where(defined, C, np.nan)
     return RegionTable(
@@ -267,7 +336,7 @@ def calibrate(
     H: int | None = None,
     *,
     score: str = "max",
-    on_infinite: str = "inf",
+    on_infinite: str = "raise",
 ) -> RegionTable:
     """The table C[t, κ] of Theorem 1 from a calibration set, in one jitted sweep.
 
@@ -278,7 +347,8 @@ def calibrate(
       T: mission length.
       H: prediction horizon (default T).
       score: "max" (per-agent regions, the default) or "joint".
-      on_infinite: "inf" (C = +∞ when p > K) or "raise".
+      on_infinite: "raise" (default: K < min_calibration_size(δ, T) is an error naming
+        the K needed) or "warn" (continue with C = +∞, with an InfiniteRegionsWarning).
     """
     H = T if H is None else H
     check_delta(delta)
