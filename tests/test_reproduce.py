@@ -71,3 +71,33 @@ def test_too_few_recordings_is_a_clear_error(tmp_path):
     cfg = dataclasses.replace(scenario2.Scenario2Config(), recordings_path=str(tmp_path / "x.csv"))
     with pytest.raises(FileNotFoundError):
         scenario2.load_data(cfg, tmp_path)
+
+
+def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
+    from cpjax.reproduce import shift
+
+    base = dataclasses.replace(
+        scenario1.Scenario1Config(),
+        recordings=175,
+        split=(1, 170, 4),
+        predictor="cv",
+        T=8,
+        processes=1,
+    )
+    levels = (shift.ShiftLevel("x1", 1.0), shift.ShiftLevel("x1.5", 1.5))
+    cfg = shift.ShiftConfig(base=base, levels=levels, test_episodes=3)
+    out = tmp_path / "shift"
+    doc = shift.run(cfg, out, tmp_path / "cache", progress=False)
+    assert len(doc["cells"]) == 2 * 4 and doc["cells_computed_this_run"] == 8
+    for f in ("table.md", "metrics.json", "shift.png", "cells.jsonl"):
+        assert (out / f).stat().st_size > 0, f
+    for cell in json.loads((out / "metrics.json").read_text())["cells"]:
+        m = cell["metrics"]
+        assert m["eps"] == base.mpc.eps > 0
+        assert m["verdict"]["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
+        if cell["controller"] == "closed_planner_eps0":
+            assert m["planner_eps"] == 0 and m["verdict"]["value"] != "HELD"
+    table = (out / "table.md").read_text()
+    assert "closed loop, no regions" in table and "x1.5" in table
+    again = shift.run(cfg, out, tmp_path / "cache", progress=False)
+    assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]

@@ -16,17 +16,21 @@ from cpjax.stats import clopper_pearson
 
 
 class _Estimate:
-    """Shared by the estimates: an interval, the guaranteed level, and the verdict."""
+    """Shared by the estimates: an interval, the guaranteed level (None where no theorem
+    gives one), and whether the data are consistent with it."""
 
-    guaranteed: float
+    guaranteed: float | None
 
     @property
     def interval(self) -> tuple[float, float]:
         raise NotImplementedError
 
     @property
-    def consistent(self) -> bool:
-        """True unless the data refute the guarantee: the interval's top reaches it."""
+    def consistent(self) -> bool | None:
+        """True unless the data refute the guarantee: the interval's top reaches it.
+        None where no theorem gives a level (``guaranteed`` is None)."""
+        if self.guaranteed is None:
+            return None
         return self.interval[1] >= self.guaranteed
 
     def _fields(self) -> dict[str, Any]:
@@ -48,7 +52,7 @@ class RateEstimate(_Estimate):
 
     covered: int
     total: int
-    guaranteed: float
+    guaranteed: float | None
     level: float = 0.95
 
     @property
@@ -64,10 +68,8 @@ class RateEstimate(_Estimate):
 
     def __str__(self) -> str:
         lo, hi = self.interval
-        return (
-            f"{self.covered}/{self.total} = {self.rate:.4f} "
-            f"[{lo:.4f}, {hi:.4f}] (guaranteed >= {self.guaranteed:.4f})"
-        )
+        g = "no guarantee" if self.guaranteed is None else f"guaranteed >= {self.guaranteed:.4f}"
+        return f"{self.covered}/{self.total} = {self.rate:.4f} [{lo:.4f}, {hi:.4f}] ({g})"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +108,11 @@ class CoverageReport:
     cover the test sampling only, conditional on the one calibration set used; a fresh
     calibration set moves each cell's conditional coverage by about sqrt(δ̄(1−δ̄)/K). To
     test a guarantee, repeat over calibration splits (see tests/test_table.py).
+
+    Each estimate's ``guaranteed`` is :meth:`RegionTable.event_level` of its cells: a
+    Bonferroni table gives an event of n cells 1 − n·δ̄ (1 − δ for T cells; a table with
+    H < T covers only τ ≤ H at t = 0, guaranteed 1 − H·δ̄), a joint table 1 − δ, and a
+    table that reuses other rows' quantiles (min over t) None: no theorem gives a level.
 
     Attributes:
       joint_t0: all τ-step regions at t = 0 hold (eq. thm1_1), τ = 1..min(H, T).
@@ -185,15 +192,19 @@ def coverage_from_scores(
     steps = defined[:, 0]
     one_step = inside[:, :, 0][:, steps].all(axis=1)
     all_cells = inside[:, defined].all(axis=1)
-    g_all = 1 - table.delta if table.joint else max(0.0, 1 - table.delta_bar * int(defined.sum()))
+    # the level each event is guaranteed (None where no theorem gives one)
+    cells_t0 = np.zeros_like(defined)
+    cells_t0[0, :n_tau] = True
+    cells_one = np.zeros_like(defined)
+    cells_one[:, 0] = True
+    g_t0, g_one, g_all = (table.event_level(c) for c in (cells_t0, cells_one, defined))
     mc = np.where(defined, inside.sum(axis=0), 0)
     mt = np.where(defined, M, 0)
-    g = 1 - table.delta
     per_rec = inside[:, defined].mean(axis=1) if defined.any() else np.ones(M)
     sem = float(per_rec.std(ddof=1) / np.sqrt(M)) if M > 1 else float("inf")
     return CoverageReport(
-        joint_t0=RateEstimate(int(joint_t0.sum()), M, g),
-        one_step=RateEstimate(int(one_step.sum()), M, g),
+        joint_t0=RateEstimate(int(joint_t0.sum()), M, g_t0),
+        one_step=RateEstimate(int(one_step.sum()), M, g_one),
         joint_all=RateEstimate(int(all_cells.sum()), M, g_all),
         marginal=MeanEstimate(float(per_rec.mean()), sem, M, 1 - table.delta_bar),
         marginal_covered=mc,

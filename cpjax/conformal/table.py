@@ -73,6 +73,34 @@ class RegionTable:
     def finite(self) -> bool:
         return bool(np.isfinite(self.C[self.defined]).all())
 
+    def event_level(self, cells: np.ndarray) -> float | None:
+        """The probability a theorem guarantees for "every region in ``cells`` holds".
+
+        Args:
+          cells: bool[T, H], the regions of the event (e.g. row 0: all τ at t = 0;
+            column 0: the one-step regions).
+        Returns:
+          * a joint table (``joint``): 1 − δ, when every cell of the event is one of its
+            jointly calibrated (defined) cells;
+          * a Bonferroni table: 1 − n·δ̄ for n cells (the union bound of Theorem 1), so
+            1 − δ for T cells at δ̄ = δ/T and more for fewer cells;
+          * None where no theorem gives a level: tables whose rows reuse other t's
+            quantiles (``min-over-t``, scenario 2), an event with an undefined cell, or a
+            union bound at or below 0.
+        """
+        cells = np.asarray(cells, bool)
+        if cells.shape != self.C.shape:
+            raise ValueError(
+                f"cells must have the table's shape {self.C.shape}; got {cells.shape}."
+            )
+        n = int(cells.sum())
+        if n == 0 or "min-over-t" in self.method or not self.defined[cells].all():
+            return None
+        if self.joint:
+            return 1.0 - self.delta
+        level = 1.0 - n * self.delta_bar
+        return level if level > 0 else None
+
     def radius(self, t: int, kappa: int) -> float:
         """C_{t+κ|t} for mission step t ∈ [0, T) and horizon step κ ∈ [1, H]."""
         T, H = self.C.shape

@@ -76,6 +76,7 @@ def verdict_of(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3)
         # slack of a plan that was applied (a failed solve's plan never is)
         slack_episodes=((result.slack > slack_tol) & ~failed_solve).any(axis=1),
         method=table.method,
+        planner_eps=result.planner_eps,
     )
 
 
@@ -110,6 +111,7 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
         "mode": result.mode,
         "episodes": B,
         "eps": result.eps,
+        "planner_eps": result.eps if result.planner_eps is None else result.planner_eps,
         "violations": _rate(int(result.violated.sum()), B, delta),
         "violations_at_samples": _rate(int(result.violated_at_samples.sum()), B, delta),
         "infeasible_steps": _rate(int(failed_solve.sum()), failed_solve.size),

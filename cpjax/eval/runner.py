@@ -86,6 +86,7 @@ class BatchResult:
     covered: np.ndarray
     wall_s: float
     eps: float = 0.0
+    planner_eps: float | None = None  # the planner's ε when it differs (see judged_at)
 
     @property
     def B(self) -> int:
@@ -96,6 +97,22 @@ class BatchResult:
         """bool[B]: some instant with c < 0 against the actual agents (continuous margin:
         between samples too)."""
         return np.any(self.margin_cont < 0, axis=1)
+
+    def judged_at(self, eps: float) -> BatchResult:
+        """The same episodes with both margins measured at the safety distance ``eps``
+        (the planner's own ε is kept in ``planner_eps``): e.g. a planner run with ε = 0
+        judged at the bodies' 0.5 m."""
+        if not (np.isfinite(eps) and eps >= 0):
+            raise ValueError(f"eps must be finite and >= 0; got {eps}.")
+        planner = self.eps if self.planner_eps is None else self.planner_eps
+        shift = self.eps - eps
+        return dataclasses.replace(
+            self,
+            margin=self.margin + shift,
+            margin_cont=self.margin_cont + shift,
+            eps=float(eps),
+            planner_eps=None if planner == eps else float(planner),
+        )
 
     @property
     def violated_at_samples(self) -> np.ndarray:
@@ -125,7 +142,12 @@ class BatchResult:
             if isinstance(getattr(self, f.name), np.ndarray)
         }
         np.savez_compressed(
-            path, mode=np.array(self.mode), wall_s=self.wall_s, eps=self.eps, **arrays
+            path,
+            mode=np.array(self.mode),
+            wall_s=self.wall_s,
+            eps=self.eps,
+            planner_eps=np.nan if self.planner_eps is None else self.planner_eps,
+            **arrays,
         )
 
     @classmethod
@@ -135,6 +157,8 @@ class BatchResult:
         kw["mode"] = str(kw["mode"])
         kw["wall_s"] = float(kw["wall_s"])
         kw["eps"] = float(kw["eps"])
+        pe = float(kw.pop("planner_eps", np.nan))
+        kw["planner_eps"] = None if np.isnan(pe) else pe
         return cls(**kw)
 
     def take(self, idx) -> BatchResult:

@@ -226,6 +226,8 @@ PREMISE_TEXT = {
     "margins_finite": "{n} episodes have a non-finite margin (no agent measured, or NaN)",
     "no_fallback": "{n} episodes ran a fallback step (a failed solve)",
     "no_slack": "{n} episodes applied a plan that used region slack",
+    "planner_eps_matches": "the planner kept ε = {planner_eps:g} from the predictions, the "
+    "metric uses ε = {eps:g}",
 }
 
 
@@ -242,6 +244,7 @@ def safety_verdict(
     fallback_episodes: np.ndarray,
     slack_episodes: np.ndarray,
     method: str = "bonferroni",
+    planner_eps: float | None = None,
 ) -> SafetyVerdict:
     """The verdict of one controller on B episodes.
 
@@ -255,13 +258,16 @@ def safety_verdict(
       regions_used: f[...] the region radii the controller plans with.
       margin: f[B, T] the continuous margins.
       fallback_episodes, slack_episodes: bool[B].
+      method: the table's method (named in a reason). planner_eps: the planner's ε when
+        it differs from the metric's (an ablation; the theorem needs the same ε).
 
     Rules:
       * VIOLATED when the violation rate's 95 % lower bound exceeds δ, or the coverage
         event's 95 % upper bound lies below its guarantee (the regions failed, whatever
         the collisions did).
       * Otherwise the measurement is consistent. It is HELD only when every premise
-        holds: ε > 0 (else violations cannot be measured), a theorem gives the coverage
+        holds: ε > 0 (else violations cannot be measured) and the planner used the same
+        ε, a theorem gives the coverage
         event a level, every region used is finite, every episode's margin is finite, no
         episode ran a fallback step, no episode applied a plan that used region slack.
       * A consistent measurement with a broken premise is NOT_ESTABLISHED, naming each
@@ -283,6 +289,7 @@ def safety_verdict(
         else B,
         "no_fallback": int(np.asarray(fallback_episodes, bool).sum()),
         "no_slack": int(np.asarray(slack_episodes, bool).sum()),
+        "planner_eps_matches": B if planner_eps is not None and planner_eps != eps else 0,
     }
     reasons: list[str] = []
     refuted = False
@@ -302,7 +309,9 @@ def safety_verdict(
         )
     broken = [k for k, n in premises.items() if n]
     for k in broken:
-        reasons.append(PREMISE_TEXT[k].format(n=premises[k], eps=eps, method=method))
+        reasons.append(
+            PREMISE_TEXT[k].format(n=premises[k], eps=eps, method=method, planner_eps=planner_eps)
+        )
     if refuted:
         value = Verdict.VIOLATED
     elif broken or B == 0:

@@ -71,28 +71,51 @@ def run(
 
 
 def markdown(rows, cfg) -> str:
+    from cpjax.eval.metrics import fmt_rate, guarantee_text
+    from cpjax.eval.safety import episodes_to_certify
+
+    eps = cfg.mpc.eps
     lines = [
         "# Scenario 1: δ × H sweep",
         "",
         f"{cfg.split[2]} test episodes per cell, {cfg.split[1]} calibration recordings, "
-        "predictor " + rows[0].get("predictor", "?") + ". Violations: episodes with c < 0 "
-        "against the actual agents (bound δ); infeasible: solves that failed (fallback); "
-        "slack: solves whose plan used region slack.",
+        "predictor " + rows[0].get("predictor", "?") + f", safety distance ε = {eps:g} m. "
+        "Violations: episodes where the robot came within ε of a pedestrian at some instant "
+        "(continuous margin, linear motion between samples; 95 % Clopper–Pearson interval; "
+        "bound δ); “at samples”: at τ = 1..T only. One-step: the event Theorem 3 (closed "
+        "loop) rests on, every C_{t+1|t} holding; t = 0: every C_{τ|0}, τ ≤ H, holding "
+        "(Theorem 2's event for the open loop; with H < T it covers τ ≤ H only, guaranteed "
+        "1 − H·δ/T). Slack / fallback: episodes that applied a plan using region slack / "
+        "ran a fallback step. Cost: the paper's J = Σ v² over all episodes (the headline) "
+        "and over those that reached the goal. Certify: violation-free episodes needed to "
+        "certify “rate ≤ δ” at 95 % (n ≥ ln 0.05 / ln(1 − δ)) against this cell's.",
         "",
-        "| mode | δ | H | violations | infeasible steps | slack steps | goal reached | "
-        "cost mean (goal reached) | coverage t=0 | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| mode | δ | H | violations (95 % CI) | at samples | one-step coverage | "
+        "t = 0 coverage | slack ep. | fallback ep. | goal | cost J all | cost J goal | "
+        "certify: need / have | verdict |",
+        "|" + "---|" * 14,
     ]
     for r in rows:
         m = r["metrics"]
-        c0 = m["coverage"]["joint_t0"]
+        cov = m["coverage"]
+        c0, c1 = cov["joint_t0"], cov["one_step"]
+        cert = m["certification"]
+        ca, cg = m["cost"]["all"]["mean"], m["cost"]["goal_reached"]["mean"]
         lines.append(
-            f"| {r['mode']} | {r['delta']} | {r['H']} | {m['violations']['count']}/"
-            f"{m['violations']['n']} | {m['infeasible_steps']['rate']:.4f} | "
-            f"{m['slack_steps']['count']} | {m['goal_reached']['count']}/{m['episodes']} | "
-            f"{m['cost_goal_reached']['mean']:.1f} | {c0['covered']}/"
-            f"{c0['total']} | {m['verdict'].split(':')[0]} |"
+            f"| {r['mode']} | {r['delta']} | {r['H']} | {fmt_rate(m['violations'])} | "
+            f"{m['violations_at_samples']['count']} | {c1['covered']}/{c1['total']} "
+            f"({guarantee_text(c1['guaranteed'])}) | {c0['covered']}/{c0['total']} "
+            f"({guarantee_text(c0['guaranteed'])}) | {m['episodes_with_slack']['count']} | "
+            f"{m['episodes_with_fallback']['count']} | {m['goal_reached']['count']}/"
+            f"{m['episodes']} | {'—' if ca is None else f'{ca:.1f}'} | "
+            f"{'—' if cg is None else f'{cg:.1f}'} | {episodes_to_certify(r['delta'])} / "
+            f"{cert['violation_free_episodes']} | {m['verdict']['value']} |"
         )
+    lines += ["", "Verdict reasons per cell:", ""]
+    for r in rows:
+        v = r["metrics"]["verdict"]
+        why = "; ".join(v["reasons"]) or "every premise held"
+        lines.append(f"- {r['mode']}, δ = {r['delta']}, H = {r['H']}: **{v['value']}** — {why}.")
     return "\n".join(lines) + "\n"
 
 
@@ -102,29 +125,62 @@ def plot(rows, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    keys = [
-        ("violation rate", lambda m: m["violations"]["rate"]),
-        ("infeasible-step rate", lambda m: m["infeasible_steps"]["rate"]),
-        ("mean cost J (episodes reaching the goal)", lambda m: m["cost_goal_reached"]["mean"]),
-    ]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.0))
     groups: dict[tuple, list] = {}
     for r in rows:
         groups.setdefault((r["mode"], r["H"]), []).append(r)
-    for ax, (name, get) in zip(axes, keys, strict=True):
-        for (mode, H), rs in sorted(groups.items()):
-            rs = sorted(rs, key=lambda r: r["delta"])
-            style = "--" if mode == "open" else "-"
-            label = f"open loop (H = {H})" if mode == "open" else f"closed loop, H = {H}"
-            ax.plot(
-                [r["delta"] for r in rs], [get(r["metrics"]) for r in rs], style + "o", label=label
-            )
-        if name == "violation rate":
-            d = sorted({r["delta"] for r in rows})
-            ax.plot(d, d, "k:", label="bound δ")
-        ax.set_xlabel("δ")
-        ax.set_title(name)
-    axes[0].legend(fontsize=7)
+    ax = axes[0]
+    for (mode, H), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["delta"])
+        d = np.array([r["delta"] for r in rs])
+        v = [r["metrics"]["violations"] for r in rs]
+        rate = np.array([x["rate"] for x in v])
+        lo = np.array([x["ci95"][0] for x in v])
+        hi = np.array([x["ci95"][1] for x in v])
+        label = f"open loop (H = {H})" if mode == "open" else f"closed loop, H = {H}"
+        (line,) = ax.plot(d, rate, ("--" if mode == "open" else "-") + "o", label=label)
+        ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
+    ds = sorted({r["delta"] for r in rows})
+    ax.plot(ds, ds, "k:", label="y = δ (the bound)")
+    ax.set_xlabel("δ")
+    ax.set_ylabel("violation rate (95 % CI band)")
+    ax.set_title("violations (continuous margin)")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for (mode, H), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["delta"])
+        key = "joint_t0" if mode == "open" else "one_step"
+        c = [r["metrics"]["coverage"][key] for r in rs]
+        d = [r["delta"] for r in rs]
+        label = "open loop, t = 0 event" if mode == "open" else f"closed loop H = {H}, one-step"
+        (line,) = ax.plot(
+            d, [x["rate"] for x in c], ("--" if mode == "open" else "-") + "o", label=label
+        )
+        ax.fill_between(
+            d,
+            [x["ci95"][0] for x in c],
+            [x["ci95"][1] for x in c],
+            color=line.get_color(),
+            alpha=0.15,
+        )
+    ax.plot(ds, [1 - x for x in ds], "k:", label="guarantee 1 − δ")
+    ax.set_xlabel("δ")
+    ax.set_ylabel("coverage of the theorem's event")
+    ax.set_title("coverage event (95 % CI band)")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    for (mode, H), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["delta"])
+        label = f"open loop (H = {H})" if mode == "open" else f"closed loop, H = {H}"
+        ax.plot(
+            [r["delta"] for r in rs],
+            [r["metrics"]["cost"]["all"]["mean"] for r in rs],
+            ("--" if mode == "open" else "-") + "o",
+            label=label,
+        )
+    ax.set_xlabel("δ")
+    ax.set_ylabel("mean J = Σ v² (all episodes)")
+    ax.set_title("cost")
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)

@@ -1,0 +1,348 @@
+"""The shift study: scenario-1 regions under test data that are *not* exchangeable with
+calibration, the first study where the guarantee should break.
+
+Calibration is the standard scenario-1 split (:mod:`.scenario1`: ORCA circle crossing,
+2000 calibration recordings, δ = 0.05, T = 20, Bonferroni regions). Each shift level
+draws fresh test scenes from the same simulator with one thing changed: the
+pedestrians' preferred and maximum speed (×1.0, the exchangeable control, ×1.25, ×1.5) or
+the number of pedestrians. Every level runs
+
+* the open loop (Theorem 2) and the closed loop (Algorithm 1, Theorem 3), each with its
+  verdict, and, to measure what keeps the violations down,
+* the closed loop with the planner's ε = 0 (judged at the same ε = 0.5 m): what the
+  safety distance in the constraint buys;
+* the closed loop with no conformal regions (C = 0, only ε): what the regions buy;
+* the closed loop's violation rate split by whether an episode used region slack, and
+  the open loop beside the closed loop: what replanning buys.
+
+Each finished (level, controller) cell is appended to ``cells.jsonl`` as it completes
+and a rerun with the same configuration skips it; ``metrics.json``, ``table.md`` and
+``shift.png`` are written from all cells at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpjax.reproduce._common import Laps, cache_key, folders
+from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
+
+
+@dataclasses.dataclass(frozen=True)
+class ShiftLevel:
+    """One test distribution.
+
+    Attributes:
+      name: the row label. speed: factor on the pedestrians' preferred and maximum speed.
+      num_agents: pedestrians per scene (None: as in calibration).
+    """
+
+    name: str
+    speed: float = 1.0
+    num_agents: int | None = None
+
+    def __post_init__(self):
+        if not (np.isfinite(self.speed) and self.speed > 0):
+            raise ValueError(f"ShiftLevel.speed must be a positive factor; got {self.speed}.")
+        if self.num_agents is not None and self.num_agents < 1:
+            raise ValueError(f"ShiftLevel.num_agents must be >= 1; got {self.num_agents}.")
+
+
+LEVELS = (
+    ShiftLevel("speed ×1.0 (exchangeable)", 1.0),
+    ShiftLevel("speed ×1.25", 1.25),
+    ShiftLevel("speed ×1.5", 1.5),
+    ShiftLevel("6 pedestrians", 1.0, 6),
+)
+CONTROLLERS = ("open", "closed", "closed_planner_eps0", "closed_no_regions")
+
+
+@dataclasses.dataclass(frozen=True)
+class ShiftConfig:
+    """Settings of the shift study.
+
+    Attributes:
+      base: the scenario-1 configuration that gives the calibration data, the table and
+        the planner (its test split is not used). The predictor defaults to constant
+        velocity: the study is about the regions, and CV ties the plain LSTM on these
+        scenes (docs/predictors.md); pass ``base.predictor = "social_lstm"`` for the
+        paper's predictor.
+      levels: the test distributions. test_episodes: episodes per level. test_seed: the
+        seed of every level's test scenes (≠ the calibration data's seed).
+      ablations: also run the closed loop with ε = 0 in the planner and with C = 0.
+    """
+
+    base: Scenario1Config = Scenario1Config(predictor="cv")
+    levels: tuple[ShiftLevel, ...] = LEVELS
+    test_episodes: int = 500
+    test_seed: int = 1
+    ablations: bool = True
+
+    def __post_init__(self):
+        if self.test_episodes < 1:
+            raise ValueError(f"test_episodes must be >= 1; got {self.test_episodes}.")
+        if self.test_seed < 0 or self.test_seed == self.base.seed:
+            raise ValueError(
+                f"test_seed must be >= 0 and differ from the calibration seed "
+                f"{self.base.seed}; got {self.test_seed}."
+            )
+        if len({lv.name for lv in self.levels}) != len(self.levels) or not self.levels:
+            raise ValueError("levels must be non-empty with distinct names.")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["base"] = self.base.to_dict()
+        return d
+
+    @classmethod
+    def quick(cls) -> ShiftConfig:
+        """A reduced run: the quick scenario-1 split and 100 episodes per level."""
+        base = dataclasses.replace(Scenario1Config.quick(), predictor="cv")
+        return cls(base=base, test_episodes=100)
+
+
+def level_data(cfg: ShiftConfig, level: ShiftLevel, cache_dir: Path, progress: bool = False):
+    """The test recordings of one level (cached by the simulator config and seed)."""
+    from cpjax.data import Trajectories
+    from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
+
+    base = CircleCrossingConfig(T=cfg.base.T)
+    sim = dataclasses.replace(
+        base,
+        pref_speed=base.pref_speed * level.speed,
+        num_agents=level.num_agents or base.num_agents,
+        orca=dataclasses.replace(base.orca, max_speed=base.orca.max_speed * level.speed),
+    )
+    key = cache_key(sim.to_dict())
+    path = cache_dir / f"orca_shift_{cfg.test_episodes}_{cfg.test_seed}_{key}.npz"
+    if path.exists():
+        return Trajectories.load(path), sim
+    traj, _ = generate_circle_crossing(cfg.test_episodes, cfg.test_seed, sim, progress=progress)
+    traj.save(path)
+    return traj, sim
+
+
+def _cell_id(cfg: ShiftConfig, level: ShiftLevel, controller: str) -> str:
+    return cache_key([cfg.to_dict(), dataclasses.asdict(level), controller])
+
+
+def run(
+    cfg: ShiftConfig,
+    out: str | Path,
+    cache_dir: str | Path = "cache",
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run every (level, controller) cell not yet in ``out/cells.jsonl``; write
+    metrics.json, table.md and shift.png from all of them."""
+    from cpjax.conformal import calibration_scores, table_from_scores
+    from cpjax.eval import Predictions, run_episodes
+    from cpjax.eval.metrics import summarize
+    from cpjax.io import OutputLock, append_jsonl, atomic_write_text, read_jsonl
+    from cpjax.provenance import provenance, write_json
+
+    start = time.perf_counter()
+    out, cache_dir = folders(out, cache_dir)
+    laps = Laps("shift", progress)
+    b = cfg.base
+    with OutputLock(out):
+        jsonl = out / "cells.jsonl"
+        done = {row["id"]: row for row in read_jsonl(jsonl)}
+        with laps("calibration"):
+            train_set, cal, _ = load_data(b, cache_dir, progress)
+            predictor, pinfo = load_predictor(b, train_set, cache_dir, progress)
+            scores, defined = calibration_scores(predictor, cal, b.T, b.T)
+            table = table_from_scores(np.asarray(scores), b.delta, b.T, defined=defined)
+        runs = {
+            "open": ("open", b.mpc, table),
+            "closed": ("closed", b.mpc, table),
+            "closed_planner_eps0": ("closed", dataclasses.replace(b.mpc, eps=0.0), table),
+            "closed_no_regions": (
+                "closed",
+                b.mpc,
+                dataclasses.replace(table, C=np.where(table.defined, 0.0, np.nan)),
+            ),
+        }
+        names = CONTROLLERS if cfg.ablations else CONTROLLERS[:2]
+        x0, goal = np.array(b.x0), np.array(b.goal)
+        computed = 0
+        for level in cfg.levels:
+            todo = [c for c in names if _cell_id(cfg, level, c) not in done]
+            if not todo:
+                continue
+            with laps(f"{level.name}: data and predictions"):
+                test, sim = level_data(cfg, level, cache_dir, progress)
+                preds = Predictions.of(predictor, test, b.T, b.T)
+            for c in todo:
+                mode, mpc, tab = runs[c]
+                with laps(f"{level.name}: {c}"):
+                    r = run_episodes(
+                        mpc,
+                        predictor,
+                        tab,
+                        test,
+                        x0,
+                        goal,
+                        mode=mode,
+                        workers=b.workers,
+                        processes=b.processes,
+                        predictions=preds,
+                        solver=b.solver,
+                    )
+                    # every controller is judged at the study's safety distance
+                    r = r.judged_at(b.mpc.eps)
+                    m = summarize(r, tab)
+                m["violations_by_slack"] = _by_slack(r)
+                row = {
+                    "id": _cell_id(cfg, level, c),
+                    "level": level.name,
+                    "speed": level.speed,
+                    "num_agents": sim.num_agents,
+                    "controller": c,
+                    "planner_eps": mpc.eps,
+                    "metrics": m,
+                }
+                append_jsonl(jsonl, row)
+                done[row["id"]] = row
+                computed += 1
+                if progress:
+                    print(f"[shift] {level.name} / {c}: {m['verdict_line']}", flush=True)
+        cells = [done[_cell_id(cfg, lv, c)] for lv in cfg.levels for c in names]
+        wall = time.perf_counter() - start
+        doc = {
+            "study": "shift",
+            "predictor": pinfo,
+            "table": table.to_dict(),
+            "levels": [dataclasses.asdict(lv) for lv in cfg.levels],
+            "controllers": list(names),
+            "cells": cells,
+            "cells_computed_this_run": computed,
+            "timings_s": laps.timings,
+            "provenance": provenance(cfg.to_dict(), b.seed, wall),
+        }
+        write_json(out / "metrics.json", doc)
+        atomic_write_text(out / "table.md", markdown(cfg, cells, pinfo, wall))
+        plot(cfg, cells, out / "shift.png")
+    return doc
+
+
+def _by_slack(r) -> dict[str, Any]:
+    """Violation counts among the episodes that applied a slack plan and the others."""
+    from cpjax.eval.metrics import FAILED
+
+    slack = ((r.slack > 1e-3) & ~np.isin(r.status, FAILED)).any(axis=1)
+    v = r.violated
+    return {
+        "with_slack": {"violations": int(v[slack].sum()), "episodes": int(slack.sum())},
+        "without_slack": {"violations": int(v[~slack].sum()), "episodes": int((~slack).sum())},
+    }
+
+
+LABELS = {
+    "open": "open loop",
+    "closed": "closed loop",
+    "closed_planner_eps0": "closed loop, planner ε = 0",
+    "closed_no_regions": "closed loop, no regions (C = 0)",
+}
+
+
+def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
+    from cpjax.eval.metrics import fmt_rate, guarantee_text
+
+    b = cfg.base
+    lines = [
+        "# Shift study: scenario-1 regions on shifted test pedestrians",
+        "",
+        f"Calibrated on the standard scenario-1 data ({b.split[1]} recordings, predictor "
+        f"{pinfo['name']}, δ = {b.delta}, T = {b.T}, Bonferroni regions); each level draws "
+        f"{cfg.test_episodes} fresh test scenes (seed {cfg.test_seed}) from the same ORCA "
+        "simulator with one change. Every controller is judged at the safety distance "
+        f"ε = {b.mpc.eps:g} m with the continuous margin. Coverage event: Theorem 2's (all "
+        "C_{τ|0}) for the open loop, Theorem 3's (all one-step C_{t+1|t}) for the closed "
+        f"loop. Wall time {wall:.0f} s.",
+        "",
+        "| level | controller | violations (95 % CI) | at samples | coverage event (95 % CI) | "
+        "slack ep. | fallback ep. | goal | cost J all | min distance (m) | verdict |",
+        "|" + "---|" * 11,
+    ]
+    for row in cells:
+        m = row["metrics"]
+        ev = m["coverage_event"]
+        dmin = m["min_margin"]["continuous"]
+        dist = "—" if dmin is None else f"{dmin + m['eps']:.2f}"
+        cost = m["cost"]["all"]["mean"]
+        lines.append(
+            f"| {row['level']} | {LABELS[row['controller']]} | {fmt_rate(m['violations'])} | "
+            f"{m['violations_at_samples']['count']} | {fmt_rate(ev)} "
+            f"({guarantee_text(ev['guaranteed'])}) | {m['episodes_with_slack']['count']} | "
+            f"{m['episodes_with_fallback']['count']} | {m['goal_reached']['count']}/"
+            f"{m['episodes']} | {'—' if cost is None else f'{cost:.1f}'} | {dist} | "
+            f"{m['verdict']['value']} |"
+        )
+    lines += [
+        "",
+        "What keeps the violations down (closed loop): violations among the episodes that "
+        "applied a plan with region slack and among the others.",
+        "",
+        "| level | with slack: violations / episodes | without slack |",
+        "|---|---|---|",
+    ]
+    for row in cells:
+        if row["controller"] != "closed":
+            continue
+        s = row["metrics"]["violations_by_slack"]
+        lines.append(
+            f"| {row['level']} | {s['with_slack']['violations']}/{s['with_slack']['episodes']} | "
+            f"{s['without_slack']['violations']}/{s['without_slack']['episodes']} |"
+        )
+    lines += ["", "Verdict reasons:", ""]
+    for row in cells:
+        v = row["metrics"]["verdict"]
+        why = "; ".join(v["reasons"]) or "every premise held"
+        lines.append(f"- {row['level']}, {LABELS[row['controller']]}: **{v['value']}** — {why}.")
+    return "\n".join(lines) + "\n"
+
+
+def plot(cfg: ShiftConfig, cells, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    names = [lv.name for lv in cfg.levels]
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
+    ctrls = sorted({r["controller"] for r in cells}, key=CONTROLLERS.index)
+    width = 0.8 / len(ctrls)
+    for panel, key in ((0, "coverage_event"), (1, "violations")):
+        ax = axes[panel]
+        for i, c in enumerate(ctrls):
+            rows = [
+                next(r for r in cells if r["level"] == n and r["controller"] == c) for n in names
+            ]
+            est = [r["metrics"][key] for r in rows]
+            rate = np.array([e["rate"] for e in est])
+            lo = np.array([e["ci95"][0] for e in est])
+            hi = np.array([e["ci95"][1] for e in est])
+            xs = x + (i - (len(ctrls) - 1) / 2) * width
+            ax.errorbar(xs, rate, yerr=[rate - lo, hi - rate], fmt="o", capsize=3, label=LABELS[c])
+        if key == "coverage_event":
+            ax.axhline(1 - cfg.base.delta, color="k", ls=":", label="guarantee 1 − δ")
+            ax.set_ylabel("episodes inside the theorem's coverage event")
+            ax.set_title("coverage of the controller's event (95 % CI)")
+        else:
+            ax.axhline(cfg.base.delta, color="k", ls=":", label="δ")
+            ax.set_ylabel(f"violation rate at ε = {cfg.base.mpc.eps:g} m")
+            ax.set_title("violations, continuous margin (95 % CI)")
+        ax.set_xticks(x, names, fontsize=8)
+        ax.set_xlabel("test distribution")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
