@@ -141,7 +141,9 @@ class BatchResult:
             for f in dataclasses.fields(self)
             if isinstance(getattr(self, f.name), np.ndarray)
         }
-        np.savez_compressed(
+        from cpjax.io import atomic_save_npz
+
+        atomic_save_npz(
             path,
             mode=np.array(self.mode),
             wall_s=self.wall_s,

@@ -67,6 +67,42 @@ class Scenario2Config:
     seed: int = 0
     figure_episode: int = 0
 
+    def __post_init__(self):
+        from cpjax.validate import (
+            check_choice,
+            check_int,
+            check_probability,
+            check_real,
+            check_seed,
+        )
+
+        n = "Scenario2Config."
+        check_int(n + "recordings", self.recordings, 1)
+        if len(self.split) != 3:
+            raise ValueError(f"{n}split must be (train, cal, test) counts; got {self.split!r}.")
+        for name, c in zip(("train", "cal", "test"), self.split, strict=True):
+            check_int(f"{n}split[{name}]", c, 1)
+        if self.recordings_path is None and sum(self.split) > self.recordings:
+            raise ValueError(
+                f"{n}split {tuple(self.split)} needs {sum(self.split)} recordings; "
+                f"recordings={self.recordings}."
+            )
+        check_int(n + "epochs", self.epochs, 1)
+        check_probability(n + "delta", self.delta)
+        check_int(n + "T_cal", self.T_cal, 1)
+        check_int(n + "H", self.H, 1)
+        check_int(n + "mission_steps", self.mission_steps, 1)
+        check_real(n + "dt", self.dt, 0.0, lo_open=True)
+        for name, v, size in (("x0", self.x0, 4), ("goal", self.goal, 2)):
+            if len(v) != size:
+                raise ValueError(f"{n}{name} must have {size} numbers; got {v!r}.")
+            for i, x in enumerate(v):
+                check_real(f"{n}{name}[{i}]", x)
+        check_choice(n + "solver", self.solver, ("piqp", "osqp"))
+        check_int(n + "processes", self.processes, 1)
+        check_seed(n + "seed", self.seed)
+        check_int(n + "figure_episode", self.figure_episode, 0, self.split[2] - 1)
+
     @classmethod
     def quick(cls) -> Scenario2Config:
         """< 5 minutes: 840 scenes split 200/600/40 (K = 600 ≥ 599, the smallest K with
@@ -197,7 +233,7 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
     }
     m["one_step_pooled"] = pooled
     if progress:
-        print(f"[scenario2] {m['verdict']}", flush=True)
+        print(f"[scenario2] {m['verdict_line']}", flush=True)
     with laps("figures"):
         box = (-25, 25, -35, 45)
         figs.snapshots(
@@ -231,6 +267,8 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
 
 
 def _table_md(cfg, m, rows, wall) -> str:
+    from cpjax.eval.metrics import verdict_md
+
     p = m["one_step_pooled"]
     v = m["violations"]
     return "\n".join(
@@ -255,7 +293,7 @@ def _table_md(cfg, m, rows, wall) -> str:
             "",
             *rows,
             "",
-            f"{m['verdict']}.",
+            *verdict_md("Closed loop", m),
             "",
             "The scenes are cpjax's intersection simulator (ORCA pedestrians walking straight "
             "between random points on sidewalks and crosswalks at 0.8-1.6 m/s), not CARLA; "
