@@ -50,8 +50,20 @@ def read_scene(path: str | Path) -> Scene:
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"no ETH/UCY file at {path}")
+    try:
+        return _parse_scene(path)
+    except UnicodeDecodeError as e:
+        with open(path, "rb") as f:
+            lineno = f.read(e.start).count(b"\n") + 1
+        raise ValueError(
+            f"{path}:{lineno}: not UTF-8/ASCII text ({e.reason} at byte {e.start}); ETH/UCY "
+            "files are plain-text 'frame ped x y' lines."
+        ) from None
+
+
+def _parse_scene(path: Path) -> Scene:
     rows = []
-    with open(path) as f:
+    with open(path, encoding="utf-8") as f:
         for lineno, line in enumerate(f, 1):
             if not line.strip():
                 continue
@@ -208,6 +220,21 @@ def load_files(
     )
 
 
+def _read_splits(spec: Path) -> dict:
+    """``splits.json``: {"benchmarks": {name: {"train"|"val"|"test": [files]}}}."""
+    try:
+        doc = json.loads(spec.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{spec} is not valid JSON ({e}).") from None
+    splits = doc.get("benchmarks") if isinstance(doc, dict) else None
+    if not isinstance(splits, dict) or not all(isinstance(v, dict) for v in splits.values()):
+        raise ValueError(
+            f'{spec} must hold {{"benchmarks": {{name: {{"train": [...], "val": [...], '
+            '"test": [...]}}}}; its top level has no such "benchmarks" object.'
+        )
+    return splits
+
+
 def load_benchmark(
     root: str | Path,
     benchmark: str,
@@ -220,10 +247,16 @@ def load_benchmark(
     spec = root / "splits.json"
     if not spec.exists():
         raise FileNotFoundError(f"{root} has no splits.json; pass the ETH/UCY folder.")
-    splits = json.loads(spec.read_text())["benchmarks"]
+    splits = _read_splits(spec)
     if benchmark not in splits:
         raise ValueError(f"unknown benchmark {benchmark!r}; choose one of {sorted(splits)}.")
     if split not in splits[benchmark]:
         raise ValueError(f"unknown split {split!r}; choose train, val or test.")
-    files = [root / f for f in splits[benchmark][split]]
+    files = splits[benchmark][split]
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files) or not files:
+        raise ValueError(
+            f"{spec}: benchmarks.{benchmark}.{split} must be a non-empty list of file names; "
+            f"got {files!r}."
+        )
+    files = [root / f for f in files]
     return load_files(files, meta={"benchmark": benchmark, "split": split}, **kwargs)

@@ -117,41 +117,60 @@ def read_records(path: str | Path) -> Records:
 
 
 def _read_csv(path: Path):
-    with open(path, newline="") as f:
-        reader = csv.reader(f)
-        try:
-            header = [h.strip() for h in next(reader)]
-        except StopIteration:
-            _fail(path, "empty file; need a header line agent_id,time,x,y.")
-        missing = [c for c in COLUMNS if c not in header]
-        if missing:
-            _fail(path, f"header {header} lacks {missing}; need agent_id,time,x,y (+ episode).")
-        names = [c for c in (*COLUMNS, "episode") if c in header]
-        idx = {c: header.index(c) for c in names}
-        data = {c: [] for c in names}
-        rows = []
-        for line_no, row in enumerate(reader, start=2):
-            if not row or all(not c.strip() for c in row):
-                continue
-            if len(row) < len(header):
-                _fail(path, f"line {line_no} has {len(row)} fields; the header has {len(header)}.")
-            for c in names:
-                try:
-                    data[c].append(float(row[idx[c]]))
-                except ValueError:
-                    _fail(path, f"line {line_no}: {c}={row[idx[c]]!r} is not a number.")
-            rows.append(line_no)
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return _parse_csv(path, f)
+    except UnicodeDecodeError as e:
+        line = _line_of_byte(path, e.start)
+        _fail(path, f"line {line}: not UTF-8 text ({e.reason} at byte {e.start}); save as UTF-8.")
+
+
+def _line_of_byte(path: Path, offset: int) -> int:
+    """The 1-based line holding byte ``offset`` of ``path``."""
+    with open(path, "rb") as f:
+        return f.read(offset).count(b"\n") + 1
+
+
+def _parse_csv(path: Path, f):
+    reader = csv.reader(f)
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        _fail(path, "empty file; need a header line agent_id,time,x,y.")
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        _fail(path, f"header {header} lacks {missing}; need agent_id,time,x,y (+ episode).")
+    names = [c for c in (*COLUMNS, "episode") if c in header]
+    idx = {c: header.index(c) for c in names}
+    data = {c: [] for c in names}
+    rows = []
+    for line_no, row in enumerate(reader, start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) != len(header):
+            _fail(
+                path,
+                f"line {line_no} has {len(row)} fields; the header has {len(header)} "
+                f"({','.join(header)}): {','.join(row)!r}",
+            )
+        for c in names:
+            try:
+                data[c].append(float(row[idx[c]]))
+            except ValueError:
+                _fail(path, f"line {line_no}: {c}={row[idx[c]]!r} is not a number.")
+        rows.append(line_no)
     return {c: np.array(v) for c, v in data.items()}, rows
 
 
 def write_records(path: str | Path, rec: Records) -> Path:
     """Write CSV (floats in repr, so a round trip is exact) or npz, by suffix."""
+    from cpjax.io import atomic_path, atomic_save_npz
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".npz":
-        np.savez(path, episode=rec.episode, agent_id=rec.agent, time=rec.time, x=rec.x, y=rec.y)
-        return path
-    with open(path, "w", newline="") as f:
+        cols = dict(episode=rec.episode, agent_id=rec.agent, time=rec.time, x=rec.x, y=rec.y)
+        return atomic_save_npz(path, compressed=False, **cols)
+    with atomic_path(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as f:
         w = csv.writer(f)
         w.writerow(["episode", *COLUMNS])
         for e, a, t, x, y in zip(rec.episode, rec.agent, rec.time, rec.x, rec.y, strict=True):

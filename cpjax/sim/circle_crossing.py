@@ -22,6 +22,7 @@ import numpy as np
 
 from cpjax.data.trajectories import Trajectories
 from cpjax.sim.orca import OrcaParams, orca_step
+from cpjax.validate import check_int, check_real, check_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -81,15 +82,26 @@ class CircleCrossingConfig:
     def max_samples(self) -> int:
         return max(self.num_steps, int(np.ceil(self.max_time / self.sample_dt)))
 
+    def __post_init__(self):
+        self.validate()
+
     def validate(self) -> None:
-        if self.num_agents < 1:
-            raise ValueError(f"num_agents must be >= 1; got {self.num_agents}.")
-        if self.sample_dt <= 0 or self.substeps < 1:
-            raise ValueError(
-                f"need sample_dt > 0 and substeps >= 1; got {self.sample_dt}, {self.substeps}."
-            )
-        if self.t0 < 0 or self.T < 1:
-            raise ValueError(f"need t0 >= 0 and T >= 1; got t0={self.t0}, T={self.T}.")
+        """Every field finite and in range (called on construction)."""
+        n = "CircleCrossingConfig."
+        check_int(n + "num_agents", self.num_agents, 1)
+        check_real(n + "circle_radius", self.circle_radius, 0.0, lo_open=True)
+        check_real(n + "start_noise", self.start_noise, 0.0)
+        check_real(n + "min_separation", self.min_separation, 0.0)
+        check_real(n + "goal_jitter", self.goal_jitter, 0.0)
+        check_real(n + "pref_speed", self.pref_speed, 0.0, lo_open=True)
+        check_real(n + "goal_range", self.goal_range, 0.0)
+        check_real(n + "sample_dt", self.sample_dt, 0.0, lo_open=True)
+        check_int(n + "substeps", self.substeps, 1)
+        check_int(n + "t0", self.t0, 0)
+        check_int(n + "T", self.T, 1)
+        check_real(n + "max_time", self.max_time, 0.0, lo_open=True)
+        if not isinstance(self.orca, OrcaParams):
+            raise ValueError(f"{n}orca must be an OrcaParams; got {type(self.orca).__name__}.")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -344,8 +356,10 @@ def generate_circle_crossing(
     report counts the scenes up to the last one kept and why the others were rejected.
     """
     cfg.validate()
-    if num < 1:
-        raise ValueError(f"num must be a positive number of recordings; got {num}.")
+    check_int("num (recordings)", num, 1)
+    check_seed("seed", seed)
+    check_int("batch_size", batch_size, 1)
+    check_int("chunk", chunk, 1)
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     run_chunk, refill = _slot_fns(cfg, chunk)

@@ -29,6 +29,7 @@ import numpy as np
 
 from cpjax.data.trajectories import Trajectories
 from cpjax.sim.orca import OrcaParams, orca_step
+from cpjax.validate import check_int, check_real, check_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,6 +48,25 @@ class IntersectionConfig:
     duration: float = 35.0
     history: float = 5.0
     orca: OrcaParams = OrcaParams(max_speed=2.0)
+
+    def __post_init__(self):
+        n = "IntersectionConfig."
+        check_int(n + "num_agents", self.num_agents, 1)
+        for f in ("road_half_width", "sidewalk_width", "crosswalk_width", "extent", "rate"):
+            check_real(n + f, getattr(self, f), 0.0, lo_open=True)
+        for f in ("crosswalk_offset", "min_trip", "min_separation", "goal_range"):
+            check_real(n + f, getattr(self, f), 0.0)
+        if len(self.speed_range) != 2:
+            raise ValueError(f"{n}speed_range must be (low, high); got {self.speed_range!r}.")
+        lo = check_real(n + "speed_range[0]", self.speed_range[0], 0.0, lo_open=True)
+        check_real(n + "speed_range[1]", self.speed_range[1], lo)
+        check_real(n + "duration", self.duration, 0.0, lo_open=True)
+        check_real(n + "history", self.history, 0.0, self.duration, hi_open=True)
+        if self.extent <= self.road_half_width + self.sidewalk_width:
+            raise ValueError(
+                f"{n}extent ({self.extent:g}) must exceed road_half_width + sidewalk_width "
+                f"({self.road_half_width + self.sidewalk_width:g})."
+            )
 
     @property
     def dt(self) -> float:
@@ -132,6 +152,9 @@ def generate_intersection(
     """``num`` scenes at ``cfg.rate`` Hz: Trajectories pos f32[num, S, N, 2] with
     S = duration·rate + 1 (t0 = history·rate, the car's mission start), and a report
     (goal reached per agent, minimum pairwise distance per scene)."""
+    check_int("num (recordings)", num, 1)
+    check_seed("seed", seed)
+    check_int("batch", batch, 1)
     rng = np.random.default_rng(seed)
     scenes = [sample_scene(rng, cfg) for _ in range(num)]
     starts = np.stack([s[0] for s in scenes]).astype(np.float32)

@@ -21,6 +21,8 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from cpjax.validate import check_int, check_real
+
 RVO_EPSILON = 1e-5
 UNROLL_MAX_LINES = 8  # loops over up to this many lines are unrolled (XLA fuses them)
 
@@ -48,6 +50,15 @@ class OrcaParams:
     time_horizon: float = 5.0
     radius: float = 0.3
     max_speed: float = 1.0
+
+    def __post_init__(self):
+        n = "OrcaParams."
+        check_real(n + "time_step", self.time_step, 0.0, lo_open=True)
+        check_real(n + "neighbor_dist", self.neighbor_dist, 0.0, lo_open=True)
+        check_int(n + "max_neighbors", self.max_neighbors, 1)
+        check_real(n + "time_horizon", self.time_horizon, 0.0, lo_open=True)
+        check_real(n + "radius", self.radius, 0.0)
+        check_real(n + "max_speed", self.max_speed, 0.0, lo_open=True)
 
 
 def det(a: jax.Array, b: jax.Array) -> jax.Array:

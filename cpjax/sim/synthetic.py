@@ -15,6 +15,7 @@ import dataclasses
 import numpy as np
 
 from cpjax.data.trajectories import Trajectories
+from cpjax.validate import check_int, check_real, check_seed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -28,10 +29,26 @@ class WalkerConfig:
     heading_noise: float = 0.6  # rad / sqrt(s)
     turn_rate: float = 0.0  # constant turn rate per agent ~ U(-turn_rate, turn_rate) rad/s
 
+    def __post_init__(self):
+        n = "WalkerConfig."
+        check_int(n + "num_agents", self.num_agents, 1)
+        check_int(n + "num_steps", self.num_steps, 2)
+        check_int(n + "t0", self.t0, 0, self.num_steps - 1)
+        check_real(n + "dt", self.dt, 0.0, lo_open=True)
+        check_real(n + "arena", self.arena, 0.0)
+        if len(self.speed_range) != 2:
+            raise ValueError(f"{n}speed_range must be (low, high); got {self.speed_range!r}.")
+        lo = check_real(n + "speed_range[0]", self.speed_range[0], 0.0)
+        check_real(n + "speed_range[1]", self.speed_range[1], lo)
+        check_real(n + "heading_noise", self.heading_noise, 0.0)
+        check_real(n + "turn_rate", self.turn_rate, 0.0)
+
 
 def random_walkers(num: int, seed: int, config: WalkerConfig = WalkerConfig()) -> Trajectories:
     """``num`` recordings f32[num, S, N, 2] from ``numpy.random.default_rng(seed)``."""
     c = config
+    check_int("num (recordings)", num, 1)
+    check_seed("seed", seed)
     rng = np.random.default_rng(seed)
     N, S = c.num_agents, c.num_steps
     start = rng.uniform(-c.arena / 2, c.arena / 2, size=(num, N, 2))
