@@ -20,8 +20,10 @@
 * **Output locks.** :class:`OutputLock` holds an ``fcntl`` lock for the length of a run:
   for an output folder on ``FOLDER/.cpjax.lock``, for a single output file on
   ``.NAME.cpjax.lock`` beside it. A second run on the same output stops at once with
-  :class:`OutputLocked`, naming the output and the holder's pid. The lock files stay
-  (removing them would race with a waiting run) and are git-ignored.
+  :class:`OutputLocked`, naming the output and the holder's pid. The lock file is
+  removed on release (a run that locks a file another run has just removed notices the
+  inode change and retries); one left by a killed run is harmless (the kernel dropped
+  its lock) and git-ignored.
 * **JSON lines.** :func:`read_jsonl` refuses a corrupt line in the middle of a file
   (naming file and line) and repairs only a torn last line (one without its newline,
   left by a kill during an append), truncating the file to its complete lines;
@@ -285,7 +287,7 @@ class OutputLock:
     """An exclusive ``fcntl`` lock on an output folder (``kind="dir"``) or file, held for
     the length of a ``with`` block. Non-blocking: a second holder fails at once.
 
-    The lock file records the holder's pid; it is left in place on release.
+    The lock file records the holder's pid and is removed on release.
     """
 
     def __init__(self, target: str | Path, kind: str = "dir"):
@@ -308,28 +310,40 @@ class OutputLock:
         else:
             check_file_target(self.target)
             self.target.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        while True:
+            fd = os.open(self.lock_path, os.O_RDWR | os.O_CREAT, 0o644)
             try:
-                holder = os.read(fd, 64).decode("ascii", "replace").strip() or "unknown"
-            finally:
-                os.close(fd)
-            what = "output folder" if self.kind == "dir" else "output file"
-            raise OutputLocked(
-                f"{what} {self.target} is in use by another cpjax run (pid {holder}); wait "
-                "for it to finish or choose another output."
-            ) from None
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                try:
+                    holder = os.read(fd, 64).decode("ascii", "replace").strip() or "unknown"
+                finally:
+                    os.close(fd)
+                what = "output folder" if self.kind == "dir" else "output file"
+                raise OutputLocked(
+                    f"{what} {self.target} is in use by another cpjax run (pid {holder}); "
+                    "wait for it to finish or choose another output."
+                ) from None
+            # the holder we raced with may have removed the file before we locked it
+            try:
+                same = os.stat(self.lock_path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                break
+            os.close(fd)
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
         self._fd = fd
         return self
 
     def release(self) -> None:
+        """Remove the lock file (while still holding the lock), then unlock."""
         import fcntl
 
         if self._fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(self.lock_path)
             with contextlib.suppress(OSError):
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
