@@ -545,6 +545,14 @@ def _one_line(e: BaseException) -> str:
     return text
 
 
+def _close_progress_bars() -> None:
+    """Close live tqdm bars, so the error line starts on a line of its own."""
+    tqdm = sys.modules.get("tqdm")
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ()) or ()):
+        with contextlib.suppress(Exception):
+            bar.close()
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``cpjax`` command; returns the exit code (see ``EXIT_*``).
 
@@ -570,6 +578,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
+        _close_progress_bars()
         print(
             "cpjax: interrupted; files already written are complete (every write is "
             "atomic), the one in progress was discarded.",
@@ -579,6 +588,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as e:
         if debug:
             raise
+        _close_progress_bars()
         code = EXIT_BAD_INPUT if isinstance(e, _BAD_INPUT) else EXIT_FAILED
         known = isinstance(e, (*_BAD_INPUT, OSError, RuntimeError, ArithmeticError))
         prefix = "" if known else f"internal error ({type(e).__name__}): "

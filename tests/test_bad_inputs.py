@@ -1,0 +1,1034 @@
+"""Bad inputs and faults, as a new user meets them (issue #17): one table of cases.
+
+Each case runs the CLI in-process (``cpjax.cli.main``) or calls the library, and checks
+the exit code or exception class and that the message names the offending thing (a
+path, a parameter, a line, a value). Subprocesses are used only for SIGINT and for a
+second process holding a lock. Categories: data files, parameters, checkpoints, solver
+faults, interruption, concurrency, output paths.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cpjax.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --- fixtures shared by the cases ----------------------------------------------------
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """Small valid inputs, made once: recordings, a checkpoint, a CSV, ETH files."""
+    d = tmp_path_factory.mktemp("inputs")
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    cal = random_walkers(120, 0, WalkerConfig(num_steps=12, t0=4))
+    cal.save(d / "cal.npz")
+    random_walkers(30, 1, WalkerConfig(num_steps=12, t0=4)).save(d / "small.npz")
+    (d / "records.csv").write_text("episode,agent_id,time,x,y\n0,0,0.0,0.0,0.0\n0,0,0.5,0.5,0.0\n")
+    (d / "eth").mkdir()
+    (d / "eth" / "a.txt").write_text("0 1 0.0 0.0\n10 1 0.4 0.0\n")
+    (d / "eth" / "splits.json").write_text(
+        json.dumps({"benchmarks": {"zara1": {"train": ["a.txt"], "val": [], "test": ["a.txt"]}}})
+    )
+    import jax
+
+    from cpjax.predictors import checkpoint
+    from cpjax.predictors.lstm import LSTMConfig, LSTMPredictor
+
+    cfg = LSTMConfig(model="lstm", hidden=8)
+    pred = LSTMPredictor(cfg, LSTMPredictor.init_params(cfg, jax.random.key(0), 3))
+    checkpoint.save(pred, d / "ckpt")
+    return d
+
+
+def _copy_ckpt(src: Path, dst: Path) -> Path:
+    dst.mkdir()
+    for f in src.iterdir():
+        (dst / f.name).write_bytes(f.read_bytes())
+    return dst
+
+
+@dataclass
+class Case:
+    """``run(files, tmp) -> argv list`` (CLI) or a callable raising (library)."""
+
+    id: str
+    category: str
+    argv: Callable | None = None  # (files, tmp) -> list[str]
+    call: Callable | None = None  # (files, tmp) -> None, expected to raise
+    code: int | None = None  # expected exit code (CLI)
+    exc: type | tuple | None = None  # expected exception class (library)
+    match: str = ""  # regex the message must contain (the offending thing)
+
+
+def _w(path: Path, data: str | bytes) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    (path.write_bytes if isinstance(data, bytes) else path.write_text)(data)
+    return path
+
+
+def _csv(tmp: Path, body: str | bytes) -> str:
+    return str(_w(tmp / "r.csv", body))
+
+
+def _calibrate(f: Path, data: str | Path, *extra: str) -> list[str]:
+    return ["calibrate", "--data", str(data), "--T", "4", "--delta", "0.5", *extra]
+
+
+def _npz_without_meta(tmp: Path) -> str:
+    p = tmp / "nometa.npz"
+    np.savez(p, pos=np.zeros((2, 5, 1, 2), np.float32))
+    return str(p)
+
+
+def _npz_with_nan(tmp: Path) -> str:
+    p = tmp / "nan.npz"
+    pos = np.zeros((2, 5, 1, 2), np.float32)
+    pos[1, 3, 0, 0] = np.nan
+    np.savez(
+        p,
+        pos=pos,
+        valid=np.ones((2, 5, 1), bool),
+        dt=np.float64(0.5),
+        t0=np.int64(1),
+        meta=np.array("{}"),
+        format_version=np.int64(1),
+    )
+    return str(p)
+
+
+def _truncated(f: Path, tmp: Path) -> str:
+    b = (f / "cal.npz").read_bytes()
+    return str(_w(tmp / "trunc.npz", b[: len(b) // 2]))
+
+
+def _corrupt_jsonl(f, tmp):
+    from cpjax.eval.sweep import read_cells
+
+    p = _w(tmp / "s.jsonl", '{"delta": 0.1, "H": 5, "mode": "closed"}\n{"delta": 0.1,\n{}\n')
+    read_cells(p)
+
+
+def _ckpt_bad_json(f, tmp):
+    d = _copy_ckpt(f / "ckpt", tmp / "ck")
+    (d / "predictor.json").write_text("{not json")
+    return _calibrate(f, f / "cal.npz", "--predictor", str(d))
+
+
+def _ckpt_bad_params(f, tmp):
+    d = _copy_ckpt(f / "ckpt", tmp / "ck")
+    (d / "params.msgpack").write_bytes(b"\x00garbage")
+    return _calibrate(f, f / "cal.npz", "--predictor", str(d))
+
+
+def _ckpt_wrong_format(f, tmp):
+    d = _copy_ckpt(f / "ckpt", tmp / "ck")
+    meta = json.loads((d / "predictor.json").read_text())
+    meta["format"] = "something-else"
+    (d / "predictor.json").write_text(json.dumps(meta))
+    return _calibrate(f, f / "cal.npz", "--predictor", str(d))
+
+
+def _ckpt_wrong_shape(f, tmp):
+    d = _copy_ckpt(f / "ckpt", tmp / "ck")
+    meta = json.loads((d / "predictor.json").read_text())
+    meta["model_config"]["hidden"] = 16
+    del meta["params_sha256"]
+    (d / "predictor.json").write_text(json.dumps(meta))
+    return _calibrate(f, f / "cal.npz", "--predictor", str(d))
+
+
+def _save_nan_params(f, tmp):
+    import jax
+
+    from cpjax.predictors import checkpoint
+    from cpjax.predictors.lstm import LSTMConfig, LSTMPredictor
+
+    cfg = LSTMConfig(model="lstm", hidden=8)
+    params = LSTMPredictor.init_params(cfg, jax.random.key(0), 3)
+    params = jax.tree.map(lambda x: x * np.nan, params)
+    try:
+        checkpoint.save(LSTMPredictor(cfg, params), tmp / "nanck")
+    finally:
+        assert not (tmp / "nanck").exists()
+
+
+# --- solver faults -------------------------------------------------------------------
+def _mpc_problem(T=8):
+    from cpjax.mpc import MPCConfig
+
+    cfg = MPCConfig(max_iter=15, dt=0.25)
+    Y = np.tile(np.array([[[0.0, 0.1]]]), (T, 1, 1))
+    return cfg, np.array([-2.0, 0.0, 0.0, 0.0]), Y, np.ones((T, 1), bool), np.array([2.0, 0.0])
+
+
+def _solver_status(backend_cls, C_value=0.4):
+    from cpjax.mpc.sqp import solve_mpc
+
+    cfg, x0, Y, present, goal = _mpc_problem()
+    backend = backend_cls() if backend_cls is not None else None
+    return solve_mpc(cfg, x0, Y, present, np.full(len(Y), C_value), goal, backend=backend)
+
+
+class _ErrorBackend:
+    """A QP backend that always reports a solver error."""
+
+    def __new__(cls):
+        from cpjax.mpc.backend import OSQPBackend, QPResult, QPStatus
+
+        class B(OSQPBackend):
+            def solve(self, st, data, warm_x=None, warm_y=None):
+                return QPResult(QPStatus.ERROR, None, None, 0, 0.0, "injected fault")
+
+        return B()
+
+
+class _CrashBackend:
+    def __new__(cls):
+        from cpjax.mpc.backend import OSQPBackend
+
+        class B(OSQPBackend):
+            def solve(self, *a, **k):
+                raise RuntimeError("injected QP crash")
+
+        return B()
+
+
+def _raise_reported(fn):
+    """Turn a reported (not raised) status into an exception the table can check."""
+
+    def call(f, tmp):
+        raise LookupError(fn())
+
+    return call
+
+
+def _status_of_error_backend():
+    return f"status {_solver_status(_ErrorBackend).status.value}"
+
+
+def _status_of_infinite_region():
+    return f"status {_solver_status(None, np.inf).status.value}"
+
+
+def _runner_bad_solver(f, tmp):
+    from cpjax.conformal import table_from_scores
+    from cpjax.data import Trajectories
+    from cpjax.eval import run_episodes
+    from cpjax.mpc import MPCConfig
+    from cpjax.predictors import ConstantVelocity
+
+    test = Trajectories.load(f / "small.npz")
+    table = table_from_scores(np.full((50, 4, 4), 0.3), 0.5, 4)
+    cfg = MPCConfig(dt=test.dt)
+    run_episodes(
+        cfg, ConstantVelocity(), table, test.subset(slice(0, 1)), np.array([-2.0, 0, 0, 0]),
+        np.array([2.0, 0]), solver="cplex",
+    )  # fmt: skip
+
+
+# --- library-level parameter and API cases ------------------------------------------
+def _lib(expr):
+    def call(f, tmp):
+        expr()
+
+    return call
+
+
+def _cc(**kw):
+    from cpjax.sim.circle_crossing import CircleCrossingConfig
+
+    return lambda: CircleCrossingConfig(**kw)
+
+
+def _walker(**kw):
+    from cpjax.sim.synthetic import WalkerConfig
+
+    return lambda: WalkerConfig(**kw)
+
+
+def _train_cfg(**kw):
+    from cpjax.predictors.train import TrainConfig
+
+    return lambda: TrainConfig(**kw)
+
+
+def _table_no_T():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.ones((10, 1, 3)), 0.1)
+
+
+def _radius_out_of_range():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.random.default_rng(0).random((40, 3, 4)), 0.5, 3).radius(0, 0)
+
+
+def _coverage_nan():
+    from cpjax.conformal import coverage_from_scores, table_from_scores
+
+    table = table_from_scores(np.random.default_rng(0).random((40, 2, 2)), 0.5, 2)
+    R = np.zeros((3, 2, 2))
+    R[2, 1, 0] = np.nan
+    coverage_from_scores(table, R)
+
+
+def _quantile_negative():
+    from cpjax.conformal import conformal_quantile
+
+    conformal_quantile(np.array([[0.1], [-0.2], [0.3]]), 0.5)
+
+
+def _too_few_for_T():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.random.default_rng(0).random((50, 20, 5)), 0.05, 20)
+
+
+def _split_too_large():
+    from cpjax.data import Trajectories
+
+    Trajectories(np.zeros((5, 3, 1, 2), np.float32), dt=0.1).split([3, 3], seed=0)
+
+
+def _traj_bad_dt():
+    from cpjax.data import Trajectories
+
+    Trajectories(np.zeros((1, 3, 1, 2), np.float32), dt=float("nan"))
+
+
+def _aci_nan():
+    from cpjax.conformal import aci
+
+    aci(np.array([[0.1], [np.nan], [0.2]]), 0.1)
+
+
+def _interrupted_write(f, tmp):
+    from cpjax.io import atomic_path
+
+    p = _w(tmp / "keep.json", '{"ok": true}')
+    try:
+        with atomic_path(p) as t:
+            t.write_text("{half")
+            raise KeyboardInterrupt("simulated Ctrl-C during a write")
+    finally:
+        assert p.read_text() == '{"ok": true}'
+        assert [x.name for x in tmp.iterdir()] == ["keep.json"]
+
+
+def _locked_by_self(argv_fn, target_fn, kind):
+    """Hold the output lock in this process (a second open file description conflicts
+    like another process would), then run the CLI on the same output."""
+
+    def argv(f, tmp):
+        from cpjax.io import OutputLock
+
+        lock = OutputLock(target_fn(tmp), kind)
+        lock.acquire()
+        _HELD.append(lock)
+        return argv_fn(f, tmp)
+
+    return argv
+
+
+_HELD: list = []
+
+
+@pytest.fixture(autouse=True)
+def _release_locks():
+    yield
+    while _HELD:
+        _HELD.pop().release()
+
+
+CASES = [
+    # --- data files ------------------------------------------------------------------
+    Case(
+        "npz-missing",
+        "data",
+        lambda f, t: _calibrate(f, t / "nope.npz"),
+        code=2,
+        match=r"no trajectory file at .*nope\.npz",
+    ),
+    Case(
+        "npz-not-a-zip",
+        "data",
+        lambda f, t: _calibrate(f, _w(t / "x.npz", b"hello")),
+        code=2,
+        match=r"x\.npz is not a readable \.npz",
+    ),
+    Case(
+        "npz-truncated",
+        "data",
+        lambda f, t: _calibrate(f, _truncated(f, t)),
+        code=2,
+        match=r"trunc\.npz",
+    ),
+    Case(
+        "npz-missing-fields",
+        "data",
+        lambda f, t: _calibrate(f, _npz_without_meta(t)),
+        code=2,
+        match=r"nometa\.npz is not a cpjax trajectory file: missing",
+    ),
+    Case(
+        "npz-nan-position",
+        "data",
+        lambda f, t: _calibrate(f, _npz_with_nan(t)),
+        code=2,
+        match=r"non-finite.*recording 1, step 3, agent 0",
+    ),
+    Case(
+        "csv-extra-field",
+        "data",
+        lambda f, t: [
+            "data",
+            "import",
+            _csv(t, "agent_id,time,x,y\n0,0,0,0\n0,1,1,1,9\n"),
+            "--dt",
+            "0.5",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"r\.csv: line 3 has 5 fields; the header has 4",
+    ),
+    Case(
+        "csv-missing-column",
+        "data",
+        lambda f, t: [
+            "data",
+            "import",
+            _csv(t, "agent_id,time,x\n0,0,0\n"),
+            "--dt",
+            "0.5",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"r\.csv: header .* lacks \['y'\]",
+    ),
+    Case(
+        "csv-not-a-number",
+        "data",
+        lambda f, t: [
+            "data",
+            "import",
+            _csv(t, "agent_id,time,x,y\n0,0,abc,0\n"),
+            "--dt",
+            "0.5",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"line 2: x='abc' is not a number",
+    ),
+    Case(
+        "csv-not-utf8",
+        "data",
+        lambda f, t: [
+            "data",
+            "import",
+            _csv(t, b"agent_id,time,x,y\n0,0,\xff\xfe,0\n"),
+            "--dt",
+            "0.5",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"r\.csv: line 2: not UTF-8",
+    ),
+    Case(
+        "csv-duplicate-sample",
+        "data",
+        lambda f, t: [
+            "data",
+            "import",
+            _csv(t, "agent_id,time,x,y\n0,0,0,0\n0,0,1,1\n"),
+            "--dt",
+            "0.5",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"duplicate sample: episode 0, agent 0, time 0\.0",
+    ),
+    Case(
+        "csv-nan",
+        "data",
+        lambda f, t: [
+            "data",
+            "import",
+            _csv(t, "agent_id,time,x,y\n0,0,nan,0\n"),
+            "--dt",
+            "0.5",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"x is nan at row 2",
+    ),
+    Case(
+        "csv-empty",
+        "data",
+        lambda f, t: ["data", "import", _csv(t, ""), "--dt", "0.5", "--out", str(t / "o.npz")],
+        code=2,
+        match=r"r\.csv: empty file",
+    ),
+    Case(
+        "eth-not-utf8",
+        "data",
+        lambda f, t: [
+            "data",
+            "ethucy",
+            str(_w(t / "s.txt", b"0 1 0 0\n1 1 \xe9 0\n")),
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"s\.txt:2: not UTF-8",
+    ),
+    Case(
+        "eth-three-columns",
+        "data",
+        lambda f, t: [
+            "data",
+            "ethucy",
+            str(_w(t / "s.txt", "0 1 0.0\n")),
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"s\.txt:1: expected 4 columns",
+    ),
+    Case(
+        "eth-splits-not-json",
+        "data",
+        lambda f, t: [
+            "data",
+            "ethucy",
+            str(_w(t / "e" / "splits.json", "{oops").parent),
+            "--benchmark",
+            "zara1",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"splits\.json is not valid JSON",
+    ),
+    Case(
+        "eth-splits-no-benchmarks",
+        "data",
+        lambda f, t: [
+            "data",
+            "ethucy",
+            str(_w(t / "e" / "splits.json", "[1, 2]").parent),
+            "--benchmark",
+            "zara1",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"splits\.json must hold .*benchmarks",
+    ),
+    Case(
+        "eth-splits-bad-list",
+        "data",
+        lambda f, t: [
+            "data",
+            "ethucy",
+            str(_w(t / "e" / "splits.json", '{"benchmarks": {"zara1": {"test": "a.txt"}}}').parent),
+            "--benchmark",
+            "zara1",
+            "--out",
+            str(t / "o.npz"),
+        ],
+        code=2,
+        match=r"benchmarks\.zara1\.test must be a non-empty list",
+    ),
+    Case(
+        "jsonl-corrupt-middle-line",
+        "data",
+        call=_corrupt_jsonl,
+        exc=ValueError,
+        match=r"s\.jsonl:2: corrupt line",
+    ),
+    # --- parameters -----------------------------------------------------------------
+    Case(
+        "dt-nan",
+        "parameters",
+        lambda f, t: ["data", "synthetic", "--dt", "nan", "--out", str(t / "o.npz")],
+        code=2,
+        match=r"argument --dt: must be a finite number, got nan",
+    ),
+    Case(
+        "horizons-zero",
+        "parameters",
+        lambda f, t: ["sweep", "--horizons", "0"],
+        code=2,
+        match=r"argument --horizons: each horizon H must be >= 1",
+    ),
+    Case(
+        "sweep-delta-out-of-range",
+        "parameters",
+        lambda f, t: ["sweep", "--deltas", "0.05,1.5"],
+        code=2,
+        match=r"argument --deltas: .*1\.5",
+    ),
+    Case(
+        "calibrate-delta",
+        "parameters",
+        lambda f, t: ["calibrate", "--data", str(f / "cal.npz"), "--delta", "1.5"],
+        code=2,
+        match=r"argument --delta: delta must lie strictly between 0 and 1.*1\.5",
+    ),
+    Case(
+        "seed-negative",
+        "parameters",
+        lambda f, t: ["data", "synthetic", "--seed", "-1", "--out", str(t / "o.npz")],
+        code=2,
+        match=r"argument --seed: must be an integer >= 0, got -1",
+    ),
+    Case(
+        "T-zero",
+        "parameters",
+        lambda f, t: ["calibrate", "--data", str(f / "cal.npz"), "--T", "0"],
+        code=2,
+        match=r"argument --T",
+    ),
+    Case(
+        "lr-nan",
+        "parameters",
+        lambda f, t: ["train", "--data", str(f / "cal.npz"), "--lr", "nan", "--out", str(t / "ck")],
+        code=2,
+        match=r"TrainConfig\.lr must be a finite number in \(0, inf\); got nan",
+    ),
+    Case(
+        "num-zero",
+        "parameters",
+        lambda f, t: ["data", "orca", "--num", "0", "--out", str(t / "o.npz")],
+        code=2,
+        match=r"argument --num",
+    ),
+    Case(
+        "K-too-small",
+        "parameters",
+        lambda f, t: ["calibrate", "--data", str(f / "small.npz"), "--T", "5", "--delta", "0.05"],
+        code=2,
+        match=r"K=30 .*too few.*at least K=99",
+    ),
+    Case(
+        "T-longer-than-recordings",
+        "parameters",
+        lambda f, t: ["calibrate", "--data", str(f / "cal.npz"), "--T", "50"],
+        code=2,
+        match=r"T=50 mission steps need recordings",
+    ),
+    Case(
+        "unknown-command",
+        "parameters",
+        lambda f, t: ["fly"],
+        code=2,
+        match=r"invalid choice: 'fly'",
+    ),
+    Case(
+        "eps-nan",
+        "parameters",
+        lambda f, t: [
+            "evaluate",
+            "--cal",
+            str(f / "cal.npz"),
+            "--test",
+            str(f / "small.npz"),
+            "--T",
+            "4",
+            "--delta",
+            "0.5",
+            "--x0=-5,0,0,0",
+            "--goal",
+            "5,0",
+            "--eps",
+            "nan",
+            "--quiet",
+        ],
+        code=2,
+        match=r"eps",
+    ),
+    Case(
+        "x0-outside-box",
+        "parameters",
+        lambda f, t: [
+            "evaluate",
+            "--cal",
+            str(f / "cal.npz"),
+            "--test",
+            str(f / "small.npz"),
+            "--T",
+            "4",
+            "--delta",
+            "0.5",
+            "--x0=-500,0,0,0",
+            "--goal",
+            "5,0",
+            "--quiet",
+        ],
+        code=2,
+        match=r"x0.*outside",
+    ),
+    Case(
+        "circle-crossing-config",
+        "parameters",
+        call=_lib(_cc(sample_dt=float("nan"))),
+        exc=ValueError,
+        match=r"CircleCrossingConfig\.sample_dt .* got nan",
+    ),
+    Case(
+        "walker-config",
+        "parameters",
+        call=_lib(_walker(num_steps=10, t0=12)),
+        exc=ValueError,
+        match=r"WalkerConfig\.t0 must be an integer in \[0, 9\]; got 12",
+    ),
+    Case(
+        "train-config",
+        "parameters",
+        call=_lib(_train_cfg(epochs=0)),
+        exc=ValueError,
+        match=r"TrainConfig\.epochs .* got 0",
+    ),
+    Case(
+        "trajectories-dt",
+        "parameters",
+        call=_lib(_traj_bad_dt),
+        exc=ValueError,
+        match=r"dt must be a positive number",
+    ),
+    Case(
+        "split-too-large",
+        "parameters",
+        call=_lib(_split_too_large),
+        exc=ValueError,
+        match=r"split counts \[3, 3\] \(sum 6\)",
+    ),
+    Case("table-needs-T", "parameters", call=_lib(_table_no_T), exc=TypeError, match=r"'T'"),
+    Case(
+        "radius-bounds",
+        "parameters",
+        call=_lib(_radius_out_of_range),
+        exc=IndexError,
+        match=r"kappa=0 is outside the table's \[1, 4\]",
+    ),
+    Case(
+        "test-scores-nan",
+        "parameters",
+        call=_lib(_coverage_nan),
+        exc=ValueError,
+        match=r"test scores\[2, 1, 0\] = nan",
+    ),
+    Case(
+        "scores-negative",
+        "parameters",
+        call=_lib(_quantile_negative),
+        exc=ValueError,
+        match=r"scores\[1, 0\] = -0\.2",
+    ),
+    Case(
+        "all-infinite-regions",
+        "parameters",
+        call=_lib(_too_few_for_T),
+        exc=ValueError,
+        match=r"K=50 .*δ=0\.05 over T=20.*at least K=399",
+    ),
+    Case(
+        "aci-nan",
+        "parameters",
+        call=_lib(_aci_nan),
+        exc=ValueError,
+        match=r"ACI scores\[1, 0\] = nan",
+    ),
+    # --- checkpoints ----------------------------------------------------------------
+    Case(
+        "ckpt-missing",
+        "checkpoints",
+        lambda f, t: _calibrate(f, f / "cal.npz", "--predictor", str(t / "none")),
+        code=2,
+        match=r"none is not a cpjax predictor checkpoint: predictor\.json is missing",
+    ),
+    Case(
+        "ckpt-bad-json",
+        "checkpoints",
+        _ckpt_bad_json,
+        code=2,
+        match=r"predictor\.json is not valid JSON",
+    ),
+    Case(
+        "ckpt-bad-params",
+        "checkpoints",
+        _ckpt_bad_params,
+        code=2,
+        match=r"params\.msgpack does not match predictor\.json .*SHA-256",
+    ),
+    Case(
+        "ckpt-wrong-format",
+        "checkpoints",
+        _ckpt_wrong_format,
+        code=2,
+        match=r"predictor\.json is not a cpjax predictor checkpoint",
+    ),
+    Case(
+        "ckpt-wrong-shape",
+        "checkpoints",
+        _ckpt_wrong_shape,
+        code=2,
+        match=r"params\.msgpack does not match the model .*hidden=16",
+    ),
+    Case(
+        "ckpt-nan-params",
+        "checkpoints",
+        call=_save_nan_params,
+        exc=ValueError,
+        match=r"refusing to write checkpoint .*nanck.*NaN",
+    ),
+    # --- solver faults --------------------------------------------------------------
+    Case(
+        "qp-error-reported",
+        "solver",
+        call=_raise_reported(_status_of_error_backend),
+        exc=LookupError,
+        match=r"status solver_error",
+    ),
+    Case(
+        "infinite-region-reported",
+        "solver",
+        call=_raise_reported(_status_of_infinite_region),
+        exc=LookupError,
+        match=r"status infeasible",
+    ),
+    Case(
+        "qp-crash-propagates",
+        "solver",
+        call=lambda f, t: _solver_status(_CrashBackend),
+        exc=RuntimeError,
+        match=r"injected QP crash",
+    ),
+    Case(
+        "unknown-solver", "solver", call=_runner_bad_solver, exc=ValueError, match=r"solver.*cplex"
+    ),
+    Case(
+        "cli-unknown-solver",
+        "solver",
+        lambda f, t: [
+            "evaluate",
+            "--cal",
+            str(f / "cal.npz"),
+            "--test",
+            str(f / "small.npz"),
+            "--T",
+            "4",
+            "--x0=-5,0,0,0",
+            "--goal",
+            "5,0",
+            "--solver",
+            "cplex",
+        ],
+        code=2,
+        match=r"argument --solver: invalid choice: 'cplex'",
+    ),
+    # --- interruption (in-process; the SIGINT subprocess case is below) --------------
+    Case(
+        "ctrl-c-during-write",
+        "interruption",
+        call=_interrupted_write,
+        exc=KeyboardInterrupt,
+        match=r"simulated Ctrl-C",
+    ),
+    # --- concurrency ----------------------------------------------------------------
+    Case(
+        "file-output-locked",
+        "concurrency",
+        _locked_by_self(
+            lambda f, t: ["data", "synthetic", "--num", "5", "--out", str(t / "d.npz")],
+            lambda t: t / "d.npz",
+            "file",
+        ),
+        code=1,
+        match=rf"output file .*d\.npz is in use by another cpjax run \(pid {os.getpid()}",
+    ),
+    Case(
+        "folder-output-locked",
+        "concurrency",
+        _locked_by_self(
+            lambda f, t: ["sweep", "--out", str(t / "sw"), "--quiet"], lambda t: t / "sw", "dir"
+        ),
+        code=1,
+        match=r"output folder .*sw is in use by another cpjax run \(pid \d+\)",
+    ),
+    # --- output paths ---------------------------------------------------------------
+    Case(
+        "out-is-a-directory",
+        "output",
+        lambda f, t: ["data", "synthetic", "--num", "5", "--out", str(t)],
+        code=2,
+        match=r"output file .* is an existing directory",
+    ),
+    Case(
+        "train-out-is-a-file",
+        "output",
+        lambda f, t: ["train", "--data", str(t / "missing.npz"), "--out", str(_w(t / "ck", "x"))],
+        code=2,
+        match=r"output folder .*ck is an existing file",
+    ),
+    Case(
+        "reproduce-out-is-a-file",
+        "output",
+        lambda f, t: ["reproduce", "scenario1", "--quick", "--out", str(_w(t / "res", "x"))],
+        code=2,
+        match=r"output folder .*res is an existing file",
+    ),
+    Case(
+        "out-parent-is-a-file",
+        "output",
+        lambda f, t: ["data", "synthetic", "--num", "5", "--out", str(_w(t / "f", "x") / "d.npz")],
+        code=2,
+        match=r"f is a file, not a directory",
+    ),
+    Case(
+        "calibrate-out-is-a-directory",
+        "output",
+        lambda f, t: _calibrate(f, f / "cal.npz", "--out", str(t)),
+        code=2,
+        match=r"is an existing directory",
+    ),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case: Case, files, tmp_path, capsys):
+    tmp = tmp_path / "w"
+    tmp.mkdir()
+    if case.argv is not None:
+        argv = case.argv(files, tmp)
+        code = main(argv)
+        err = capsys.readouterr().err.strip()
+        assert code == case.code, f"exit {code}, stderr: {err}"
+        lines = err.splitlines()
+        assert lines and lines[-1].startswith("cpjax: error: "), err
+        assert "Traceback" not in err, err
+        assert re.search(case.match, lines[-1]), lines[-1]
+    else:
+        with pytest.raises(case.exc) as e:
+            case.call(files, tmp)
+        assert re.search(case.match, str(e.value)), str(e.value)
+    while _HELD:  # the locks a concurrency case held for the other "run"
+        _HELD.pop().release()
+    # nothing half-written is left behind: no temporary or lock files
+    leftovers = [p.name for p in tmp.rglob(".*") if ".tmp" in p.name or "lock" in p.name]
+    assert not leftovers, leftovers
+
+
+def test_there_are_enough_cases_in_every_category():
+    cats = {c.category for c in CASES}
+    assert cats == {"data", "parameters", "checkpoints", "solver", "interruption",
+                    "concurrency", "output"}  # fmt: skip
+    assert len(CASES) + 3 >= 40  # + the SIGINT, cross-process lock and --debug tests
+
+
+@pytest.mark.xfail(reason="needs cpjax evaluate's --x0/--goal to use cli._floats_n (the "
+                   "evaluate parser lines are owned by another engineer)")  # fmt: skip
+def test_x0_of_two_numbers_is_named(files, tmp_path, capsys):
+    code = main(["evaluate", "--cal", str(files / "cal.npz"), "--test",
+                 str(files / "small.npz"), "--T", "4", "--delta", "0.5", "--x0", "1,2",
+                 "--goal", "5,0", "--quiet"])  # fmt: skip
+    err = capsys.readouterr().err
+    assert code == 2 and "--x0" in err
+
+
+def test_debug_shows_the_traceback(files, tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope"):
+        main(["--debug", *_calibrate(files, tmp_path / "nope.npz")])
+
+
+def test_training_divergence_stops_without_a_checkpoint(files, tmp_path, capsys):
+    out = tmp_path / "ck"
+    code = main(["train", "--data", str(files / "small.npz"), "--lr", "1e30", "--epochs", "1",
+                 "--batch-size", "8", "--quiet", "--out", str(out)])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert code == 1, err
+    assert re.search(r"cpjax: error: training diverged: the loss is (nan|inf)", err), err
+    assert not out.exists()
+    assert not list(tmp_path.glob(".*lock"))
+
+
+def _env():
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+# a child of a shell job may inherit an ignored SIGINT: restore Python's handler first
+_CLI_WITH_SIGINT = (
+    "import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "sys.argv[0] = 'cpjax'; runpy.run_module('cpjax.cli', run_name='__main__')"
+)
+
+
+def test_sigint_gives_one_line_and_exit_130(tmp_path):
+    out, err_path = tmp_path / "d.npz", tmp_path / "err.txt"
+    good = b"valid earlier output"
+    out.write_bytes(good)
+    with open(err_path, "wb") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-c", _CLI_WITH_SIGINT, "data", "orca", "--num", "20000", "--out",
+             str(out)],
+            stdout=subprocess.DEVNULL, stderr=err, env=_env(),
+        )  # fmt: skip
+        deadline = time.monotonic() + 60
+        while b"ORCA scenes" not in err_path.read_bytes():
+            assert proc.poll() is None and time.monotonic() < deadline, err_path.read_text()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=60)
+    text = err_path.read_text().replace("\r", "\n").strip().splitlines()
+    assert code == 130, text
+    assert text[-1].startswith("cpjax: interrupted"), text
+    assert not any("Traceback" in line for line in text), text
+    assert out.read_bytes() == good  # the earlier file is intact
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d.npz", "err.txt"]
+
+
+def test_lock_held_by_another_process_is_named(tmp_path, capsys):
+    out = tmp_path / "d.npz"
+    code = (
+        "import sys, time; from cpjax.io import OutputLock\n"
+        "with OutputLock(sys.argv[1], 'file'):\n"
+        "    print('locked', flush=True); time.sleep(60)\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True, env=_env()
+    )
+    try:
+        assert proc.stdout.readline().strip() == "locked"
+        rc = main(["data", "synthetic", "--num", "5", "--out", str(out)])
+        err = capsys.readouterr().err.strip()
+        assert rc == 1
+        assert f"d.npz is in use by another cpjax run (pid {proc.pid})" in err, err
+        assert not out.exists()
+    finally:
+        proc.kill()
+        proc.wait()
+    assert main(["data", "synthetic", "--num", "5", "--out", str(out)]) == 0  # free again
