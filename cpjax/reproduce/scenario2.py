@@ -289,7 +289,9 @@ def _table_md(cfg, m, rows, wall) -> str:
             f"{p['first_T_cal_steps']['rate']:.5f} over the first {cfg.T_cal} "
             f"(Theorem 1's per-t table C[t, 1]: "
             f"{p['theorem1_table_first_T_cal_steps']['rate']:.5f}) |",
-            f"| its bound 1 − δ/T | {PAPER['one_step_bound']:.5f} | {p['bound']:.5f} |",
+            f"| the per-cell level 1 − δ/T (guaranteed for Theorem 1's per-t table over the "
+            f"first T = {cfg.T_cal} steps only; the min-over-t regions have no guarantee) | "
+            f"{PAPER['one_step_bound']:.5f} | {p['bound']:.5f} |",
             "",
             *rows,
             "",

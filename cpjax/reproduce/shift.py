@@ -263,11 +263,15 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
         "simulator with one change. Every controller is judged at the safety distance "
         f"ε = {b.mpc.eps:g} m with the continuous margin. Coverage event: Theorem 2's (all "
         "C_{τ|0}) for the open loop, Theorem 3's (all one-step C_{t+1|t}) for the closed "
-        f"loop. Wall time {wall:.0f} s.",
+        f"loop. Cost: the paper's J = Σ v² over all episodes (the headline) and over the "
+        "goal-reaching ones. Min distance: the closest centre-to-centre approach over all "
+        "episodes (continuous). Certify: violation-free episodes needed to certify "
+        f"“rate ≤ δ” at 95 % against this cell's. Wall time {wall:.0f} s.",
         "",
         "| level | controller | violations (95 % CI) | at samples | coverage event (95 % CI) | "
-        "slack ep. | fallback ep. | goal | cost J all | min distance (m) | verdict |",
-        "|" + "---|" * 11,
+        "slack ep. | fallback ep. | goal | cost J all | cost J goal | min distance (m) | "
+        "certify: need / have | verdict |",
+        "|" + "---|" * 13,
     ]
     for row in cells:
         m = row["metrics"]
@@ -275,12 +279,16 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
         dmin = m["min_margin"]["continuous"]
         dist = "—" if dmin is None else f"{dmin + m['eps']:.2f}"
         cost = m["cost"]["all"]["mean"]
+        cost_g = m["cost"]["goal_reached"]["mean"]
+        cert = m["certification"]
         lines.append(
             f"| {row['level']} | {LABELS[row['controller']]} | {fmt_rate(m['violations'])} | "
             f"{m['violations_at_samples']['count']} | {fmt_rate(ev)} "
             f"({guarantee_text(ev['guaranteed'])}) | {m['episodes_with_slack']['count']} | "
             f"{m['episodes_with_fallback']['count']} | {m['goal_reached']['count']}/"
-            f"{m['episodes']} | {'—' if cost is None else f'{cost:.1f}'} | {dist} | "
+            f"{m['episodes']} | {'—' if cost is None else f'{cost:.1f}'} | "
+            f"{'—' if cost_g is None else f'{cost_g:.1f}'} | {dist} | "
+            f"{cert['violation_free_needed']} / {cert['violation_free_episodes']} | "
             f"{m['verdict']['value']} |"
         )
     lines += [
