@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from cpjax._version import __version__
+from cpjax.bodies import SAFETY_DISTANCE
 
 TRAIN_LR = 3e-3  # the default of cpjax.predictors.train.TrainConfig (kept jax-free here)
 
@@ -354,7 +355,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             progress=not args.quiet,
         )
         metrics[mode] = summarize(r, table)
-        print(f"{mode} loop: {metrics[mode]['verdict']}")
+        print(f"{mode} loop: {metrics[mode]['verdict_line']}")
     print("\n".join(table_rows(metrics)))
     if args.out:
         conf = {k: v for k, v in vars(args).items() if k != "func"}
@@ -496,7 +497,14 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--H", type=_positive_int, default=None, help="horizon (default T)")
     ev.add_argument("--x0", type=_parse_floats, required=True, help="robot x,y,theta,v")
     ev.add_argument("--goal", type=_parse_floats, required=True, help="goal x,y")
-    ev.add_argument("--eps", type=float, default=0.0)
+    ev.add_argument(
+        "--eps",
+        type=float,
+        default=SAFETY_DISTANCE,
+        help="safety distance ε (m) of the planner and the violation metric: the bodies' "
+        f"radii, default {SAFETY_DISTANCE:g} (cpjax.bodies); at 0 violations cannot be "
+        "measured",
+    )
     ev.add_argument("--no-slack", dest="slack", action="store_false")
     ev.add_argument("--rho", type=float, default=1e4, help="slack penalty")
     ev.add_argument("--modes", type=lambda s: s.split(","), default=["open", "closed"])
