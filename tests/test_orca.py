@@ -153,12 +153,20 @@ def test_200_random_scenes_never_overlap():
     assert d.min() >= 2 * cfg.orca.radius - tol
 
 
-def test_same_seed_same_data_and_batch_size_irrelevant():
+def test_same_seed_same_data_and_batch_size_irrelevant(tmp_path):
+    # XLA on CPU compiles a 448-wide vmap differently from a 64-wide one (before the
+    # LANES blocks, 155 of 600 scenes differed by up to 1.5 cm between 512 and 128)
     cfg = CircleCrossingConfig()
     a, ra = generate_circle_crossing(40, seed=3, cfg=cfg, batch_size=64)
     b, rb = generate_circle_crossing(40, seed=3, cfg=cfg, batch_size=16)
+    w, _ = generate_circle_crossing(40, seed=3, cfg=cfg, batch_size=448)
     np.testing.assert_array_equal(a.pos, b.pos)
+    np.testing.assert_array_equal(a.pos, w.pos)
     assert ra.simulated == rb.simulated
+    a.save(tmp_path / "a.npz")  # same seed, same bytes: no wall time inside the file
+    b.save(tmp_path / "b.npz")
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
+    assert "wall_time_s" not in a.meta["report"]
     c, _ = generate_circle_crossing(40, seed=4, cfg=cfg, batch_size=64)
     assert not np.array_equal(a.pos, c.pos)
     assert a.meta["seed"] == 3 and a.meta["config"]["num_agents"] == 3

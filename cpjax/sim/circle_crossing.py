@@ -24,6 +24,10 @@ from cpjax.data.trajectories import Trajectories
 from cpjax.sim.orca import OrcaParams, orca_step
 from cpjax.validate import check_int, check_real, check_seed
 
+#: bumped when the same config and seed give different data: 2 = scenes computed in
+#: blocks of LANES (identical for every batch size; version 1 depended on it)
+GENERATOR_VERSION = 2
+
 
 @dataclasses.dataclass(frozen=True)
 class CircleCrossingConfig:
@@ -104,7 +108,9 @@ class CircleCrossingConfig:
             raise ValueError(f"{n}orca must be an OrcaParams; got {type(self.orca).__name__}.")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The fields, plus the generator version (so caches keyed on it notice when the
+        same config makes different data)."""
+        return {**dataclasses.asdict(self), "generator_version": GENERATOR_VERSION}
 
 
 # --- scene initialisation (host, seeded numpy) -------------------------------------------
@@ -282,9 +288,32 @@ def batch_simulator(cfg: CircleCrossingConfig):
     )
 
 
+#: scenes computed side by side by one compiled kernel. XLA on CPU emits different code
+#: (loop partitioning, vector remainders, FMA contraction) for different vector lengths,
+#: and ORCA amplifies the last-bit differences to centimetres; a batch is therefore run as
+#: a sequential map over blocks of LANES scenes, so every scene meets the same kernel
+#: whatever the batch size (results identical for any batch_size; tests/test_orca.py).
+LANES = 64
+
+
+def _lanes(fn):
+    """``jax.vmap(fn)`` over the leading axis, computed in blocks of :data:`LANES`
+    (``lax.map`` over blocks); the leading size must be a multiple of LANES."""
+
+    def wrapped(*args):
+        B = jax.tree.leaves(args)[0].shape[0]
+        if B % LANES:
+            raise ValueError(f"batch of {B} slots is not a multiple of LANES={LANES}.")
+        blocks = jax.tree.map(lambda x: x.reshape((B // LANES, LANES) + x.shape[1:]), args)
+        out = jax.lax.map(lambda a: jax.vmap(fn)(*a), blocks)
+        return jax.tree.map(lambda x: x.reshape((B,) + x.shape[2:]), out)
+
+    return wrapped
+
+
 def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
     """Jitted pieces of continuous batching: advance every running slot by ``chunk``
-    samples; put fresh scenes into chosen slots."""
+    samples; put fresh scenes into chosen slots (both in blocks of :data:`LANES`)."""
 
     def run_chunk(state):
         def one(st):
@@ -295,10 +324,10 @@ def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
             st = jax.lax.fori_loop(0, chunk, body, st)
             return st, running(st, cfg)
 
-        return jax.vmap(one)(state)
+        return _lanes(one)(state)
 
     def refill(state, mask, starts, goals):
-        fresh = jax.vmap(lambda s, g: init_state(s, g, cfg))(starts, goals)
+        fresh = _lanes(lambda s, g: init_state(s, g, cfg))(starts, goals)
 
         def pick(f, o):
             return jnp.where(mask.reshape((-1,) + (1,) * (o.ndim - 1)), f, o)
@@ -363,7 +392,7 @@ def generate_circle_crossing(
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
     run_chunk, refill = _slot_fns(cfg, chunk)
-    B, N = batch_size, cfg.num_agents
+    B, N = -(-batch_size // LANES) * LANES, cfg.num_agents  # whole blocks of LANES slots
 
     def draw(n):
         sc = [sample_scene(rng, cfg) for _ in range(n)]
@@ -372,7 +401,9 @@ def generate_circle_crossing(
         return s, g
 
     starts, goals = draw(B)
-    state = jax.vmap(lambda s, g: init_state(s, g, cfg))(jnp.asarray(starts), jnp.asarray(goals))
+    state = jax.jit(_lanes(lambda s, g: init_state(s, g, cfg)))(
+        jnp.asarray(starts), jnp.asarray(goals)
+    )
     slot_scene = np.arange(B)  # the scene index in each slot; -1 = empty
     n_drawn, n_valid = B, 0
     done: dict[int, dict] = {}
