@@ -124,7 +124,7 @@ def test_the_runner_counts_a_crossing_between_samples_as_a_violation():
 # ---------------------------------------------------------------------- ε validation
 
 
-@pytest.mark.parametrize("eps", [float("nan"), -0.1, float("inf")])
+@pytest.mark.parametrize("eps", [float("nan"), -0.1, float("inf"), np.float32("nan")])
 def test_bad_safety_distance_is_rejected(eps):
     with pytest.raises(ValueError, match="eps"):
         MPCConfig(eps=eps)
@@ -171,7 +171,7 @@ def test_verdict_held_only_when_every_premise_holds():
     [
         (dict(fallback_episodes=np.arange(200) < 7), "no_fallback", 7),
         (dict(slack_episodes=np.arange(200) < 44), "no_slack", 44),
-        (dict(regions_used=np.array([0.4, np.inf, np.inf])), "regions_finite", 2),
+        (dict(regions_used=np.array([0.4, np.inf, np.inf])), "regions_finite", 200),
         (
             dict(margin=np.where(np.arange(200)[:, None] < 3, np.nan, 0.3) * np.ones((200, 5))),
             "margins_finite",
@@ -179,6 +179,8 @@ def test_verdict_held_only_when_every_premise_holds():
         ),
         (dict(eps=0.0), "eps_positive", 200),
         (dict(guaranteed=None), "guarantee_defined", 200),
+        (dict(planner_eps=0.0), "planner_eps_matches", 200),
+        (dict(L=0.5), "lipschitz", 200),
     ],
 )
 def test_a_broken_premise_gives_not_established_with_its_count(change, premise, count):
@@ -187,6 +189,23 @@ def test_a_broken_premise_gives_not_established_with_its_count(change, premise, 
     assert v.premises[premise] == count
     assert sum(1 for n in v.premises.values() if n) == 1
     assert len(v.reasons) == 1
+
+
+def test_infinite_regions_are_counted_and_unmeasured_margins_never_certify():
+    v = _verdict(regions_used=np.array([0.4, np.inf, np.inf]))
+    assert v.infinite_regions == 2 and v.to_dict()["infinite_regions"] == 2
+    # ε = 0: nothing violates by construction, and nothing is certified
+    v = _verdict(eps=0.0)
+    assert v.violations.count == 0 and not v.certification["certified_rate_le_delta"]
+    # NaN margins are not violation-free episodes
+    nan = np.where(np.arange(200)[:, None] < 3, np.nan, 0.3) * np.ones((200, 5))
+    v = _verdict(margin=nan)
+    assert v.certification["violation_free_episodes"] == 197
+    assert not v.certification["certified_rate_le_delta"]
+    with pytest.raises(ValueError, match="eps"):
+        _verdict(eps=float("nan"))
+    with pytest.raises(ValueError, match="B = 0"):
+        _verdict(B=0)
 
 
 def test_too_many_violations_give_violated():
@@ -278,6 +297,7 @@ def test_wrong_regions_with_agents_in_the_path_must_give_violated(mode):
     v = m["verdict"]
     assert m["violations"]["rate"] > table.delta
     assert m["violations"]["ci95"][0] > table.delta
+    assert m["violations_at_samples"]["count"] >= 1  # head-on: at the samples too
     assert r.margin_cont.min() < 0 and m["min_margin"]["continuous"] < 0
     assert m["coverage_event"]["count"] == 0
     assert v["value"] == "VIOLATED"
@@ -336,3 +356,88 @@ def test_a_run_with_fallbacks_is_not_established():
     v = m["verdict"]
     assert v["value"] == "NOT_ESTABLISHED"
     assert v["premises_broken_episodes"]["no_fallback"] == 3
+
+
+# ---------------------------------------------------------------------- runner-level checks
+
+
+def test_each_controller_is_judged_on_its_own_theorem_event():
+    """Break one one-step region (t = 3) in every episode while every C_{τ|0} holds: the
+    closed loop (Theorem 3) must be VIOLATED, the open loop (Theorem 2) not."""
+    table = _table(0.05)
+    far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
+    for mode, expected in (("closed", "VIOLATED"), ("open", "HELD")):
+        r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode=mode)
+        assert summarize(r, table)["verdict"]["value"] == "HELD"
+        covered = r.covered.copy()
+        covered[:, 3, 0] = False
+        m = summarize(dataclasses.replace(r, covered=covered), table)
+        assert m["verdict"]["value"] == expected, (mode, m["verdict"]["reasons"])
+
+
+def test_slack_and_unmeasured_margins_reach_the_verdict_from_a_real_run():
+    """A pedestrian standing 0.3 m from the robot's start: the first plan cannot keep
+    ε + C from it (p_1 = p_0 at rest), so it uses slack, and the margin is negative at
+    τ = 1; a second episode has no pedestrian at all (no margin can be measured)."""
+    table = _table(0.05)
+    S = 2 + T + 1
+    pos = np.zeros((2, S, 1, 2), np.float32)
+    pos[:, :, 0] = (-3.0, 0.3)
+    valid = np.ones((2, S, 1), bool)
+    valid[1] = False
+    ep = Trajectories(pos, valid, DT, 2)
+    r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
+    m = summarize(r, table)
+    premises = m["verdict"]["premises_broken_episodes"]
+    assert premises["no_slack"] >= 1 and premises["margins_finite"] == 1
+    assert m["episodes_with_slack"]["count"] >= 1
+    assert m["violations_at_samples"]["count"] == 1 and r.violated_at_samples[0]
+    assert np.isinf(r.margin_cont[1]).all()
+    assert m["verdict"]["value"] != "HELD"
+    assert m["certification"]["violation_free_episodes"] == 0
+
+
+def test_judged_at_shifts_both_margins_and_round_trips(tmp_path):
+    from cpjax.eval import BatchResult
+
+    far = _recording(np.array([[[0.0, 6.0]]]), 2)
+    r = run_episodes(CFG, ConstantVelocity(), _table(0.05), far, X0, GOAL, mode="closed")
+    j = r.judged_at(0.2)
+    np.testing.assert_allclose(j.margin, r.margin + CFG.eps - 0.2)
+    np.testing.assert_allclose(j.margin_cont, r.margin_cont + CFG.eps - 0.2)
+    assert (j.eps, j.planner_eps) == (0.2, CFG.eps)
+    back = j.judged_at(CFG.eps)
+    np.testing.assert_allclose(back.margin_cont, r.margin_cont)
+    assert back.planner_eps is None
+    assert (
+        summarize(j, _table(0.05))["verdict"]["premises_broken_episodes"]["planner_eps_matches"]
+        == 2
+    )
+    j.save_npz(tmp_path / "r.npz")
+    loaded = BatchResult.load_npz(tmp_path / "r.npz")
+    np.testing.assert_array_equal(loaded.margin_cont, j.margin_cont)
+    assert (loaded.eps, loaded.planner_eps, loaded.H, loaded.L) == (0.2, CFG.eps, T, 1.0)
+
+
+def test_event_levels_follow_the_theorems():
+    from cpjax.conformal import joint_table
+
+    rng = np.random.default_rng(0)
+    R = rng.random((400, T, T))
+    full = table_from_scores(R, 0.1, T)
+    row0 = np.zeros((T, T), bool)
+    row0[0] = True
+    col0 = np.zeros((T, T), bool)
+    col0[:, 0] = True
+    assert full.event_level(row0) == pytest.approx(1 - 0.1)  # T cells of δ/T
+    assert full.event_level(col0) == pytest.approx(1 - 0.1)
+    three = np.zeros((T, T), bool)
+    three[0, :3] = True
+    assert full.event_level(three) == pytest.approx(1 - 3 * 0.1 / T)  # H < T: τ ≤ 3
+    assert full.cell_level() == pytest.approx(1 - 0.1 / T)
+    assert full.min_over_t().event_level(col0) is None  # no theorem for min over t
+    assert full.min_over_t().cell_level() is None
+    ablation = dataclasses.replace(full, C=np.zeros_like(full.C), method="ablation-C0")
+    assert ablation.event_level(row0) is None
+    jt = joint_table(R[:200], R[200:], 0.1, cells="all").table
+    assert jt.event_level(row0) == pytest.approx(0.9) and jt.cell_level() == pytest.approx(0.9)

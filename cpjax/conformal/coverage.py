@@ -83,7 +83,7 @@ class MeanEstimate(_Estimate):
     mean: float
     sem: float
     n: int
-    guaranteed: float
+    guaranteed: float | None
 
     @property
     def interval(self) -> tuple[float, float]:
@@ -94,10 +94,8 @@ class MeanEstimate(_Estimate):
 
     def __str__(self) -> str:
         lo, hi = self.interval
-        return (
-            f"{self.mean:.5f} [{lo:.5f}, {hi:.5f}] over {self.n} recordings "
-            f"(guaranteed >= {self.guaranteed:.5f})"
-        )
+        g = "no guarantee" if self.guaranteed is None else f"guaranteed >= {self.guaranteed:.5f}"
+        return f"{self.mean:.5f} [{lo:.5f}, {hi:.5f}] over {self.n} recordings ({g})"
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -120,6 +118,7 @@ class CoverageReport:
       joint_all: every defined cell holds at once (the claim of a joint table over all
         cells; Bonferroni tables promise only 1 − (#cells)·δ̄ for it).
       marginal: the mean over defined (t, κ) cells and test recordings; guaranteed 1−δ̄
+        (``RegionTable.cell_level``; None where no theorem covers the table)
         for each cell. Its interval takes the recording as the independent unit.
       marginal_covered, marginal_total: i64[T, H] per-cell counts.
       marginal_upper: 1−δ̄+1/(K+1), the upper end of the exact marginal coverage for
@@ -206,7 +205,7 @@ def coverage_from_scores(
         joint_t0=RateEstimate(int(joint_t0.sum()), M, g_t0),
         one_step=RateEstimate(int(one_step.sum()), M, g_one),
         joint_all=RateEstimate(int(all_cells.sum()), M, g_all),
-        marginal=MeanEstimate(float(per_rec.mean()), sem, M, 1 - table.delta_bar),
+        marginal=MeanEstimate(float(per_rec.mean()), sem, M, table.cell_level()),
         marginal_covered=mc,
         marginal_total=mt,
         marginal_upper=1 - table.delta_bar + 1 / (table.K + 1),
@@ -234,7 +233,7 @@ def _masked_coverage(table: RegionTable, R: np.ndarray, mask: np.ndarray) -> Cov
     K_min = table.K if table.K_cell is None else int(table.K_cell[defined].min())
     return dataclasses.replace(
         report,
-        marginal=MeanEstimate(mean, sem, M, 1 - table.delta_bar),
+        marginal=MeanEstimate(mean, sem, M, table.cell_level()),
         marginal_covered=np.where(defined, inside.sum(axis=0), 0),
         marginal_total=np.where(defined, m.sum(axis=0), 0),
         marginal_upper=1 - table.delta_bar + 1 / (K_min + 1),

@@ -73,6 +73,20 @@ class RegionTable:
     def finite(self) -> bool:
         return bool(np.isfinite(self.C[self.defined]).all())
 
+    @property
+    def has_guarantee(self) -> bool:
+        """Whether a theorem covers this table's cells: Theorem 1's Bonferroni table
+        (method "bonferroni") or a joint table; not a table whose rows reuse other rows'
+        quantiles ("...-min-over-t") nor any other radii (e.g. an ablation)."""
+        return self.method == "bonferroni" or (self.joint and self.method.startswith("joint-"))
+
+    def cell_level(self) -> float | None:
+        """The level each single region is guaranteed (Lemma 1): 1 − δ̄ for a Bonferroni
+        table, 1 − δ for a joint one, None where no theorem gives one."""
+        if not self.has_guarantee:
+            return None
+        return 1.0 - (self.delta if self.joint else self.delta_bar)
+
     def event_level(self, cells: np.ndarray) -> float | None:
         """The probability a theorem guarantees for "every region in ``cells`` holds".
 
@@ -94,7 +108,7 @@ class RegionTable:
                 f"cells must have the table's shape {self.C.shape}; got {cells.shape}."
             )
         n = int(cells.sum())
-        if n == 0 or "min-over-t" in self.method or not self.defined[cells].all():
+        if n == 0 or not self.has_guarantee or not self.defined[cells].all():
             return None
         if self.joint:
             return 1.0 - self.delta

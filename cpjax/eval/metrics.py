@@ -36,14 +36,20 @@ def _cost(c: np.ndarray) -> dict[str, Any]:
     }
 
 
-def regions_used(table: RegionTable, mode: str) -> np.ndarray:
+def _finite_min(a: np.ndarray) -> float | None:
+    m = float(np.min(a, initial=np.inf))
+    return m if np.isfinite(m) else None
+
+
+def regions_used(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
     """The radii a controller plans with: C_{τ|0}, τ = 1..T (open loop), or every
-    C_{t+κ|t} with κ ≤ min(H, T − t) (closed loop)."""
+    C_{t+κ|t} with κ ≤ min(H, T − t) (closed loop; H defaults to the table's)."""
     T = min(table.T, table.C.shape[0])
     if mode == "open":
         return table.C[0, :T]
+    H = table.H if not H else min(int(H), table.H)
     t, k = np.meshgrid(np.arange(table.C.shape[0]), np.arange(table.H), indexing="ij")
-    return table.C[k < np.minimum(table.H, T - t)]
+    return table.C[k < np.minimum(H, T - t)]
 
 
 def event_cells(table: RegionTable, mode: str) -> np.ndarray:
@@ -70,13 +76,15 @@ def verdict_of(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3)
         violated=result.violated,
         covered_event=result.covered[:, cells].all(axis=1),
         guaranteed=table.event_level(cells),
-        regions_used=regions_used(table, result.mode),
+        regions_used=regions_used(table, result.mode, result.H),
         margin=result.margin_cont,
         fallback_episodes=result.failed,
         # slack of a plan that was applied (a failed solve's plan never is)
         slack_episodes=((result.slack > slack_tol) & ~failed_solve).any(axis=1),
         method=table.method,
         planner_eps=result.planner_eps,
+        L=result.L,
+        violated_at_samples=result.violated_at_samples,
     )
 
 
@@ -125,9 +133,10 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
             "goal_reached": _cost(result.cost[goal]),
             "no_fallback": _cost(result.cost[~result.failed]),
         },
+        # None where no finite margin exists (no agent measured, or NaN)
         "min_margin": {
-            "continuous": float(margin_c.min()) if margin_c.size else None,
-            "at_samples": float(result.margin.min()) if result.margin.size else None,
+            "continuous": _finite_min(margin_c),
+            "at_samples": _finite_min(result.margin),
         },
         "sqp_iterations": {
             "mean": float(result.iterations.mean()),

@@ -61,7 +61,9 @@ class BatchResult:
         the interval [τ−1, τ] with the robot and the agents moving linearly between
         samples (:func:`cpjax.eval.safety.continuous_margin`); ≤ the sample margin.
         Violations count this one.
-      eps: the safety distance ε both margins subtract (the planner's ``cfg.eps``).
+      eps: the safety distance ε both margins subtract (the planner's ``cfg.eps``);
+        planner_eps: the planner's own ε where it differs (:meth:`judged_at`).
+      H: the prediction horizon the closed loop planned with; L: the planner's L.
       cost: f64[B] J = Σ_τ v_τ² of the executed trajectory (the paper's J).
       goal_reached: bool[B] ‖p_T − g‖ ≤ r_goal + feas_tol.
       scores: f32[B, T, H] test nonconformity scores R_{t+κ|t} of the predictions used.
@@ -87,6 +89,8 @@ class BatchResult:
     wall_s: float
     eps: float = 0.0
     planner_eps: float | None = None  # the planner's ε when it differs (see judged_at)
+    H: int = 0  # the closed loop's prediction horizon (0: the table's)
+    L: float = 1.0  # the planner's Lipschitz constant in c >= L·C
 
     @property
     def B(self) -> int:
@@ -149,6 +153,8 @@ class BatchResult:
             wall_s=self.wall_s,
             eps=self.eps,
             planner_eps=np.nan if self.planner_eps is None else self.planner_eps,
+            H=self.H,
+            L=self.L,
             **arrays,
         )
 
@@ -161,6 +167,8 @@ class BatchResult:
         kw["eps"] = float(kw["eps"])
         pe = float(kw.pop("planner_eps", np.nan))
         kw["planner_eps"] = None if np.isnan(pe) else pe
+        kw["H"] = int(kw.get("H", 0))
+        kw["L"] = float(kw.get("L", 1.0))
         return cls(**kw)
 
     def take(self, idx) -> BatchResult:
@@ -220,6 +228,8 @@ def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
     if mode not in MODES:
         raise ValueError(f"mode must be one of {MODES}; got {mode!r}.")
     B = episodes.num_recordings
+    if B < 1:
+        raise ValueError("no episodes to run (the test recordings are empty).")
     x0 = np.broadcast_to(np.asarray(x0, np.float64), (B, 4)).copy()
     goal = np.broadcast_to(np.asarray(goal, np.float64), (B, 2)).copy()
     if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
@@ -429,6 +439,8 @@ def run_episodes(
         covered=covered,
         wall_s=time.perf_counter() - start,
         eps=float(cfg.eps),
+        H=int(H),
+        L=float(cfg.L),
     )
 
 

@@ -74,7 +74,7 @@ def sample_margin(p: np.ndarray, Y: np.ndarray, present: np.ndarray, eps: float)
     Returns f64[B, T] (+∞ where no agent is present).
     """
     d = np.linalg.norm(np.asarray(p, np.float64)[:, :, None] - Y, axis=-1)
-    return np.where(present, d, np.inf).min(axis=2) - eps
+    return np.where(present, d, np.inf).min(axis=2, initial=np.inf) - eps
 
 
 def continuous_margin(p: np.ndarray, Y: np.ndarray, present: np.ndarray, eps: float) -> np.ndarray:
@@ -101,7 +101,7 @@ def continuous_margin(p: np.ndarray, Y: np.ndarray, present: np.ndarray, eps: fl
             np.where(present[:, :-1], end[:, :-1], inf), np.where(present[:, 1:], end[:, 1:], inf)
         ),
     )
-    return dist.min(axis=2) - eps
+    return dist.min(axis=2, initial=np.inf) - eps
 
 
 # ---------------------------------------------------------------------------- verdict
@@ -168,6 +168,7 @@ class SafetyVerdict:
       coverage_guaranteed: the level the theorem gives that event, None where no theorem
         gives one (then the coverage figure is reported but not judged).
       premises: premise name → episodes breaking it (run-level premises: B or 0).
+      infinite_regions: how many of the regions the controller uses are infinite.
       certification: episodes needed to certify "rate ≤ δ" at 95 % with no violation,
         the violation-free episodes of this run, and whether the one-sided upper bound
         is ≤ δ.
@@ -182,6 +183,7 @@ class SafetyVerdict:
     coverage_guaranteed: float | None
     premises: dict[str, int]
     certification: dict[str, Any]
+    infinite_regions: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -195,6 +197,7 @@ class SafetyVerdict:
                 "guaranteed": self.coverage_guaranteed,
             },
             "premises_broken_episodes": dict(self.premises),
+            "infinite_regions": self.infinite_regions,
             "certification": dict(self.certification),
         }
 
@@ -221,8 +224,10 @@ PREMISE_TEXT = {
     "violations are not measurable at ε = 0",
     "guarantee_defined": "no theorem gives the coverage event a level for this table "
     "(method {method})",
-    "regions_finite": "{n} regions the controller uses are infinite (too little calibration "
-    "data for δ/T)",
+    "regions_finite": "{infinite} regions the controller uses are infinite (too little "
+    "calibration data for δ/T)",
+    "lipschitz": "L = {L:g} < 1 underestimates the Lipschitz constant of c = ‖p − Y‖ − ε (1): "
+    "the constraint c ≥ L·C no longer implies safety",
     "margins_finite": "{n} episodes have a non-finite margin (no agent measured, or NaN)",
     "no_fallback": "{n} episodes ran a fallback step (a failed solve)",
     "no_slack": "{n} episodes applied a plan that used region slack",
@@ -245,6 +250,8 @@ def safety_verdict(
     slack_episodes: np.ndarray,
     method: str = "bonferroni",
     planner_eps: float | None = None,
+    L: float = 1.0,
+    violated_at_samples: np.ndarray | None = None,
 ) -> SafetyVerdict:
     """The verdict of one controller on B episodes.
 
@@ -260,6 +267,14 @@ def safety_verdict(
       fallback_episodes, slack_episodes: bool[B].
       method: the table's method (named in a reason). planner_eps: the planner's ε when
         it differs from the metric's (an ablation; the theorem needs the same ε).
+      L: the planner's Lipschitz constant in c ≥ L·C (the theorems need L ≥ 1 for this c).
+      violated_at_samples: bool[B] episodes with a violation at a sample time (named in
+        the reason beside the continuous count).
+
+    Run-level premises (ε, the guarantee, the regions, L) count B or 0 episodes; the
+    number of infinite regions is in ``counts["infinite_regions"]``. Episodes with a
+    non-finite margin are not counted as violation-free, and nothing is certified when
+    violations were not measurable (ε = 0 or such an episode).
 
     Rules:
       * VIOLATED when the violation rate's 95 % lower bound exceeds δ, or the coverage
@@ -275,31 +290,37 @@ def safety_verdict(
     """
     if mode not in THEOREMS:
         raise ValueError(f"mode must be one of {tuple(THEOREMS)}; got {mode!r}.")
+    if not (np.isfinite(eps) and eps >= 0):
+        raise ValueError(f"eps (the safety distance) must be finite and >= 0; got {eps}.")
     violated = np.asarray(violated, bool)
     B = int(violated.size)
+    if B == 0:
+        raise ValueError("no episode to judge (B = 0).")
     viol = RateCheck(int(violated.sum()), B)
     cov = RateCheck(int(np.asarray(covered_event, bool).sum()), B)
     margin = np.asarray(margin, np.float64).reshape(B, -1)
+    unmeasured = ~np.isfinite(margin.min(axis=1, initial=np.inf))  # NaN, or no agent seen
+    infinite = int(np.size(regions_used) - np.isfinite(regions_used).sum())
     premises = {
         "eps_positive": B if not eps > 0 else 0,
+        "planner_eps_matches": B if planner_eps is not None and planner_eps != eps else 0,
+        "lipschitz": B if L < 1 else 0,
         "guarantee_defined": B if guaranteed is None else 0,
-        "regions_finite": int(np.size(regions_used) - np.isfinite(regions_used).sum()),
-        "margins_finite": int((~np.isfinite(margin.min(axis=1, initial=np.inf))).sum())
-        if margin.size
-        else B,
+        "regions_finite": B if infinite else 0,
+        "margins_finite": int(unmeasured.sum()),
         "no_fallback": int(np.asarray(fallback_episodes, bool).sum()),
         "no_slack": int(np.asarray(slack_episodes, bool).sum()),
-        "planner_eps_matches": B if planner_eps is not None and planner_eps != eps else 0,
     }
     reasons: list[str] = []
     refuted = False
-    if B == 0:
-        reasons.append("no episode was run")
-    if viol.n and viol.ci95[0] > delta:
+    if viol.ci95[0] > delta:
         refuted = True
+        at = ""
+        if violated_at_samples is not None:
+            at = f" ({int(np.asarray(violated_at_samples, bool).sum())} at the sample times)"
         reasons.append(
-            f"violation rate {viol.count}/{viol.n}: its 95 % lower bound {viol.ci95[0]:.4f} "
-            f"exceeds δ = {delta:g}"
+            f"violation rate {viol.count}/{viol.n}{at}: its 95 % lower bound "
+            f"{viol.ci95[0]:.4f} exceeds δ = {delta:g}"
         )
     if guaranteed is not None and cov.n and cov.ci95[1] < guaranteed:
         refuted = True
@@ -310,22 +331,33 @@ def safety_verdict(
     broken = [k for k, n in premises.items() if n]
     for k in broken:
         reasons.append(
-            PREMISE_TEXT[k].format(n=premises[k], eps=eps, method=method, planner_eps=planner_eps)
+            PREMISE_TEXT[k].format(
+                n=premises[k],
+                eps=eps,
+                method=method,
+                planner_eps=planner_eps,
+                L=L,
+                infinite=infinite,
+            )
         )
     if refuted:
         value = Verdict.VIOLATED
-    elif broken or B == 0:
+    elif broken:
         value = Verdict.NOT_ESTABLISHED
     else:
         value = Verdict.HELD
-    upper = one_sided_upper(viol.count, B) if B else 1.0
+    measurable = eps > 0 and not unmeasured.any()
+    free = int((~violated & ~unmeasured).sum())
+    # an unmeasured episode counts against the rate: the bound assumes it violated
+    upper = one_sided_upper(B - free, B)
     need = episodes_to_certify(delta)
     certification = {
         "violation_free_needed": need,
-        "violation_free_episodes": B - viol.count,
-        "enough_episodes": B - viol.count >= need,
+        "violation_free_episodes": free,
+        "enough_episodes": bool(free >= need and viol.count == 0),
         "upper_one_sided95": upper,
-        "certified_rate_le_delta": bool(upper <= delta),
+        "certified_rate_le_delta": bool(measurable and upper <= delta),
+        "measurable": bool(measurable),
     }
     return SafetyVerdict(
         value,
@@ -337,4 +369,5 @@ def safety_verdict(
         guaranteed,
         premises,
         certification,
+        infinite,
     )

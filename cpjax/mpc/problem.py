@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import numbers
 from functools import cached_property
 
 import numpy as np
@@ -106,7 +107,8 @@ class MPCConfig:
             v = getattr(self, f.name)
             vals = v if isinstance(v, tuple) else (v,)
             for x in vals:
-                if isinstance(x, float | int) and not isinstance(x, bool) and not np.isfinite(x):
+                real = isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_)
+                if real and not np.isfinite(x):
                     raise ValueError(
                         f"MPCConfig.{f.name} must be finite; got {v!r}. (For the safety "
                         "distance use eps = cpjax.eval.safety.SAFETY_DISTANCE.)"

@@ -164,7 +164,10 @@ def run(
             "closed_no_regions": (
                 "closed",
                 b.mpc,
-                dataclasses.replace(table, C=np.where(table.defined, 0.0, np.nan)),
+                # no conformal regions: no theorem covers them (event_level is None)
+                dataclasses.replace(
+                    table, C=np.where(table.defined, 0.0, np.nan), method="ablation-C0"
+                ),
             ),
         }
         names = CONTROLLERS if cfg.ablations else CONTROLLERS[:2]
