@@ -115,7 +115,9 @@ def main(argv=None) -> int:
             K_half = len(te) // 2
             for rep in range(args.reps):
                 i_cal, i_te = split_indices(len(te), [0.5, 0.5], seed=args.seed + rep)
-                tab = table_from_scores(R_te[i_cal], delta, T, defined=defined)
+                # a half smaller than min_calibration_size gives infinite regions (ETH);
+                # the table reports them (coverage trivially 1), so continue, loudly
+                tab = table_from_scores(R_te[i_cal], delta, T, defined=defined, on_infinite="warn")
                 ex_rates.append(coverage_from_scores(tab, R_te[i_te]).joint_t0)
                 ex_C.append(tab.C[0])
             cov = np.array([e.rate for e in ex_rates])
