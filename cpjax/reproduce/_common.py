@@ -15,6 +15,19 @@ def cache_key(obj: Any) -> str:
     return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:10]
 
 
+def data_digest(traj) -> str:
+    """A short hash of a Trajectories' arrays (cache keys of models trained on them)."""
+    import numpy as np
+
+    h = hashlib.sha1()
+    for a in (traj.pos, traj.valid):
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    h.update(repr((float(traj.dt), int(traj.t0))).encode())
+    return h.hexdigest()[:12]
+
+
 def folders(out, cache_dir) -> tuple[Path, Path]:
     """The results and cache folders, created."""
     out, cache_dir = Path(out), Path(cache_dir)

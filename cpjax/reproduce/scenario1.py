@@ -27,7 +27,7 @@ import numpy as np
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.io import atomic_write_text
 from cpjax.mpc.problem import MPCConfig
-from cpjax.reproduce._common import Laps, cache_key, folders
+from cpjax.reproduce._common import Laps, cache_key, data_digest, folders
 
 PAPER = {
     "coverage_t0": "498/500",
@@ -135,7 +135,17 @@ def load_predictor(cfg: Scenario1Config, train_set, cache_dir: Path, progress: b
     if cfg.predictor not in ("lstm", "social_lstm"):
         raise ValueError(f"predictor must be cv, lstm or social_lstm; got {cfg.predictor!r}.")
     tcfg = TrainConfig(epochs=cfg.epochs, seed=cfg.seed)
-    key = cache_key([cfg.recordings, list(cfg.split), cfg.seed, cfg.predictor, tcfg.to_dict()])
+    # keyed by the training data's content too: regenerated data retrain the model
+    key = cache_key(
+        [
+            cfg.recordings,
+            list(cfg.split),
+            cfg.seed,
+            cfg.predictor,
+            tcfg.to_dict(),
+            data_digest(train_set),
+        ]
+    )
     d = cache_dir / "models" / f"scenario1_{cfg.predictor}_{key}"
     if (d / "predictor.json").exists():
         pred = ckpt.load(d)

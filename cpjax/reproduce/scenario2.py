@@ -24,7 +24,7 @@ import numpy as np
 
 from cpjax.io import atomic_write_text
 from cpjax.mpc.problem import MPCConfig
-from cpjax.reproduce._common import Laps, cache_key, folders
+from cpjax.reproduce._common import Laps, cache_key, data_digest, folders
 
 PAPER = {
     "violations": "1/100",
@@ -161,7 +161,8 @@ def load_predictor(cfg: Scenario2Config, train_set, cache_dir: Path, progress: b
 
     tcfg = TrainConfig(epochs=cfg.epochs, seed=cfg.seed, rollout_horizon=cfg.H)
     src = cfg.recordings_path or cfg.recordings
-    key = cache_key([src, list(cfg.split), cfg.seed, tcfg.to_dict()])
+    # keyed by the training data's content too: regenerated data retrain the model
+    key = cache_key([src, list(cfg.split), cfg.seed, tcfg.to_dict(), data_digest(train_set)])
     d = cache_dir / "models" / f"scenario2_lstm_{key}"
     if (d / "predictor.json").exists():
         pred = ckpt.load(d, num_agents=train_set.num_agents)
