@@ -164,7 +164,7 @@ def run(
     figures: bool = True,
 ) -> dict[str, Any]:
     """Run the reproduction; write metrics.json, table.md and the figures to ``out``."""
-    from cpjax.conformal import calibration_scores, table_from_scores
+    from cpjax.conformal import calibration_scores, min_calibration_size, table_from_scores
     from cpjax.eval import Predictions, run_episodes
     from cpjax.eval.metrics import summarize, table_rows
     from cpjax.provenance import provenance, write_json
@@ -211,9 +211,13 @@ def run(
         from cpjax.reproduce import figures as figs
 
         with laps("figures"):
+            # Fig. 2's lines: C for several T (only those the calibration set can make
+            # finite: K ≥ min_calibration_size(δ, T))
+            K = cal_scores.shape[0]
             C_by_T = {
                 T_: table_from_scores(cal_scores, cfg.delta, T_, defined=defined).C.tolist()
                 for T_ in (1, 5, 10, 20)
+                if K >= min_calibration_size(cfg.delta, T_)
             }
             # the paper's Fig. 2 cells (t = 10, τ = 15, 18); short missions: their middle
             ft, taus = (10, (15, 18)) if cfg.T >= 18 else (cfg.T // 2, (cfg.T // 2 + 1, cfg.T))
