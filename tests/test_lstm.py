@@ -158,11 +158,14 @@ def test_plain_lstm_agents_are_independent(walkers):
     np.testing.assert_allclose(f(pos)[:, :2], f(pos.at[:, 2].add(0.7))[:, :2], atol=1e-6)
 
 
+@pytest.mark.filterwarnings("ignore::cpjax.conformal.InfiniteRegionsWarning")
 def test_no_recompilation_on_second_call(walkers):
     pr = _random_predictor("lstm")
-    calibrate(pr, walkers, 0.5, 8, 6)
+    kw = dict(on_infinite="warn")  # K = 6 is too few for finite regions; only jit matters
+    calibrate(pr, walkers, 0.5, 8, 6, **kw)
     fn = next(v for k, v in pr._jit_cache.items() if k[0] == "calibration_sweep")
-    calibrate(pr, random_walkers(6, seed=9, config=WalkerConfig(num_steps=30, t0=10)), 0.5, 8, 6)
+    other = random_walkers(6, seed=9, config=WalkerConfig(num_steps=30, t0=10))
+    calibrate(pr, other, 0.5, 8, 6, **kw)
     assert fn._cache_size() == 1
 
 

@@ -20,6 +20,8 @@ def test_there_are_results_to_check():
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: str(p.relative_to(RESULTS)))
 def test_committed_results_are_strict_json(path):
+    if not path.exists():  # removed since collection (a study rewriting its results)
+        pytest.skip(f"{path} is gone")
     text = path.read_text(encoding="utf-8")
     if path.suffix == ".jsonl":
         assert text == "" or text.endswith("\n"), f"{path}: torn last line"
