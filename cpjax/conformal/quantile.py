@@ -208,11 +208,20 @@ def conformal_quantile(
         rest = list(scores.shape)
         del rest[axis]
         return np.full(rest, np.inf)
-    return order_statistic(scores, p, axis)
+    return _order_statistic(scores, p, axis)
 
 
 def order_statistic(scores: np.ndarray | jax.Array, p: int, axis: int = 0) -> np.ndarray:
-    """The p-th smallest (1-based) along ``axis`` (the recordings axis).
+    """The p-th smallest (1-based) along ``axis``; NaN or inf scores raise ``ValueError``
+    (NaN sorts last and would shift the rank), as do negative ones (scores are
+    distances). See :func:`_order_statistic` for how it is computed."""
+    if not isinstance(scores, jax.Array) or scores.devices().pop().platform == "cpu":
+        check_scores(scores, "scores")
+    return _order_statistic(scores, p, axis)
+
+
+def _order_statistic(scores: np.ndarray | jax.Array, p: int, axis: int = 0) -> np.ndarray:
+    """The p-th smallest (1-based) along ``axis`` (the recordings axis), unchecked.
 
     On CPU ``np.partition`` is ~50x faster than XLA's sort or top_k for this shape, so
     the selection runs on the host there, on contiguous rows (pass ``axis=-1`` for a
