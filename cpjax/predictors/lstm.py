@@ -57,12 +57,14 @@ class LSTMConfig:
     scale: float = 1.0  # increments are divided by this (set from the training data)
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise ValueError(f"unknown model {self.model!r}; choose one of {MODELS}.")
-        if self.hidden < 1 or self.embed < 1 or self.grid_n < 1 or self.cell_side <= 0:
-            raise ValueError(f"invalid LSTM config {self}.")
-        if not np.isfinite(self.scale) or self.scale <= 0:
-            raise ValueError(f"scale must be a positive number; got {self.scale}.")
+        from cpjax.validate import check_choice, check_int, check_real
+
+        n = "LSTMConfig."
+        check_choice(n + "model", self.model, MODELS)
+        for f in ("hidden", "embed", "grid_n", "pool_dim"):
+            check_int(n + f, getattr(self, f), 1)
+        check_real(n + "cell_side", self.cell_side, 0.0, lo_open=True)
+        check_real(n + "scale", self.scale, 0.0, lo_open=True)
 
     @property
     def social(self) -> bool:
