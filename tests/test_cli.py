@@ -114,3 +114,19 @@ def test_data_intersection_and_import(tmp_path, capsys):
     bad.write_text("agent_id,time,x\n1,0,0\n")
     assert main(["data", "import", str(bad), "--dt", "0.5", "--out", str(back)]) == 2
     assert "lacks" in capsys.readouterr().err
+
+
+def test_data_orca_same_seed_same_bytes_any_batch_size(tmp_path, capsys):
+    a, b = tmp_path / "a.npz", tmp_path / "b.npz"
+    common = ["data", "orca", "--num", "12", "--seed", "5", "--quiet"]
+    assert main([*common, "--batch-size", "8", "--out", str(a)]) == 0
+    assert main([*common, "--batch-size", "70", "--out", str(b)]) == 0
+    assert a.read_bytes() == b.read_bytes()
+    side = json.loads((tmp_path / "a.run.json").read_text())
+    assert side["report"]["wall_time_s"] > 0 and side["provenance"]["seed"] == 5
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "a.npz",
+        "a.run.json",
+        "b.npz",
+        "b.run.json",
+    ]
