@@ -57,10 +57,11 @@ class LSTMConfig:
     scale: float = 1.0  # increments are divided by this (set from the training data)
 
     def __post_init__(self):
-        from cpjax.validate import check_choice, check_int, check_real
+        from cpjax.validate import check_int, check_real
 
         n = "LSTMConfig."
-        check_choice(n + "model", self.model, MODELS)
+        if self.model not in MODELS:
+            raise ValueError(f"unknown model {self.model!r}; choose one of {MODELS}.")
         for f in ("hidden", "embed", "grid_n", "pool_dim"):
             check_int(n + f, getattr(self, f), 1)
         check_real(n + "cell_side", self.cell_side, 0.0, lo_open=True)
