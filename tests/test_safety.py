@@ -238,9 +238,15 @@ def test_certification_count_and_bound():
         binomtest(3, 100, alternative="less").proportion_ci(0.95, method="exact").high
     )
     v = _verdict(B=58)
-    assert not v.certification["enough_episodes"] and not v.certification["certified_rate_le_delta"]
+    assert not v.certification["enough_episodes"]
+    assert not v.certification["certified_rate_le_delta"]
     v = _verdict(B=59)
     assert v.certification["enough_episodes"] and v.certification["certified_rate_le_delta"]
+    # enough violation-free episodes is not enough when some violate: the bound decides
+    v = _verdict(B=100, violated=np.arange(100) < 3)
+    assert v.certification["enough_episodes"] and not v.certification["certified_rate_le_delta"]
+    v = _verdict(B=100, violated=np.arange(100) < 1)  # upper bound 0.0466 <= 0.05
+    assert v.certification["certified_rate_le_delta"]
 
 
 # ---------------------------------------------------------------------- runs that must fail

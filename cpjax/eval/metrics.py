@@ -211,11 +211,18 @@ def verdict_md(name: str, m: dict[str, Any]) -> list[str]:
     lines = [f"**{name}: {v['value']}** — {v['theorem']}."]
     lines += [f"- {r}" for r in v["reasons"]] or ["- every premise held"]
     lines.append(
-        f"- certifying “violation rate ≤ δ = {v['delta']:g}” at 95 % needs "
-        f"{c['violation_free_needed']} violation-free episodes; this run has "
-        f"{c['violation_free_episodes']} ({'enough' if c['enough_episodes'] else 'not enough'}"
-        f"; one-sided 95 % upper bound {c['upper_one_sided95']:.4f}, "
-        f"{'certified' if c['certified_rate_le_delta'] else 'not certified'})."
+        f"- certifying “violation rate ≤ δ = {v['delta']:g}” at 95 % takes "
+        f"{c['violation_free_needed']} violation-free episodes when none violates; this "
+        f"run has {c['violation_free_episodes']} violation-free of {v['violations']['n']} "
+        f"and {v['violations']['count']} with a violation, so its one-sided 95 % upper "
+        f"bound is {c['upper_one_sided95']:.4f}: "
+        + (
+            "certified."
+            if c["certified_rate_le_delta"]
+            else "not certified"
+            + ("" if c["measurable"] else " (violations were not measurable)")
+            + "."
+        )
     )
     return lines
 

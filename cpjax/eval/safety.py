@@ -354,7 +354,7 @@ def safety_verdict(
     certification = {
         "violation_free_needed": need,
         "violation_free_episodes": free,
-        "enough_episodes": bool(free >= need and viol.count == 0),
+        "enough_episodes": bool(free >= need),
         "upper_one_sided95": upper,
         "certified_rate_le_delta": bool(measurable and upper <= delta),
         "measurable": bool(measurable),
