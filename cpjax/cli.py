@@ -166,25 +166,15 @@ def _cmd_data_ethucy(args: argparse.Namespace) -> int:
     return 0
 
 
-def _load_predictor(spec: str, num_agents: int):
-    """'cv' or a checkpoint directory written by ``cpjax train``."""
-    if spec == "cv":
-        from cpjax.predictors import ConstantVelocity
-
-        return ConstantVelocity()
-    from cpjax.predictors.checkpoint import load
-
-    return load(spec, num_agents=num_agents)
-
-
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from cpjax.conformal import calibrate, evaluate_coverage
     from cpjax.data import Trajectories
+    from cpjax.predictors import load_predictor
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
     cal = Trajectories.load(args.data)
-    predictor = _load_predictor(args.predictor, cal.num_agents)
+    predictor = load_predictor(args.predictor, cal.num_agents)
     table = calibrate(predictor, cal, args.delta, args.T, args.H, score=args.score)
     out = {"table": table.to_dict(), "data": str(args.data), "predictor": predictor.config()}
     print(f"calibrated on K={table.K}: p={table.p}, δ̄={table.delta_bar:.6g}")
@@ -329,14 +319,15 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
     from cpjax.conformal import calibrate
     from cpjax.data import Trajectories
-    from cpjax.eval import run_episodes
-    from cpjax.eval.metrics import summarize, table_rows
-    from cpjax.mpc import MPCConfig
+    from cpjax.episodes import run_episodes
+    from cpjax.episodes.metrics import summarize, table_rows
+    from cpjax.planning import MPCConfig
+    from cpjax.predictors import load_predictor
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
     cal, test = Trajectories.load(args.cal), Trajectories.load(args.test)
-    predictor = _load_predictor(args.predictor, cal.num_agents)
+    predictor = load_predictor(args.predictor, cal.num_agents)
     table = calibrate(predictor, cal, args.delta, args.T, args.H)
     cfg = MPCConfig(dt=test.dt, eps=args.eps, slack=args.slack, rho=args.rho)
     x0, goal = np.array(args.x0), np.array(args.goal)
@@ -479,8 +470,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="scenario-1 sweep over δ and H (resumable JSONL)")
     sw.add_argument("--quick", action="store_true", help="the reduced data of --quick")
-    sw.add_argument("--deltas", type=_parse_deltas, default=(0.01, 0.05, 0.1, 0.2))
-    sw.add_argument("--horizons", type=_parse_horizons, default=(5, 10, 20))
+    sw.add_argument("--deltas", type=_parse_deltas, default=None, help="default: sweep1.DELTAS")
+    sw.add_argument(
+        "--horizons", type=_parse_horizons, default=None, help="default: sweep1.HORIZONS"
+    )
     sw.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     sw.add_argument("--test-episodes", type=_positive_int, default=None)
     sw.add_argument("--out", default=None, help="directory (default results/sweeps)")
@@ -495,8 +488,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--delta", type=float, default=0.05)
     ev.add_argument("--T", type=_positive_int, required=True, help="mission steps")
     ev.add_argument("--H", type=_positive_int, default=None, help="horizon (default T)")
-    ev.add_argument("--x0", type=_parse_floats, required=True, help="robot x,y,theta,v")
-    ev.add_argument("--goal", type=_parse_floats, required=True, help="goal x,y")
+    ev.add_argument(
+        "--x0", type=_floats_n(4, "x,y,theta,v"), required=True, help="robot x,y,theta,v"
+    )
+    ev.add_argument("--goal", type=_floats_n(2, "x,y"), required=True, help="goal x,y")
     ev.add_argument(
         "--eps",
         type=float,

@@ -4,7 +4,7 @@ Scenario-1 episodes (ORCA recordings, seed 0; the 2000 train recordings serve as
 episodes so that B = 2000 exists; the calibration split gives the table), the
 scenario-1 planner (δ = 0.05, T = H = 20, slack 1e4, PIQP). Measured in one run:
 
-* serial: the per-episode controller (``cpjax.mpc.closed_loop``, which is the runner with
+* serial: the per-episode controller (``cpjax.episodes.closed_loop``, which is the runner with
   B = 1), one episode after another, on ``--serial`` episodes;
 * batch: ``run_episodes`` for B = 100, 500, 2000 in one process and in two worker
   processes.
@@ -29,8 +29,11 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _common import ROOT, cached_orca  # noqa: E402
 
 from cpjax.conformal import calibrate  # noqa: E402
-from cpjax.eval import Predictions, run_episodes  # noqa: E402
-from cpjax.mpc import closed_loop  # noqa: E402
+from cpjax.episodes import (  # noqa: E402
+    Predictions,
+    closed_loop,  # noqa: E402
+    run_episodes,
+)
 from cpjax.predictors import ConstantVelocity  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 from cpjax.reproduce.scenario1 import Scenario1Config  # noqa: E402

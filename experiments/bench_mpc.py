@@ -24,11 +24,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import ROOT  # noqa: E402
 
-from cpjax.dynamics import Bicycle  # noqa: E402
-from cpjax.mpc import MPCConfig, OSQPBackend, Status, solve_mpc  # noqa: E402
-from cpjax.mpc.backend import PIQPBackend  # noqa: E402
-from cpjax.mpc.reference import IpoptMPC  # noqa: E402
-from cpjax.mpc.sqp import _violations, initial_inputs  # noqa: E402
+from cpjax.planning import MPCConfig, OSQPBackend, Status, solve_mpc  # noqa: E402
+from cpjax.planning.backends import PIQPBackend  # noqa: E402
+from cpjax.planning.dynamics import Bicycle  # noqa: E402
+from cpjax.planning.feasibility import violations  # noqa: E402
+from cpjax.planning.reference_ipopt import IpoptMPC  # noqa: E402
+from cpjax.planning.sqp import initial_inputs  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 
 
@@ -77,13 +78,13 @@ def main(argv=None) -> int:
         r = ipopt.solve(x0, Y, present, C, goal, u0, xg)
         lam = ipopt.last_multipliers if r.success else None
         # warm: re-solve from the solution, with its QP's primal-dual point and trust radius
-        sw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=s.u, backend=backend, warm_qp=s.qp)
+        sw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=s.u, backend=backend, warm=s.qp)
         p = solve_mpc(cfg, x0, Y, present, C, goal, backend=piqp)
-        pw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=p.u, backend=piqp, warm_qp=p.qp)
+        pw = solve_mpc(cfg, x0, Y, present, C, goal, u_init=p.u, backend=piqp, warm=p.qp)
         rw = ipopt.solve(x0, Y, present, C, goal, r.u, r.x, lam) if r.success else None
         # nonlinear check of Ipopt's inputs, rolled out through the same model
         xi = np.asarray(bike.rollout(jnp.asarray(x0), jnp.asarray(r.u)), np.float64)
-        reg_i, gv_i = _violations(cfg, xi, Y, present, cfg.eps + C, goal)
+        reg_i, gv_i = violations(cfg, xi, Y, present, cfg.eps + C, goal)
         rows.append(
             {
                 "sqp_status": s.status.value,

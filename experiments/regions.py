@@ -39,7 +39,7 @@ from cpjax.conformal import (  # noqa: E402
 )
 from cpjax.data import split_indices  # noqa: E402
 from cpjax.io import atomic_write_text, save_figure  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
+from cpjax.predictors import load_predictor  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
 from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
 from cpjax.sim.orca import OrcaParams  # noqa: E402
@@ -108,12 +108,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     delta, T = args.delta, args.T
-    if args.predictor == "cv":
-        pred = ConstantVelocity()
-    else:
-        from cpjax.predictors.checkpoint import load
-
-        pred = load(args.predictor)
+    pred = load_predictor(args.predictor)
 
     data, _ = cached_orca(4500, args.seed)
     _, cal, test = data.split([2000, 2000, 500], seed=args.seed)

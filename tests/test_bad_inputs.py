@@ -117,7 +117,7 @@ def _truncated(f: Path, tmp: Path) -> str:
 
 
 def _corrupt_jsonl(f, tmp):
-    from cpjax.eval.sweep import read_cells
+    from cpjax.episodes.sweep import read_cells
 
     p = _w(tmp / "s.jsonl", '{"delta": 0.1, "H": 5, "mode": "closed"}\n{"delta": 0.1,\n{}\n')
     read_cells(p)
@@ -169,7 +169,7 @@ def _save_nan_params(f, tmp):
 
 # --- solver faults -------------------------------------------------------------------
 def _mpc_problem(T=8):
-    from cpjax.mpc import MPCConfig
+    from cpjax.planning import MPCConfig
 
     cfg = MPCConfig(max_iter=15, dt=0.25)
     Y = np.tile(np.array([[[0.0, 0.1]]]), (T, 1, 1))
@@ -177,7 +177,7 @@ def _mpc_problem(T=8):
 
 
 def _solver_status(backend_cls, C_value=0.4):
-    from cpjax.mpc.sqp import solve_mpc
+    from cpjax.planning import solve_mpc
 
     cfg, x0, Y, present, goal = _mpc_problem()
     backend = backend_cls() if backend_cls is not None else None
@@ -188,7 +188,8 @@ class _ErrorBackend:
     """A QP backend that always reports a solver error."""
 
     def __new__(cls):
-        from cpjax.mpc.backend import OSQPBackend, QPResult, QPStatus
+        from cpjax.planning.backends import OSQPBackend, QPResult
+        from cpjax.types import QPStatus
 
         class B(OSQPBackend):
             def solve(self, st, data, warm_x=None, warm_y=None):
@@ -199,7 +200,7 @@ class _ErrorBackend:
 
 class _CrashBackend:
     def __new__(cls):
-        from cpjax.mpc.backend import OSQPBackend
+        from cpjax.planning.backends import OSQPBackend
 
         class B(OSQPBackend):
             def solve(self, *a, **k):
@@ -228,8 +229,8 @@ def _status_of_infinite_region():
 def _runner_bad_solver(f, tmp):
     from cpjax.conformal import table_from_scores
     from cpjax.data import Trajectories
-    from cpjax.eval import run_episodes
-    from cpjax.mpc import MPCConfig
+    from cpjax.episodes import run_episodes
+    from cpjax.planning import MPCConfig
     from cpjax.predictors import ConstantVelocity
 
     test = Trajectories.load(f / "small.npz")
@@ -948,8 +949,6 @@ def test_there_are_enough_cases_in_every_category():
     assert len(CASES) + 3 >= 40  # + the SIGINT, cross-process lock and --debug tests
 
 
-@pytest.mark.xfail(reason="needs cpjax evaluate's --x0/--goal to use cli._floats_n (the "
-                   "evaluate parser lines are owned by another engineer)")  # fmt: skip
 def test_x0_of_two_numbers_is_named(files, tmp_path, capsys):
     code = main(["evaluate", "--cal", str(files / "cal.npz"), "--test",
                  str(files / "small.npz"), "--T", "4", "--delta", "0.5", "--x0", "1,2",

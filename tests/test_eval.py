@@ -6,11 +6,11 @@ import pytest
 
 from cpjax.conformal import table_from_scores
 from cpjax.data import Trajectories
-from cpjax.dynamics import Bicycle
-from cpjax.eval import BatchResult, run_episodes
-from cpjax.eval.metrics import summarize
-from cpjax.mpc import MPCConfig, closed_loop
-from cpjax.mpc.problem import shift_qp, structure_for
+from cpjax.episodes import BatchResult, closed_loop, run_episodes
+from cpjax.episodes.metrics import summarize
+from cpjax.planning import MPCConfig
+from cpjax.planning.dynamics import Bicycle
+from cpjax.planning.qp import shift_qp, structure_for
 from cpjax.predictors import ConstantVelocity
 
 T = 8
@@ -115,7 +115,7 @@ def test_qp_shift_moves_every_stage_one_step_earlier():
     old, new = structure_for(cfg, 4, 4, 2), structure_for(cfg, 3, 3, 2)
     x = np.arange(old.n, dtype=float)
     y = -np.arange(old.m, dtype=float)
-    xs, ys = shift_qp((old, x, y), new)
+    xs, ys = shift_qp(old, x, y, new)
     for k in range(1, 4):  # states: new x_k is old x_{k+1}
         for d in range(4):
             assert xs[new.xi(k, d)] == x[old.xi(k + 1, d)]
@@ -132,9 +132,8 @@ def test_qp_shift_moves_every_stage_one_step_earlier():
 
 
 def test_piqp_backend_matches_osqp_with_the_same_duals():
-    from cpjax.mpc import OSQPBackend
-    from cpjax.mpc.backend import PIQPBackend
-    from cpjax.mpc.sqp import solve_mpc
+    from cpjax.planning import OSQPBackend, solve_mpc
+    from cpjax.planning.backends import PIQPBackend
 
     Y = np.tile(np.array([[0.0, 0.1]]), (20, 1, 1))
     args = (MPCConfig(), np.array([-5.0, 0, 0, 0]), Y, np.ones((20, 1), bool), np.full(20, 0.5))
@@ -147,7 +146,7 @@ def test_piqp_backend_matches_osqp_with_the_same_duals():
 def test_sweep_appends_cells_and_resumes_after_a_torn_line(tmp_path):
     import json
 
-    from cpjax.eval.sweep import read_cells, run_sweep
+    from cpjax.episodes.sweep import read_cells, run_sweep
 
     cal = _episodes(60, seed=3)
     test = _episodes(2, seed=4)
@@ -175,3 +174,32 @@ def test_worker_processes_give_the_same_episodes():
     np.testing.assert_allclose(two.x, one.x, atol=1e-6)
     np.testing.assert_array_equal(two.status, one.status)
     np.testing.assert_array_equal(two.covered, one.covered)
+
+
+def test_a_script_without_a_main_guard_gets_a_message_naming_it(tmp_path):
+    """Worker processes are spawned and re-import the main module: without the guard the
+    pool breaks, and the error must say why instead of a bare BrokenProcessPool."""
+    import subprocess
+    import sys
+
+    script = tmp_path / "no_guard.py"
+    script.write_text(
+        "import numpy as np\n"
+        "from cpjax.conformal import table_from_scores\n"
+        "from cpjax.data import Trajectories\n"
+        "from cpjax.episodes import run_episodes\n"
+        "from cpjax.planning import MPCConfig\n"
+        "from cpjax.predictors import ConstantVelocity\n"
+        "pos = np.zeros((4, 11, 1, 2), np.float32)\n"
+        "pos[..., 1] = 6.0\n"
+        "ep = Trajectories(pos, dt=0.25, t0=2)\n"
+        "table = table_from_scores(np.full((100, 8, 8), 0.1), 0.5, 8)\n"
+        "cfg = MPCConfig(dt=0.25, max_iter=5)\n"
+        "run_episodes(cfg, ConstantVelocity(), table, ep, np.array([-3.0, 0, 0, 0]),\n"
+        "             np.array([3.0, 0.0]), processes=2)\n"
+    )
+    p = subprocess.run(
+        [sys.executable, str(script)], capture_output=True, text=True, timeout=300, cwd=tmp_path
+    )
+    assert p.returncode != 0
+    assert "__main__" in p.stderr and "processes=1" in p.stderr, p.stderr[-2000:]

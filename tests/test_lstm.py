@@ -163,10 +163,10 @@ def test_no_recompilation_on_second_call(walkers):
     pr = _random_predictor("lstm")
     kw = dict(on_infinite="warn")  # K = 6 is too few for finite regions; only jit matters
     calibrate(pr, walkers, 0.5, 8, 6, **kw)
-    fn = next(v for k, v in pr._jit_cache.items() if k[0] == "calibration_sweep")
+    n = pr.compiles
     other = random_walkers(6, seed=9, config=WalkerConfig(num_steps=30, t0=10))
     calibrate(pr, other, 0.5, 8, 6, **kw)
-    assert fn._cache_size() == 1
+    assert pr.compiles == n == 1
 
 
 @pytest.mark.parametrize("model", ["lstm", "social_lstm"])

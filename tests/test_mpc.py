@@ -5,8 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from cpjax.dynamics import Bicycle
-from cpjax.mpc import (
+from cpjax.planning import (
     MPCConfig,
     OSQPBackend,
     QPSolversBackend,
@@ -16,7 +15,8 @@ from cpjax.mpc import (
     solve_mpc,
     structure_for,
 )
-from cpjax.mpc.problem import goal_polygon
+from cpjax.planning.dynamics import Bicycle
+from cpjax.planning.qp import goal_polygon
 
 jax.config.update("jax_enable_x64", False)
 
@@ -132,7 +132,7 @@ def test_assembled_qp_equals_hand_built_dense():
 
 
 def test_osqp_agrees_with_a_second_solver():
-    from cpjax.mpc.backend import OSQPSettings, PIQPBackend
+    from cpjax.planning.backends import OSQPSettings, PIQPBackend
 
     cfg, st, *_, data = _tiny_problem()
     # tight OSQP tolerances: the test is that both solve the same QP (at the default
@@ -211,7 +211,7 @@ def test_bad_config_raises():
 
 def test_open_and_closed_loop_episode_keep_distance_from_a_standing_agent():
     from cpjax.conformal import table_from_scores
-    from cpjax.mpc import closed_loop, open_loop
+    from cpjax.episodes import closed_loop, open_loop
     from cpjax.predictors import ConstantVelocity
 
     T = 8

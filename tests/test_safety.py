@@ -14,9 +14,9 @@ from scipy.stats import binomtest
 
 from cpjax.conformal import table_from_scores
 from cpjax.data import Trajectories
-from cpjax.eval import run_episodes
-from cpjax.eval.metrics import summarize
-from cpjax.eval.safety import (
+from cpjax.episodes import run_episodes
+from cpjax.episodes.metrics import summarize
+from cpjax.episodes.safety import (
     SAFETY_DISTANCE,
     Verdict,
     continuous_margin,
@@ -26,7 +26,7 @@ from cpjax.eval.safety import (
     sample_margin,
     segment_min_distance,
 )
-from cpjax.mpc import MPCConfig
+from cpjax.planning import MPCConfig
 from cpjax.predictors import ConstantVelocity
 from cpjax.predictors.base import Predictor
 
@@ -404,7 +404,7 @@ def test_slack_and_unmeasured_margins_reach_the_verdict_from_a_real_run():
 
 
 def test_judged_at_shifts_both_margins_and_round_trips(tmp_path):
-    from cpjax.eval import BatchResult
+    from cpjax.episodes import BatchResult
 
     far = _recording(np.array([[[0.0, 6.0]]]), 2)
     r = run_episodes(CFG, ConstantVelocity(), _table(0.05), far, X0, GOAL, mode="closed")

@@ -190,7 +190,6 @@ def test_sweep_compiles_once():
     tr = random_walkers(50, seed=5)
     cv = ConstantVelocity()
     calibrate(cv, tr, 0.3, 5, 5)
-    fn = cv._jit_cache[("calibration_sweep", tr.t0, 5, 5, "max", True, None)]
-    n = fn._cache_size()
+    n = cv.compiles
     calibrate(cv, random_walkers(50, seed=6), 0.3, 5, 5)
-    assert fn._cache_size() == n == 1
+    assert cv.compiles == n == 1

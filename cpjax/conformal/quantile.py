@@ -119,7 +119,7 @@ def check_scores(
     return host
 
 
-def _infinite_message(K: int, delta_bar: Number, context: str = "") -> str:
+def infinite_message(K: int, delta_bar: Number, context: str = "") -> str:
     need = math.ceil(1 / as_fraction(delta_bar)) - 1
     return (
         f"K={K} calibration recordings are too few for δ̄={float(delta_bar):.6g}{context}: "
@@ -193,7 +193,7 @@ def conformal_quantile(
         inf = np.isinf(C)
         if inf.any():
             k = int(Kc[inf].max())
-            msg = f"{int(inf.sum())} of {C.size} cells are infinite: " + _infinite_message(
+            msg = f"{int(inf.sum())} of {C.size} cells are infinite: " + infinite_message(
                 k, delta_bar, " (the most recordings any infinite cell has)"
             )
             if on_infinite == "raise":
@@ -203,8 +203,8 @@ def conformal_quantile(
     p = quantile_index(K, delta_bar)
     if p > K:
         if on_infinite == "raise":
-            raise InsufficientCalibrationData(_infinite_message(K, delta_bar))
-        warnings.warn(_infinite_message(K, delta_bar), InfiniteRegionsWarning, stacklevel=2)
+            raise InsufficientCalibrationData(infinite_message(K, delta_bar))
+        warnings.warn(infinite_message(K, delta_bar), InfiniteRegionsWarning, stacklevel=2)
         rest = list(scores.shape)
         del rest[axis]
         return np.full(rest, np.inf)

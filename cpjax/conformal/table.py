@@ -14,12 +14,12 @@ from cpjax.conformal.quantile import (
     InfiniteRegionsWarning,
     InsufficientCalibrationData,
     Number,
-    _infinite_message,
     bonferroni_delta,
     check_delta,
     check_on_infinite,
     check_scores,
     conformal_quantile,
+    infinite_message,
     quantile_index,
 )
 from cpjax.conformal.scores import check_score, episode_scores
@@ -248,7 +248,7 @@ def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False)
     p = quantile_index(K, dbar)
     if p > K and on_infinite == "raise":
         raise InsufficientCalibrationData(
-            _infinite_message(K, dbar, f" (δ={float(delta):g} over T={T})")
+            infinite_message(K, dbar, f" (δ={float(delta):g} over T={T})")
         )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", InfiniteRegionsWarning)  # warned once, below
@@ -257,7 +257,7 @@ def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False)
         )
     if p > K:
         warnings.warn(
-            _infinite_message(K, dbar, f" (δ={float(delta):g} over T={T})")
+            infinite_message(K, dbar, f" (δ={float(delta):g} over T={T})")
             + " Continuing with C = +inf everywhere, as asked (on_infinite='warn'): every "
             "region is vacuous and the planner cannot avoid it.",
             InfiniteRegionsWarning,
@@ -298,7 +298,7 @@ def _sweep_fn(predictor: Predictor, t0: int, T: int, H: int, score: str, squared
             pred = predictor.sweep_batch(params, pos, valid, t0, T, H, limit)
             return episode_scores(pred, pos, valid, t0, score, squared)
 
-        return jax.jit(batch)
+        return batch  # jitted (and its compiles counted) by predictor.jitted
 
     return predictor.jitted(("calibration_sweep", t0, T, H, score, squared, limit), build)
 
@@ -347,7 +347,7 @@ def prediction_sweep(
             pred = predictor.sweep_batch(params, pos, valid, t0, T, H, limit)
             return pred, jnp.moveaxis(episode_scores(pred, pos, valid, t0, score), -1, 0)
 
-        return jax.jit(batch)
+        return batch  # jitted (and its compiles counted) by predictor.jitted
 
     fn = predictor.jitted(("prediction_sweep", t0, T, H, score, limit), build)
     pred, scores = fn(predictor.params, pos, valid)

@@ -2,5 +2,6 @@
 
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.constant_velocity import ConstantVelocity
+from cpjax.predictors.loading import load_predictor
 
-__all__ = ["ConstantVelocity", "Predictor"]
+__all__ = ["ConstantVelocity", "Predictor", "load_predictor"]

@@ -31,6 +31,8 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from cpjax.compile import CountedJit
+
 
 class Predictor(abc.ABC):
     """Base class of trajectory predictors (see the module docstring for the protocol)."""
@@ -88,16 +90,22 @@ class Predictor(abc.ABC):
 
         return jax.vmap(one, in_axes=(-1, -1), out_axes=-1)(pos, valid)
 
-    def jitted(self, key: tuple, build: Callable[[], Callable]) -> Callable:
-        """A jitted function built once per predictor and static ``key``.
+    def jitted(self, key: tuple, build: Callable[[], Callable]) -> CountedJit:
+        """``jax.jit`` of the function ``build()`` makes, built once per predictor and
+        static ``key`` (a :class:`~cpjax.compile.CountedJit`).
 
         Callers pass ``self.params`` as an argument, so a retrained predictor reuses the
         compiled code when the shapes agree.
         """
         cache = self.__dict__.setdefault("_jit_cache", {})
         if key not in cache:
-            cache[key] = build()
+            cache[key] = CountedJit(build())
         return cache[key]
+
+    @property
+    def compiles(self) -> int:
+        """XLA programs this predictor's jitted sweeps compiled (no-recompilation tests)."""
+        return sum(f.compiles for f in self.__dict__.get("_jit_cache", {}).values())
 
     def config(self) -> dict:
         """A JSON-serialisable description recorded in result files."""

@@ -6,7 +6,7 @@ must end within 0.25 m of (5, 0) after T = 20 steps, crossing the circle-crossin
 (radius 4 m, 3 pedestrians) while keeping ‖p_τ − Ŷ_{τ|t,j}‖ ≥ ε + C_{τ|t}. The paper
 does not print the robot's start and goal; these give a J of the paper's size.
 
-The safety distance is ε = 0.5 m (:data:`cpjax.eval.safety.SAFETY_DISTANCE`: ORCA's
+The safety distance is ε = 0.5 m (:data:`cpjax.episodes.safety.SAFETY_DISTANCE`: ORCA's
 pedestrian radius 0.3 m plus the robot's 0.2 m, the paper's own example c = ‖x − y‖ − 0.5),
 used by the planner and by the violation metric alike. The paper's figure uses ε = 0,
 where c is a distance and can never be negative; that run is repeated (``paper_eps0``)
@@ -26,8 +26,8 @@ import numpy as np
 
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.io import atomic_write_text
-from cpjax.mpc.problem import MPCConfig
-from cpjax.reproduce._common import Laps, cache_key, data_digest, folders
+from cpjax.planning.config import MPCConfig
+from cpjax.reproduce.common import Laps, cache_key, data_digest, folders
 
 PAPER = {
     "coverage_t0": "498/500",
@@ -165,8 +165,8 @@ def run(
 ) -> dict[str, Any]:
     """Run the reproduction; write metrics.json, table.md and the figures to ``out``."""
     from cpjax.conformal import calibration_scores, min_calibration_size, table_from_scores
-    from cpjax.eval import Predictions, run_episodes
-    from cpjax.eval.metrics import summarize, table_rows
+    from cpjax.episodes import Predictions, run_episodes
+    from cpjax.episodes.metrics import summarize, table_rows
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
@@ -243,7 +243,7 @@ def run(
 
 
 def _table_md(cfg, m, pinfo, rows, wall) -> str:
-    from cpjax.eval.metrics import fmt_rate, guarantee_text, verdict_md
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, verdict_md
 
     o, c = m["open"], m["closed"]
     cov = c["coverage"]["joint_t0"]

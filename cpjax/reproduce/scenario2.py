@@ -23,8 +23,8 @@ from typing import Any
 import numpy as np
 
 from cpjax.io import atomic_write_text
-from cpjax.mpc.problem import MPCConfig
-from cpjax.reproduce._common import Laps, cache_key, data_digest, folders
+from cpjax.planning.config import MPCConfig
+from cpjax.reproduce.common import Laps, cache_key, data_digest, folders
 
 PAPER = {
     "violations": "1/100",
@@ -174,8 +174,8 @@ def load_predictor(cfg: Scenario2Config, train_set, cache_dir: Path, progress: b
 
 def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> dict[str, Any]:
     from cpjax.conformal import calibrate
-    from cpjax.eval import Predictions, run_episodes
-    from cpjax.eval.metrics import summarize, table_rows
+    from cpjax.episodes import Predictions, run_episodes
+    from cpjax.episodes.metrics import summarize, table_rows
     from cpjax.provenance import provenance, write_json
     from cpjax.reproduce import figures as figs
 
@@ -268,7 +268,7 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
 
 
 def _table_md(cfg, m, rows, wall) -> str:
-    from cpjax.eval.metrics import verdict_md
+    from cpjax.episodes.metrics import verdict_md
 
     p = m["one_step_pooled"]
     v = m["violations"]

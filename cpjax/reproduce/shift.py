@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.reproduce._common import Laps, cache_key, folders
+from cpjax.reproduce.common import Laps, cache_key, folders
 from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
 
 
@@ -140,8 +140,8 @@ def run(
     """Run every (level, controller) cell not yet in ``out/cells.jsonl``; write
     metrics.json, table.md and shift.png from all of them."""
     from cpjax.conformal import calibration_scores, table_from_scores
-    from cpjax.eval import Predictions, run_episodes
-    from cpjax.eval.metrics import summarize
+    from cpjax.episodes import Predictions, run_episodes
+    from cpjax.episodes.metrics import summarize
     from cpjax.io import OutputLock, append_jsonl, atomic_write_text, read_jsonl
     from cpjax.provenance import provenance, write_json
 
@@ -235,9 +235,7 @@ def run(
 
 def _by_slack(r) -> dict[str, Any]:
     """Violation counts among the episodes that applied a slack plan and the others."""
-    from cpjax.eval.metrics import FAILED
-
-    slack = ((r.slack > 1e-3) & ~np.isin(r.status, FAILED)).any(axis=1)
+    slack = r.slack_solves().any(axis=1)
     v = r.violated
     return {
         "with_slack": {"violations": int(v[slack].sum()), "episodes": int(slack.sum())},
@@ -248,13 +246,13 @@ def _by_slack(r) -> dict[str, Any]:
 LABELS = {
     "open": "open loop",
     "closed": "closed loop",
-    "closed_planner_eps0": "closed loop, planner ε = 0",
-    "closed_no_regions": "closed loop, no regions (C = 0)",
+    "closed_planner_eps0": "ablation: closed loop, planner ε = 0",
+    "closed_no_regions": "ablation: closed loop, no regions (C = 0)",
 }
 
 
 def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
-    from cpjax.eval.metrics import fmt_rate, guarantee_text
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, reason_line
 
     b = cfg.base
     lines = [
@@ -296,6 +294,30 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
         )
     lines += [
         "",
+        "The two ablation rows (planner ε = 0, no regions) are not planners under test: "
+        "they measure what the safety distance in the constraint and the conformal regions "
+        "buy, and are VIOLATED by design.",
+        "",
+        "Where the guarantee broke (open and closed loop):",
+        "",
+    ]
+    for row in cells:
+        if row["controller"] not in ("open", "closed"):
+            continue
+        m = row["metrics"]
+        ev = m["coverage_event"]
+        why = []
+        if ev["guaranteed"] is not None and ev["ci95"][1] < ev["guaranteed"]:
+            why.append(
+                f"coverage interval [{ev['ci95'][0]:.3f}, {ev['ci95'][1]:.3f}] wholly below "
+                f"its guarantee {ev['guaranteed']:.2f}"
+            )
+        if m["violations"]["ci95"][0] > b.delta:
+            why.append(f"violation rate {fmt_rate(m['violations'])} above δ = {b.delta}")
+        if why:
+            lines.append(f"- {row['level']}, {LABELS[row['controller']]}: " + "; ".join(why) + ".")
+    lines += [
+        "",
         "What keeps the violations down (closed loop): violations among the episodes that "
         "applied a plan with region slack and among the others.",
         "",
@@ -312,9 +334,7 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
         )
     lines += ["", "Verdict reasons:", ""]
     for row in cells:
-        v = row["metrics"]["verdict"]
-        why = "; ".join(v["reasons"]) or "every premise held"
-        lines.append(f"- {row['level']}, {LABELS[row['controller']]}: **{v['value']}** — {why}.")
+        lines.append(reason_line(f"{row['level']}, {LABELS[row['controller']]}", row["metrics"]))
     return "\n".join(lines) + "\n"
 
 

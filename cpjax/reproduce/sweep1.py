@@ -19,14 +19,16 @@ def run(
     cfg: Scenario1Config,
     out_dir: str | Path,
     cache_dir: str | Path = "cache",
-    deltas=DELTAS,
-    horizons=HORIZONS,
+    deltas=None,
+    horizons=None,
     progress: bool = True,
 ) -> list[dict[str, Any]]:
-    from cpjax.eval.sweep import read_cells, run_sweep
+    from cpjax.episodes.sweep import read_cells, run_sweep
     from cpjax.provenance import provenance, write_json
 
     start = time.perf_counter()
+    deltas = DELTAS if deltas is None else tuple(deltas)
+    horizons = HORIZONS if horizons is None else tuple(horizons)
     out_dir, cache_dir = Path(out_dir), Path(cache_dir)
     train_set, cal, test = load_data(cfg, cache_dir, progress)
     predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
@@ -71,8 +73,8 @@ def run(
 
 
 def markdown(rows, cfg) -> str:
-    from cpjax.eval.metrics import fmt_rate, guarantee_text
-    from cpjax.eval.safety import episodes_to_certify
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, reason_line
+    from cpjax.episodes.safety import episodes_to_certify
 
     eps = cfg.mpc.eps
     lines = [
@@ -113,9 +115,7 @@ def markdown(rows, cfg) -> str:
         )
     lines += ["", "Verdict reasons per cell:", ""]
     for r in rows:
-        v = r["metrics"]["verdict"]
-        why = "; ".join(v["reasons"]) or "every premise held"
-        lines.append(f"- {r['mode']}, δ = {r['delta']}, H = {r['H']}: **{v['value']}** — {why}.")
+        lines.append(reason_line(f"{r['mode']}, δ = {r['delta']}, H = {r['H']}", r["metrics"]))
     return "\n".join(lines) + "\n"
 
 

@@ -1,5 +1,5 @@
 """Open-loop (Theorem 2) and closed-loop (Algorithm 1, Theorem 3) controllers for one
-episode: the lock-step runner of :mod:`cpjax.eval.runner` with B = 1, so one episode and
+episode: the lock-step runner of :mod:`cpjax.episodes.runner` with B = 1, so one episode and
 a batch follow the same algorithm (and the serial baseline of the episode benchmark is a
 loop over these).
 """
@@ -12,7 +12,8 @@ import numpy as np
 
 from cpjax.conformal.table import RegionTable
 from cpjax.data.trajectories import Trajectories
-from cpjax.mpc.problem import MPCConfig
+from cpjax.episodes.runner import run_episodes
+from cpjax.planning.config import MPCConfig
 from cpjax.predictors.base import Predictor
 
 
@@ -50,8 +51,6 @@ class EpisodeResult:
 
 
 def _one(mode, cfg, predictor, table, pos, valid, t0, x0, goal, H=None) -> EpisodeResult:
-    from cpjax.eval.runner import run_episodes
-
     traj = Trajectories(
         np.asarray(pos, np.float32)[None], np.asarray(valid, bool)[None], cfg.dt, t0
     )

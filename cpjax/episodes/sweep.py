@@ -17,12 +17,13 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.conformal.quantile import InsufficientCalibrationData, min_calibration_size
 from cpjax.conformal.table import calibration_scores, table_from_scores
 from cpjax.data.trajectories import Trajectories
-from cpjax.eval.metrics import summarize
-from cpjax.eval.runner import Predictions, run_episodes
-from cpjax.io import append_jsonl, read_jsonl
-from cpjax.mpc.problem import MPCConfig
+from cpjax.episodes.metrics import summarize
+from cpjax.episodes.runner import Predictions, run_episodes
+from cpjax.io import append_jsonl, dumps_strict, loads_strict, read_jsonl
+from cpjax.planning.config import MPCConfig
 
 
 def cell_key(cell: dict[str, Any]) -> str:
@@ -70,7 +71,7 @@ def run_sweep(
     """Run every (δ, H, mode) cell not yet in ``out`` and return all cells' rows.
 
     The open loop uses H = T whatever ``horizons`` says (Theorem 2), so it runs once per
-    δ. Each row holds δ, H, mode, the metrics of :func:`~cpjax.eval.metrics.summarize`
+    δ. Each row holds δ, H, mode, the metrics of :func:`~cpjax.episodes.metrics.summarize`
     and ``extra`` (e.g. the predictor's name).
     """
     out = Path(out)
@@ -83,6 +84,14 @@ def run_sweep(
             for H in [T] if mode == "open" else horizons:
                 cells.append({"delta": d, "H": H, "mode": mode})
     todo = [c for c in cells if cell_key(c) not in done]
+    K = cal.num_recordings
+    for d in sorted({c["delta"] for c in todo}):  # before the first cell, not midway
+        need = min_calibration_size(d, T)
+        if K < need:
+            raise InsufficientCalibrationData(
+                f"δ={d:g} over T={T} needs at least K={need} calibration recordings for "
+                f"finite regions; the sweep has K={K}. Drop that δ or add recordings."
+            )
     if todo:
         H_max = max(c["H"] for c in cells)
         scores, defined = calibration_scores(predictor, cal, T, H_max)
@@ -119,7 +128,9 @@ def run_sweep(
                 "C_t0": table.C[0].tolist(),
             }
             _append(out, row)
-            done[cell_key(c)] = row
+            # the row as it reads back from the file (strict JSON: NaN -> null, inf ->
+            # "inf"), so fresh and resumed rows look the same
+            done[cell_key(c)] = loads_strict(dumps_strict(row))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")

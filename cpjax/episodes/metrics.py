@@ -1,6 +1,6 @@
 """Statistics of a batch of episodes: safety, feasibility, cost and coverage, each with a
 95 % interval and the bound the theory gives, plus the typed safety verdict
-(:mod:`cpjax.eval.safety`)."""
+(:mod:`cpjax.episodes.safety`)."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ import numpy as np
 
 from cpjax.conformal.coverage import coverage_from_scores
 from cpjax.conformal.table import RegionTable
-from cpjax.eval.runner import BatchResult
-from cpjax.eval.safety import SafetyVerdict, Verdict, safety_verdict
+from cpjax.episodes.runner import SLACK_TOL, BatchResult
+from cpjax.episodes.safety import SafetyVerdict, Verdict, safety_verdict
 from cpjax.stats import clopper_pearson
 
-FAILED = ("infeasible", "solver_error")
 COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
 
 
@@ -64,11 +63,12 @@ def event_cells(table: RegionTable, mode: str) -> np.ndarray:
     return cells
 
 
-def verdict_of(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) -> SafetyVerdict:
+def verdict_of(
+    result: BatchResult, table: RegionTable, slack_tol: float = SLACK_TOL
+) -> SafetyVerdict:
     """The typed safety verdict of one controller's episodes (see
-    :func:`cpjax.eval.safety.safety_verdict` for the rules)."""
+    :func:`cpjax.episodes.safety.safety_verdict` for the rules)."""
     cells = event_cells(table, result.mode)
-    failed_solve = np.isin(result.status, FAILED)
     return safety_verdict(
         mode=result.mode,
         delta=table.delta,
@@ -79,8 +79,7 @@ def verdict_of(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3)
         regions_used=regions_used(table, result.mode, result.H),
         margin=result.margin_cont,
         fallback_episodes=result.failed,
-        # slack of a plan that was applied (a failed solve's plan never is)
-        slack_episodes=((result.slack > slack_tol) & ~failed_solve).any(axis=1),
+        slack_episodes=result.slack_solves(slack_tol).any(axis=1),
         method=table.method,
         planner_eps=result.planner_eps,
         L=result.L,
@@ -88,7 +87,9 @@ def verdict_of(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3)
     )
 
 
-def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) -> dict[str, Any]:
+def summarize(
+    result: BatchResult, table: RegionTable, slack_tol: float = SLACK_TOL
+) -> dict[str, Any]:
     """Metrics of one controller over B episodes.
 
     * violations: episodes where c = min_j ‖p − Y_j‖ − ε < 0 against the actual agents at
@@ -104,13 +105,13 @@ def summarize(result: BatchResult, table: RegionTable, slack_tol: float = 1e-3) 
     * coverage: of the table by these episodes' test scores (joint at t = 0, one-step,
       all cells, marginal), each with the level a theorem guarantees (None where none
       does); ``coverage_event``: the event the controller's theorem rests on.
-    * verdict: :class:`~cpjax.eval.safety.SafetyVerdict` as a dict (value, reasons,
+    * verdict: :class:`~cpjax.episodes.safety.SafetyVerdict` as a dict (value, reasons,
       counts); ``verdict_line``: the same in one line.
     """
     B = result.B
     delta = table.delta
-    failed_solve = np.isin(result.status, FAILED)
-    slack_solve = (result.slack > slack_tol) & ~failed_solve
+    failed_solve = result.failed_solves
+    slack_solve = result.slack_solves(slack_tol)
     cov = coverage_from_scores(table, result.scores)
     v = verdict_of(result, table, slack_tol)
     goal = result.goal_reached
@@ -203,6 +204,13 @@ def table_rows(metrics: dict[str, dict[str, Any]]) -> list[str]:
     return rows
 
 
+def reason_line(label: str, m: dict[str, Any]) -> str:
+    """One markdown bullet: a cell's verdict and its reasons."""
+    v = m["verdict"]
+    why = "; ".join(v["reasons"]) or "every premise held"
+    return f"- {label}: **{v['value']}** — {why}."
+
+
 def verdict_md(name: str, m: dict[str, Any]) -> list[str]:
     """Markdown lines: a controller's verdict, its reasons, premise counts and the
     certification count."""
@@ -233,6 +241,7 @@ __all__ = [
     "event_cells",
     "fmt_rate",
     "guarantee_text",
+    "reason_line",
     "regions_used",
     "summarize",
     "table_rows",

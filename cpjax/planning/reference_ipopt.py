@@ -2,7 +2,7 @@
 
 For the reference check and the benchmark only: CasADi is an optional dependency
 (``pip install -e ".[bench]"``), imported when this module is used. The NLP matches
-:mod:`cpjax.mpc.problem`: the bicycle as equality constraints, the smooth region
+:mod:`cpjax.planning.qp`: the bicycle as equality constraints, the smooth region
 constraints ‖p_k − Ŷ_{k,j}‖² ≥ (ε + L·C_k)², the same inscribed goal polygon (or goal
 cost), the same bounds and cost. It has no trust region or proximal term.
 """
@@ -14,7 +14,9 @@ import time
 
 import numpy as np
 
-from cpjax.mpc.problem import MPCConfig, goal_polygon
+from cpjax.planning import objective
+from cpjax.planning.config import MPCConfig
+from cpjax.planning.qp.assemble import goal_polygon
 
 
 @dataclasses.dataclass
@@ -67,15 +69,14 @@ class IpoptMPC:
                 dy = X[1, k + 1] - Y[2 * j + 1, k]
                 # inactive agents get act = 0: the constraint reads 0 >= 0
                 opti.subject_to(act[j, k] * (dx**2 + dy**2 - R[k] ** 2) >= 0)
-        J = cfg.w_v * ca.sumsqr(X[3, 1:]) + cfg.w_u * ca.sumsqr(U)
+        # the planner's J, the same expression the SQP evaluates (objective.mpc_cost)
+        J = objective.mpc_cost(cfg, X[3, 1:], U, X[0:2, M], g, sumsq=ca.sumsqr)
         if cfg.goal_mode == "terminal":
             normals, apothem = goal_polygon(cfg.goal_sides)
             for nrm in normals:
                 opti.subject_to(
                     nrm[0] * (X[0, M] - g[0]) + nrm[1] * (X[1, M] - g[1]) <= cfg.r_goal * apothem
                 )
-        else:
-            J = J + cfg.w_goal * ((X[0, M] - g[0]) ** 2 + (X[1, M] - g[1]) ** 2)
         opti.minimize(J)
         opti.solver(
             "ipopt",

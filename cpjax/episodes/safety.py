@@ -8,7 +8,7 @@ cpjax's studies use ε = the sum of the two bodies' radii (:mod:`cpjax.bodies`):
 pedestrians have radius 0.3 m, the robot is a disc of radius 0.2 m, so
 ε = :data:`SAFETY_DISTANCE` = 0.5 m: the paper's own example c(x, y) = ‖x − y‖ − 0.5.
 The planner keeps ‖p − Ŷ‖ ≥ ε + L·C with the same ε the metric uses (one
-:class:`~cpjax.mpc.problem.MPCConfig` field).
+:class:`~cpjax.planning.MPCConfig` field).
 
 Margins between samples
 -----------------------

@@ -8,7 +8,7 @@ runner
    agents' past only, so the runner makes *one* batched sweep for every t up front
    (``prediction_sweep``: the encode-once path of recurrent predictors), which gives the
    same Ŷ as B·T separate calls;
-2. solves the B MPC problems with :func:`~cpjax.mpc.sqp.solve_mpc_batch`: the SQP
+2. solves the B MPC problems with :func:`~cpjax.planning.solve_mpc_batch`: the SQP
    iterations of all episodes in lock-step, one vmapped JAX call per request kind
    (rollouts, linearisations with their Hessians), QPs on per-episode OSQP workspaces
    over a thread pool (OSQP releases the GIL), each warm-started from its episode's
@@ -18,7 +18,7 @@ runner
 A failed solve (INFEASIBLE or SOLVER_ERROR) never drops an episode: it falls back to
 the shifted previous plan, else to braking, and the step is flagged in ``fallback``.
 
-The per-episode controllers of :mod:`cpjax.mpc.controllers` are this runner with B = 1,
+The per-episode controllers of :mod:`cpjax.episodes.controllers` are this runner with B = 1,
 so the serial loop and the batch follow the same algorithm.
 """
 
@@ -28,18 +28,23 @@ import dataclasses
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
 
 from cpjax.conformal.table import RegionTable, prediction_sweep
 from cpjax.data.trajectories import Trajectories
-from cpjax.eval.safety import continuous_margin, sample_margin
-from cpjax.mpc.backend import OSQPBackend, OSQPSettings, PIQPBackend
-from cpjax.mpc.problem import MPCConfig
-from cpjax.mpc.sqp import USABLE, _model_fns, solve_mpc_batch
+from cpjax.episodes.plant import PLANTS
+from cpjax.episodes.safety import continuous_margin, sample_margin
+from cpjax.planning import objective
+from cpjax.planning.backends import OSQPSettings, make_backend
+from cpjax.planning.config import MPCConfig
+from cpjax.planning.sqp import MPCProblem, QPWarmStart, solve_mpc_batch
+from cpjax.types import FAILED_VALUES, STATUS_DTYPE, USABLE
 
 MODES = ("open", "closed")
+SLACK_TOL = 1e-3  # m: a plan "used slack" above this region violation
 
 
 @dataclasses.dataclass
@@ -59,7 +64,7 @@ class BatchResult:
         against the *actual* agents, τ = 1..T (+∞ where no agent is present).
       margin_cont: f64[B, T] the continuous margin: entry τ−1 is the minimum of c over
         the interval [τ−1, τ] with the robot and the agents moving linearly between
-        samples (:func:`cpjax.eval.safety.continuous_margin`); ≤ the sample margin.
+        samples (:func:`cpjax.episodes.safety.continuous_margin`); ≤ the sample margin.
         Violations count this one.
       eps: the safety distance ε both margins subtract (the planner's ``cfg.eps``);
         planner_eps: the planner's own ε where it differs (:meth:`judged_at`).
@@ -122,6 +127,16 @@ class BatchResult:
     def violated_at_samples(self) -> np.ndarray:
         """bool[B]: some sample time τ = 1..T with c < 0 (what the theorems speak of)."""
         return np.any(self.margin < 0, axis=1)
+
+    @property
+    def failed_solves(self) -> np.ndarray:
+        """bool[B, n]: solves that failed (INFEASIBLE, SOLVER_ERROR): a fallback ran."""
+        return np.isin(self.status, FAILED_VALUES)
+
+    def slack_solves(self, tol: float = SLACK_TOL) -> np.ndarray:
+        """bool[B, n]: solves whose plan, applied, needed region slack > ``tol`` (m)
+        (a failed solve's plan never is applied)."""
+        return (self.slack > tol) & ~self.failed_solves
 
     @property
     def failed(self) -> np.ndarray:
@@ -198,19 +213,6 @@ class Predictions:
     def of(cls, predictor, episodes: Trajectories, T: int, H: int) -> Predictions:
         pred, scores, defined = prediction_sweep(predictor, episodes, T, H)
         return cls(np.asarray(pred), np.asarray(scores), defined)
-
-
-SOLVERS = ("osqp", "piqp")
-
-
-def make_backend(solver: str, osqp: OSQPSettings | None = None):
-    """A fresh per-episode QP backend keeping one workspace (the pattern changes each
-    closed-loop step)."""
-    if solver == "osqp":
-        return OSQPBackend(osqp or OSQPSettings(), max_workspaces=1)
-    if solver == "piqp":
-        return PIQPBackend(max_workspaces=1)
-    raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}.")
 
 
 def braking(cfg: MPCConfig, M: int, v0: float) -> np.ndarray:
@@ -324,7 +326,17 @@ def run_episodes(
             )
             for idx in chunks
         ]
-        parts = [f.result() for f in futures]
+        try:
+            parts = [f.result() for f in futures]
+        except BrokenProcessPool as e:
+            _POOLS.pop(processes, None)  # a broken pool is never reused
+            raise RuntimeError(
+                f"a worker process of run_episodes(processes={processes}) died ({e}). The "
+                'usual cause is a script without an `if __name__ == "__main__":` guard: '
+                "worker processes are spawned and re-import the main module. Add the guard, "
+                "or pass processes=1. (A worker killed for memory gives the same error: use "
+                "smaller batches.)"
+            ) from e
         merged = concatenate(parts)
         merged.wall_s = time.perf_counter() - start
         return merged
@@ -337,10 +349,9 @@ def run_episodes(
     valid = np.asarray(episodes.valid)  # [B, S, N]
     pos = np.asarray(episodes.pos, np.float64)
     t0 = episodes.t0
-    rollout = _model_fns(cfg)[0]  # the SQP's batched bicycle rollout is the true plant
-    f32 = np.float32
+    plant = PLANTS.get(cfg)  # the true nonlinear plant, batched
     n_solves = 1 if mode == "open" else T
-    status = np.full((B, n_solves), "", dtype="<U12")
+    status = np.full((B, n_solves), "", dtype=STATUS_DTYPE)
     iters = np.zeros((B, n_solves), np.int64)
     qp_iters = np.zeros((B, n_solves), np.int64)
     slack = np.zeros((B, n_solves))
@@ -355,7 +366,7 @@ def run_episodes(
     try:
         if mode == "open":
             problems = [
-                dict(
+                MPCProblem(
                     x0=x0[b],
                     Y=pred[0, :T, :, :, b],
                     present=np.broadcast_to(valid[b, t0], (T, N)),
@@ -374,11 +385,11 @@ def run_episodes(
                     plans[b] = braking(cfg, T, x0[b, 3])
                     fallback[b] = True
             u_applied = plans
-            x = np.asarray(rollout(x0.astype(f32), plans.astype(f32)), np.float64)
+            x = plant.rollout(x0, plans)
             bar.update(1)
         else:
             plans: list[np.ndarray | None] = [None] * B
-            qps: list[tuple | None] = [None] * B  # each episode's last QP solution
+            qps: list[QPWarmStart | None] = [None] * B  # each episode's last QP solution
             for t in range(T):
                 M = T - t
                 n_r = min(H, M)
@@ -386,21 +397,21 @@ def run_episodes(
                 for b in range(B):
                     prev = plans[b]
                     problems.append(
-                        dict(
+                        MPCProblem(
                             x0=x[b, t],
                             Y=pred[t, :n_r, :, :, b],
                             present=np.broadcast_to(valid[b, t0 + t], (n_r, N)),
                             C=table.C[t, :n_r],
                             goal=goal[b],
                             u_init=None if prev is None else prev[1:],
-                            warm_qp=qps[b],
+                            warm=qps[b],
                             steps=M,  # a cold solve plans to the end of the mission
                         )
                     )
                 sols = solve_mpc_batch(cfg, problems, backends, pool)
                 for b, s in enumerate(sols):
                     _record(status, iters, qp_iters, slack, stime, b, t, s)
-                    shifted = problems[b]["u_init"]
+                    shifted = problems[b].u_init
                     if s.status in USABLE and s.u is not None:
                         plans[b], qps[b] = s.u, s.qp
                     else:
@@ -408,8 +419,7 @@ def run_episodes(
                         fallback[b, t] = True
                         plans[b] = shifted if shifted is not None else braking(cfg, M, x[b, t, 3])
                     u_applied[b, t] = plans[b][0]
-                one = rollout(x[:, t].astype(f32), u_applied[:, t, None].astype(f32))  # [B, 2, 4]
-                x[:, t + 1] = np.asarray(one, np.float64)[:, 1]
+                x[:, t + 1] = plant.rollout(x[:, t], u_applied[:, t, None])[:, 1]
                 bar.update(1)
     finally:
         bar.close()
@@ -433,7 +443,7 @@ def run_episodes(
         fallback=fallback,
         margin=margin,
         margin_cont=margin_cont,
-        cost=np.sum(x[:, 1:, 3] ** 2, axis=1),
+        cost=objective.paper_cost(x),
         goal_reached=np.linalg.norm(x[:, -1, :2] - goal, axis=-1) <= cfg.r_goal + cfg.feas_tol,
         scores=np.asarray(scores),
         covered=covered,

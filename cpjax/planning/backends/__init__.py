@@ -1,0 +1,36 @@
+"""QP backends behind one protocol (:class:`Backend`); :func:`make_backend` by name."""
+
+from __future__ import annotations
+
+from cpjax.planning.backends.base import Backend, QPResult, Workspaces, invalid
+from cpjax.planning.backends.osqp import OSQPBackend, OSQPSettings
+from cpjax.planning.backends.piqp import PIQPBackend, PIQPSettings
+from cpjax.planning.backends.qpsolvers import QPSolversBackend
+
+#: the backends a runner can make per episode
+SOLVERS = ("osqp", "piqp")
+
+
+def make_backend(solver: str, osqp: OSQPSettings | None = None, max_workspaces: int = 1):
+    """A fresh backend for one episode, keeping ``max_workspaces`` workspaces (a closed
+    loop's pattern changes every step)."""
+    if solver == "osqp":
+        return OSQPBackend(osqp or OSQPSettings(), max_workspaces=max_workspaces)
+    if solver == "piqp":
+        return PIQPBackend(max_workspaces=max_workspaces)
+    raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}.")
+
+
+__all__ = [
+    "SOLVERS",
+    "Backend",
+    "OSQPBackend",
+    "OSQPSettings",
+    "PIQPBackend",
+    "PIQPSettings",
+    "QPResult",
+    "QPSolversBackend",
+    "Workspaces",
+    "invalid",
+    "make_backend",
+]

@@ -1,0 +1,124 @@
+"""The planner's settings: one frozen dataclass, validated on construction."""
+
+from __future__ import annotations
+
+import dataclasses
+import numbers
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """Planner settings. Defaults follow the paper's scenario 1 where it gives them.
+
+    Attributes:
+      dt, length: the bicycle's Δ and l (Sec. 5: l = 1).
+      eps: the safety distance ε in c(p, Y) = min_j ‖p − Y_j‖ − ε; L: Lipschitz constant
+        of c (1 for this c).
+      phi_max, a_max: steering (rad) and acceleration (m/s²) bounds.
+      v_min, v_max: speed bounds (m/s). box: workspace (x_min, x_max, y_min, y_max).
+      w_v: weight of Σ v² (the paper's J). w_u: small input regularisation.
+      goal_mode: "terminal" (‖p_T − g‖ ≤ r_goal as a polygon, scenario 1) or "cost"
+        (w_goal ‖p_T − g‖² in J, scenario 2). goal_sides: polygon sides.
+      slack: slack variables on the region constraints with L1 penalty rho.
+      mu_hard: without slack, the SQP still solves elastic QPs with this penalty and
+        reports INFEASIBLE when the converged solution needs slack.
+      w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
+        damps the iterates and vanishes at convergence (u = ū).
+      max_iter, tol: SQP iterations and step tolerance (on inputs). From rest a cold
+        solve needs ~25–50 iterations (docs/mpc.md), hence 80.
+      max_iter_warm: the iteration cap of a warm-started solve (the closed loop's
+        re-solves from the shifted plan, in the manner of real-time iteration schemes);
+        None: max_iter. A capped solve whose plan meets the constraints is MAX_ITER,
+        a usable plan.
+      cold_restarts: when a cold solve (no u_init) fails (INFEASIBLE, SOLVER_ERROR), it is
+        restarted from guesses that steer by ±these angles (rad) in the first half of the
+        mission and back in the second (a detour left or right); the best result is
+        kept (SOLVED over MAX_ITER over failures, then lower cost). From rest the
+        straight guess can leave the SQP in a poor basin next to an agent.
+      exact_hessian: add the dynamics' Lagrangian curvature (from the QP duals, per
+        stage, PSD-projected) to the QP Hessian; needs a backend that returns duals
+        (OSQP). Without it the SQP is Gauss-Newton-like and converges linearly.
+      tol_merit: stop when the QP predicts a relative merit decrease below this (it
+        should sit above the QP solver's accuracy).
+      trust_init, trust_max: trust-region radius on the inputs (scaled by the bounds).
+      feas_tol: nonlinear constraint tolerance for SOLVED (m).
+    """
+
+    dt: float = 0.125
+    length: float = 1.0
+    eps: float = 0.0
+    L: float = 1.0
+    phi_max: float = 0.6
+    a_max: float = 8.0
+    v_min: float = 0.0
+    v_max: float = 8.0
+    box: tuple[float, float, float, float] = (-10.0, 10.0, -10.0, 10.0)
+    w_v: float = 1.0
+    w_u: float = 1e-3
+    goal_mode: str = "terminal"
+    r_goal: float = 0.25
+    goal_sides: int = 16
+    w_goal: float = 10.0
+    slack: bool = False
+    rho: float = 1e3
+    mu_hard: float = 1e3
+    exact_hessian: bool = True
+    tol_merit: float = 5e-5
+    w_prox: float = 1.0
+    max_iter: int = 80
+    max_iter_warm: int | None = None
+    cold_restarts: tuple[float, ...] = (0.15, -0.15, 0.3, -0.3)
+    tol: float = 1e-3
+    trust_init: float = 0.5
+    trust_max: float = 2.0
+    feas_tol: float = 1e-3
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            vals = v if isinstance(v, tuple) else (v,)
+            for x in vals:
+                real = isinstance(x, numbers.Real) and not isinstance(x, bool | np.bool_)
+                if real and not np.isfinite(x):
+                    raise ValueError(
+                        f"MPCConfig.{f.name} must be finite; got {v!r}. (For the safety "
+                        "distance use eps = cpjax.episodes.safety.SAFETY_DISTANCE.)"
+                        if f.name == "eps"
+                        else f"MPCConfig.{f.name} must be finite; got {v!r}."
+                    )
+        if self.eps < 0:
+            raise ValueError(
+                f"MPCConfig.eps (the safety distance ε in c = min‖p − Y‖ − ε) must be >= 0; "
+                f"got {self.eps}. A negative ε shifts the margin so that no collision can be "
+                "counted; use the bodies' radii (cpjax.episodes.safety.SAFETY_DISTANCE = 0.5 m)."
+            )
+        for name in ("L", "rho", "mu_hard", "w_v", "w_u", "w_goal", "w_prox", "r_goal"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"MPCConfig.{name} must be >= 0; got {getattr(self, name)}.")
+        for name in ("tol", "tol_merit", "trust_init", "trust_max", "feas_tol"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"MPCConfig.{name} must be > 0; got {getattr(self, name)}.")
+        if self.max_iter < 1 or (self.max_iter_warm is not None and self.max_iter_warm < 1):
+            raise ValueError(
+                f"MPCConfig.max_iter and max_iter_warm must be >= 1; got {self.max_iter}, "
+                f"{self.max_iter_warm}."
+            )
+        bx = self.box
+        if len(bx) != 4 or not (bx[0] < bx[1] and bx[2] < bx[3]):
+            raise ValueError(
+                f"MPCConfig.box must be (x_min, x_max, y_min, y_max) with min < max; got {bx}."
+            )
+        if self.goal_mode not in ("terminal", "cost"):
+            raise ValueError(f"goal_mode must be 'terminal' or 'cost'; got {self.goal_mode!r}.")
+        if self.dt <= 0 or self.length <= 0:
+            raise ValueError(f"dt and length must be positive; got {self.dt}, {self.length}.")
+        if self.v_min > self.v_max or self.phi_max <= 0 or self.a_max <= 0:
+            raise ValueError("need v_min <= v_max and positive phi_max, a_max.")
+        if self.goal_sides < 3:
+            raise ValueError(f"goal_sides must be >= 3; got {self.goal_sides}.")
+
+    @property
+    def input_scale(self) -> np.ndarray:
+        return np.array([self.phi_max, self.a_max])

@@ -1,0 +1,93 @@
+"""The cost J and its parts: the one place they are written.
+
+* :func:`paper_cost`: the metric the paper reports, J = Σ_τ v_τ² of an executed
+  trajectory (scenario 1's 414 / 367.1).
+* :func:`mpc_cost`: the planner's objective, w_v Σ v² + w_u Σ (φ² + a²) (+ w_goal ‖p_M − g‖²
+  in "cost" goal mode). It is written once over an array library's ``sumsq``, so the SQP
+  (numpy) and the CasADi reference (``casadi.sumsqr``) evaluate the same expression.
+* :func:`qp_cost_terms`: the same objective as the QP's ½ zᵀ diag(P) z + qᵀ z, plus the
+  SQP's proximal term and the slack price ρ; :func:`stage_cost_hessian` is its per-stage
+  diagonal over (x_k, u_k), which the exact-Hessian curvature adds to.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from cpjax.planning.config import MPCConfig
+    from cpjax.planning.qp.layout import QPStructure
+
+
+def _np_sumsq(a: Any) -> float:
+    return float(np.sum(np.asarray(a) ** 2))
+
+
+def paper_cost(x: np.ndarray) -> np.ndarray:
+    """The paper's J = Σ_{τ=1..T} v_τ² of executed trajectories x f[..., T+1, 4]."""
+    return np.sum(np.asarray(x)[..., 1:, 3] ** 2, axis=-1)
+
+
+def mpc_cost(
+    cfg: MPCConfig,
+    v: Any,
+    u: Any,
+    p_end: Any,
+    goal: Any,
+    sumsq: Callable[[Any], Any] = _np_sumsq,
+) -> Any:
+    """The planner's J of a plan: speeds v (x_1..x_M), inputs u, final position p_end."""
+    J = cfg.w_v * sumsq(v) + cfg.w_u * sumsq(u)
+    if cfg.goal_mode == "cost":
+        J = J + cfg.w_goal * sumsq(p_end - goal)
+    return J
+
+
+def plan_cost(cfg: MPCConfig, xs: np.ndarray, us: np.ndarray, goal: np.ndarray) -> float:
+    """:func:`mpc_cost` of a rollout xs f64[M+1, 4] (x_0 first) and its inputs us f64[M, 2]."""
+    return mpc_cost(cfg, xs[1:, 3], us, xs[-1, :2], goal)
+
+
+def prox_weights(cfg: MPCConfig) -> np.ndarray:
+    """f64[2]: the SQP's proximal weights w_prox / u_max² on (φ, a)."""
+    return cfg.w_prox / cfg.input_scale**2
+
+
+def stage_cost_hessian(cfg: MPCConfig, M: int) -> np.ndarray:
+    """f64[M, 6]: the diagonal of the QP cost's Hessian over (x_k, u_k) per stage (the
+    proximal term included; x_0 is data, so stage 0's state part is 0)."""
+    D = np.zeros((M, 6))
+    D[:, 3] = 2 * cfg.w_v
+    D[:, 4:] = 2 * cfg.w_u + 2 * prox_weights(cfg)
+    D[0, :4] = 0.0
+    return D
+
+
+def qp_cost_terms(
+    cfg: MPCConfig, st: QPStructure, us_nom: np.ndarray, goal: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(P_diag f64[n], q f64[n]) of the QP around the nominal inputs us_nom f64[M, 2]:
+    J's quadratic form, the proximal term w_p Σ (u − ū)² (its constant dropped) and ρ
+    on each slack."""
+    M, n = st.M, st.n
+    P = np.zeros(n)
+    q = np.zeros(n)
+    P[st.xi(np.arange(1, M + 1), 3)] = 2 * cfg.w_v
+    w_p = prox_weights(cfg)[None, :]  # [1, 2]
+    P[st.n_x : st.n_x + st.n_u] = (2 * cfg.w_u + 2 * np.broadcast_to(w_p, us_nom.shape)).ravel()
+    q[st.n_x : st.n_x + st.n_u] = (-2 * w_p * us_nom).ravel()
+    if cfg.goal_mode == "cost":
+        for dim in (0, 1):
+            P[st.xi(M, dim)] += 2 * cfg.w_goal
+            q[st.xi(M, dim)] += -2 * cfg.w_goal * goal[dim]
+    if st.slack:
+        q[st.n_x + st.n_u :] = cfg.rho
+    return P, q
+
+
+def cost_constant(cfg: MPCConfig, goal: np.ndarray) -> float:
+    """The constant J adds beside the QP's quadratic form (w_goal ‖g‖² in "cost" mode)."""
+    return cfg.w_goal * float(goal @ goal) if cfg.goal_mode == "cost" else 0.0

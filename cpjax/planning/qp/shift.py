@@ -1,0 +1,61 @@
+"""Warm starts one mission step later: the previous QP solution, shifted one stage."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from cpjax.planning.qp.layout import QPStructure
+
+
+@functools.lru_cache(maxsize=256)
+def shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndarray]:
+    """Where each variable and row of ``new`` sits in ``old`` one stage earlier (-1: new).
+
+    ``new`` is the problem one mission step later: its stage k is ``old``'s stage k + 1.
+    """
+    if old.N != new.N or old.slack != new.slack or new.goal_rows not in (0, old.goal_rows):
+        raise ValueError(f"cannot shift a QP of {old} onto {new}: different layout.")
+    M, n_r, N = new.M, new.n_r, new.N
+    zs = np.full(new.n, -1, np.int64)
+    k = np.arange(1, M + 1)
+    if M + 1 <= old.M:
+        zs[new.xi(k[:, None], np.arange(4)).ravel()] = old.xi(k[:, None] + 1, np.arange(4)).ravel()
+    k0 = np.arange(M)
+    ok = k0 + 1 < old.M
+    zs[new.ui(k0[ok][:, None], np.arange(2)).ravel()] = old.ui(
+        k0[ok][:, None] + 1, np.arange(2)
+    ).ravel()
+    if new.slack:
+        kr = np.arange(1, n_r + 1)
+        ok = kr + 1 <= old.n_r
+        j = np.arange(N)
+        zs[new.si(kr[ok][:, None], j).ravel()] = old.si(kr[ok][:, None] + 1, j).ravel()
+    ys = np.full(new.m, -1, np.int64)
+    kd = np.arange(M)
+    ok = kd + 1 < old.M
+    ys[(4 * kd[ok][:, None] + np.arange(4)).ravel()] = (
+        4 * (kd[ok][:, None] + 1) + np.arange(4)
+    ).ravel()
+    R0n, R0o = new.rows_regions.start, old.rows_regions.start
+    kr = np.arange(1, n_r + 1)
+    ok = kr + 1 <= old.n_r
+    j = np.arange(N)
+    ys[(R0n + (kr[ok][:, None] - 1) * N + j).ravel()] = (R0o + kr[ok][:, None] * N + j).ravel()
+    g = np.arange(new.goal_rows)
+    ys[new.rows_goal.start + g] = old.rows_goal.start + g
+    has = zs >= 0
+    ys[new.rows_bounds.start + np.arange(new.n)[has]] = old.rows_bounds.start + zs[has]
+    return zs, ys
+
+
+def shift_qp(
+    old: QPStructure, x: np.ndarray, y: np.ndarray, st: QPStructure
+) -> tuple[np.ndarray, np.ndarray]:
+    """A primal-dual warm start f64[n], f64[m] for ``st`` from the previous step's QP
+    solution (``x``, ``y`` of structure ``old``), shifted one stage (new entries 0)."""
+    zs, ys = shift_index(old, st)
+    return np.where(zs >= 0, x[np.maximum(zs, 0)], 0.0), np.where(
+        ys >= 0, y[np.maximum(ys, 0)], 0.0
+    )

@@ -1,0 +1,328 @@
+"""Sequential QP for the nonlinear MPC, with a trust region on the inputs.
+
+Each iteration linearises the bicycle along the nominal trajectory (the nonlinear rollout
+of the current inputs: single shooting, so accepted iterates satisfy the dynamics
+exactly), linearises the region constraints as tangent half-planes at the nominal
+positions, and solves an *elastic* QP: the region rows carry slack priced at rho (user
+slack) or mu_hard (hard constraints). In the manner of SCvx (successive convexification
+with a trust region), the step is judged by the ratio of the actual decrease of the
+penalised merit J + mu (region + goal violation of the rollout) to the decrease the QP
+predicted: accept above 0.1, shrink the trust region (a box on the inputs, scaled by
+their bounds) below 0.25, grow it above 0.75 on the boundary. It stops when the QP
+predicts no further decrease (stationary), when the step falls below ``tol``, or after
+``max_iter`` iterations. With ``exact_hessian`` the QP Hessian also holds the dynamics'
+Lagrangian curvature, −Σ_d λ_{k,d} ∇²f_d(x_k, u_k) per stage, from the previous QP's
+duals (PSD-projected together with the stage's cost curvature); without it convergence
+is linear (see docs/mpc.md).
+
+The SQP of one problem is a generator (:func:`sqp`): it yields typed requests
+(:mod:`.requests`: Rollout, Linearise, SolveQP) and returns a Solution. The drivers
+(:mod:`.drivers`) answer the requests; the logic lives here only, so one problem and a
+lock-step batch follow the same iterates.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Generator
+from typing import Any
+
+import numpy as np
+
+from cpjax.planning import objective
+from cpjax.planning.config import MPCConfig
+from cpjax.planning.feasibility import feasible, violations
+from cpjax.planning.qp.assemble import assemble
+from cpjax.planning.qp.layout import qp_structure, structure_for
+from cpjax.planning.qp.shift import shift_qp
+from cpjax.planning.sqp.requests import (
+    Linearise,
+    MPCProblem,
+    QPWarmStart,
+    Request,
+    Rollout,
+    Solution,
+    SolveQP,
+)
+from cpjax.types import USABLE, QPStatus, Status
+
+SQP = Generator[Request, Any, Solution]
+
+
+def initial_inputs(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> np.ndarray:
+    """A cold-start guess f64[M, 2]: no steering, the constant acceleration that would
+    cover the distance to the goal in M steps. At rest the bicycle's linearisation has
+    no steering authority (∂θ'/∂φ ∝ v), so a guess with v > 0 matters."""
+    d = float(np.linalg.norm(np.asarray(goal) - x0[:2]))
+    Tm = M * cfg.dt
+    a = 2 * (d - x0[3] * Tm) / Tm**2
+    u = np.zeros((M, 2))
+    u[:, 1] = np.clip(a, -cfg.a_max, cfg.a_max)
+    return u
+
+
+@dataclasses.dataclass(frozen=True)
+class _Prepared:
+    """A validated problem in the SQP's own terms."""
+
+    x0: np.ndarray
+    Y: np.ndarray  # NaN-free (absent agents zeroed)
+    present: np.ndarray
+    goal: np.ndarray
+    us: np.ndarray  # the first iterate f64[M, 2]
+    radius: np.ndarray  # ε + L·C, finite (0 where no agent is present)
+    M: int
+    n_r: int
+    N: int
+
+
+def prepare(cfg: MPCConfig, p: MPCProblem) -> _Prepared | None:
+    """Check shapes and values; None when a region the problem needs is infinite."""
+    x0 = np.asarray(p.x0, np.float64)
+    Y = np.asarray(p.Y, np.float64)
+    present = np.asarray(p.present, bool)
+    goal = np.asarray(p.goal, np.float64)
+    if Y.ndim != 3 or Y.shape[2] != 2 or x0.shape != (4,) or goal.shape != (2,):
+        raise ValueError(
+            f"need x0 f[4], Y f[n_r, N, 2], goal f[2]; got {x0.shape}, {Y.shape}, {goal.shape}."
+        )
+    n_r, N = Y.shape[:2]
+    M = (p.steps or n_r) if p.u_init is None else len(p.u_init)
+    if M < n_r:
+        raise ValueError(f"u_init has {M} steps but Y has {n_r} region steps; need M >= n_r.")
+    if p.u_init is None:
+        us = initial_inputs(cfg, x0, goal, M)
+    else:
+        us = np.clip(np.asarray(p.u_init, np.float64), -cfg.input_scale, cfg.input_scale)
+    C = np.asarray(p.C, np.float64)
+    if C.shape != (n_r,) or present.shape != (n_r, N):
+        raise ValueError(
+            f"C must be f[n_r] and present bool[n_r, N] for Y of shape {Y.shape}; got "
+            f"{C.shape}, {present.shape}."
+        )
+    if not (np.all(np.isfinite(x0)) and np.all(np.isfinite(goal))):
+        raise ValueError(f"x0 and goal must be finite; got x0={x0}, goal={goal}.")
+    if np.any(~np.isfinite(Y) & present[..., None]):
+        raise ValueError("Y holds NaN or inf for an agent marked present; mask it out.")
+    Y = np.where(present[..., None], Y, 0.0)
+    radius = cfg.eps + cfg.L * C
+    if np.any(~np.isfinite(radius) & present.any(axis=1)):
+        return None
+    radius = np.where(np.isfinite(radius), radius, 0.0)
+    return _Prepared(x0, Y, present, goal, us, radius, M, n_r, N)
+
+
+def _curvature(cfg: MPCConfig, M: int, Hf: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Per-stage Lagrangian Hessian blocks f64[M, 6, 6] of the dynamics, −Σ_d y_{k,d}
+    ∇²f_d, plus the stage's cost curvature, projected to PSD; returned without the cost
+    part (which P's diagonal already holds)."""
+    lam = y[: 4 * M].reshape(M, 4)
+    Bk = -np.einsum("kd,kdij->kij", lam, Hf)
+    D = objective.stage_cost_hessian(cfg, M)
+    S = Bk + np.einsum("ki,ij->kij", D, np.eye(6))
+    S[0, :4, :] = 0.0
+    S[0, :, :4] = 0.0
+    w, V = np.linalg.eigh(S)
+    S = np.einsum("kij,kj,klj->kil", V, np.maximum(w, 0.0), V)
+    return S - np.einsum("ki,ij->kij", D, np.eye(6))
+
+
+def sqp(
+    cfg: MPCConfig,
+    problem: MPCProblem,
+    backend: Any,
+    cold: bool = False,
+    u_init: np.ndarray | None = None,
+) -> SQP:
+    """The SQP of one problem as a generator of requests; returns its Solution.
+
+    ``u_init`` overrides the problem's initial inputs (a cold restart's guess); ``cold``
+    marks such a restart (the warm iteration cap does not apply).
+    """
+    start = time.perf_counter()
+    if u_init is not None:
+        problem = dataclasses.replace(problem, u_init=u_init, warm=None)
+    pr = prepare(cfg, problem)
+    if pr is None:
+        inf = float("inf")
+        return Solution(Status.INFEASIBLE, None, None, 0, 0, inf, inf, time.perf_counter() - start)
+    x0, Y, present, goal, radius = pr.x0, pr.Y, pr.present, pr.goal, pr.radius
+    M, n_r, N = pr.M, pr.n_r, pr.N
+    us = pr.us
+    # Elastic QP: the region rows always carry slack, priced at rho (the user's slack
+    # penalty) or at mu_hard for hard constraints; a hard problem whose solution still
+    # needs slack is reported INFEASIBLE below.
+    mu = cfg.rho if cfg.slack else cfg.mu_hard
+    qcfg = dataclasses.replace(cfg, slack=True, rho=mu)
+    st = structure_for(qcfg, M, n_r, N)
+    if M == 1 and st.goal_rows:
+        # p_T = p_{T-1} + Δ v cos θ is fixed by the current state: no input moves it, so
+        # the terminal constraint is data, not a constraint (it is still reported by the
+        # episode's goal_reached)
+        st = qp_structure(M, n_r, N, True, 0)
+    const = objective.cost_constant(cfg, goal)
+    w_p = objective.prox_weights(cfg)
+    stage_idx = st.stage_index
+
+    def merit_of(xs, us):
+        reg, gv = violations(cfg, xs, Y, present, radius, goal, st.goal_rows > 0)
+        J = objective.plan_cost(cfg, xs, us, goal)
+        # misses within half the tolerance are not penalised: the QP meets the goal polygon
+        # and the region half-planes exactly in its linearised states, and the rollout then
+        # misses them by the linearisation error (~1e-4 m), which, priced at mu, posed as
+        # a descent the QP predicted and never delivered (it stalled the SQP at tiny trust
+        # radii). SOLVED still needs the full misses within feas_tol.
+        dead = 0.5 * cfg.feas_tol
+        pen = float(np.maximum(reg - dead, 0.0).sum()) + max(gv - dead, 0.0)
+        return J, reg, gv, J + mu * pen
+
+    xs = yield Rollout(x0, us)
+    J, reg, gv, merit = merit_of(xs, us)
+    blocks = None
+    trust = cfg.trust_init
+    pending_y = None  # duals of the QP whose step was accepted: curvature at the new point
+    warm_x = warm_y = None
+    warm = problem.warm
+    if warm is not None and problem.u_init is not None:
+        # the previous step's QP solution, shifted one stage: a primal-dual warm start
+        # for OSQP and dynamics multipliers for the curvature of the first QP
+        if warm.structure == st:  # the same problem shape: a re-solve, nothing to shift
+            warm_x, warm_y = np.array(warm.x), np.array(warm.y)
+        else:
+            warm_x, warm_y = shift_qp(warm.structure, warm.x, warm.y, st)
+        pending_y = warm_y
+        trust = min(cfg.trust_max, max(2 * warm.trust, 1e-3))  # where the last solve ended
+    lin = None  # (A, B, c) at the current iterate; reused after a rejected step
+    it, qp_it, qp_time = 0, 0, 0.0
+    qp_errors = 0
+    converged = False
+    is_warm = problem.u_init is not None and not cold and cfg.max_iter_warm is not None
+    cap = cfg.max_iter_warm if is_warm else cfg.max_iter
+    while it < cap:
+        it += 1
+        if lin is None:
+            A, B, c, Hf = yield Linearise(xs[:-1], us)
+            lin = (A, B, c)
+            if pending_y is not None and cfg.exact_hessian:
+                blocks = _curvature(cfg, M, Hf, pending_y)
+        A, B, c = lin
+        data = assemble(qcfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
+        use_blocks = blocks is not None and cfg.exact_hessian
+        if use_blocks:
+            # ½ (z − z̄)ᵀ B (z − z̄): the blocks, the linear term −B z̄ and a constant
+            data.P_blocks = blocks
+            zbar_k = np.concatenate([xs[:-1], us], axis=1)  # (x_k, u_k), x_0 rows unused
+            Bz = np.einsum("kij,kj->ki", blocks, zbar_k)  # [M, 6]
+            data.q[stage_idx[:, 4:]] -= Bz[:, 4:]
+            data.q[stage_idx[1:, :4]] -= Bz[1:, :4]
+            hess_const = 0.5 * float(np.sum(zbar_k * Bz))
+        else:
+            hess_const = 0.0
+        res = yield SolveQP(backend, st, data, warm_x, warm_y)
+        qp_it += res.iterations
+        qp_time += res.solve_time_s
+        if res.status is not QPStatus.SOLVED:
+            if res.status is QPStatus.INFEASIBLE and trust < cfg.trust_max:
+                trust = min(cfg.trust_max, 2 * trust)  # maybe the trust region is too tight
+                continue
+            if res.status is QPStatus.ERROR:
+                qp_errors += 1
+                if it > 1 and qp_errors <= 2:
+                    # a numerical failure of the QP solver on one subproblem: retry a
+                    # smaller step from the current iterate (and drop the warm start)
+                    trust *= 0.5
+                    warm_x = warm_y = None
+                    continue
+                if it > 1 and feasible(cfg, reg, gv):
+                    break  # keep the last good iterate; reported MAX_ITER below
+            failed = Status.INFEASIBLE if res.status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
+            elapsed = time.perf_counter() - start
+            slack_now = float(reg.max(initial=0))
+            return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time, None)
+        warm_x, warm_y = res.x, res.y
+        z = res.x
+        u_new = np.clip(
+            z[st.n_x : st.n_x + st.n_u].reshape(M, 2), -cfg.input_scale, cfg.input_scale
+        )
+        prox = float(np.sum(w_p * (u_new - us) ** 2))
+        # the QP's model of the merit at its solution (proximal term excluded)
+        zk = np.zeros((M, 6))
+        zk[:, 4:] = z[stage_idx[:, 4:]]
+        zk[1:, :4] = z[stage_idx[1:, :4]]
+        quad = 0.5 * float(np.sum(data.P_diag * z * z))
+        if use_blocks:
+            quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
+        model = quad + float(data.q @ z) + const + hess_const
+        model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
+        predicted = merit - model
+        if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
+            if feasible(cfg, reg, gv):
+                converged = True  # the linearisation sees no more descent: stationary
+                break
+            # infeasible yet no predicted descent: the model (curvature included) is too
+            # pessimistic at this radius; shrink and retry rather than give up
+            trust *= 0.5
+            if trust < 1e-6:
+                converged = True
+                break
+            continue
+        xs_n = yield Rollout(x0, u_new)
+        J_n, reg_n, gv_n, merit_n = merit_of(xs_n, u_new)
+        ratio = (merit - merit_n) / predicted
+        step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
+        if ratio > 0.1:  # accept
+            us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
+            lin, pending_y = None, res.y
+            if ratio > 0.75 and step >= 0.9 * trust:
+                trust = min(cfg.trust_max, 2 * trust)
+            elif ratio < 0.25:
+                trust *= 0.5
+            if step < cfg.tol:
+                converged = True
+                break
+        else:
+            trust = 0.5 * min(trust, max(step, cfg.tol))
+            if trust < 1e-6:
+                converged = True
+                break
+    # xs is the nonlinear rollout of us (every accepted iterate is rolled out)
+    slack = float(reg.max(initial=0.0))
+    if not feasible(cfg, reg, gv):
+        status = Status.INFEASIBLE  # no trajectory meeting the hard constraints was found
+    elif converged:
+        status = Status.SOLVED
+    else:
+        status = Status.MAX_ITER
+    qp = QPWarmStart(st, warm_x, warm_y, trust) if warm_x is not None else None
+    elapsed = time.perf_counter() - start
+    return Solution(status, us, xs, it, qp_it, slack, J, elapsed, qp_time, qp)
+
+
+_RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
+
+
+def sqp_with_restarts(cfg: MPCConfig, problem: MPCProblem, backend: Any) -> SQP:
+    """:func:`sqp`, and for a cold solve that fails (INFEASIBLE, SOLVER_ERROR), the
+    restarts of ``cfg.cold_restarts``; the best solution is returned (iterations and
+    times summed)."""
+    best = yield from sqp(cfg, problem, backend)
+    if problem.u_init is not None or best.status in USABLE or not cfg.cold_restarts:
+        return best  # a usable plan (MAX_ITER included) is kept: restarts cost time
+    if best.u is None:  # an infinite region: no restart can help
+        return best
+    M = len(best.u)
+    x0, goal = np.asarray(problem.x0, np.float64), np.asarray(problem.goal, np.float64)
+    base = initial_inputs(cfg, x0, goal, M)
+    its, qp_its, qp_time = best.iterations, best.qp_iterations, best.qp_time_s
+    for phi in cfg.cold_restarts:
+        guess = base.copy()
+        guess[: M // 2, 0] = phi
+        guess[M // 2 :, 0] = -phi
+        s = yield from sqp(cfg, problem, backend, cold=True, u_init=guess)
+        its, qp_its, qp_time = its + s.iterations, qp_its + s.qp_iterations, qp_time + s.qp_time_s
+        if (_RANK[s.status], s.cost) < (_RANK[best.status], best.cost):
+            best = s
+        if best.status in USABLE:
+            break
+    return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)

@@ -1,0 +1,154 @@
+"""Drivers of the SQP generator: one problem (:func:`solve_mpc`) or many in lock-step
+(:func:`solve_mpc_batch`), with the same iterates."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from cpjax.planning.backends import OSQPBackend
+from cpjax.planning.config import MPCConfig
+from cpjax.planning.sqp.core import sqp_with_restarts
+from cpjax.planning.sqp.model import MODELS, ModelCache
+from cpjax.planning.sqp.requests import (
+    Linearise,
+    MPCProblem,
+    QPWarmStart,
+    Rollout,
+    Solution,
+    SolveQP,
+)
+
+
+def bucket(n: int) -> int:
+    """Pad sizes to powers of two so the batched calls compile a few shapes only."""
+    return 1 << max(0, (n - 1).bit_length())
+
+
+def _pad0(a: np.ndarray, n: int) -> np.ndarray:
+    """Pad axis 0 to length n by repeating the first row."""
+    return a if len(a) == n else np.concatenate([a, np.repeat(a[:1], n - len(a), 0)])
+
+
+def batched_rollouts(rollout, reqs: list[Rollout]) -> list[np.ndarray]:
+    """All rollout requests in one call: inputs padded to a common length (extra steps do
+    not change the earlier states), batch padded to a bucket."""
+    Mb = bucket(max(len(r.us) for r in reqs))
+    us = np.zeros((len(reqs), Mb, 2))
+    for i, r in enumerate(reqs):
+        us[i, : len(r.us)] = r.us
+    x0 = np.stack([r.x0 for r in reqs])
+    nb = bucket(len(reqs))
+    f32 = np.float32  # numpy straight into the jitted call: no op-by-op conversions
+    xs = np.asarray(rollout(_pad0(x0, nb).astype(f32), _pad0(us, nb).astype(f32)), np.float64)
+    return [xs[i, : len(r.us) + 1] for i, r in enumerate(reqs)]
+
+
+def batched_models(model, reqs: list[Linearise]) -> list[list[np.ndarray]]:
+    """All linearisation requests in one call: the stages of every problem stacked on
+    one axis (the model is per stage), padded to a bucket."""
+    sizes = [len(r.us) for r in reqs]
+    xs = np.concatenate([r.xs for r in reqs])
+    us = np.concatenate([r.us for r in reqs])
+    nb = bucket(len(xs))
+    outs = model(_pad0(xs, nb).astype(np.float32), _pad0(us, nb).astype(np.float32))
+    outs = [np.asarray(o, np.float64) for o in outs]
+    cuts = np.cumsum([0] + sizes)
+    return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+
+def solve_mpc_batch(
+    cfg: MPCConfig,
+    problems: list[MPCProblem],
+    backends: list,
+    pool: ThreadPoolExecutor | None = None,
+    models: ModelCache = MODELS,
+) -> list[Solution]:
+    """Solve many MPC problems in lock-step; the same iterates as :func:`solve_mpc`.
+
+    Each round gathers every unfinished problem's request and answers them by kind: one
+    vmapped JAX call for all rollouts, one for all linearisations, and the QPs over
+    ``pool`` (OSQP releases the GIL, so threads run them in parallel).
+
+    Args:
+      problems: the MPCProblems. backends: one QP backend per problem (a backend must
+        not be shared between threads; each holds that problem's warm-started workspace).
+      pool: optional thread pool for the QPs. models: the jitted model functions.
+    Returns:
+      Solutions in problem order. ``time_s`` is the batch's wall time divided by the
+      number of problems (the amortised time per solve); ``qp_time_s`` stays per problem.
+    """
+    if len(backends) != len(problems):
+        raise ValueError(f"need one backend per problem; got {len(backends)} for {len(problems)}.")
+    start = time.perf_counter()
+    rollout, model = models.get(cfg)
+    gens = [sqp_with_restarts(cfg, p, b) for p, b in zip(problems, backends, strict=True)]
+    results: list[Solution | None] = [None] * len(gens)
+    pending: dict[int, Any] = {}
+
+    def advance(i, value, first=False):
+        try:
+            pending[i] = next(gens[i]) if first else gens[i].send(value)
+        except StopIteration as stop:
+            results[i] = stop.value
+            pending.pop(i, None)
+
+    for i in range(len(gens)):
+        advance(i, None, first=True)
+    while pending:
+        groups: dict[type, list[int]] = {}
+        for i, req in pending.items():
+            groups.setdefault(type(req), []).append(i)
+        answers: dict[int, Any] = {}
+        for kind, idx in groups.items():
+            if kind is Rollout:
+                outs = batched_rollouts(rollout, [pending[i] for i in idx])
+            elif kind is Linearise:
+                outs = batched_models(model, [pending[i] for i in idx])
+            elif kind is SolveQP:
+
+                def solve(i):
+                    return pending[i].run()
+
+                outs = list(pool.map(solve, idx)) if pool is not None else [solve(i) for i in idx]
+            else:  # pragma: no cover - a new request kind without a driver
+                raise TypeError(f"no driver for the SQP request {kind.__name__}")
+            answers.update(zip(idx, outs, strict=True))
+        for i, out in answers.items():
+            advance(i, out)
+    share = (time.perf_counter() - start) / max(1, len(gens))
+    return [dataclasses.replace(s, time_s=share) for s in results]
+
+
+def solve_mpc(
+    cfg: MPCConfig,
+    x0: np.ndarray,
+    Y: np.ndarray,
+    present: np.ndarray,
+    C: np.ndarray,
+    goal: np.ndarray,
+    u_init: np.ndarray | None = None,
+    backend: Any = None,
+    warm: QPWarmStart | None = None,
+    steps: int | None = None,
+) -> Solution:
+    """Solve the MPC at one step (the fields of :class:`MPCProblem`).
+
+    Args:
+      x0: f64[4] current state. Y: f64[n_r, N, 2] predictions Ŷ_{t+k|t}, k = 1..n_r
+        (n_r = min(H, M)); present: bool[n_r, N] agents to avoid (others may be NaN).
+      C: f64[n_r] region radii C_{t+k|t} (+∞ allowed: reported INFEASIBLE).
+      goal: f64[2]. u_init: f64[M, 2] initial inputs (warm start); M is its length, or
+        ``steps`` (default n_r) when None, when ``initial_inputs`` gives the guess.
+      backend: a QP backend (kept across calls to reuse workspaces; default OSQP).
+      warm: ``Solution.qp`` of an earlier solve, with ``u_init``: its QP solution
+        (shifted one stage when that solve had one more step) warm-starts the QP solver
+        and gives the first QP its curvature and trust radius.
+    """
+    backend = backend or OSQPBackend()
+    problem = MPCProblem(x0, Y, present, C, goal, u_init, warm, steps)
+    return solve_mpc_batch(cfg, [problem], [backend])[0]

@@ -1,0 +1,119 @@
+"""The typed hand-offs of the SQP: its problem, its warm start, its requests, its result.
+
+The SQP of one problem (:mod:`.core`) is a generator that yields requests and receives
+their answers; a driver (:mod:`.drivers`) answers them, one problem at a time or many in
+lock-step (one batched JAX call per request kind).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from cpjax.planning.qp.assemble import QPData
+from cpjax.planning.qp.layout import QPStructure
+from cpjax.types import Status
+
+
+@dataclasses.dataclass(frozen=True)
+class QPWarmStart:
+    """The last QP of a solve: its structure, primal x f64[n] and dual y f64[m], and the
+    trust radius the solve ended with. The next step's solve shifts it one stage."""
+
+    structure: QPStructure
+    x: np.ndarray
+    y: np.ndarray
+    trust: float
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCProblem:
+    """One MPC solve.
+
+    Attributes:
+      x0: f64[4] current state. Y: f64[n_r, N, 2] predictions Ŷ_{t+k|t}, k = 1..n_r;
+        present: bool[n_r, N] agents to avoid. C: f64[n_r] region radii (+∞: INFEASIBLE).
+      goal: f64[2]. u_init: f64[M, 2] initial inputs (a warm start: the shifted previous
+        plan), or None for a cold solve of ``steps`` steps (default n_r) from
+        :func:`~cpjax.planning.sqp.core.initial_inputs`.
+      warm: the previous step's :class:`QPWarmStart` (with ``u_init``).
+    """
+
+    x0: np.ndarray
+    Y: np.ndarray
+    present: np.ndarray
+    C: np.ndarray
+    goal: np.ndarray
+    u_init: np.ndarray | None = None
+    warm: QPWarmStart | None = None
+    steps: int | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Solution:
+    """One MPC solve.
+
+    Attributes:
+      status: SOLVED (converged; the rollout meets the goal and, without slack, the
+        regions within feas_tol), MAX_ITER (iteration limit, constraints met: ``u`` is a
+        usable, not fully converged plan), INFEASIBLE (no trajectory meeting the hard
+        constraints was found, the QP is infeasible at the largest trust region, or a
+        region is infinite), SOLVER_ERROR (the QP solver failed).
+      u: f64[M, 2] inputs u_t..u_{T-1}; x: f64[M+1, 4] their nonlinear rollout (x_t
+        first). None when no iterate exists.
+      iterations: SQP iterations; qp_iterations: solver iterations summed.
+      slack: largest region-constraint violation of the returned trajectory (m), the
+        slack it needs; 0 when the regions are respected.
+      cost: the planner's J of the returned trajectory (objective.mpc_cost).
+      time_s: wall time (amortised over a batch); qp_time_s: time in the QP solver.
+      qp: the warm start for the next step's solve.
+    """
+
+    status: Status
+    u: np.ndarray | None
+    x: np.ndarray | None
+    iterations: int
+    qp_iterations: int
+    slack: float
+    cost: float
+    time_s: float
+    qp_time_s: float = 0.0
+    qp: QPWarmStart | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollout:
+    """Request: the nonlinear rollout of ``us`` f64[M, 2] from ``x0`` f64[4]. Answer:
+    the states f64[M+1, 4]."""
+
+    x0: np.ndarray
+    us: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Linearise:
+    """Request: the model along the nominal states xs f64[M, 4] and inputs us f64[M, 2].
+    Answer: (A, B, c, Hf) per stage (see :class:`~cpjax.planning.sqp.model.ModelCache`)."""
+
+    xs: np.ndarray
+    us: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveQP:
+    """Request: one QP on the problem's backend. Answer: a
+    :class:`~cpjax.planning.backends.QPResult`."""
+
+    backend: Any
+    structure: QPStructure
+    data: QPData
+    warm_x: np.ndarray | None
+    warm_y: np.ndarray | None
+
+    def run(self):
+        return self.backend.solve(self.structure, self.data, self.warm_x, self.warm_y)
+
+
+Request = Rollout | Linearise | SolveQP
