@@ -139,3 +139,35 @@ def test_aci_stream_with_series_times_is_aci():
     np.testing.assert_array_equal(a.C, b.C)
     np.testing.assert_array_equal(a.err, b.err)
     np.testing.assert_array_equal(a.scored, b.scored)
+
+
+def test_batched_aci_update_equals_a_loop_over_episodes():
+    """The pure pair over a batch of B episodes (one vectorised step per t) gives the
+    same levels and regions as B separate runs of aci_update."""
+    from cpjax.conformal import aci_init, aci_regions, aci_update
+
+    rng = np.random.default_rng(7)
+    B, H, n, W = 5, 3, 40, 16
+    R = rng.gamma(2.0, 1.0, (B, n, H)) * np.linspace(1, 2, n)[None, :, None]  # drift
+    warm = rng.gamma(2.0, 1.0, (10, H))
+    delta, gamma = 0.2, 0.05
+
+    def run(batch_shape, scores):
+        st = aci_init(delta, H, W, warm, batch_shape)
+        used = np.full(batch_shape + (n, H), np.inf)
+        for t in range(n):
+            used[..., t, :] = aci_regions(st)
+            # the κ-step prediction made at t - κ is scored now
+            k = np.arange(1, H + 1)
+            src = t - k
+            rev = np.broadcast_to(src >= 0, batch_shape + (H,))
+            r_now = np.stack([scores[..., max(t - kk, 0), kk - 1] for kk in k], -1)
+            c_then = np.stack([used[..., max(t - kk, 0), kk - 1] for kk in k], -1)
+            st = aci_update(st, r_now, rev, c_then, delta, gamma)
+        return st, used
+
+    batched, used_b = run((B,), R)
+    for b in range(B):
+        one, used_1 = run((), R[b])
+        np.testing.assert_array_equal(batched.alpha[b], one.alpha)
+        np.testing.assert_array_equal(used_b[b], used_1)

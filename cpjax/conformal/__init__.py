@@ -1,6 +1,14 @@
 """Conformal prediction regions: scores, the exact quantile, the C table, coverage."""
 
-from cpjax.conformal.aci import ACIResult, aci, aci_stream
+from cpjax.conformal.aci import (
+    ACIResult,
+    ACIState,
+    aci,
+    aci_init,
+    aci_regions,
+    aci_stream,
+    aci_update,
+)
 from cpjax.conformal.coverage import (
     CoverageReport,
     MeanEstimate,
@@ -23,6 +31,10 @@ from cpjax.conformal.table import RegionTable, calibrate, calibration_scores, ta
 
 __all__ = [
     "ACIResult",
+    "ACIState",
+    "aci_init",
+    "aci_regions",
+    "aci_update",
     "JointRegions",
     "aci",
     "aci_stream",

@@ -16,6 +16,7 @@ distribution shift. Levels α ≤ 0 give an infinite region, α ≥ 1 an empty o
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -46,15 +47,95 @@ class ACIResult:
 def _quantile_region(past: np.ndarray, alpha: float) -> float:
     """The (1 − α) conformal region of the ``past`` scores: the p-th smallest with
     p = ⌈(n+1)(1−α)⌉ (:func:`~cpjax.conformal.quantile.quantile_index`), +∞ when p > n."""
+    return _region_of_sorted(np.sort(np.asarray(past, np.float64)), alpha)
+
+
+class ACIState(NamedTuple):
+    """ACI's state, for any leading batch shape ``B...`` (optax style: a pytree of arrays
+    that a runner carries and updates in one vectorised step).
+
+    alpha: f64[B..., H] the current levels α^κ. history: f64[B..., H, W] the last W
+    revealed scores per horizon (a ring buffer; W = the window). count: i64[B..., H]
+    how many scores were revealed so far (the warm-up included).
+    """
+
+    alpha: np.ndarray
+    history: np.ndarray
+    count: np.ndarray
+
+
+def aci_init(
+    delta: Number,
+    H: int,
+    window: int,
+    warmup: np.ndarray | None = None,
+    batch_shape: tuple[int, ...] = (),
+) -> ACIState:
+    """The state before any score is revealed: α = δ for every horizon, the history
+    holding the last ``window`` rows of ``warmup`` f[K, H] (e.g. calibration scores)."""
+    d = float(check_delta(delta))
+    if int(window) != window or window < 1:
+        raise ValueError(f"window must be a positive integer; got {window}.")
+    W = int(window)
+    alpha = np.full((*batch_shape, H), d)
+    history = np.zeros((*batch_shape, H, W))
+    count = np.zeros((*batch_shape, H), np.int64)
+    if warmup is not None:
+        w = check_scores(np.asarray(warmup, np.float64), "ACI warm-up scores")
+        if w.ndim != 2 or w.shape[1] != H:
+            raise ValueError(f"warmup must be f[K, {H}]; got shape {w.shape}.")
+        K = w.shape[0]
+        for j in range(max(0, K - W), K):  # the last W rows, in order
+            history[..., :, j % W] = w[j]
+        count[...] = K
+    return ACIState(alpha, history, count)
+
+
+def aci_regions(state: ACIState) -> np.ndarray:
+    """f64[B..., H]: the (1 − α) conformal region of each history (+∞ with no history
+    or α ≤ 0, 0 with α ≥ 1): the p-th smallest, p = ⌈(n+1)(1−α)⌉ (``quantile_index``)."""
+    W = state.history.shape[-1]
+    n = np.minimum(state.count, W)
+    live = np.arange(W) < n[..., None]
+    ordered = np.sort(np.where(live, state.history, np.inf), axis=-1)
+    out = np.empty(state.alpha.shape)
+    for idx in np.ndindex(*state.alpha.shape):
+        out[idx] = _region_of_sorted(ordered[idx][: n[idx]], float(state.alpha[idx]))
+    return out
+
+
+def aci_update(
+    state: ACIState,
+    scores: np.ndarray,
+    revealed: np.ndarray,
+    regions: np.ndarray,
+    delta: Number,
+    gamma: float,
+) -> ACIState:
+    """One step: where ``revealed`` (bool[B..., H]), the score f[B..., H] of a prediction
+    becomes known; it was miscovered if it exceeds the region f[B..., H] used for that
+    prediction; α^κ += γ (δ − err) and the score joins the history."""
+    d = float(check_delta(delta))
+    rev = np.asarray(revealed, bool)
+    R = np.where(rev, np.asarray(scores, np.float64), 0.0)
+    miss = rev & (R > np.asarray(regions, np.float64))
+    alpha = np.where(rev, state.alpha + gamma * (d - miss), state.alpha)
+    W = state.history.shape[-1]
+    slot = state.count % W
+    history = state.history.copy()
+    onehot = (np.arange(W) == slot[..., None]) & rev[..., None]
+    history = np.where(onehot, R[..., None], history)
+    return ACIState(alpha, history, state.count + rev)
+
+
+def _region_of_sorted(past: np.ndarray, alpha: float) -> float:
+    """:func:`_quantile_region` of an already sorted history."""
     if alpha <= 0 or past.size == 0:
         return np.inf
     if alpha >= 1:
         return 0.0
-    n = past.size
-    k = quantile_index(n, float(alpha))
-    if k > n:
-        return np.inf
-    return float(np.partition(past, k - 1)[k - 1])
+    k = quantile_index(past.size, alpha)
+    return np.inf if k > past.size else float(past[k - 1])
 
 
 def aci(
@@ -119,29 +200,25 @@ def aci_stream(
         raise ValueError(f"query must be f[{n}] and reveal f[{n}, {H}].")
     if np.any(np.diff(q) < 0) or np.any(rv <= q[:, None]):
         raise ValueError("query must be nondecreasing and every reveal after its query.")
-    alpha = np.full(H, d)
+    # a window of None keeps every score: a ring buffer as long as the whole stream
+    W = int(window) if window is not None else n + (0 if warmup is None else len(warmup))
+    state = aci_init(d, H, max(W, 1), warmup)
     C = np.zeros((n, H))
     A = np.zeros((n, H))
     err = np.zeros((n, H), bool)
     scored = np.zeros((n, H), bool)
-    hist = [
-        list(np.asarray(warmup[:, k], np.float64)) if warmup is not None else [] for k in range(H)
-    ]
     ev_i, ev_k = np.unravel_index(np.argsort(rv, axis=None, kind="stable"), rv.shape)
     ev_t = rv[ev_i, ev_k]
     e = 0
     for i in range(n):
         while e < len(ev_t) and ev_t[e] <= q[i]:
             j, k = ev_i[e], ev_k[e]
-            miss = R[j, k] > C[j, k]
-            err[j, k], scored[j, k] = miss, True
-            alpha[k] += gamma * (d - miss)
-            hist[k].append(R[j, k])
+            err[j, k], scored[j, k] = R[j, k] > C[j, k], True
+            mask = np.arange(H) == k  # one event at a time, in reveal order
+            state = aci_update(state, R[j], mask, C[j], d, gamma)
             e += 1
-        for k in range(H):
-            past = np.asarray(hist[k][-window:] if window is not None else hist[k])
-            A[i, k] = alpha[k]
-            C[i, k] = _quantile_region(past, alpha[k])
+        A[i] = state.alpha
+        C[i] = aci_regions(state)
     with np.errstate(invalid="ignore"):
         running = np.cumsum(err, 0) / np.cumsum(scored, 0)
     return ACIResult(C, A, err, scored, running, d, gamma)
