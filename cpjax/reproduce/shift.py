@@ -228,7 +228,7 @@ def run(
             "provenance": provenance(cfg.to_dict(), b.seed, wall),
         }
         write_json(out / "metrics.json", doc)
-        atomic_write_text(out / "table.md", markdown(cfg, cells, pinfo, wall))
+        atomic_write_text(out / "table.md", markdown(cfg, cells, pinfo, wall, computed))
         plot(cfg, cells, out / "shift.png")
     return doc
 
@@ -251,7 +251,7 @@ LABELS = {
 }
 
 
-def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
+def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) -> str:
     from cpjax.episodes.metrics import fmt_rate, guarantee_text, reason_line
 
     b = cfg.base
@@ -267,7 +267,10 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall) -> str:
         f"loop. Cost: the paper's J = Σ v² over all episodes (the headline) and over the "
         "goal-reaching ones. Min distance: the closest centre-to-centre approach over all "
         "episodes (continuous). Certify: violation-free episodes needed to certify "
-        f"“rate ≤ δ” at 95 % against this cell's. Wall time {wall:.0f} s.",
+        f"“rate ≤ δ” at 95 % against this cell's. Episode wall time summed over the cells "
+        f"{sum(r['metrics']['wall_s'] for r in cells):.0f} s; this run {wall:.0f} s"
+        + ("" if computed is None else f" ({computed} of {len(cells)} cells computed in it)")
+        + ".",
         "",
         "| level | controller | violations (95 % CI) | at samples | coverage event (95 % CI) | "
         "slack ep. | fallback ep. | goal | cost J all | cost J goal | min distance (m) | "
