@@ -283,11 +283,19 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     if args.scenario == "scenario2":
         mod = scenario2
-        cfg = scenario2.Scenario2Config.quick() if args.quick else scenario2.Scenario2Config()
+        if args.config:
+            cfg = _config_file(scenario2.Scenario2Config, args)
+        else:
+            cfg = scenario2.Scenario2Config.quick() if args.quick else scenario2.Scenario2Config()
         over = {"recordings_path": args.recordings, "solver": args.solver}
     else:
         mod = scenario1
-        cfg = scenario1.Scenario1Config.make(args.quick, args.test_episodes)
+        if args.config:
+            cfg = _config_file(scenario1.Scenario1Config, args)
+            if args.test_episodes:
+                cfg = scenario1.Scenario1Config.with_test_episodes(cfg, args.test_episodes)
+        else:
+            cfg = scenario1.Scenario1Config.make(args.quick, args.test_episodes)
         over = {"predictor": args.predictor, "solver": args.solver}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v})
     out = _default_out(args)
@@ -297,17 +305,35 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 0
 
 
+def _config_file(cls, args: argparse.Namespace):
+    """The study config a ``--config FILE.toml`` describes (not with ``--quick``)."""
+    from cpjax import configfile
+
+    if getattr(args, "quick", False):
+        raise ValueError("--config and --quick both choose the study's config; give one.")
+    return configfile.load(cls, args.config)
+
+
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import dataclasses
 
     from cpjax.reproduce import sweep1
     from cpjax.reproduce.scenario1 import Scenario1Config
 
-    cfg = Scenario1Config.make(args.quick, args.test_episodes)
+    if args.config:
+        sweep = _config_file(sweep1.SweepConfig, args)
+        cfg = sweep.scenario
+        if args.test_episodes:
+            cfg = Scenario1Config.with_test_episodes(cfg, args.test_episodes)
+        deltas = args.deltas or sweep.deltas
+        horizons = args.horizons or sweep.horizons
+    else:
+        cfg = Scenario1Config.make(args.quick, args.test_episodes)
+        deltas, horizons = args.deltas, args.horizons
     if args.predictor:
         cfg = dataclasses.replace(cfg, predictor=args.predictor)
     out = _default_out(args)
-    sweep1.run(cfg, out, args.cache, args.deltas, args.horizons, progress=not args.quiet)
+    sweep1.run(cfg, out, args.cache, deltas, horizons, progress=not args.quiet)
     print((Path(out) / "scenario1_delta_H.md").read_text())
     return 0
 
@@ -465,6 +491,11 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--recordings", default=None, help="scenario2: your own CSV/npz recordings (data.recorded)"
     )
+    rep.add_argument(
+        "--config",
+        default=None,
+        help="a TOML file of the study's config (e.g. the config.toml a run wrote)",
+    )
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 
@@ -478,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--test-episodes", type=_positive_int, default=None)
     sw.add_argument("--out", default=None, help="directory (default results/sweeps)")
     sw.add_argument("--cache", default="cache")
+    sw.add_argument(
+        "--config", default=None, help="a TOML file of a SweepConfig (the config.toml it wrote)"
+    )
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
 
@@ -556,6 +590,20 @@ def _close_progress_bars() -> None:
             bar.close()
 
 
+def _configure_logging(quiet: bool) -> None:
+    """The library logs through ``logging`` (logger "cpjax"); the CLI shows its INFO
+    lines on stderr, or only warnings with ``--quiet``."""
+    import logging
+
+    logger = logging.getLogger("cpjax")
+    if not any(getattr(h, "_cpjax_cli", False) for h in logger.handlers):
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        handler._cpjax_cli = True
+        logger.addHandler(handler)
+    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``cpjax`` command; returns the exit code (see ``EXIT_*``).
 
@@ -573,6 +621,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not getattr(args, "func", None):
             parser.print_help()
             return EXIT_OK
+        _configure_logging(quiet=getattr(args, "quiet", False))
         with contextlib.ExitStack() as stack:
             for path, kind, beside in _outputs(args):
                 (check_dir_target if kind == "dir" else check_file_target)(path)

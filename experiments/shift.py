@@ -14,8 +14,10 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import sys
 
+from cpjax import configfile
 from cpjax.reproduce import shift
 
 
@@ -26,14 +28,21 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default="cache")
     ap.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     ap.add_argument("--test-episodes", type=int, default=None)
+    ap.add_argument("--config", default=None, help="a ShiftConfig TOML (the config.toml it wrote)")
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    cfg = shift.ShiftConfig.quick() if args.quick else shift.ShiftConfig()
+    if args.config and args.quick:
+        ap.error("--config and --quick both choose the config; give one.")
+    if args.config:
+        cfg = configfile.load(shift.ShiftConfig, args.config)
+    else:
+        cfg = shift.ShiftConfig.quick() if args.quick else shift.ShiftConfig()
     if args.predictor:
         cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
     if args.test_episodes:
         cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
     out = args.out or f"results/shift{'_quick' if args.quick else ''}"
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
     shift.run(cfg, out, args.cache, progress=not args.quiet)
     with open(f"{out}/table.md") as f:
         print(f.read())

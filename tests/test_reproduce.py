@@ -38,6 +38,10 @@ def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
         assert v["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
         assert f"**{mode.capitalize()} loop: {v['value']}**" in table
     assert doc["provenance"]["seed"] == 0 and "versions" in doc["provenance"]
+    # the effective config, written beside the results, reruns the study (--config)
+    from cpjax import configfile
+
+    assert configfile.load(scenario1.Scenario1Config, out / "config.toml") == cfg
 
 
 def test_scenario2_pipeline_on_imported_recordings(tmp_path):
@@ -99,5 +103,8 @@ def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
             assert m["planner_eps"] == 0 and m["verdict"]["value"] != "HELD"
     table = (out / "table.md").read_text()
     assert "closed loop, no regions" in table and "x1.5" in table
+    from cpjax import configfile
+
+    assert configfile.load(shift.ShiftConfig, out / "config.toml") == cfg
     again = shift.run(cfg, out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]

@@ -5,9 +5,12 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import logging
 import time
 from pathlib import Path
 from typing import Any
+
+log = logging.getLogger(__name__)
 
 
 def cache_key(obj: Any) -> str:
@@ -54,4 +57,4 @@ class Laps:
         yield
         self.timings[name] = round(time.perf_counter() - start, 2)
         if self.progress:
-            print(f"[{self.tag}] {name}: {self.timings[name]:.1f} s", flush=True)
+            log.info("[%s] %s: %.1f s", self.tag, name, self.timings[name])

@@ -18,16 +18,20 @@ results go to ``out``.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cpjax import configfile
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.io import atomic_write_text
 from cpjax.planning.config import MPCConfig
 from cpjax.reproduce.common import Laps, cache_key, data_digest, folders
+
+log = logging.getLogger(__name__)
 
 PAPER = {
     "coverage_t0": "498/500",
@@ -98,14 +102,18 @@ class Scenario1Config:
         """The full or quick run, optionally with another number of test episodes (more
         recordings are simulated when the split needs them)."""
         cfg = cls.quick() if quick else cls()
-        if test_episodes:
-            s = cfg.split
-            cfg = dataclasses.replace(
-                cfg,
-                split=(s[0], s[1], test_episodes),
-                recordings=max(cfg.recordings, s[0] + s[1] + test_episodes),
-            )
-        return cfg
+        return cls.with_test_episodes(cfg, test_episodes) if test_episodes else cfg
+
+    @staticmethod
+    def with_test_episodes(cfg: Scenario1Config, test_episodes: int) -> Scenario1Config:
+        """``cfg`` with another number of test episodes (more recordings are simulated
+        when the split needs them)."""
+        s = cfg.split
+        return dataclasses.replace(
+            cfg,
+            split=(s[0], s[1], test_episodes),
+            recordings=max(cfg.recordings, s[0] + s[1] + test_episodes),
+        )
 
 
 def load_data(cfg: Scenario1Config, cache_dir: Path, progress: bool = True):
@@ -206,7 +214,7 @@ def run(
             )
         results[key], metrics[key] = r, summarize(r, table)
         if progress:
-            print(f"[scenario1] {key} loop: {metrics[key]['verdict_line']}", flush=True)
+            log.info("[scenario1] %s loop: %s", key, metrics[key]["verdict_line"])
     if figures:
         from cpjax.reproduce import figures as figs
 
@@ -238,6 +246,7 @@ def run(
         "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
     }
     write_json(out / "metrics.json", doc)
+    atomic_write_text(out / "config.toml", configfile.dumps(cfg))  # --config reruns it
     atomic_write_text(out / "table.md", _table_md(cfg, metrics, pinfo, table_rows(metrics), wall))
     return doc
 

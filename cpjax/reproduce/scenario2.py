@@ -16,15 +16,19 @@ own recordings): 4 pedestrians, a car driving through the intersection.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cpjax import configfile
 from cpjax.io import atomic_write_text
 from cpjax.planning.config import MPCConfig
 from cpjax.reproduce.common import Laps, cache_key, data_digest, folders
+
+log = logging.getLogger(__name__)
 
 PAPER = {
     "violations": "1/100",
@@ -133,7 +137,7 @@ def load_data(cfg: Scenario2Config, cache_dir: Path, progress: bool = True):
             traj = Trajectories.load(path)
         else:
             if progress:
-                print(f"[scenario2] simulating {cfg.recordings} intersection scenes", flush=True)
+                log.info("[scenario2] simulating %d intersection scenes", cfg.recordings)
             raw, _ = generate_intersection(cfg.recordings, cfg.seed, sim)
             # through the importer, as recorded data would come: 20 Hz -> 2 Hz
             traj = to_trajectories(
@@ -234,7 +238,7 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
     }
     m["one_step_pooled"] = pooled
     if progress:
-        print(f"[scenario2] {m['verdict_line']}", flush=True)
+        log.info("[scenario2] %s", m["verdict_line"])
     with laps("figures"):
         box = (-25, 25, -35, 45)
         figs.snapshots(
@@ -263,6 +267,7 @@ def run(cfg: Scenario2Config, out, cache_dir="cache", progress: bool = True) -> 
         "provenance": provenance(cfg.to_dict(), cfg.seed, wall),
     }
     write_json(out / "metrics.json", doc)
+    atomic_write_text(out / "config.toml", configfile.dumps(cfg))  # --config reruns it
     atomic_write_text(out / "table.md", _table_md(cfg, m, table_rows({"closed": m}), wall))
     return doc
 

@@ -23,14 +23,18 @@ and a rerun with the same configuration skips it; ``metrics.json``, ``table.md``
 from __future__ import annotations
 
 import dataclasses
+import logging
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cpjax import configfile
 from cpjax.reproduce.common import Laps, cache_key, folders
 from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -213,7 +217,7 @@ def run(
                 done[row["id"]] = row
                 computed += 1
                 if progress:
-                    print(f"[shift] {level.name} / {c}: {m['verdict_line']}", flush=True)
+                    log.info("[shift] %s / %s: %s", level.name, c, m["verdict_line"])
         cells = [done[_cell_id(cfg, lv, c)] for lv in cfg.levels for c in names]
         wall = time.perf_counter() - start
         doc = {
@@ -228,6 +232,7 @@ def run(
             "provenance": provenance(cfg.to_dict(), b.seed, wall),
         }
         write_json(out / "metrics.json", doc)
+        atomic_write_text(out / "config.toml", configfile.dumps(cfg))  # --config reruns it
         atomic_write_text(out / "table.md", markdown(cfg, cells, pinfo, wall, computed))
         plot(cfg, cells, out / "shift.png")
     return doc

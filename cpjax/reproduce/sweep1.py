@@ -2,17 +2,39 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cpjax import configfile
 from cpjax.io import atomic_write_text, save_figure
 from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
 
 DELTAS = (0.01, 0.05, 0.1, 0.2)
 HORIZONS = (5, 10, 20)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """A δ × H sweep: the scenario-1 study it runs on, and its grid (every δ in (0, 1),
+    every H ≥ 1). Written as config.toml beside the sweep's results."""
+
+    scenario: Scenario1Config = Scenario1Config()
+    deltas: tuple[float, ...] = DELTAS
+    horizons: tuple[int, ...] = HORIZONS
+
+    def __post_init__(self):
+        for d in self.deltas:
+            if not 0 < d < 1:
+                raise ValueError(f"SweepConfig.deltas: every δ must be in (0, 1); got {d}.")
+        for H in self.horizons:
+            if int(H) != H or H < 1:
+                raise ValueError(f"SweepConfig.horizons: every H must be >= 1; got {H}.")
+        if not self.deltas or not self.horizons:
+            raise ValueError("SweepConfig needs at least one δ and one H.")
 
 
 def run(
@@ -54,6 +76,8 @@ def run(
     )
     plot(rows, out_dir / "scenario1_delta_H.png")
     atomic_write_text(out_dir / "scenario1_delta_H.md", markdown(rows, cfg))
+    sweep = SweepConfig(cfg, tuple(deltas), tuple(horizons))
+    atomic_write_text(out_dir / "config.toml", configfile.dumps(sweep))  # --config reruns it
     write_json(
         out_dir / "scenario1_delta_H_provenance.json",
         provenance(
