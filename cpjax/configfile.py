@@ -36,8 +36,6 @@ def load(cls: type, path: str | Path) -> Any:
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
         raise ConfigError(f"{path}: not a valid TOML file ({e}).") from None
     return from_dict(cls, data, where=str(path))

@@ -447,3 +447,33 @@ def test_event_levels_follow_the_theorems():
     assert ablation.event_level(row0) is None
     jt = joint_table(R[:200], R[200:], 0.1, cells="all").table
     assert jt.event_level(row0) == pytest.approx(0.9) and jt.cell_level() == pytest.approx(0.9)
+
+
+def test_cost_splits_and_violations_by_slack_follow_their_episodes():
+    """The cost means over all / goal-reaching / fallback-free episodes, and violations
+    split by slack use, each computed from the episodes they name."""
+    far = _recording(np.array([[[0.0, 6.0]]]), 3)
+    r = run_episodes(CFG, ConstantVelocity(), _table(0.05), far, X0, GOAL, mode="closed")
+    fallback = np.zeros_like(r.fallback)
+    fallback[0, 2] = True
+    slack = np.zeros_like(r.slack)
+    slack[1, 3] = slack[2, 0] = 0.2
+    margin = np.full_like(r.margin_cont, 0.3)
+    margin[2, 4] = -0.1
+    r = dataclasses.replace(
+        r,
+        cost=np.array([1.0, 2.0, 6.0]),
+        goal_reached=np.array([True, True, False]),
+        fallback=fallback,
+        slack=slack,
+        margin_cont=margin,
+    )
+    m = summarize(r, _table(0.05))
+    assert m["cost"]["all"]["mean"] == pytest.approx(3.0)
+    assert m["cost"]["goal_reached"]["mean"] == pytest.approx(1.5)
+    assert m["cost"]["no_fallback"]["mean"] == pytest.approx(4.0)
+    assert m["cost"]["no_fallback"]["n"] == 2 and m["cost"]["headline"] == "all"
+    s = m["violations_by_slack"]
+    assert s["with_slack"] == {"violations": 1, "episodes": 2}
+    assert s["without_slack"] == {"violations": 0, "episodes": 1}
+    assert m["episodes_with_fallback"]["count"] == 1 and m["episodes_with_slack"]["count"] == 2

@@ -211,10 +211,13 @@ def _masked_table(scores, mask, delta, T, defined, score, on_infinite) -> Region
     C = np.asarray(
         conformal_quantile(host, dbar, on_infinite=on_infinite, mask=m), dtype=np.float64
     )
-    K_cell = m.sum(axis=0)
+    return _region_table(C, delta, dbar, host.shape[0], T, score, defined, K_cell=m.sum(axis=0))
+
+
+def _region_table(C, delta, dbar, K, T, score, defined, **extra) -> RegionTable:
+    """The RegionTable of quantiles C f64[T, H], NaN where ``defined`` is False."""
     if defined is not None:
         C = np.where(defined, C, np.nan)
-    K = host.shape[0]
     return RegionTable(
         C=C,
         delta=float(delta),
@@ -223,7 +226,7 @@ def _masked_table(scores, mask, delta, T, defined, score, on_infinite) -> Region
         p=quantile_index(K, dbar),
         T=int(T),
         score=score,
-        K_cell=K_cell,
+        **extra,
     )
 
 
@@ -263,17 +266,7 @@ def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False)
             InfiniteRegionsWarning,
             stacklevel=3,
         )
-    if defined is not None:
-        C = np.where(defined, C, np.nan)
-    return RegionTable(
-        C=C,
-        delta=float(delta),
-        delta_bar=float(dbar),
-        K=K,
-        p=quantile_index(K, dbar),
-        T=int(T),
-        score=score,
-    )
+    return _region_table(C, delta, dbar, K, T, score, defined)
 
 
 def _check_horizons(traj: Trajectories, T: int, H: int) -> None:

@@ -11,18 +11,27 @@ import numpy as np
 from cpjax.conformal.coverage import coverage_from_scores
 from cpjax.conformal.table import RegionTable
 from cpjax.episodes.runner import SLACK_TOL, BatchResult
-from cpjax.episodes.safety import SafetyVerdict, Verdict, safety_verdict
-from cpjax.stats import clopper_pearson
+from cpjax.episodes.safety import RateCheck, SafetyVerdict, Verdict, safety_verdict
 
 COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
 
 
 def _rate(k: int, n: int, bound: float | None = None) -> dict[str, Any]:
-    lo, hi = clopper_pearson(int(k), int(n))
-    out = {"count": int(k), "n": int(n), "rate": k / n if n else None, "ci95": [lo, hi]}
+    out = RateCheck(int(k), int(n)).to_dict()
     if bound is not None:
         out["bound"] = bound
     return out
+
+
+def violations_by_slack(result: BatchResult, slack_tol: float = SLACK_TOL) -> dict[str, Any]:
+    """Violation counts among the episodes that applied a plan with region slack and
+    among the others (what keeps a closed loop's violations down)."""
+    slack = result.slack_solves(slack_tol).any(axis=1)
+    v = result.violated
+    return {
+        "with_slack": {"violations": int(v[slack].sum()), "episodes": int(slack.sum())},
+        "without_slack": {"violations": int(v[~slack].sum()), "episodes": int((~slack).sum())},
+    }
 
 
 def _cost(c: np.ndarray) -> dict[str, Any]:
@@ -127,6 +136,7 @@ def summarize(
         "episodes_with_fallback": _rate(int(result.failed.sum()), B),
         "slack_steps": _rate(int(slack_solve.sum()), slack_solve.size),
         "episodes_with_slack": _rate(int(slack_solve.any(axis=1).sum()), B),
+        "violations_by_slack": violations_by_slack(result, slack_tol),
         "goal_reached": _rate(int(goal.sum()), B),
         "cost": {
             "headline": COST_HEADLINE,
@@ -247,4 +257,5 @@ __all__ = [
     "table_rows",
     "verdict_md",
     "verdict_of",
+    "violations_by_slack",
 ]

@@ -203,7 +203,6 @@ def run(
                     # every controller is judged at the study's safety distance
                     r = r.judged_at(b.mpc.eps)
                     m = summarize(r, tab)
-                m["violations_by_slack"] = _by_slack(r)
                 row = {
                     "id": _cell_id(cfg, level, c),
                     "level": level.name,
@@ -236,16 +235,6 @@ def run(
         atomic_write_text(out / "table.md", markdown(cfg, cells, pinfo, wall, computed))
         plot(cfg, cells, out / "shift.png")
     return doc
-
-
-def _by_slack(r) -> dict[str, Any]:
-    """Violation counts among the episodes that applied a slack plan and the others."""
-    slack = r.slack_solves().any(axis=1)
-    v = r.violated
-    return {
-        "with_slack": {"violations": int(v[slack].sum()), "episodes": int(slack.sum())},
-        "without_slack": {"violations": int(v[~slack].sum()), "episodes": int((~slack).sum())},
-    }
 
 
 LABELS = {
