@@ -38,7 +38,7 @@ from _common import CACHE, ROOT, cached_orca, time_interleaved  # noqa: E402
 
 from cpjax.conformal import calibrate, quantile_index  # noqa: E402
 from cpjax.conformal.scores import episode_scores  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
+from cpjax.predictors import ConstantVelocity, displacement, metrics  # noqa: E402
 from cpjax.predictors import checkpoint as ckpt  # noqa: E402
 from cpjax.predictors.lstm import branch_schedule  # noqa: E402
 from cpjax.predictors.train import TrainConfig, train  # noqa: E402
@@ -56,9 +56,9 @@ def ade_fde(predictor, test, t: int, H: int, per_recording: bool = False):
     H = min(H, test.num_steps - 1 - a)
     f = jax.jit(jax.vmap(lambda p, v: predictor.predict(predictor.params, p, v, a, H)))
     pred = np.asarray(f(jnp.asarray(test.pos), jnp.asarray(test.valid)))
-    err = np.linalg.norm(pred - test.pos[:, a + 1 : a + 1 + H], axis=-1)  # [K, H, N]
+    err = displacement(pred, test.pos[:, a + 1 : a + 1 + H])  # [K, H, N]
     ok = test.valid[:, a + 1 : a + 1 + H] & test.valid[:, a][:, None]
-    out = float(err[ok].mean()), float(err[:, -1][ok[:, -1]].mean())
+    out = metrics.ade_fde(err, ok)
     if per_recording:
         sums = np.where(ok, err, 0.0).sum(axis=(1, 2), dtype=np.float64)
         return out + (sums, ok.sum(axis=(1, 2)).astype(np.float64))

@@ -43,7 +43,7 @@ from cpjax.conformal import (  # noqa: E402
 from cpjax.data import split_indices  # noqa: E402
 from cpjax.data.ethucy import BENCHMARKS, load_benchmark  # noqa: E402
 from cpjax.io import atomic_write_text, save_figure  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
+from cpjax.predictors import ConstantVelocity, ade_fde, displacement  # noqa: E402
 from cpjax.predictors import checkpoint as ckpt  # noqa: E402
 from cpjax.predictors.train import TrainConfig, train  # noqa: E402
 from cpjax.provenance import provenance, write_json  # noqa: E402
@@ -55,8 +55,7 @@ def focal_ade_fde(pred, data):
     a = data.t0
     f = jax.jit(jax.vmap(lambda p, v: pred.predict(pred.params, p, v, a, PRED)))
     out = np.asarray(f(jnp.asarray(data.pos), jnp.asarray(data.valid)))[:, :, 0]
-    err = np.linalg.norm(out - data.pos[:, a + 1 :, 0], axis=-1)  # focal is present
-    return float(err.mean()), float(err[:, -1].mean())
+    return ade_fde(displacement(out, data.pos[:, a + 1 :, 0]))  # focal is present
 
 
 def subsample(traj, n, seed):

@@ -22,9 +22,16 @@ from cpjax.conformal.quantile import (
     infinite_message,
     quantile_index,
 )
-from cpjax.conformal.scores import check_score, episode_scores
+from cpjax.conformal.scores import check_score
 from cpjax.data.trajectories import Trajectories
 from cpjax.predictors.base import Predictor
+
+# prediction_sweep lives in cpjax.predictors.sweep; re-exported only because
+# cpjax.episodes.runner still imports it from here
+from cpjax.predictors.sweep import (
+    prediction_sweep,  # noqa: F401
+    score_sweep,
+)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -269,98 +276,17 @@ def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False)
     return _region_table(C, delta, dbar, K, T, score, defined)
 
 
-def _check_horizons(traj: Trajectories, T: int, H: int) -> None:
-    for name, v in (("T", T), ("H", H)):
-        if int(v) != v or v < 1:
-            raise ValueError(f"{name} must be a positive integer; got {name}={v}.")
-    if T > traj.mission_steps:
-        raise ValueError(
-            f"T={T} mission steps need recordings of at least t0+T+1 = {traj.t0 + T + 1} "
-            f"steps; these have S={traj.num_steps} (t0={traj.t0}). Lower T or generate "
-            "longer recordings."
-        )
-
-
-def _sweep_fn(predictor: Predictor, t0: int, T: int, H: int, score: str, squared: bool, limit: int):
-    """The jitted all-(t, κ) sweep: predictions and scores for a batch, one XLA call."""
-
-    def build():
-        # Batch-last in ([S, N, 2, K]); cells-major out ([T, H, K]), so the host-side
-        # selection reads contiguous rows.
-        def batch(params, pos, valid):
-            pred = predictor.sweep_batch(params, pos, valid, t0, T, H, limit)
-            return episode_scores(pred, pos, valid, t0, score, squared)
-
-        return batch  # jitted (and its compiles counted) by predictor.jitted
-
-    return predictor.jitted(("calibration_sweep", t0, T, H, score, squared, limit), build)
-
-
 def calibration_scores(
     predictor: Predictor, traj: Trajectories, T: int, H: int, score: str = "max"
 ) -> tuple[jax.Array, np.ndarray]:
     """Scores R[k, t, κ-1] = R^{(k)}_{t+κ|t} for all recordings, t < T and κ <= H.
 
     Returns ``(scores f32[K, T, H], defined bool[T, H])``; undefined cells (τ past the
-    end of the recordings) hold 0.
+    end of the recordings) hold 0. One jitted sweep
+    (:func:`cpjax.predictors.sweep.score_sweep`).
     """
-    R, defined = _cells_major_scores(predictor, traj, T, H, score, squared=False)
+    R, defined = score_sweep(predictor, traj, T, H, score)
     return jnp.moveaxis(R, -1, 0), defined
-
-
-def _cells_major_scores(predictor, traj, T, H, score, squared):
-    """As :func:`calibration_scores`, but f32[T, H, K], and R² when ``squared``."""
-    check_score(score)
-    _check_horizons(traj, T, H)
-    t0 = traj.t0
-    pos, valid, defined, limit = _padded(traj, T, H)
-    fn = _sweep_fn(predictor, t0, T, H, score, squared, limit)
-    return fn(predictor.params, pos, valid), defined
-
-
-def prediction_sweep(
-    predictor: Predictor, traj: Trajectories, T: int, H: int, score: str = "max"
-) -> tuple[jax.Array, jax.Array, np.ndarray]:
-    """Predictions and scores of every recording for t < T, κ <= H, in one jitted call.
-
-    The same sweep as :func:`calibration_scores`, keeping the predictions: the batch
-    runner plans on them and scores its test episodes with them.
-
-    Returns ``(pred f32[T, H, N, 2, K], scores f32[K, T, H], defined bool[T, H])`` with
-    pred[t, κ-1, :, :, k] = Ŷ_{t0+t+κ | t0+t} of recording k (finite but meaningless
-    where ``defined`` is False).
-    """
-    check_score(score)
-    _check_horizons(traj, T, H)
-    pos, valid, defined, limit = _padded(traj, T, H)
-    t0 = traj.t0
-
-    def build():
-        def batch(params, pos, valid):
-            pred = predictor.sweep_batch(params, pos, valid, t0, T, H, limit)
-            return pred, jnp.moveaxis(episode_scores(pred, pos, valid, t0, score), -1, 0)
-
-        return batch  # jitted (and its compiles counted) by predictor.jitted
-
-    fn = predictor.jitted(("prediction_sweep", t0, T, H, score, limit), build)
-    pred, scores = fn(predictor.params, pos, valid)
-    return pred, scores, defined
-
-
-def _padded(traj: Trajectories, T: int, H: int):
-    """Batch-last arrays padded with invalid zeros so every (t, κ) slice exists, the
-    bool[T, H] of cells inside the recordings, and the ``limit`` hint."""
-    t0 = traj.t0
-    t = np.arange(T)[:, None]
-    kappa = np.arange(1, H + 1)[None, :]
-    defined = t0 + t + kappa <= traj.num_steps - 1
-    pos, valid = traj.batch_last_arrays()  # [S, N, 2, K], [S, N, K]
-    if not defined.all():
-        pad = t0 + T + H - traj.num_steps
-        pos = jnp.pad(pos, ((0, pad), (0, 0), (0, 0), (0, 0)))
-        valid = jnp.pad(valid, ((0, pad), (0, 0), (0, 0)))
-    limit = None if defined.all() else traj.num_steps
-    return pos, valid, defined, limit
 
 
 def calibrate(
@@ -387,7 +313,7 @@ def calibrate(
     """
     H = T if H is None else H
     check_delta(delta)
-    R2, defined = _cells_major_scores(predictor, cal, T, H, score, squared=True)
+    R2, defined = score_sweep(predictor, cal, T, H, score, squared=True)
     table = _table(R2, -1, delta, T, defined, score, on_infinite, check_all=True)
     C = np.sqrt(table.C.astype(np.float32)).astype(np.float64)  # sqrt in f32, as the scores
     return dataclasses.replace(table, C=C)

@@ -32,47 +32,8 @@ import numpy as np
 import optax
 
 from cpjax.data.trajectories import Trajectories, split_indices
+from cpjax.predictors.config import TrainConfig
 from cpjax.predictors.lstm import LSTMConfig, LSTMPredictor
-from cpjax.validate import check_int, check_real, check_seed
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    epochs: int = 40
-    batch_size: int = 64
-    lr: float = 3e-3
-    warmup_steps: int = 100
-    clip_norm: float = 1.0
-    rollout_horizon: int = 20
-    rollout_branches: int = 4
-    teacher_weight: float = 1.0
-    rollout_weight: float = 1.0
-    val_fraction: float = 0.1
-    patience: int = 6
-    seed: int = 0
-    branch_from_t0: bool = True  # rollout branches start in the mission window [t0, S-2]
-
-    def __post_init__(self):
-        n = "TrainConfig."
-        check_int(n + "epochs", self.epochs, 1)
-        check_int(n + "batch_size", self.batch_size, 1)
-        check_real(n + "lr", self.lr, 0.0, lo_open=True)
-        check_int(n + "warmup_steps", self.warmup_steps, 0)
-        check_real(n + "clip_norm", self.clip_norm, 0.0, lo_open=True)
-        check_int(n + "rollout_horizon", self.rollout_horizon, 1)
-        check_int(n + "rollout_branches", self.rollout_branches, 1)
-        check_real(n + "teacher_weight", self.teacher_weight, 0.0)
-        check_real(n + "rollout_weight", self.rollout_weight, 0.0)
-        if self.teacher_weight == 0 and self.rollout_weight == 0:
-            raise ValueError(
-                "TrainConfig.teacher_weight and rollout_weight are both 0: nothing to train."
-            )
-        check_real(n + "val_fraction", self.val_fraction, 0.0, 1.0, hi_open=True)
-        check_int(n + "patience", self.patience, 1)
-        check_seed(n + "seed", self.seed)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 class TrainingDiverged(FloatingPointError):
