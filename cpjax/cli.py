@@ -11,9 +11,6 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from cpjax._version import __version__
-from cpjax.bodies import SAFETY_DISTANCE
-
-TRAIN_LR = 3e-3  # the default of cpjax.predictors.train.TrainConfig (kept jax-free here)
 
 
 class UsageError(Exception):
@@ -279,27 +276,28 @@ def _cmd_train(args: argparse.Namespace) -> int:
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from cpjax.reproduce import scenario1, scenario2
+    from cpjax.studies import Scenario1Config, Scenario1Study, Scenario2Config, Scenario2Study
 
     if args.scenario == "scenario2":
-        mod = scenario2
+        study = Scenario2Study
         if args.config:
-            cfg = _config_file(scenario2.Scenario2Config, args)
+            cfg = _config_file(Scenario2Config, args)
         else:
-            cfg = scenario2.Scenario2Config.quick() if args.quick else scenario2.Scenario2Config()
+            cfg = Scenario2Config.quick() if args.quick else Scenario2Config()
         over = {"recordings_path": args.recordings, "solver": args.solver}
     else:
-        mod = scenario1
+        study = Scenario1Study
         if args.config:
-            cfg = _config_file(scenario1.Scenario1Config, args)
+            cfg = _config_file(Scenario1Config, args)
             if args.test_episodes:
-                cfg = scenario1.Scenario1Config.with_test_episodes(cfg, args.test_episodes)
+                cfg = Scenario1Config.with_test_episodes(cfg, args.test_episodes)
         else:
-            cfg = scenario1.Scenario1Config.make(args.quick, args.test_episodes)
+            cfg = Scenario1Config.make(args.quick, args.test_episodes)
         over = {"predictor": args.predictor, "solver": args.solver}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v})
     out = _default_out(args)
-    doc = mod.run(cfg, out, args.cache, progress=not args.quiet)
+    # main() holds the lock on the results folder already
+    doc = study(cfg).run(out, args.cache, progress=not args.quiet, lock=False)
     print((Path(out) / "table.md").read_text())
     print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
     return 0
@@ -317,28 +315,29 @@ def _config_file(cls, args: argparse.Namespace):
 def _cmd_sweep(args: argparse.Namespace) -> int:
     import dataclasses
 
-    from cpjax.reproduce import sweep1
-    from cpjax.reproduce.scenario1 import Scenario1Config
+    from cpjax.studies import Scenario1Config, SweepConfig, SweepStudy
 
     if args.config:
-        sweep = _config_file(sweep1.SweepConfig, args)
+        sweep = _config_file(SweepConfig, args)
         cfg = sweep.scenario
         if args.test_episodes:
             cfg = Scenario1Config.with_test_episodes(cfg, args.test_episodes)
-        deltas = args.deltas or sweep.deltas
-        horizons = args.horizons or sweep.horizons
     else:
+        sweep = SweepConfig()
         cfg = Scenario1Config.make(args.quick, args.test_episodes)
-        deltas, horizons = args.deltas, args.horizons
     if args.predictor:
         cfg = dataclasses.replace(cfg, predictor=args.predictor)
+    grid = {"deltas": args.deltas, "horizons": args.horizons}
+    sweep = dataclasses.replace(sweep, scenario=cfg, **{k: tuple(v) for k, v in grid.items() if v})
     out = _default_out(args)
-    sweep1.run(cfg, out, args.cache, deltas, horizons, progress=not args.quiet)
+    # main() holds the lock on the results folder already
+    SweepStudy(sweep).run(out, args.cache, progress=not args.quiet, lock=False)
     print((Path(out) / "scenario1_delta_H.md").read_text())
     return 0
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    import dataclasses
     import json
 
     import numpy as np
@@ -347,15 +346,17 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from cpjax.data import Trajectories
     from cpjax.episodes import run_episodes
     from cpjax.episodes.metrics import summarize, table_rows
-    from cpjax.planning import MPCConfig
     from cpjax.predictors import load_predictor
     from cpjax.provenance import provenance, write_json
+    from cpjax.studies.config import EvaluateConfig
 
     start = time.perf_counter()
     cal, test = Trajectories.load(args.cal), Trajectories.load(args.test)
     predictor = load_predictor(args.predictor, cal.num_agents)
     table = calibrate(predictor, cal, args.delta, args.T, args.H)
-    cfg = MPCConfig(dt=test.dt, eps=args.eps, slack=args.slack, rho=args.rho)
+    cfg = dataclasses.replace(
+        EvaluateConfig().mpc, dt=test.dt, eps=args.eps, slack=args.slack, rho=args.rho
+    )
     x0, goal = np.array(args.x0), np.array(args.goal)
     metrics = {}
     for mode in args.modes:
@@ -386,6 +387,11 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    # the defaults come from the config dataclasses (cheap modules: no training, no solver)
+    from cpjax.predictors.config import TrainConfig
+    from cpjax.studies.config import EvaluateConfig, SweepConfig
+
+    train_defaults, ev_defaults, sweep_defaults = TrainConfig(), EvaluateConfig(), SweepConfig()
     p = _Parser(
         prog="cpjax",
         description="Safe planning among moving agents with conformal prediction (JAX).",
@@ -473,10 +479,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="train on the first part of a seeded split, e.g. 2000,2000,500",
     )
     tr.add_argument("--split-seed", type=_nonneg_int, default=0)
-    tr.add_argument("--epochs", type=_positive_int, default=40)
-    tr.add_argument("--lr", type=float, default=TRAIN_LR, help="learning rate (finite, > 0)")
-    tr.add_argument("--batch-size", type=_positive_int, default=64)
-    tr.add_argument("--seed", type=_nonneg_int, default=0)
+    tr.add_argument("--epochs", type=_positive_int, default=train_defaults.epochs)
+    tr.add_argument(
+        "--lr", type=float, default=train_defaults.lr, help="learning rate (finite, > 0)"
+    )
+    tr.add_argument("--batch-size", type=_positive_int, default=train_defaults.batch_size)
+    tr.add_argument("--seed", type=_nonneg_int, default=train_defaults.seed)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
@@ -501,9 +509,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     sw = sub.add_parser("sweep", help="scenario-1 sweep over δ and H (resumable JSONL)")
     sw.add_argument("--quick", action="store_true", help="the reduced data of --quick")
-    sw.add_argument("--deltas", type=_parse_deltas, default=None, help="default: sweep1.DELTAS")
     sw.add_argument(
-        "--horizons", type=_parse_horizons, default=None, help="default: sweep1.HORIZONS"
+        "--deltas",
+        type=_parse_deltas,
+        default=None,
+        help=f"default: {','.join(map(str, sweep_defaults.deltas))}",
+    )
+    sw.add_argument(
+        "--horizons",
+        type=_parse_horizons,
+        default=None,
+        help=f"default: {','.join(map(str, sweep_defaults.horizons))}",
     )
     sw.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     sw.add_argument("--test-episodes", type=_positive_int, default=None)
@@ -518,8 +534,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("evaluate", help="calibrate, then run MPC episodes on test recordings")
     ev.add_argument("--cal", required=True, help="calibration recordings (.npz)")
     ev.add_argument("--test", required=True, help="test recordings (.npz), one episode each")
-    ev.add_argument("--predictor", default="cv", help="cv or a checkpoint directory")
-    ev.add_argument("--delta", type=float, default=0.05)
+    ev.add_argument(
+        "--predictor", default=ev_defaults.predictor, help="cv or a checkpoint directory"
+    )
+    ev.add_argument("--delta", type=float, default=ev_defaults.delta)
     ev.add_argument("--T", type=_positive_int, required=True, help="mission steps")
     ev.add_argument("--H", type=_positive_int, default=None, help="horizon (default T)")
     ev.add_argument(
@@ -529,16 +547,24 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--eps",
         type=float,
-        default=SAFETY_DISTANCE,
+        default=ev_defaults.mpc.eps,
         help="safety distance ε (m) of the planner and the violation metric: the bodies' "
-        f"radii, default {SAFETY_DISTANCE:g} (cpjax.bodies); at 0 violations cannot be "
+        f"radii, default {ev_defaults.mpc.eps:g} (cpjax.bodies); at 0 violations cannot be "
         "measured",
     )
-    ev.add_argument("--no-slack", dest="slack", action="store_false")
-    ev.add_argument("--rho", type=float, default=1e4, help="slack penalty")
-    ev.add_argument("--modes", type=lambda s: s.split(","), default=["open", "closed"])
-    ev.add_argument("--solver", choices=["piqp", "osqp"], default="piqp")
-    ev.add_argument("--processes", type=_positive_int, default=1)
+    ev.add_argument(
+        "--no-slack",
+        dest="slack",
+        action="store_false",
+        default=ev_defaults.mpc.slack,
+        help="hard region constraints (default: slack on the regions)",
+    )
+    ev.add_argument(
+        "--rho", type=float, default=ev_defaults.mpc.rho, help="slack penalty (default %(default)g)"
+    )
+    ev.add_argument("--modes", type=lambda s: s.split(","), default=list(ev_defaults.modes))
+    ev.add_argument("--solver", choices=["piqp", "osqp"], default=ev_defaults.solver)
+    ev.add_argument("--processes", type=_positive_int, default=ev_defaults.processes)
     ev.add_argument("--out", default=None, help="metrics JSON to write")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)

@@ -1,4 +1,4 @@
-"""Scenario 1 of the paper, end to end (see cpjax.reproduce.scenario1).
+"""Scenario 1 of the paper, end to end (see cpjax.studies.scenario1).
 
     python experiments/scenario1.py            # the full run: 4500 recordings, social LSTM
     python experiments/scenario1.py --quick    # < 5 minutes: 1200 recordings, plain LSTM

@@ -1,4 +1,4 @@
-"""Scenario 2 of the paper on cpjax's intersection simulator (see cpjax.reproduce.scenario2).
+"""Scenario 2 of the paper on cpjax's intersection simulator (see cpjax.studies.scenario2).
 
     python experiments/scenario2.py            # 2600 scenes, 1000/1500/100
     python experiments/scenario2.py --quick    # < 5 minutes: 840 scenes, 200/600/40

@@ -1,4 +1,4 @@
-"""The shift study (see cpjax.reproduce.shift): scenario-1 regions on test pedestrians that
+"""The shift study (see cpjax.studies.shift): scenario-1 regions on test pedestrians that
 are faster (×1.25, ×1.5) or more numerous than in calibration, next to the exchangeable
 control (×1.0), open and closed loop, plus closed-loop ablations (planner ε = 0, no
 regions).
@@ -18,7 +18,7 @@ import logging
 import sys
 
 from cpjax import configfile
-from cpjax.reproduce import shift
+from cpjax.studies import ShiftConfig, ShiftStudy
 
 
 def main(argv=None) -> int:
@@ -34,16 +34,16 @@ def main(argv=None) -> int:
     if args.config and args.quick:
         ap.error("--config and --quick both choose the config; give one.")
     if args.config:
-        cfg = configfile.load(shift.ShiftConfig, args.config)
+        cfg = configfile.load(ShiftConfig, args.config)
     else:
-        cfg = shift.ShiftConfig.quick() if args.quick else shift.ShiftConfig()
+        cfg = ShiftConfig.quick() if args.quick else ShiftConfig()
     if args.predictor:
         cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
     if args.test_episodes:
         cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
     out = args.out or f"results/shift{'_quick' if args.quick else ''}"
     logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
-    shift.run(cfg, out, args.cache, progress=not args.quiet)
+    ShiftStudy(cfg).run(out, args.cache, progress=not args.quiet)
     with open(f"{out}/table.md") as f:
         print(f.read())
     return 0

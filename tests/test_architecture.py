@@ -11,14 +11,17 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "cpjax"
 
-# a layer may not import the layers that consume it
+# a layer may not import the layers that consume it (studies/ and reproduce/ are the top
+# layer, below only the command line)
+TOP = ("cpjax.studies", "cpjax.reproduce", "cpjax.cli")
 FORBIDDEN = {
-    "cpjax.planning": ("cpjax.episodes", "cpjax.reproduce", "cpjax.cli", "cpjax.predictors"),
-    "cpjax.conformal": ("cpjax.episodes", "cpjax.planning", "cpjax.reproduce", "cpjax.cli"),
-    "cpjax.episodes": ("cpjax.reproduce", "cpjax.cli"),
-    "cpjax.predictors": ("cpjax.episodes", "cpjax.planning", "cpjax.reproduce", "cpjax.cli"),
-    "cpjax.data": ("cpjax.episodes", "cpjax.planning", "cpjax.reproduce", "cpjax.cli"),
-    "cpjax.sim": ("cpjax.episodes", "cpjax.planning", "cpjax.reproduce", "cpjax.cli"),
+    "cpjax.planning": ("cpjax.episodes", *TOP, "cpjax.predictors"),
+    "cpjax.conformal": ("cpjax.episodes", "cpjax.planning", *TOP),
+    "cpjax.episodes": TOP,
+    "cpjax.predictors": ("cpjax.conformal", "cpjax.episodes", "cpjax.planning", *TOP),
+    "cpjax.data": ("cpjax.episodes", "cpjax.planning", *TOP),
+    "cpjax.sim": ("cpjax.episodes", "cpjax.planning", *TOP),
+    "cpjax.studies": ("cpjax.cli",),
 }
 
 
@@ -64,3 +67,18 @@ def test_no_private_name_is_imported_across_modules(name, path):
         assert not any(p.startswith("_") and p != "_version" for p in mod.split(".")), (
             f"{path.name}:{line} imports the private module {mod}"
         )
+
+
+def test_the_command_line_reads_its_defaults_without_the_heavy_layers():
+    """build_parser reads its defaults from the config dataclasses: neither training
+    (flax, optax), the episodes, the solvers nor the simulators get imported for it."""
+    import subprocess
+    import sys
+
+    heavy = ("flax", "optax", "osqp", "piqp", "cpjax.episodes", "cpjax.sim", "matplotlib")
+    code = (
+        "import sys, cpjax.cli; cpjax.cli.build_parser(); "
+        f"print([m for m in {heavy!r} if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]", out.stdout

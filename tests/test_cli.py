@@ -130,3 +130,43 @@ def test_data_orca_same_seed_same_bytes_any_batch_size(tmp_path, capsys):
         "b.npz",
         "b.run.json",
     ]
+
+
+def test_the_defaults_are_read_from_the_config_dataclasses():
+    """cpjax train / evaluate / sweep copy no default: they read TrainConfig,
+    EvaluateConfig and SweepConfig."""
+    from cpjax.cli import build_parser
+    from cpjax.predictors import TrainConfig
+    from cpjax.studies import EvaluateConfig, SweepConfig
+
+    p = build_parser()
+    tr = p.parse_args(["train", "--data", "d.npz", "--out", "o"])
+    t = TrainConfig()
+    assert (tr.lr, tr.epochs, tr.batch_size, tr.seed) == (t.lr, t.epochs, t.batch_size, t.seed)
+    ev = p.parse_args(
+        ["evaluate", "--cal", "c", "--test", "t", "--T", "5", "--x0=0,0,0,0", "--goal", "1,0"]
+    )
+    e = EvaluateConfig()
+    assert (ev.rho, ev.slack, ev.eps, ev.delta) == (e.mpc.rho, e.mpc.slack, e.mpc.eps, e.delta)
+    assert (ev.modes, ev.solver, ev.processes) == (list(e.modes), e.solver, e.processes)
+    assert ev.predictor == e.predictor
+    assert (
+        p.parse_args(
+            [
+                "evaluate",
+                "--cal",
+                "c",
+                "--test",
+                "t",
+                "--T",
+                "5",
+                "--x0=0,0,0,0",
+                "--goal",
+                "1,0",
+                "--no-slack",
+            ]
+        ).slack
+        is False
+    )
+    help_text = p._subparsers._group_actions[0].choices["sweep"].format_help()
+    assert ",".join(map(str, SweepConfig().deltas)) in help_text

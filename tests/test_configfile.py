@@ -8,10 +8,7 @@ import pytest
 from cpjax import configfile
 from cpjax.cli import main
 from cpjax.planning import MPCConfig
-from cpjax.reproduce.scenario1 import Scenario1Config
-from cpjax.reproduce.scenario2 import Scenario2Config
-from cpjax.reproduce.shift import ShiftConfig, ShiftLevel
-from cpjax.reproduce.sweep1 import SweepConfig
+from cpjax.studies import Scenario1Config, Scenario2Config, ShiftConfig, ShiftLevel, SweepConfig
 
 CONFIGS = [
     Scenario1Config(),

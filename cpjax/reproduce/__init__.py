@@ -1,1 +1,2 @@
-"""Scripted reproductions of the paper's case studies."""
+"""What is left of the reproductions here: their figures (:mod:`.figures`); the studies
+themselves live in :mod:`cpjax.studies`."""

@@ -23,96 +23,24 @@ and a rerun with the same configuration skips it; ``metrics.json``, ``table.md``
 from __future__ import annotations
 
 import dataclasses
-import logging
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cpjax import configfile
-from cpjax.reproduce.common import Laps, cache_key, folders
-from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
+from cpjax.studies.base import Context, Prepared, Report
+from cpjax.studies.cache import StudyCache, cache_key
+from cpjax.studies.config import LEVELS, Scenario1Config, ShiftConfig, ShiftLevel
+from cpjax.studies.scenario1 import Scenario1Study, run_controller
 
-log = logging.getLogger(__name__)
+__all__ = ["CONTROLLERS", "LEVELS", "ShiftConfig", "ShiftLevel", "ShiftStudy", "level_data"]
 
-
-@dataclasses.dataclass(frozen=True)
-class ShiftLevel:
-    """One test distribution.
-
-    Attributes:
-      name: the row label. speed: factor on the pedestrians' preferred and maximum speed.
-      num_agents: pedestrians per scene (None: as in calibration).
-    """
-
-    name: str
-    speed: float = 1.0
-    num_agents: int | None = None
-
-    def __post_init__(self):
-        if not (np.isfinite(self.speed) and self.speed > 0):
-            raise ValueError(f"ShiftLevel.speed must be a positive factor; got {self.speed}.")
-        if self.num_agents is not None and self.num_agents < 1:
-            raise ValueError(f"ShiftLevel.num_agents must be >= 1; got {self.num_agents}.")
-
-
-LEVELS = (
-    ShiftLevel("speed ×1.0 (exchangeable)", 1.0),
-    ShiftLevel("speed ×1.25", 1.25),
-    ShiftLevel("speed ×1.5", 1.5),
-    ShiftLevel("6 pedestrians", 1.0, 6),
-)
 CONTROLLERS = ("open", "closed", "closed_planner_eps0", "closed_no_regions")
 
 
-@dataclasses.dataclass(frozen=True)
-class ShiftConfig:
-    """Settings of the shift study.
-
-    Attributes:
-      base: the scenario-1 configuration that gives the calibration data, the table and
-        the planner (its test split is not used). The predictor defaults to constant
-        velocity: the study is about the regions, and CV ties the plain LSTM on these
-        scenes (docs/predictors.md); pass ``base.predictor = "social_lstm"`` for the
-        paper's predictor.
-      levels: the test distributions. test_episodes: episodes per level. test_seed: the
-        seed of every level's test scenes (≠ the calibration data's seed).
-      ablations: also run the closed loop with ε = 0 in the planner and with C = 0.
-    """
-
-    base: Scenario1Config = Scenario1Config(predictor="cv")
-    levels: tuple[ShiftLevel, ...] = LEVELS
-    test_episodes: int = 500
-    test_seed: int = 1
-    ablations: bool = True
-
-    def __post_init__(self):
-        if self.test_episodes < 1:
-            raise ValueError(f"test_episodes must be >= 1; got {self.test_episodes}.")
-        if self.test_seed < 0 or self.test_seed == self.base.seed:
-            raise ValueError(
-                f"test_seed must be >= 0 and differ from the calibration seed "
-                f"{self.base.seed}; got {self.test_seed}."
-            )
-        if len({lv.name for lv in self.levels}) != len(self.levels) or not self.levels:
-            raise ValueError("levels must be non-empty with distinct names.")
-
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["base"] = self.base.to_dict()
-        return d
-
-    @classmethod
-    def quick(cls) -> ShiftConfig:
-        """A reduced run: the quick scenario-1 split and 100 episodes per level."""
-        base = dataclasses.replace(Scenario1Config.quick(), predictor="cv")
-        return cls(base=base, test_episodes=100)
-
-
-def level_data(cfg: ShiftConfig, level: ShiftLevel, cache_dir: Path, progress: bool = False):
-    """The test recordings of one level (cached by the simulator config and seed)."""
-    from cpjax.data import Trajectories
+def level_data(cfg: ShiftConfig, level: ShiftLevel, cache: StudyCache, progress: bool = False):
+    """The test recordings of one level (cached by the simulator config and seed), and
+    the simulator config that made them."""
     from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
 
     base = CircleCrossingConfig(T=cfg.base.T)
@@ -122,45 +50,50 @@ def level_data(cfg: ShiftConfig, level: ShiftLevel, cache_dir: Path, progress: b
         num_agents=level.num_agents or base.num_agents,
         orca=dataclasses.replace(base.orca, max_speed=base.orca.max_speed * level.speed),
     )
-    key = cache_key(sim.to_dict())
-    path = cache_dir / f"orca_shift_{cfg.test_episodes}_{cfg.test_seed}_{key}.npz"
-    if path.exists():
-        return Trajectories.load(path), sim
-    traj, _ = generate_circle_crossing(cfg.test_episodes, cfg.test_seed, sim, progress=progress)
-    traj.save(path)
-    return traj, sim
+
+    def simulate():
+        return generate_circle_crossing(cfg.test_episodes, cfg.test_seed, sim, progress=progress)[0]
+
+    name = f"orca_shift_{cfg.test_episodes}_{cfg.test_seed}_{cache_key(sim.to_dict())}"
+    return cache.trajectories(name, simulate), sim
 
 
 def _cell_id(cfg: ShiftConfig, level: ShiftLevel, controller: str) -> str:
     return cache_key([cfg.to_dict(), dataclasses.asdict(level), controller])
 
 
-def run(
-    cfg: ShiftConfig,
-    out: str | Path,
-    cache_dir: str | Path = "cache",
-    progress: bool = True,
-) -> dict[str, Any]:
-    """Run every (level, controller) cell not yet in ``out/cells.jsonl``; write
-    metrics.json, table.md and shift.png from all of them."""
-    from cpjax.conformal import calibration_scores, table_from_scores
-    from cpjax.episodes import Predictions, run_episodes
-    from cpjax.episodes.metrics import summarize
-    from cpjax.io import OutputLock, append_jsonl, atomic_write_text, read_jsonl
-    from cpjax.provenance import provenance, write_json
+@dataclasses.dataclass(frozen=True)
+class ShiftCells:
+    """Every (level, controller) cell's row, in the config's order, and how many this run
+    computed (the others were read back from ``cells.jsonl``)."""
 
-    start = time.perf_counter()
-    out, cache_dir = folders(out, cache_dir)
-    laps = Laps("shift", progress)
-    b = cfg.base
-    with OutputLock(out):
-        jsonl = out / "cells.jsonl"
+    cells: list[dict[str, Any]]
+    computed: int
+
+
+@dataclasses.dataclass(frozen=True)
+class ShiftStudy(Scenario1Study):
+    """The shift study: scenario 1's calibration (its ``base``), each level's own test
+    scenes, the controllers of :data:`CONTROLLERS` per level, resumable by cell."""
+
+    config: ShiftConfig = ShiftConfig()
+    name = "shift"
+
+    @property
+    def scenario(self) -> Scenario1Config:
+        return self.config.base
+
+    def controllers(self) -> tuple[str, ...]:
+        return CONTROLLERS if self.config.ablations else CONTROLLERS[:2]
+
+    def episodes(self, prep: Prepared, ctx: Context) -> ShiftCells:
+        from cpjax.episodes import Predictions
+        from cpjax.episodes.metrics import summarize
+        from cpjax.io import append_jsonl, read_jsonl
+
+        cfg, b, table = self.config, self.config.base, prep.calibration.table
+        jsonl = ctx.out / "cells.jsonl"
         done = {row["id"]: row for row in read_jsonl(jsonl)}
-        with laps("calibration"):
-            train_set, cal, _ = load_data(b, cache_dir, progress)
-            predictor, pinfo = load_predictor(b, train_set, cache_dir, progress)
-            scores, defined = calibration_scores(predictor, cal, b.T, b.T)
-            table = table_from_scores(np.asarray(scores), b.delta, b.T, defined=defined)
         runs = {
             "open": ("open", b.mpc, table),
             "closed": ("closed", b.mpc, table),
@@ -174,35 +107,21 @@ def run(
                 ),
             ),
         }
-        names = CONTROLLERS if cfg.ablations else CONTROLLERS[:2]
-        x0, goal = np.array(b.x0), np.array(b.goal)
+        names = self.controllers()
         computed = 0
         for level in cfg.levels:
             todo = [c for c in names if _cell_id(cfg, level, c) not in done]
             if not todo:
                 continue
-            with laps(f"{level.name}: data and predictions"):
-                test, sim = level_data(cfg, level, cache_dir, progress)
-                preds = Predictions.of(predictor, test, b.T, b.T)
+            with ctx.lap(f"{level.name}: data and predictions"):
+                test, sim = level_data(cfg, level, ctx.cache, ctx.progress)
+                preds = Predictions.of(prep.predictor, test, b.T, b.T)
             for c in todo:
                 mode, mpc, tab = runs[c]
-                with laps(f"{level.name}: {c}"):
-                    r = run_episodes(
-                        mpc,
-                        predictor,
-                        tab,
-                        test,
-                        x0,
-                        goal,
-                        mode=mode,
-                        workers=b.workers,
-                        processes=b.processes,
-                        predictions=preds,
-                        solver=b.solver,
-                    )
+                with ctx.lap(f"{level.name}: {c}"):
+                    r = run_controller(b, mode, mpc, prep.predictor, tab, test, preds)
                     # every controller is judged at the study's safety distance
-                    r = r.judged_at(b.mpc.eps)
-                    m = summarize(r, tab)
+                    m = summarize(r.judged_at(b.mpc.eps), tab)
                 row = {
                     "id": _cell_id(cfg, level, c),
                     "level": level.name,
@@ -215,26 +134,26 @@ def run(
                 append_jsonl(jsonl, row)
                 done[row["id"]] = row
                 computed += 1
-                if progress:
-                    log.info("[shift] %s / %s: %s", level.name, c, m["verdict_line"])
+                ctx.log("%s / %s: %s", level.name, c, m["verdict_line"])
         cells = [done[_cell_id(cfg, lv, c)] for lv in cfg.levels for c in names]
-        wall = time.perf_counter() - start
+        return ShiftCells(cells, computed)
+
+    def figures(self, prep: Prepared, cells: ShiftCells, ctx: Context) -> None:
+        plot(self.config, cells.cells, ctx.out / "shift.png")
+
+    def report(self, prep: Prepared, cells: ShiftCells, wall_s: float) -> Report:
+        cfg, pinfo = self.config, prep.predictor_info
         doc = {
             "study": "shift",
             "predictor": pinfo,
-            "table": table.to_dict(),
+            "table": prep.calibration.table.to_dict(),
             "levels": [dataclasses.asdict(lv) for lv in cfg.levels],
-            "controllers": list(names),
-            "cells": cells,
-            "cells_computed_this_run": computed,
-            "timings_s": laps.timings,
-            "provenance": provenance(cfg.to_dict(), b.seed, wall),
+            "controllers": list(self.controllers()),
+            "cells": cells.cells,
+            "cells_computed_this_run": cells.computed,
         }
-        write_json(out / "metrics.json", doc)
-        atomic_write_text(out / "config.toml", configfile.dumps(cfg))  # --config reruns it
-        atomic_write_text(out / "table.md", markdown(cfg, cells, pinfo, wall, computed))
-        plot(cfg, cells, out / "shift.png")
-    return doc
+        text = markdown(cfg, cells.cells, pinfo, wall_s, cells.computed)
+        return Report(doc, {"table.md": text})
 
 
 LABELS = {

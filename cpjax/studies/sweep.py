@@ -1,99 +1,89 @@
-"""The δ × H sweep on scenario 1 (data and predictor as in :mod:`.scenario1`)."""
+"""The δ × H sweep on scenario 1 (data and predictor as in :mod:`.scenario1`): every
+(δ, H) cell of the closed loop and every δ of the open loop (H = T), appended to
+``scenario1_delta_H.jsonl`` as it finishes; a rerun resumes (:mod:`cpjax.episodes.sweep`).
+The markdown table and the plot are written from all cells at the end."""
 
 from __future__ import annotations
 
 import dataclasses
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cpjax import configfile
-from cpjax.io import atomic_write_text, save_figure
-from cpjax.reproduce.scenario1 import Scenario1Config, load_data, load_predictor
+from cpjax.io import save_figure
+from cpjax.studies.base import Context, Prepared, Report
+from cpjax.studies.config import Scenario1Config, SweepConfig
+from cpjax.studies.scenario1 import Scenario1Study
 
-DELTAS = (0.01, 0.05, 0.1, 0.2)
-HORIZONS = (5, 10, 20)
+JSONL = "scenario1_delta_H.jsonl"
 
 
 @dataclasses.dataclass(frozen=True)
-class SweepConfig:
-    """A δ × H sweep: the scenario-1 study it runs on, and its grid (every δ in (0, 1),
-    every H ≥ 1). Written as config.toml beside the sweep's results."""
+class SweepCells:
+    """The sweep's rows (one per cell, as they read back from the JSONL file) and how
+    many of them a previous run left in the file."""
 
-    scenario: Scenario1Config = Scenario1Config()
-    deltas: tuple[float, ...] = DELTAS
-    horizons: tuple[int, ...] = HORIZONS
-
-    def __post_init__(self):
-        for d in self.deltas:
-            if not 0 < d < 1:
-                raise ValueError(f"SweepConfig.deltas: every δ must be in (0, 1); got {d}.")
-        for H in self.horizons:
-            if int(H) != H or H < 1:
-                raise ValueError(f"SweepConfig.horizons: every H must be >= 1; got {H}.")
-        if not self.deltas or not self.horizons:
-            raise ValueError("SweepConfig needs at least one δ and one H.")
+    rows: list[dict[str, Any]]
+    resumed: int
 
 
-def run(
-    cfg: Scenario1Config,
-    out_dir: str | Path,
-    cache_dir: str | Path = "cache",
-    deltas=None,
-    horizons=None,
-    progress: bool = True,
-) -> list[dict[str, Any]]:
-    from cpjax.episodes.sweep import read_cells, run_sweep
-    from cpjax.provenance import provenance, write_json
+@dataclasses.dataclass(frozen=True)
+class SweepStudy(Scenario1Study):
+    """The δ × H sweep: scenario 1's data and predictor; each cell calibrates its own δ
+    (one sorted score sweep shared by all, in :func:`~cpjax.episodes.sweep.run_sweep`)."""
 
-    start = time.perf_counter()
-    deltas = DELTAS if deltas is None else tuple(deltas)
-    horizons = HORIZONS if horizons is None else tuple(horizons)
-    out_dir, cache_dir = Path(out_dir), Path(cache_dir)
-    train_set, cal, test = load_data(cfg, cache_dir, progress)
-    predictor, pinfo = load_predictor(cfg, train_set, cache_dir, progress)
-    jsonl = out_dir / "scenario1_delta_H.jsonl"
-    resumed = len(read_cells(jsonl))  # cells a previous run left in the file (not redone)
-    rows = run_sweep(
-        cfg.mpc,
-        predictor,
-        cal,
-        test,
-        np.array(cfg.x0),
-        np.array(cfg.goal),
-        T=cfg.T,
-        deltas=deltas,
-        horizons=horizons,
-        modes=("closed", "open"),
-        out=jsonl,
-        solver=cfg.solver,
-        workers=cfg.workers,
-        processes=cfg.processes,
-        progress=progress,
-        extra={"predictor": pinfo["name"]},
-    )
-    plot(rows, out_dir / "scenario1_delta_H.png")
-    atomic_write_text(out_dir / "scenario1_delta_H.md", markdown(rows, cfg))
-    sweep = SweepConfig(cfg, tuple(deltas), tuple(horizons))
-    atomic_write_text(out_dir / "config.toml", configfile.dumps(sweep))  # --config reruns it
-    write_json(
-        out_dir / "scenario1_delta_H_provenance.json",
-        provenance(
-            {
-                **cfg.to_dict(),
-                "deltas": list(deltas),
-                "horizons": list(horizons),
-                # a resumed run's wall time covers only the cells it computed
-                "cells": len(rows),
-                "cells_resumed_from_file": resumed,
-            },
-            cfg.seed,
-            time.perf_counter() - start,
-        ),
-    )
-    return rows
+    config: SweepConfig = SweepConfig()
+    name = "sweep"
+    metrics_file = "scenario1_delta_H_provenance.json"
+
+    @property
+    def scenario(self) -> Scenario1Config:
+        return self.config.scenario
+
+    def calibrate(self, predictor, data) -> None:
+        """None: run_sweep makes every δ's table from one score sweep, and only for the
+        cells it still has to run."""
+        return None
+
+    def episodes(self, prep: Prepared, ctx: Context) -> SweepCells:
+        from cpjax.episodes.sweep import read_cells, run_sweep
+
+        cfg = self.scenario
+        jsonl = ctx.out / JSONL
+        resumed = len(read_cells(jsonl))  # cells a previous run left in the file (not redone)
+        rows = run_sweep(
+            cfg.mpc,
+            prep.predictor,
+            prep.data.cal,
+            prep.data.test,
+            np.array(cfg.x0),
+            np.array(cfg.goal),
+            T=cfg.T,
+            deltas=self.config.deltas,
+            horizons=self.config.horizons,
+            modes=("closed", "open"),
+            out=jsonl,
+            solver=cfg.solver,
+            workers=cfg.workers,
+            processes=cfg.processes,
+            progress=ctx.progress,
+            extra={"predictor": prep.predictor_info["name"]},
+        )
+        return SweepCells(rows, resumed)
+
+    def figures(self, prep: Prepared, cells: SweepCells, ctx: Context) -> None:
+        plot(cells.rows, ctx.out / "scenario1_delta_H.png")
+
+    def report(self, prep: Prepared, cells: SweepCells, wall_s: float) -> Report:
+        doc = {
+            "study": "sweep",
+            "predictor": prep.predictor_info,
+            "cells": len(cells.rows),
+            # a resumed run's wall time covers only the cells it computed
+            "cells_resumed_from_file": cells.resumed,
+        }
+        return Report(doc, {"scenario1_delta_H.md": markdown(cells.rows, self.scenario)})
 
 
 def markdown(rows, cfg) -> str:

@@ -1,0 +1,48 @@
+"""The studies: the paper's scenarios 1 and 2, the δ × H sweep and the shift study, each a
+frozen config (:mod:`cpjax.studies.config`) plus hooks on one skeleton
+(:class:`~cpjax.studies.base.Study`: config → data → predictor → calibrate → episodes →
+report, with the cache of :mod:`cpjax.studies.cache`).
+
+    from cpjax.studies import Scenario1Config, Scenario1Study
+    doc = Scenario1Study(Scenario1Config.quick()).run("results/scenario1_quick")
+
+The top layer: nothing below it (planning, episodes, conformal, predictors, data, sim)
+imports it. Heavy modules (the episodes, the simulators, training) are imported inside
+the hooks, so importing this package stays cheap for the command line.
+"""
+
+from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.cache import PredictorSpec, StudyCache
+from cpjax.studies.config import (
+    EvaluateConfig,
+    Scenario1Config,
+    Scenario2Config,
+    ShiftConfig,
+    ShiftLevel,
+    SweepConfig,
+)
+from cpjax.studies.scenario1 import Scenario1Study
+from cpjax.studies.scenario2 import Scenario2Study
+from cpjax.studies.shift import ShiftStudy
+from cpjax.studies.sweep import SweepStudy
+
+__all__ = [
+    "Calibration",
+    "Context",
+    "Data",
+    "EvaluateConfig",
+    "PredictorSpec",
+    "Prepared",
+    "Report",
+    "Scenario1Config",
+    "Scenario1Study",
+    "Scenario2Config",
+    "Scenario2Study",
+    "ShiftConfig",
+    "ShiftLevel",
+    "ShiftStudy",
+    "Study",
+    "StudyCache",
+    "SweepConfig",
+    "SweepStudy",
+]

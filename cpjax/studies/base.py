@@ -1,0 +1,222 @@
+"""The Study skeleton: config → data → predictor → calibrate → episodes → report.
+
+A study is a frozen config plus hooks. :meth:`Study.run` is the one skeleton every study
+goes through: it locks the results folder, opens the cache, times each stage, calls the
+hooks in order and writes what every study writes (the metrics file with the stage
+timings and the provenance, the effective ``config.toml`` that ``--config`` reruns, the
+report's text files), each atomically. The hooks hold the study's own choices:
+
+=============  ==================================================================
+``data``       the recordings, split into train / cal / test (:class:`Data`)
+``predictor``  the predictor: a :class:`~cpjax.studies.cache.PredictorSpec` from
+               ``predictor_spec``, trained or read back by the cache
+``calibrate``  the region table (:class:`Calibration`), or None when the episodes
+               calibrate per cell (the δ × H sweep)
+``episodes``   the controllers on the test episodes; returns the study's results
+``figures``    the figures, drawn into the results folder
+``report``     the metrics document and the text files (:class:`Report`)
+=============  ==================================================================
+
+A study object holds only its config; what a run computes travels between the hooks
+as typed values (:class:`Prepared`, the study's results), never as state on the study.
+"""
+
+from __future__ import annotations
+
+import abc
+import contextlib
+import dataclasses
+import logging
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from cpjax import configfile
+from cpjax.conformal.table import RegionTable
+from cpjax.data.trajectories import Trajectories
+from cpjax.io import OutputLock, atomic_write_text
+from cpjax.predictors.base import Predictor
+from cpjax.provenance import provenance, write_json
+from cpjax.studies.cache import PredictorSpec, StudyCache
+
+log = logging.getLogger(__name__)
+
+
+class Laps:
+    """Wall time of each named stage of a run, logged as it ends when ``progress``.
+
+    with laps("data"):
+        ...
+    laps.timings  # {"data": 1.23, ...}
+    """
+
+    def __init__(self, tag: str, progress: bool):
+        self.tag, self.progress = tag, progress
+        self.timings: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def __call__(self, name: str):
+        start = time.perf_counter()
+        yield
+        self.timings[name] = round(time.perf_counter() - start, 2)
+        if self.progress:
+            log.info("[%s] %s: %.1f s", self.tag, name, self.timings[name])
+
+
+@dataclasses.dataclass(frozen=True)
+class Data:
+    """A study's recordings: ``train`` fits the predictor, ``cal`` calibrates the regions,
+    ``test`` holds one episode per recording (a study that draws its own test scenes,
+    the shift study, leaves it unused)."""
+
+    train: Trajectories
+    cal: Trajectories
+    test: Trajectories
+
+
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+    """The calibrated regions.
+
+    Attributes:
+      table: the region table C[t, κ] the controllers plan with.
+      scores: f32[K, T, H] the calibration scores, where the report draws them (Fig. 2).
+      defined: bool[T, H] the cells the calibration recordings cover (with ``scores``).
+    """
+
+    table: RegionTable
+    scores: np.ndarray | None = None
+    defined: np.ndarray | None = None
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared:
+    """What the first three stages give the episodes and the report."""
+
+    data: Data
+    predictor: Predictor
+    predictor_info: dict[str, Any]  # name, training log, whether read from the cache
+    calibration: Calibration | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Report:
+    """What a study writes: ``doc`` (the metrics file; the skeleton adds ``timings_s``
+    and ``provenance``) and ``texts`` (file name → text, e.g. table.md)."""
+
+    doc: dict[str, Any]
+    texts: dict[str, str]
+
+
+@dataclasses.dataclass(frozen=True)
+class Context:
+    """Where a run writes and caches, and how it reports progress (handed to the hooks)."""
+
+    out: Path
+    cache: StudyCache
+    laps: Laps
+    progress: bool
+
+    def lap(self, name: str):
+        """Time a stage (``with ctx.lap("closed_loop"): ...``)."""
+        return self.laps(name)
+
+    def log(self, msg: str, *args: Any) -> None:
+        """A progress line, tagged with the study's name (only with ``progress``)."""
+        if self.progress:
+            log.info("[%s] " + msg, self.laps.tag, *args)
+
+
+class Study(abc.ABC):
+    """A study: a frozen ``config`` plus the hooks :meth:`run` calls in order.
+
+    Subclasses are frozen dataclasses with one field, ``config``, and set ``name`` (the
+    tag of log lines) and, if not "metrics.json", ``metrics_file``.
+    """
+
+    name: ClassVar[str]
+    metrics_file: ClassVar[str] = "metrics.json"
+    config: Any
+
+    @property
+    def seed(self) -> int:
+        """The seed the provenance records."""
+        return self.config.seed
+
+    # -- the hooks, in the order run() calls them ---------------------------------------
+
+    @abc.abstractmethod
+    def data(self, ctx: Context) -> Data:
+        """The recordings, split."""
+
+    @abc.abstractmethod
+    def predictor_spec(self) -> PredictorSpec:
+        """Which predictor to train (or read back)."""
+
+    def predictor(self, data: Data, ctx: Context) -> tuple[Predictor, dict[str, Any]]:
+        """The predictor, trained on ``data.train`` or read from the cache."""
+        return ctx.cache.predictor(self.predictor_spec(), data.train, ctx.progress)
+
+    @abc.abstractmethod
+    def calibrate(self, predictor: Predictor, data: Data) -> Calibration | None:
+        """The region table from ``data.cal``."""
+
+    @abc.abstractmethod
+    def episodes(self, prep: Prepared, ctx: Context) -> Any:
+        """The controllers on the test episodes; the results ``report`` reads."""
+
+    @abc.abstractmethod
+    def figures(self, prep: Prepared, results: Any, ctx: Context) -> None:
+        """Draw the figures into ``ctx.out``."""
+
+    @abc.abstractmethod
+    def report(self, prep: Prepared, results: Any, wall_s: float) -> Report:
+        """The metrics document and the text files (``wall_s``: the run so far)."""
+
+    # -- the skeleton ---------------------------------------------------------------------
+
+    def run(
+        self,
+        out: str | Path,
+        cache_dir: str | Path = "cache",
+        *,
+        progress: bool = True,
+        lock: bool = True,
+    ) -> dict[str, Any]:
+        """Run the study; write its results to ``out`` and return the metrics document.
+
+        Args:
+          out: the results folder (created). cache_dir: recordings and checkpoints.
+          progress: log a line per stage (logger "cpjax").
+          lock: hold :class:`~cpjax.io.OutputLock` on ``out`` for the run (False when the
+            caller already holds it, as the command line does).
+        """
+        start = time.perf_counter()
+        out = Path(out)
+        with OutputLock(out) if lock else contextlib.nullcontext():
+            out.mkdir(parents=True, exist_ok=True)
+            ctx = Context(out, StudyCache(cache_dir), Laps(self.name, progress), progress)
+            with ctx.lap("data"):
+                data = self.data(ctx)
+            with ctx.lap("predictor"):
+                predictor, info = self.predictor(data, ctx)
+            with ctx.lap("calibration"):
+                calibration = self.calibrate(predictor, data)
+            prep = Prepared(data, predictor, info, calibration)
+            results = self.episodes(prep, ctx)
+            with ctx.lap("figures"):
+                self.figures(prep, results, ctx)
+            wall = time.perf_counter() - start
+            report = self.report(prep, results, wall)
+            doc = {
+                **report.doc,
+                "timings_s": ctx.laps.timings,
+                "provenance": provenance(self.config.to_dict(), self.seed, wall),
+            }
+            write_json(out / self.metrics_file, doc)
+            atomic_write_text(out / "config.toml", configfile.dumps(self.config))
+            for name, text in report.texts.items():
+                atomic_write_text(out / name, text)
+        return doc

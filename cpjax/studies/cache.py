@@ -1,0 +1,89 @@
+"""The studies' cache: simulated recordings and trained predictors, each stored under a
+name made from everything that made it, and rebuilt when missing.
+
+Recordings are ``<name>.npz`` files (:meth:`StudyCache.trajectories`); predictors are
+checkpoint folders ``models/<tag>_<key>`` (:meth:`StudyCache.predictor`), keyed by the
+study's identity of the training data, the training config and the training data's
+content, so regenerated data retrain the model instead of reusing a stale checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpjax.data.trajectories import Trajectories
+from cpjax.predictors.base import Predictor
+from cpjax.predictors.config import TrainConfig
+from cpjax.predictors.loading import train_or_load
+
+
+def cache_key(obj: Any) -> str:
+    """A short stable hash of a JSON-serialisable description (cache file names)."""
+    return hashlib.sha1(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:10]
+
+
+def data_digest(traj: Trajectories) -> str:
+    """A short hash of a Trajectories' arrays (cache keys of models trained on them)."""
+    h = hashlib.sha1()
+    for a in (traj.pos, traj.valid):
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    h.update(repr((float(traj.dt), int(traj.t0))).encode())
+    return h.hexdigest()[:12]
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictorSpec:
+    """The predictor a study trains (or reads back).
+
+    Attributes:
+      model: "cv" (constant velocity, nothing to train), "lstm" or "social_lstm".
+      train: the training settings.
+      tag: the checkpoint folder's prefix (e.g. "scenario1_lstm").
+      identity: what names the training data beyond their content (recordings, split,
+        seed, ...); part of the cache key.
+    """
+
+    model: str
+    train: TrainConfig
+    tag: str
+    identity: tuple = ()
+
+
+class StudyCache:
+    """The cache folder of the studies (a thin shell: it holds the folder; what to build
+    comes from the caller)."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def trajectories(self, name: str, make: Callable[[], Trajectories]) -> Trajectories:
+        """The recordings cached as ``<name>.npz``, or ``make()``'s, saved there."""
+        path = self.root / f"{name}.npz"
+        if path.exists():
+            return Trajectories.load(path)
+        traj = make()
+        traj.save(path)
+        return traj
+
+    def checkpoint_dir(self, spec: PredictorSpec, train_set: Trajectories) -> Path:
+        """The checkpoint folder of ``spec`` trained on ``train_set``."""
+        key = cache_key([*spec.identity, spec.train.to_dict(), data_digest(train_set)])
+        return self.root / "models" / f"{spec.tag}_{key}"
+
+    def predictor(
+        self, spec: PredictorSpec, train_set: Trajectories, progress: bool = True
+    ) -> tuple[Predictor, dict[str, Any]]:
+        """The study's predictor, trained on ``train_set`` or read from its checkpoint
+        (:func:`cpjax.predictors.train_or_load`). Returns (predictor, info)."""
+        d = None if spec.model == "cv" else self.checkpoint_dir(spec, train_set)
+        return train_or_load(spec.model, train_set, spec.train, d, progress)

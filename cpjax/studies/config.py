@@ -1,0 +1,299 @@
+"""The studies' settings: one frozen dataclass per study, validated on construction.
+
+Each study (:mod:`cpjax.studies`) is one of these configs plus its hooks; every run writes
+its effective config as ``config.toml`` (:mod:`cpjax.configfile`), which ``--config``
+reads back into the same class. Nothing here imports JAX or a solver, so the command
+line reads its defaults from this module (``cpjax evaluate``'s planner, the sweep's δ and
+H lists) instead of copying them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+from cpjax.bodies import SAFETY_DISTANCE
+from cpjax.planning.config import MPCConfig
+from cpjax.validate import check_choice, check_int, check_probability, check_real, check_seed
+
+#: The studies' planner: the paper's MPC at the bodies' safety distance ε with an L1 slack
+#: on the region constraints (penalty ρ = 1e4). A re-prediction can put p_{t+1}, which
+#: u_t cannot move, inside a region, so hard regions lose recursive feasibility in the
+#: closed loop; solves that use slack are counted in the metrics and keep a verdict from
+#: HELD. Each study changes what its scenario needs.
+SOFT_REGION_PLANNER = MPCConfig(eps=SAFETY_DISTANCE, slack=True, rho=1e4)
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario1Config:
+    """Settings of the scenario-1 reproduction (defaults: the paper's full run).
+
+    Attributes:
+      recordings, split: ORCA recordings and the train/cal/test split sizes.
+      predictor: "social_lstm", "lstm" or "cv" (constant velocity, no training).
+      epochs: training epochs (early stopping on a validation part of the train split).
+      delta, T: failure probability and mission length (δ̄ = δ/T per region).
+      x0, goal: robot start state (x, y, θ, v) and goal position.
+      mpc: the planner (:data:`SOFT_REGION_PLANNER`: ε = SAFETY_DISTANCE, 0.5 m, slack on
+        the regions). Cold solves (the open loop, the closed loop's first step) get up to
+        80 SQP iterations (from rest they need ~50 to converge; at 30 two thirds stopped
+        early, 5 % costlier), warm re-solves 8.
+      solver: QP backend ("piqp" or "osqp"). workers: QP threads (they overlap OSQP
+        solves; PIQP holds the GIL). processes: worker processes the batch is split over.
+      seed: data, split and training seed. figure_episode: the test episode drawn in
+        Fig. 3 and the GIF.
+      paper_eps0: also run both controllers at the paper's ε = 0, for the cost
+        comparison with the paper only (violations cannot be measured there).
+    """
+
+    recordings: int = 4500
+    split: tuple[int, int, int] = (2000, 2000, 500)
+    predictor: str = "social_lstm"
+    epochs: int = 30
+    delta: float = 0.05
+    T: int = 20
+    x0: tuple[float, float, float, float] = (-5.0, 0.0, 0.0, 0.0)
+    goal: tuple[float, float] = (5.0, 0.0)
+    mpc: MPCConfig = dataclasses.replace(SOFT_REGION_PLANNER, max_iter=80, max_iter_warm=8)
+    solver: str = "piqp"
+    workers: int = 1
+    processes: int = 2
+    seed: int = 0
+    figure_episode: int = 0
+    paper_eps0: bool = True
+
+    @classmethod
+    def quick(cls) -> Scenario1Config:
+        """A reduced run (< 5 minutes on 2 CPU cores): 1200 recordings split 400/600/200,
+        a plain LSTM trained for 6 epochs. K = 600 calibration recordings still give
+        finite regions (p = ⌈601 · 0.9975⌉ = 600 ≤ K)."""
+        return cls(recordings=1200, split=(400, 600, 200), predictor="lstm", epochs=6)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["mpc"] = dataclasses.asdict(self.mpc)
+        return d
+
+    @classmethod
+    def make(cls, quick: bool = False, test_episodes: int | None = None) -> Scenario1Config:
+        """The full or quick run, optionally with another number of test episodes (more
+        recordings are simulated when the split needs them)."""
+        cfg = cls.quick() if quick else cls()
+        return cls.with_test_episodes(cfg, test_episodes) if test_episodes else cfg
+
+    @staticmethod
+    def with_test_episodes(cfg: Scenario1Config, test_episodes: int) -> Scenario1Config:
+        """``cfg`` with another number of test episodes (more recordings are simulated
+        when the split needs them)."""
+        s = cfg.split
+        return dataclasses.replace(
+            cfg,
+            split=(s[0], s[1], test_episodes),
+            recordings=max(cfg.recordings, s[0] + s[1] + test_episodes),
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario2Config:
+    """Settings of the scenario-2 reproduction (defaults: the paper's sizes).
+
+    Attributes:
+      recordings, split: intersection scenes and the train/cal/test split sizes.
+      recordings_path: the user's own CSV/npz recordings instead of the simulator.
+      epochs: LSTM training epochs. delta, T_cal, H: failure probability, calibration
+        length (δ̄ = δ/T_cal) and horizon.
+      mission_steps, dt: the mission (60 steps of Δ = 0.5 s).
+      x0, goal: the car's start state (x, y, θ, v) and goal.
+      mpc: the planner (:data:`SOFT_REGION_PLANNER` at Δ = 1/2 s, ε = 1 m, the car's
+        bounds and workspace, the goal distance in the cost).
+      solver, processes, seed, figure_episode: as in :class:`Scenario1Config`.
+    """
+
+    recordings: int = 2600
+    split: tuple[int, int, int] = (1000, 1500, 100)
+    recordings_path: str | None = None
+    epochs: int = 20
+    delta: float = 0.05
+    T_cal: int = 30
+    H: int = 10
+    mission_steps: int = 60
+    dt: float = 0.5
+    x0: tuple[float, float, float, float] = (3.0, -30.0, math.pi / 2, 4.0)
+    goal: tuple[float, float] = (3.0, 40.0)
+    mpc: MPCConfig = dataclasses.replace(
+        SOFT_REGION_PLANNER,
+        dt=0.5,
+        eps=1.0,
+        phi_max=0.5,
+        a_max=3.0,
+        v_max=10.0,
+        box=(-45.0, 45.0, -45.0, 45.0),
+        goal_mode="cost",
+        w_goal=5.0,
+        r_goal=2.0,
+        max_iter=80,
+        max_iter_warm=8,
+    )
+    solver: str = "piqp"
+    processes: int = 2
+    seed: int = 0
+    figure_episode: int = 0
+
+    def __post_init__(self):
+        n = "Scenario2Config."
+        check_int(n + "recordings", self.recordings, 1)
+        if len(self.split) != 3:
+            raise ValueError(f"{n}split must be (train, cal, test) counts; got {self.split!r}.")
+        for name, c in zip(("train", "cal", "test"), self.split, strict=True):
+            check_int(f"{n}split[{name}]", c, 1)
+        if self.recordings_path is None and sum(self.split) > self.recordings:
+            raise ValueError(
+                f"{n}split {tuple(self.split)} needs {sum(self.split)} recordings; "
+                f"recordings={self.recordings}."
+            )
+        check_int(n + "epochs", self.epochs, 1)
+        check_probability(n + "delta", self.delta)
+        check_int(n + "T_cal", self.T_cal, 1)
+        check_int(n + "H", self.H, 1)
+        check_int(n + "mission_steps", self.mission_steps, 1)
+        check_real(n + "dt", self.dt, 0.0, lo_open=True)
+        for name, v, size in (("x0", self.x0, 4), ("goal", self.goal, 2)):
+            if len(v) != size:
+                raise ValueError(f"{n}{name} must have {size} numbers; got {v!r}.")
+            for i, x in enumerate(v):
+                check_real(f"{n}{name}[{i}]", x)
+        check_choice(n + "solver", self.solver, ("piqp", "osqp"))
+        check_int(n + "processes", self.processes, 1)
+        check_seed(n + "seed", self.seed)
+        check_int(n + "figure_episode", self.figure_episode, 0, self.split[2] - 1)
+
+    @classmethod
+    def quick(cls) -> Scenario2Config:
+        """< 5 minutes: 840 scenes split 200/600/40 (K = 600 ≥ 599, the smallest K with
+        finite regions at δ/30 = 0.00167), the LSTM trained 4 epochs."""
+        return cls(recordings=840, split=(200, 600, 40), epochs=4)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["mpc"] = dataclasses.asdict(self.mpc)
+        return d
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """A δ × H sweep: the scenario-1 study it runs on, and its grid (every δ in (0, 1),
+    every H ≥ 1). Written as config.toml beside the sweep's results."""
+
+    scenario: Scenario1Config = Scenario1Config()
+    deltas: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2)
+    horizons: tuple[int, ...] = (5, 10, 20)
+
+    def __post_init__(self):
+        for d in self.deltas:
+            if not 0 < d < 1:
+                raise ValueError(f"SweepConfig.deltas: every δ must be in (0, 1); got {d}.")
+        for H in self.horizons:
+            if int(H) != H or H < 1:
+                raise ValueError(f"SweepConfig.horizons: every H must be >= 1; got {H}.")
+        if not self.deltas or not self.horizons:
+            raise ValueError("SweepConfig needs at least one δ and one H.")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scenario": self.scenario.to_dict(),
+            "deltas": list(self.deltas),
+            "horizons": list(self.horizons),
+        }
+
+
+@dataclasses.dataclass(frozen=True)
+class ShiftLevel:
+    """One test distribution of the shift study.
+
+    Attributes:
+      name: the row label. speed: factor on the pedestrians' preferred and maximum speed.
+      num_agents: pedestrians per scene (None: as in calibration).
+    """
+
+    name: str
+    speed: float = 1.0
+    num_agents: int | None = None
+
+    def __post_init__(self):
+        if not (math.isfinite(self.speed) and self.speed > 0):
+            raise ValueError(f"ShiftLevel.speed must be a positive factor; got {self.speed}.")
+        if self.num_agents is not None and self.num_agents < 1:
+            raise ValueError(f"ShiftLevel.num_agents must be >= 1; got {self.num_agents}.")
+
+
+LEVELS = (
+    ShiftLevel("speed ×1.0 (exchangeable)", 1.0),
+    ShiftLevel("speed ×1.25", 1.25),
+    ShiftLevel("speed ×1.5", 1.5),
+    ShiftLevel("6 pedestrians", 1.0, 6),
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ShiftConfig:
+    """Settings of the shift study.
+
+    Attributes:
+      base: the scenario-1 configuration that gives the calibration data, the table and
+        the planner (its test split is not used). The predictor defaults to constant
+        velocity: the study is about the regions, and CV ties the plain LSTM on these
+        scenes (docs/predictors.md); pass ``base.predictor = "social_lstm"`` for the
+        paper's predictor.
+      levels: the test distributions. test_episodes: episodes per level. test_seed: the
+        seed of every level's test scenes (≠ the calibration data's seed).
+      ablations: also run the closed loop with ε = 0 in the planner and with C = 0.
+    """
+
+    base: Scenario1Config = Scenario1Config(predictor="cv")
+    levels: tuple[ShiftLevel, ...] = LEVELS
+    test_episodes: int = 500
+    test_seed: int = 1
+    ablations: bool = True
+
+    def __post_init__(self):
+        if self.test_episodes < 1:
+            raise ValueError(f"test_episodes must be >= 1; got {self.test_episodes}.")
+        if self.test_seed < 0 or self.test_seed == self.base.seed:
+            raise ValueError(
+                f"test_seed must be >= 0 and differ from the calibration seed "
+                f"{self.base.seed}; got {self.test_seed}."
+            )
+        if len({lv.name for lv in self.levels}) != len(self.levels) or not self.levels:
+            raise ValueError("levels must be non-empty with distinct names.")
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["base"] = self.base.to_dict()
+        return d
+
+    @classmethod
+    def quick(cls) -> ShiftConfig:
+        """A reduced run: the quick scenario-1 split and 100 episodes per level."""
+        base = dataclasses.replace(Scenario1Config.quick(), predictor="cv")
+        return cls(base=base, test_episodes=100)
+
+
+@dataclasses.dataclass(frozen=True)
+class EvaluateConfig:
+    """The defaults of ``cpjax evaluate`` (calibrate on the user's recordings, then run
+    the controllers on the user's test recordings); the command line overrides them.
+
+    Attributes:
+      predictor: "cv" or a checkpoint directory. delta: failure probability δ.
+      mpc: the planner (:data:`SOFT_REGION_PLANNER`; Δ is taken from the test data).
+      modes: the controllers ("open", "closed"). solver: QP backend. processes: worker
+        processes the batch is split over.
+    """
+
+    predictor: str = "cv"
+    delta: float = 0.05
+    mpc: MPCConfig = SOFT_REGION_PLANNER
+    modes: tuple[str, ...] = ("open", "closed")
+    solver: str = "piqp"
+    processes: int = 1

@@ -1,0 +1,240 @@
+"""The paper's scenario 1, end to end: ORCA data, a trained predictor, conformal regions
+at δ = 0.05 over T = 20, and open- and closed-loop MPC on every test episode.
+
+The robot (the kinematic bicycle, Δ = 1/8 s) starts at rest at (−5, 0) heading +x and
+must end within 0.25 m of (5, 0) after T = 20 steps, crossing the circle-crossing scene
+(radius 4 m, 3 pedestrians) while keeping ‖p_τ − Ŷ_{τ|t,j}‖ ≥ ε + C_{τ|t}. The paper
+does not print the robot's start and goal; these give a J of the paper's size.
+
+The safety distance is ε = 0.5 m (:data:`cpjax.bodies.SAFETY_DISTANCE`: ORCA's
+pedestrian radius 0.3 m plus the robot's 0.2 m, the paper's own example c = ‖x − y‖ − 0.5),
+used by the planner and by the violation metric alike. The paper's figure uses ε = 0,
+where c is a distance and can never be negative; that run is repeated (``paper_eps0``)
+only to compare J with the paper, and its violation column reads "not measurable at
+ε = 0". Data and checkpoints are cached under ``cache_dir`` and rebuilt when missing;
+results go to ``out``.
+
+:class:`Scenario1Study` also gives the δ × H sweep and the shift study their data,
+predictor and calibration (their ``scenario`` is a :class:`Scenario1Config`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from cpjax.conformal import calibration_scores, min_calibration_size, table_from_scores
+from cpjax.predictors.config import TrainConfig
+from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.cache import PredictorSpec, cache_key
+from cpjax.studies.config import Scenario1Config
+
+PAPER = {
+    "coverage_t0": "498/500",
+    "cost_open_loop": 414.0,
+    "cost_closed_loop": 367.1,
+    "delta": 0.05,
+    "data": "4500 ORCA recordings (TrajNet++), 2000/2000/500",
+    "solver": "CasADi + Ipopt",
+}
+
+
+def run_controller(cfg: Scenario1Config, mode: str, mpc, predictor, table, test, preds, **kw):
+    """One controller ("open" or "closed") with planner ``mpc`` on scenario 1's test
+    episodes: the robot's start and goal, solver, threads and processes of ``cfg``."""
+    from cpjax.episodes import run_episodes
+
+    return run_episodes(
+        mpc,
+        predictor,
+        table,
+        test,
+        np.array(cfg.x0),
+        np.array(cfg.goal),
+        mode=mode,
+        workers=cfg.workers,
+        processes=cfg.processes,
+        predictions=preds,
+        solver=cfg.solver,
+        **kw,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario1Runs:
+    """The episodes of scenario 1: the test predictions, and per run ("open", "closed",
+    and at the paper's ε = 0 "open_eps0", "closed_eps0") its BatchResult and metrics."""
+
+    preds: Any  # cpjax.episodes.Predictions
+    results: dict[str, Any]
+    metrics: dict[str, dict]
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario1Study(Study):
+    """Scenario 1: ORCA recordings, the trained predictor, Theorem 1's table at
+    (δ, T = H), both controllers at ε and (``paper_eps0``) at the paper's ε = 0."""
+
+    config: Scenario1Config = Scenario1Config()
+    name = "scenario1"
+
+    @property
+    def scenario(self) -> Scenario1Config:
+        """The scenario-1 settings of the data, predictor and calibration (the sweep and
+        the shift study hold theirs inside their own config)."""
+        return self.config
+
+    @property
+    def seed(self) -> int:
+        return self.scenario.seed
+
+    def data(self, ctx: Context) -> Data:
+        """The ORCA recordings (cached) and their train/cal/test split."""
+        from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
+
+        cfg = self.scenario
+        sim = CircleCrossingConfig(T=cfg.T)
+
+        def simulate():
+            return generate_circle_crossing(cfg.recordings, cfg.seed, sim, progress=ctx.progress)[0]
+
+        name = f"orca_{cfg.recordings}_{cfg.seed}_{cache_key(sim.to_dict())}"
+        traj = ctx.cache.trajectories(name, simulate)
+        return Data(*traj.split(list(cfg.split), seed=cfg.seed))
+
+    def predictor_spec(self) -> PredictorSpec:
+        """Constant velocity, or an LSTM trained on the train split (the checkpoint is
+        keyed by the data, model, epochs and seed)."""
+        cfg = self.scenario
+        return PredictorSpec(
+            model=cfg.predictor,
+            train=TrainConfig(epochs=cfg.epochs, seed=cfg.seed),
+            tag=f"scenario1_{cfg.predictor}",
+            identity=(cfg.recordings, cfg.split, cfg.seed, cfg.predictor),
+        )
+
+    def calibrate(self, predictor, data: Data) -> Calibration:
+        """Theorem 1's table from one sweep of the calibration set, with the scores
+        Fig. 2 draws."""
+        cfg = self.scenario
+        scores, defined = calibration_scores(predictor, data.cal, cfg.T, cfg.T)
+        scores = np.asarray(scores)
+        table = table_from_scores(scores, cfg.delta, cfg.T, defined=defined)
+        return Calibration(table, scores, defined)
+
+    def episodes(self, prep: Prepared, ctx: Context) -> Scenario1Runs:
+        from cpjax.episodes import Predictions
+        from cpjax.episodes.metrics import summarize
+
+        cfg, table, test = self.config, prep.calibration.table, prep.data.test
+        with ctx.lap("predictions"):
+            preds = Predictions.of(prep.predictor, test, cfg.T, cfg.T)
+        runs = [(mode, mode, cfg.mpc) for mode in ("open", "closed")]
+        if cfg.paper_eps0:  # the paper's ε = 0, for its cost comparison only
+            eps0 = dataclasses.replace(cfg.mpc, eps=0.0)
+            runs += [(f"{m}_eps0", m, eps0) for m in ("open", "closed")]
+        results, metrics = {}, {}
+        for key, mode, mpc in runs:
+            with ctx.lap(f"{key}_loop"):
+                r = run_controller(
+                    cfg, mode, mpc, prep.predictor, table, test, preds, progress=ctx.progress
+                )
+            results[key], metrics[key] = r, summarize(r, table)
+            ctx.log("%s loop: %s", key, metrics[key]["verdict_line"])
+        return Scenario1Runs(preds, results, metrics)
+
+    def figures(self, prep: Prepared, runs: Scenario1Runs, ctx: Context) -> None:
+        """Fig. 2 (score histograms with C lines), Fig. 3 (snapshots) and the GIF."""
+        from cpjax.reproduce import figures as figs
+
+        cfg, cal = self.config, prep.calibration
+        test, table, out = prep.data.test, cal.table, ctx.out
+        # Fig. 2's lines: C for several T (only those the calibration set can make
+        # finite: K ≥ min_calibration_size(δ, T))
+        K = cal.scores.shape[0]
+        C_by_T = {
+            T_: table_from_scores(cal.scores, cfg.delta, T_, defined=cal.defined).C.tolist()
+            for T_ in (1, 5, 10, 20)
+            if K >= min_calibration_size(cfg.delta, T_)
+        }
+        # the paper's Fig. 2 cells (t = 10, τ = 15, 18); short missions: their middle
+        ft, taus = (10, (15, 18)) if cfg.T >= 18 else (cfg.T // 2, (cfg.T // 2 + 1, cfg.T))
+        figs.score_histograms(cal.scores, C_by_T, out / "fig2_scores.png", ft, taus, cfg.mpc.dt)
+        e = cfg.figure_episode
+        g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
+        shown = {m: runs.results[m] for m in ("open", "closed")}
+        figs.snapshots(*g, test, runs.preds, table, shown, e, out / "fig3_snapshots.png")
+        figs.animation(*g, test, runs.preds, table, runs.results["closed"], e, out / "episode.gif")
+
+    def report(self, prep: Prepared, runs: Scenario1Runs, wall_s: float) -> Report:
+        from cpjax.episodes.metrics import table_rows
+
+        cfg, m, pinfo = self.config, runs.metrics, prep.predictor_info
+        doc = {
+            "scenario": "scenario1",
+            "paper": PAPER,
+            "predictor": pinfo,
+            "table": prep.calibration.table.to_dict(),
+            "metrics": m,
+        }
+        return Report(doc, {"table.md": _table_md(cfg, m, pinfo, table_rows(m), wall_s)})
+
+
+def _table_md(cfg, m, pinfo, rows, wall) -> str:
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, verdict_md
+
+    o, c = m["open"], m["closed"]
+    cov = c["coverage"]["joint_t0"]
+    one = c["coverage"]["one_step"]
+    eps = cfg.mpc.eps
+    paper_cost = {k: m.get(f"{k}_eps0", m[k])["cost"]["all"]["mean"] for k in ("open", "closed")}
+    cost_note = "ε = 0, as the paper" if cfg.paper_eps0 else f"ε = {eps:g}"
+    lines = [
+        "# Scenario 1: ours beside the paper",
+        "",
+        f"Predictor: {pinfo['name']}; δ = {cfg.delta}, T = {cfg.T}, "
+        f"{cfg.split[0]}/{cfg.split[1]}/{cfg.split[2]} recordings (train/cal/test), "
+        f"QP solver {cfg.solver}; safety distance ε = {eps:g} m (pedestrian 0.3 m + robot "
+        f"0.2 m); wall time {wall:.0f} s.",
+        "",
+        "| quantity | paper | cpjax |",
+        "|---|---|---|",
+        f"| test recordings inside all C_τ\\|0 | {PAPER['coverage_t0']} | "
+        f"{cov['covered']}/{cov['total']} ({guarantee_text(cov['guaranteed'])}) |",
+        f"| test recordings inside all one-step C_t+1\\|t (Theorem 3's event) | — | "
+        f"{one['covered']}/{one['total']} [{one['ci95'][0]:.3f}, {one['ci95'][1]:.3f}] "
+        f"({guarantee_text(one['guaranteed'])}) |",
+        f"| mean cost J, open loop ({cost_note}) | {PAPER['cost_open_loop']} | "
+        f"{paper_cost['open']:.1f} |",
+        f"| mean cost J, closed loop ({cost_note}) | {PAPER['cost_closed_loop']} | "
+        f"{paper_cost['closed']:.1f} |",
+        f"| runs with a violation at ε = {eps:g}, open loop (95 % CI) | — | "
+        f"{fmt_rate(o['violations'])} (bound δ = {cfg.delta}) |",
+        f"| runs with a violation at ε = {eps:g}, closed loop (95 % CI) | — | "
+        f"{fmt_rate(c['violations'])} (bound δ = {cfg.delta}) |",
+        f"| verdict, open / closed loop | — | {o['verdict']['value']} / {c['verdict']['value']} |",
+        "",
+        "Violations count the continuous margin (the robot and the pedestrians moving "
+        "linearly between samples); “at samples” counts τ = 1..T only. Costs are the "
+        "paper's J = Σ v² averaged over all episodes (the headline); the mean over the "
+        "episodes that reached the goal is beside it. At ε = 0 the margin is a distance, "
+        "so violations are not measurable there.",
+        "",
+        *rows,
+        "",
+        *verdict_md("Open loop", o),
+        "",
+        *verdict_md("Closed loop", c),
+        "",
+        "Why the numbers differ from the paper's: the recordings are ours (cpjax's ORCA "
+        "port of TrajNet++'s circle crossing; the authors' scenes are not public), the "
+        "robot's start and goal are not given in the paper (ours: (−5, 0) at rest to "
+        "(5, 0), 10 m in 2.5 s), the solver is SQP on sparse QPs instead of Ipopt, and the "
+        "planner carries an L1 slack (penalty 1e4) on the regions for recursive "
+        "feasibility; the episodes that applied a plan with slack are counted above and "
+        "keep the verdict from HELD, since the theorems assume none.",
+        "",
+    ]
+    return "\n".join(lines)

@@ -1,0 +1,239 @@
+"""The studies on tiny configurations: every output is written and the table agrees with
+the metrics; the skeleton runs any config plus hooks; the cache trains once."""
+
+import dataclasses
+import json
+
+import pytest
+
+from cpjax.predictors import TrainConfig
+from cpjax.studies import (
+    Calibration,
+    Data,
+    PredictorSpec,
+    Report,
+    Scenario1Config,
+    Scenario1Study,
+    Scenario2Config,
+    Scenario2Study,
+    ShiftConfig,
+    ShiftLevel,
+    ShiftStudy,
+    Study,
+    StudyCache,
+)
+
+
+def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
+    cfg = dataclasses.replace(
+        Scenario1Config(),
+        recordings=175,
+        split=(1, 170, 4),
+        predictor="cv",
+        T=8,
+        delta=0.05,
+        processes=1,
+    )
+    doc = Scenario1Study(cfg).run(tmp_path / "out", tmp_path / "cache", progress=False)
+    out = tmp_path / "out"
+    for f in ("table.md", "metrics.json", "fig2_scores.png", "fig3_snapshots.png", "episode.gif"):
+        assert (out / f).stat().st_size > 0, f
+    m = json.loads((out / "metrics.json").read_text())["metrics"]
+    assert m["open"]["episodes"] == m["closed"]["episodes"] == 4
+    table = (out / "table.md").read_text()
+    # the paper's cost comparison runs at ε = 0; the headline safety at ε > 0
+    assert f"{m['closed_eps0']['cost']['all']['mean']:.1f}" in table
+    assert m["closed_eps0"]["eps"] == 0 and m["closed"]["eps"] == cfg.mpc.eps > 0
+    assert m["closed_eps0"]["verdict"]["value"] in ("NOT_ESTABLISHED", "VIOLATED")
+    assert "not measurable at ε = 0" in table
+    c0 = m["closed"]["coverage"]["joint_t0"]
+    assert f"{c0['covered']}/{c0['total']}" in table
+    for mode in ("open", "closed"):
+        v = m[mode]["verdict"]
+        assert v["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
+        assert f"**{mode.capitalize()} loop: {v['value']}**" in table
+    assert doc["provenance"]["seed"] == 0 and "versions" in doc["provenance"]
+    # the effective config, written beside the results, reruns the study (--config)
+    from cpjax import configfile
+
+    assert configfile.load(Scenario1Config, out / "config.toml") == cfg
+
+
+def test_scenario2_pipeline_on_imported_recordings(tmp_path):
+    from cpjax.data.recorded import records_from_trajectories, write_records
+    from cpjax.sim.intersection import IntersectionConfig, generate_intersection
+
+    raw, _ = generate_intersection(
+        110, seed=5, cfg=IntersectionConfig(duration=12.0, history=5.0), batch=128
+    )
+    path = write_records(tmp_path / "rec.npz", records_from_trajectories(raw))
+    cfg = dataclasses.replace(
+        Scenario2Config(),
+        recordings_path=str(path),
+        split=(2, 105, 3),
+        epochs=1,
+        T_cal=5,
+        H=3,
+        mission_steps=6,
+        processes=1,
+    )
+    Scenario2Study(cfg).run(tmp_path / "out", tmp_path / "cache", progress=False)
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())["metrics"]
+    assert m["episodes"] == 3
+    pooled = m["one_step_pooled"]
+    assert pooled["all_steps"]["total"] == 3 * 6
+    assert 0.0 <= pooled["all_steps"]["rate"] <= 1.0
+    assert (tmp_path / "out" / "fig5_snapshots.png").stat().st_size > 0
+
+
+def test_too_few_recordings_is_a_clear_error(tmp_path):
+    cfg = dataclasses.replace(Scenario2Config(), recordings_path=str(tmp_path / "x.csv"))
+    with pytest.raises(FileNotFoundError):
+        Scenario2Study(cfg).run(tmp_path / "out", tmp_path / "cache", progress=False)
+    assert not (tmp_path / "out" / "metrics.json").exists()
+
+
+def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
+    base = dataclasses.replace(
+        Scenario1Config(),
+        recordings=175,
+        split=(1, 170, 4),
+        predictor="cv",
+        T=8,
+        processes=1,
+    )
+    levels = (ShiftLevel("x1", 1.0), ShiftLevel("x1.5", 1.5))
+    cfg = ShiftConfig(base=base, levels=levels, test_episodes=3)
+    out = tmp_path / "shift"
+    doc = ShiftStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    assert len(doc["cells"]) == 2 * 4 and doc["cells_computed_this_run"] == 8
+    for f in ("table.md", "metrics.json", "shift.png", "cells.jsonl"):
+        assert (out / f).stat().st_size > 0, f
+    for cell in json.loads((out / "metrics.json").read_text())["cells"]:
+        m = cell["metrics"]
+        assert m["eps"] == base.mpc.eps > 0
+        assert m["verdict"]["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
+        if cell["controller"] == "closed_planner_eps0":
+            assert m["planner_eps"] == 0 and m["verdict"]["value"] != "HELD"
+    table = (out / "table.md").read_text()
+    assert "closed loop, no regions" in table and "x1.5" in table
+    from cpjax import configfile
+
+    assert configfile.load(ShiftConfig, out / "config.toml") == cfg
+    again = ShiftStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]
+
+
+# -- the skeleton and the cache ---------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class _CoverageConfig:
+    """A study of one's own: random walkers, constant velocity, coverage on the test set."""
+
+    recordings: int = 150
+    split: tuple[int, int, int] = (10, 120, 20)
+    delta: float = 0.2
+    T: int = 4
+    seed: int = 3
+
+    def to_dict(self):
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class _CoverageStudy(Study):
+    config: _CoverageConfig = _CoverageConfig()
+    name = "coverage"
+
+    def data(self, ctx):
+        from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+        c = self.config
+        walkers = WalkerConfig(num_steps=c.T + 6, t0=5)
+        traj = ctx.cache.trajectories(
+            f"walkers_{c.recordings}_{c.seed}",
+            lambda: random_walkers(c.recordings, c.seed, walkers),
+        )
+        return Data(*traj.split(list(c.split), seed=c.seed))
+
+    def predictor_spec(self):
+        return PredictorSpec("cv", TrainConfig(), tag="coverage_cv")
+
+    def calibrate(self, predictor, data):
+        from cpjax.conformal import calibrate
+
+        return Calibration(calibrate(predictor, data.cal, self.config.delta, self.config.T))
+
+    def episodes(self, prep, ctx):
+        from cpjax.conformal import evaluate_coverage
+
+        with ctx.lap("coverage"):
+            return evaluate_coverage(prep.predictor, prep.calibration.table, prep.data.test)
+
+    def figures(self, prep, results, ctx):
+        (ctx.out / "fig.txt").write_text("drawn")
+
+    def report(self, prep, results, wall_s):
+        doc = {"predictor": prep.predictor_info, "coverage": results.to_dict()}
+        return Report(doc, {"table.md": f"{results.summary()}\n"})
+
+
+def test_a_config_plus_hooks_runs_through_the_skeleton(tmp_path):
+    """Any config plus hooks is a study: the skeleton times every stage, writes the
+    metrics with timings and provenance, the config and the texts, and the rerun from
+    the cache gives the same document."""
+    from cpjax.conformal import calibrate, evaluate_coverage
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    cfg = _CoverageConfig()
+    out = tmp_path / "out"
+    doc = _CoverageStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk["coverage"] == doc["coverage"]
+    assert set(doc["timings_s"]) == {"data", "predictor", "calibration", "coverage", "figures"}
+    assert doc["provenance"]["config"] == cfg.to_dict() and doc["provenance"]["seed"] == cfg.seed
+    assert doc["predictor"] == {"name": "constant_velocity"}
+    assert (out / "table.md").read_text().strip() and (out / "fig.txt").read_text() == "drawn"
+    assert (tmp_path / "cache" / f"walkers_{cfg.recordings}_{cfg.seed}.npz").exists()
+    # the same numbers as the layers called by hand
+    traj = random_walkers(cfg.recordings, cfg.seed, WalkerConfig(num_steps=cfg.T + 6, t0=5))
+    _, cal, test = traj.split(list(cfg.split), seed=cfg.seed)
+    table = calibrate(ConstantVelocity(), cal, cfg.delta, cfg.T)
+    assert doc["coverage"] == evaluate_coverage(ConstantVelocity(), table, test).to_dict()
+    again = _CoverageStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    assert again["coverage"] == doc["coverage"]
+
+
+def test_the_study_locks_its_results_folder(tmp_path):
+    from cpjax.io import OutputLock, OutputLocked
+
+    with OutputLock(tmp_path / "out"), pytest.raises(OutputLocked):
+        _CoverageStudy().run(tmp_path / "out", tmp_path / "cache", progress=False)
+
+
+def test_the_cache_trains_a_predictor_once_and_keys_it_by_its_data(tmp_path):
+    import numpy as np
+
+    from cpjax.predictors import prediction_sweep
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    walkers = WalkerConfig(num_steps=16, t0=5)
+    train_a = random_walkers(12, 0, walkers)
+    train_b = random_walkers(12, 1, walkers)
+    cache = StudyCache(tmp_path / "cache")
+    spec = PredictorSpec("lstm", TrainConfig(epochs=1, rollout_horizon=4), "t_lstm", ("a",))
+    first, info = cache.predictor(spec, train_a, progress=False)
+    assert info["cached_checkpoint"] is False and info["name"] == "lstm"
+    again, info2 = cache.predictor(spec, train_a, progress=False)
+    assert info2["cached_checkpoint"] is True and info2["train_log"] == info["train_log"]
+    pa = prediction_sweep(first, train_a, 4, 4)[0]
+    pb = prediction_sweep(again, train_a, 4, 4)[0]
+    np.testing.assert_array_equal(np.asarray(pa), np.asarray(pb))
+    # other training data, or another identity, name another checkpoint
+    assert cache.checkpoint_dir(spec, train_b) != cache.checkpoint_dir(spec, train_a)
+    other = dataclasses.replace(spec, identity=("b",))
+    assert cache.checkpoint_dir(other, train_a) != cache.checkpoint_dir(spec, train_a)
+    with pytest.raises(ValueError, match="cv, lstm or social_lstm"):
+        cache.predictor(dataclasses.replace(spec, model="gru"), train_a)
