@@ -20,12 +20,13 @@ class Status(enum.Enum):
 
     SOLVED = "solved"  # converged; the plan meets the goal (and, without slack, regions)
     MAX_ITER = "max_iter"  # iteration cap with the constraints met: a usable plan
+    RTI = "rti"  # a warm real-time iteration that passed its acceptance test: usable
     INFEASIBLE = "infeasible"  # no trajectory meeting the hard constraints was found
     SOLVER_ERROR = "solver_error"  # the QP solver failed
 
 
 #: statuses whose plan meets the constraints and may be applied
-USABLE = (Status.SOLVED, Status.MAX_ITER)
+USABLE = (Status.SOLVED, Status.MAX_ITER, Status.RTI)
 #: statuses after which an episode runs a fallback step
 FAILED = (Status.INFEASIBLE, Status.SOLVER_ERROR)
 #: their values, for the status string arrays of results (``np.isin(status, ...)``)

@@ -40,7 +40,7 @@ from cpjax.episodes.safety import continuous_margin, sample_margin
 from cpjax.planning import objective
 from cpjax.planning.backends import OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.sqp import MPCProblem, QPWarmStart, solve_mpc_batch
+from cpjax.planning.sqp import MPCProblem, QPWarmStart, seed_first_solves, solve_mpc_batch
 from cpjax.types import FAILED_VALUES, STATUS_DTYPE, USABLE
 
 MODES = ("open", "closed")
@@ -375,7 +375,10 @@ def run_episodes(
                 )
                 for b in range(B)
             ]
-            sols = solve_mpc_batch(cfg, problems, backends, pool)
+            if cfg.shared_cold_start:
+                problems = seed_first_solves(cfg, problems, solver, osqp)
+            # the open loop applies its one plan whole: it is solved to convergence
+            sols = solve_mpc_batch(dataclasses.replace(cfg, rti=False), problems, backends, pool)
             plans = np.zeros((B, T, 2))
             for b, s in enumerate(sols):
                 _record(status, iters, qp_iters, slack, stime, b, 0, s)
@@ -408,10 +411,12 @@ def run_episodes(
                             steps=M,  # a cold solve plans to the end of the mission
                         )
                     )
+                if t == 0 and cfg.shared_cold_start:
+                    problems = seed_first_solves(cfg, problems, solver, osqp)
                 sols = solve_mpc_batch(cfg, problems, backends, pool)
                 for b, s in enumerate(sols):
                     _record(status, iters, qp_iters, slack, stime, b, t, s)
-                    shifted = problems[b].u_init
+                    shifted = problems[b].u_init if problems[b].continues else None
                     if s.status in USABLE and s.u is not None:
                         plans[b], qps[b] = s.u, s.qp
                     else:

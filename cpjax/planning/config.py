@@ -32,6 +32,31 @@ class MPCConfig:
         re-solves from the shifted plan, in the manner of real-time iteration schemes);
         None: max_iter. A capped solve whose plan meets the constraints is MAX_ITER,
         a usable plan.
+      rti: real-time iteration (as acados' RTI): a warm solve (the closed loop's
+        re-solve from the shifted primal-dual solution) or a seeded first solve stops
+        at the first step that passes the acceptance test: the QP step was not cut by
+        the trust region, the merit ratio (actual / predicted decrease) is at least
+        ``rti_ratio`` (the quadratic model is accurate there, the iterate is in the
+        region of fast local convergence) and the rollout meets the hard constraints.
+        Such a solve is Status.RTI, a usable plan; one that fails the test goes on
+        iterating (warm: up to max_iter_warm). The runner turns it off for the open
+        loop, whose one plan is applied whole. docs/benchmarks.md measures its cost
+        against the converged closed loop.
+      rti_ratio: the acceptance test's merit ratio, in (0.1, 1].
+      shared_cold_start: the episode runner starts each first solve (t = 0, both loops)
+        from the best plan of a small library solved once per start and goal and shared
+        by every episode (planning.sqp.seed_first_solves: the agent-free plan and
+        detours), instead of the ≈ 50-iteration cold solve from rest.
+      adaptive_penalty: the merit prices the goal violation at twice the largest goal
+        multiplier seen plus one (nondecreasing, at most rho / mu_hard) instead of
+        rho / mu_hard, with a funnel: no step may take the goal violation beyond
+        max(feas_tol, its current value) in a warm solve, or beyond ``cold_funnel`` in
+        a first solve.
+      cold_funnel: that funnel's width in first solves (m).
+      soc_steps: second-order corrections per SQP step: after the QP step, up to this
+        many minimum-norm input corrections (no QP, a rollout each) move the rollout's
+        final position back to the QP's, through the linearisation's ∂p_M/∂u; each is
+        kept if it lowers the merit.
       cold_restarts: when a cold solve (no u_init) fails (INFEASIBLE, SOLVER_ERROR), it is
         restarted from guesses that steer by ±these angles (rad) in the first half of the
         mission and back in the second (a detour left or right); the best result is
@@ -69,6 +94,12 @@ class MPCConfig:
     w_prox: float = 1.0
     max_iter: int = 80
     max_iter_warm: int | None = None
+    rti: bool = False
+    rti_ratio: float = 0.5
+    shared_cold_start: bool = False
+    adaptive_penalty: bool = False
+    cold_funnel: float = 0.03
+    soc_steps: int = 0
     cold_restarts: tuple[float, ...] = (0.15, -0.15, 0.3, -0.3)
     tol: float = 1e-3
     trust_init: float = 0.5
@@ -105,6 +136,13 @@ class MPCConfig:
                 f"MPCConfig.max_iter and max_iter_warm must be >= 1; got {self.max_iter}, "
                 f"{self.max_iter_warm}."
             )
+        if self.soc_steps < 0 or self.cold_funnel < 0:
+            raise ValueError(
+                f"MPCConfig.soc_steps and cold_funnel must be >= 0; got {self.soc_steps}, "
+                f"{self.cold_funnel}."
+            )
+        if not 0.1 < self.rti_ratio <= 1.0:
+            raise ValueError(f"MPCConfig.rti_ratio must be in (0.1, 1]; got {self.rti_ratio}.")
         bx = self.box
         if len(bx) != 4 or not (bx[0] < bx[1] and bx[2] < bx[3]):
             raise ValueError(
@@ -119,6 +157,17 @@ class MPCConfig:
         if self.goal_sides < 3:
             raise ValueError(f"goal_sides must be >= 3; got {self.goal_sides}.")
 
+    @classmethod
+    def realtime(cls, **kw) -> MPCConfig:
+        """The fast closed-loop planner (issue #16): real-time iterations, the shared
+        cold start, the adaptive goal penalty with its funnel and three second-order
+        corrections per step; ``kw`` sets any other field."""
+        return cls(**{**REALTIME, **kw})
+
     @property
     def input_scale(self) -> np.ndarray:
         return np.array([self.phi_max, self.a_max])
+
+
+#: the fields :meth:`MPCConfig.realtime` sets
+REALTIME = dict(rti=True, shared_cold_start=True, adaptive_penalty=True, soc_steps=3)

@@ -50,6 +50,18 @@ from cpjax.types import USABLE, QPStatus, Status
 SQP = Generator[Request, Any, Solution]
 
 
+def terminal_sensitivity(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """∂p_M/∂u_k f64[2, M, 2] of the linearised dynamics x_{k+1} = A_k x_k + B_k u_k
+    (A f64[M, 4, 4], B f64[M, 4, 2]; x_0 is data, so A_0 does not enter)."""
+    M = len(B)
+    G = np.empty((2, M, 2))
+    Phi = np.eye(4)[:2]
+    for k in range(M - 1, -1, -1):
+        G[:, k, :] = Phi @ B[k]
+        Phi = Phi @ A[k]
+    return G
+
+
 def initial_inputs(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> np.ndarray:
     """A cold-start guess f64[M, 2]: no steering, the constant acceleration that would
     cover the distance to the goal in M steps. At rest the bicycle's linearisation has
@@ -174,8 +186,15 @@ def sqp(
         # a descent the QP predicted and never delivered (it stalled the SQP at tiny trust
         # radii). SOLVED still needs the full misses within feas_tol.
         dead = 0.5 * cfg.feas_tol
-        pen = float(np.maximum(reg - dead, 0.0).sum()) + max(gv - dead, 0.0)
-        return J, reg, gv, J + mu * pen
+        pen_r = float(np.maximum(reg - dead, 0.0).sum())
+        pen_g = max(gv - dead, 0.0)
+        return J, reg, gv, J + mu * pen_r + mu_goal[0] * pen_g
+
+    # the goal's penalty in the merit: mu, or with adaptive_penalty the classic exact-
+    # penalty rule, twice the largest goal multiplier of the QPs so far plus one (kept
+    # nondecreasing, at most mu); a goal penalty of 1e4 against multipliers of ~100 made
+    # every linearisation error of p_M (~1 mm) read as an ascent (the Maratos effect)
+    mu_goal = [1.0 if cfg.adaptive_penalty else mu]
 
     xs = yield Rollout(x0, us)
     J, reg, gv, merit = merit_of(xs, us)
@@ -197,8 +216,14 @@ def sqp(
     it, qp_it, qp_time = 0, 0, 0.0
     qp_errors = 0
     converged = False
-    is_warm = problem.u_init is not None and not cold and cfg.max_iter_warm is not None
-    cap = cfg.max_iter_warm if is_warm else cfg.max_iter
+    continues = problem.continues and not cold
+    cap = cfg.max_iter_warm if continues and cfg.max_iter_warm is not None else cfg.max_iter
+    rti = cfg.rti and (continues or problem.first) and not cold
+    # the goal funnel: with adaptive_penalty no step may take the goal violation beyond
+    # max(funnel, its current value): feas_tol for a warm solve, cold_funnel for a
+    # first solve (whose plan the corrections and later iterations still pull in)
+    funnel = cfg.feas_tol if continues else cfg.cold_funnel
+    rti_done = False
     while it < cap:
         it += 1
         if lin is None:
@@ -219,6 +244,7 @@ def sqp(
             hess_const = 0.5 * float(np.sum(zbar_k * Bz))
         else:
             hess_const = 0.0
+        trust_qp = trust
         res = yield SolveQP(backend, st, data, warm_x, warm_y)
         qp_it += res.iterations
         qp_time += res.solve_time_s
@@ -241,6 +267,11 @@ def sqp(
             slack_now = float(reg.max(initial=0))
             return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time, None)
         warm_x, warm_y = res.x, res.y
+        if cfg.adaptive_penalty and res.y is not None and st.goal_rows:
+            need = min(mu, 2.0 * float(np.abs(res.y[st.rows_goal]).max(initial=0.0)) + 1.0)
+            if need > mu_goal[0]:
+                mu_goal[0] = need
+                J, reg, gv, merit = merit_of(xs, us)
         z = res.x
         u_new = np.clip(
             z[st.n_x : st.n_x + st.n_u].reshape(M, 2), -cfg.input_scale, cfg.input_scale
@@ -269,8 +300,36 @@ def sqp(
             continue
         xs_n = yield Rollout(x0, u_new)
         J_n, reg_n, gv_n, merit_n = merit_of(xs_n, u_new)
+        G = None
+        for _ in range(cfg.soc_steps if st.goal_rows else 0):
+            if gv_n <= 0.5 * cfg.feas_tol:
+                break
+            # second-order correction of the terminal position (no QP): the minimum-norm
+            # change of the scaled inputs that moves the rollout's p_M back to the QP's,
+            # through the linearisation's sensitivity ∂p_M/∂u; kept if the merit drops
+            if G is None:
+                G = (terminal_sensitivity(A, B) * cfg.input_scale).reshape(2, -1)
+            e = xs_n[-1, :2] - z[[st.xi(M, 0), st.xi(M, 1)]]
+            du = -(G.T @ np.linalg.solve(G @ G.T + 1e-12 * np.eye(2), e)).reshape(M, 2)
+            u_c = np.clip(u_new + du * cfg.input_scale, -cfg.input_scale, cfg.input_scale)
+            xs_c = yield Rollout(x0, u_c)
+            c_parts = merit_of(xs_c, u_c)
+            if c_parts[3] < merit_n:
+                u_new, xs_n = u_c, xs_c
+                J_n, reg_n, gv_n, merit_n = c_parts
+            else:
+                break
         ratio = (merit - merit_n) / predicted
+        if cfg.adaptive_penalty and gv_n > max(funnel, gv):
+            ratio = -np.inf  # outside the goal funnel: rejected
         step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
+        full_step = step < 0.9 * trust_qp  # not cut by the trust region
+        if rti and ratio >= cfg.rti_ratio and full_step and feasible(cfg, reg_n, gv_n):
+            # the real-time iteration's acceptance test (MPCConfig.rti): a full step that
+            # the quadratic model predicted well, meeting the hard constraints
+            us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
+            rti_done = True
+            break
         if ratio > 0.1:  # accept
             us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
             lin, pending_y = None, res.y
@@ -292,6 +351,8 @@ def sqp(
         status = Status.INFEASIBLE  # no trajectory meeting the hard constraints was found
     elif converged:
         status = Status.SOLVED
+    elif rti_done:
+        status = Status.RTI
     else:
         status = Status.MAX_ITER
     qp = QPWarmStart(st, warm_x, warm_y, trust) if warm_x is not None else None
@@ -307,7 +368,7 @@ def sqp_with_restarts(cfg: MPCConfig, problem: MPCProblem, backend: Any) -> SQP:
     restarts of ``cfg.cold_restarts``; the best solution is returned (iterations and
     times summed)."""
     best = yield from sqp(cfg, problem, backend)
-    if problem.u_init is not None or best.status in USABLE or not cfg.cold_restarts:
+    if problem.continues or best.status in USABLE or not cfg.cold_restarts:
         return best  # a usable plan (MAX_ITER included) is kept: restarts cost time
     if best.u is None:  # an infinite region: no restart can help
         return best

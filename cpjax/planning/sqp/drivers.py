@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.planning.backends import OSQPBackend
+from cpjax.planning.backends import OSQPBackend, make_backend
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.sqp.core import sqp_with_restarts
+from cpjax.planning.sqp.core import initial_inputs, sqp_with_restarts
 from cpjax.planning.sqp.model import MODELS, ModelCache
 from cpjax.planning.sqp.requests import (
     Linearise,
@@ -22,6 +22,7 @@ from cpjax.planning.sqp.requests import (
     Solution,
     SolveQP,
 )
+from cpjax.types import USABLE
 
 
 def bucket(n: int) -> int:
@@ -124,6 +125,128 @@ def solve_mpc_batch(
     return [dataclasses.replace(s, time_s=share) for s in results]
 
 
+#: radii (m) of the virtual disc at the midpoint of start and goal that the detour seeds
+#: of :class:`SeedCache` pass on the left and on the right
+DETOUR_RADII = (1.0, 2.0)
+
+
+class SeedCache:
+    """A small library of plans that seed first solves, per (planner, start, goal,
+    shape, backend kind): the agent-free plan, and detours that pass a virtual disc at
+    the midpoint of start and goal on either side (radii :data:`DETOUR_RADII`). Each is
+    solved once; a serial loop over episodes reuses them. ``solves`` counts the library
+    solves run."""
+
+    def __init__(self, limit: int = 64):
+        self.limit = limit
+        self._items: dict = {}
+        self.solves = 0
+
+    def get(
+        self, cfg: MPCConfig, problem: MPCProblem, solver: str, osqp: Any = None
+    ) -> tuple[Solution, ...]:
+        """The usable library plans for ``problem``'s start, goal and shape, each solved
+        on a fresh ``make_backend(solver, osqp)`` (empty when none is usable)."""
+        x0 = np.asarray(problem.x0, np.float64)
+        goal = np.asarray(problem.goal, np.float64)
+        shape = np.asarray(problem.Y).shape
+        key = (cfg, x0.tobytes(), goal.tobytes(), shape, problem.steps, solver, osqp)
+        if key not in self._items:
+            library = _library_problems(cfg, x0, goal, shape, problem.steps)
+            converged = dataclasses.replace(cfg, rti=False)  # library plans are converged
+            backends = [make_backend(solver, osqp) for _ in library]
+            sols = solve_mpc_batch(converged, library, backends)
+            self.solves += len(library)
+            self._items[key] = tuple(s for s in sols if s.status in USABLE and s.u is not None)
+            if len(self._items) > self.limit:
+                del self._items[next(iter(self._items))]
+        return self._items[key]
+
+    def clear(self) -> None:
+        self._items.clear()
+
+
+def _library_problems(cfg, x0, goal, shape, steps) -> list[MPCProblem]:
+    """The agent-free problem and the detour problems of one start, goal and shape."""
+    n_r, N, _ = shape
+    free = MPCProblem(
+        x0, np.zeros(shape), np.zeros((n_r, N), bool), np.zeros(n_r), goal, steps=steps
+    )
+    out = [free]
+    if N == 0 or cfg.L <= 0:
+        return out
+    Y = np.zeros(shape)
+    Y[:, 0] = 0.5 * (x0[:2] + goal)
+    present = np.zeros((n_r, N), bool)
+    present[:, 0] = True
+    base = initial_inputs(cfg, x0, goal, steps or n_r)
+    M = len(base)
+    for r in DETOUR_RADII:
+        if r <= cfg.eps:
+            continue
+        C = np.full(n_r, (r - cfg.eps) / cfg.L)
+        for side in (1.0, -1.0):
+            guess = base.copy()
+            guess[: M // 2, 0] = side * 0.3
+            guess[M // 2 :, 0] = -side * 0.3
+            out.append(MPCProblem(x0, Y, present, C, goal, u_init=guess, steps=steps, first=True))
+    return out
+
+
+#: the seed choice's soft preference for room to spare: clearance (m) beyond the regions,
+#: and its price per metre short of it (of two plans that both keep out, the one that
+#: passes the agents farther is the better start; mirror-image detours tie otherwise)
+SEED_CLEARANCE = 0.5
+SEED_CLEARANCE_PRICE = 100.0
+
+
+def _seed_merit(cfg: MPCConfig, sol: Solution, p: MPCProblem) -> float:
+    """How good a start a library plan is for problem p: the planner's J, the region
+    violation priced as in the SQP, and the clearance shortfall priced softly."""
+    Y = np.asarray(p.Y, np.float64)
+    present = np.asarray(p.present, bool)
+    n_r = Y.shape[0]
+    radius = (cfg.eps + cfg.L * np.asarray(p.C, np.float64))[:, None]
+    d = np.linalg.norm(sol.x[1 : n_r + 1, None, :2] - np.where(present[..., None], Y, 0.0), axis=-1)
+    short = np.where(present, np.maximum(radius - d, 0.0), 0.0)
+    room = np.where(present, np.maximum(radius + SEED_CLEARANCE - d, 0.0), 0.0)
+    mu = cfg.rho if cfg.slack else cfg.mu_hard
+    return sol.cost + mu * float(np.sum(short)) + SEED_CLEARANCE_PRICE * float(np.sum(room))
+
+
+#: the seeds the episode runner uses unless given another cache
+SEEDS = SeedCache()
+
+
+def seed_first_solves(
+    cfg: MPCConfig,
+    problems: list[MPCProblem],
+    solver: str,
+    osqp: Any = None,
+    seeds: SeedCache = SEEDS,
+) -> list[MPCProblem]:
+    """First solves (no ``u_init``) started from the best plan of a shared library
+    instead of :func:`~cpjax.planning.sqp.core.initial_inputs`.
+
+    The episodes of a study share x0 and the goal, so the ≈ 50-iteration cold solve from
+    rest is paid once per library plan (:class:`SeedCache`: agent-free, and detours
+    left and right of a virtual disc), and every episode's first solve starts from the
+    library plan with the lowest J + priced region violation on its own predictions,
+    with that plan's QP primal-dual solution (``first=True``: the cold iteration cap
+    and the cold restarts still apply). Problems that already have a ``u_init`` are
+    returned unchanged.
+    """
+    out = []
+    for p in problems:
+        library = () if p.u_init is not None else seeds.get(cfg, p, solver, osqp)
+        if not library:
+            out.append(p)
+            continue
+        seed = min(library, key=lambda sol: _seed_merit(cfg, sol, p))
+        out.append(dataclasses.replace(p, u_init=seed.u, warm=seed.qp, first=True))
+    return out
+
+
 def solve_mpc(
     cfg: MPCConfig,
     x0: np.ndarray,
@@ -135,6 +258,7 @@ def solve_mpc(
     backend: Any = None,
     warm: QPWarmStart | None = None,
     steps: int | None = None,
+    first: bool = False,
 ) -> Solution:
     """Solve the MPC at one step (the fields of :class:`MPCProblem`).
 
@@ -148,7 +272,8 @@ def solve_mpc(
       warm: ``Solution.qp`` of an earlier solve, with ``u_init``: its QP solution
         (shifted one stage when that solve had one more step) warm-starts the QP solver
         and gives the first QP its curvature and trust radius.
+      first: ``u_init`` seeds a first solve (see :class:`MPCProblem`).
     """
     backend = backend or OSQPBackend()
-    problem = MPCProblem(x0, Y, present, C, goal, u_init, warm, steps)
+    problem = MPCProblem(x0, Y, present, C, goal, u_init, warm, steps, first)
     return solve_mpc_batch(cfg, [problem], [backend])[0]

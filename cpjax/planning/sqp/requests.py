@@ -39,6 +39,10 @@ class MPCProblem:
         plan), or None for a cold solve of ``steps`` steps (default n_r) from
         :func:`~cpjax.planning.sqp.core.initial_inputs`.
       warm: the previous step's :class:`QPWarmStart` (with ``u_init``).
+      first: ``u_init`` (and ``warm``) seed a *first* solve rather than continue a
+        previous step's plan, e.g. the agent-free plan every episode of a study shares
+        (:func:`~cpjax.planning.sqp.drivers.seed_first_solves`): the cold iteration cap,
+        no real-time-iteration stop, and the cold restarts when it fails.
     """
 
     x0: np.ndarray
@@ -49,6 +53,12 @@ class MPCProblem:
     u_init: np.ndarray | None = None
     warm: QPWarmStart | None = None
     steps: int | None = None
+    first: bool = False
+
+    @property
+    def continues(self) -> bool:
+        """Whether this solve continues a previous step's plan (a warm re-solve)."""
+        return self.u_init is not None and not self.first
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +68,8 @@ class Solution:
     Attributes:
       status: SOLVED (converged; the rollout meets the goal and, without slack, the
         regions within feas_tol), MAX_ITER (iteration limit, constraints met: ``u`` is a
-        usable, not fully converged plan), INFEASIBLE (no trajectory meeting the hard
+        usable, not fully converged plan), RTI (a warm real-time iteration that passed
+        its acceptance test, see MPCConfig.rti: usable), INFEASIBLE (no trajectory meeting the hard
         constraints was found, the QP is infeasible at the largest trust region, or a
         region is infinite), SOLVER_ERROR (the QP solver failed).
       u: f64[M, 2] inputs u_t..u_{T-1}; x: f64[M+1, 4] their nonlinear rollout (x_t
