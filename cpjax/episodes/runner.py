@@ -340,14 +340,12 @@ def run_episodes(
         merged = concatenate(parts)
         merged.wall_s = time.perf_counter() - start
         return merged
-    pred, scores = predictions.pred, predictions.scores
+    pred = predictions.pred
     if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
         raise ValueError(
             f"predictions of shape {pred.shape} do not match T={T}, H>={table.H}, B={B}."
         )
-    scores = scores[:, :, : table.H]
     valid = np.asarray(episodes.valid)  # [B, S, N]
-    pos = np.asarray(episodes.pos, np.float64)
     t0 = episodes.t0
     plant = PLANTS.get(cfg)  # the true nonlinear plant, batched
     n_solves = 1 if mode == "open" else T
@@ -430,29 +428,80 @@ def run_episodes(
         bar.close()
         if pool is not None:
             pool.shutdown()
+    return batch_result(
+        cfg,
+        mode,
+        episodes,
+        predictions,
+        table,
+        goal,
+        H,
+        Solves(status, iters, qp_iters, slack, stime),
+        x,
+        u_applied,
+        fallback,
+        time.perf_counter() - start,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Solves:
+    """Per-solve records of B episodes (n solves each): status str[B, n], iterations and
+    qp_iterations int[B, n], slack f64[B, n], solve_time_s f64[B, n]."""
+
+    status: np.ndarray
+    iterations: np.ndarray
+    qp_iterations: np.ndarray
+    slack: np.ndarray
+    solve_time_s: np.ndarray
+
+
+def batch_result(
+    cfg: MPCConfig,
+    mode: str,
+    episodes: Trajectories,
+    predictions: Predictions,
+    table: RegionTable,
+    goal: np.ndarray,
+    H: int,
+    solves: Solves,
+    x: np.ndarray,
+    u: np.ndarray,
+    fallback: np.ndarray,
+    wall_s: float,
+) -> BatchResult:
+    """The :class:`BatchResult` of executed trajectories x f64[B, T+1, 4] (inputs u
+    f64[B, T, 2], fallback bool[B, T]) against the episodes' actual agents: margins,
+    cost, goal, coverage of the table's cells. Any closed loop (this runner, a reference
+    planner) reports its episodes through it, so all are measured alike."""
+    T = table.T
+    t0 = episodes.t0
+    valid = np.asarray(episodes.valid)
+    pos = np.asarray(episodes.pos, np.float64)
     Y_true = pos[:, t0 : t0 + T + 1]  # [B, T+1, N, 2], mission steps 0..T
     present = valid[:, t0 : t0 + T + 1]
     margin = sample_margin(x[:, 1:, :2], Y_true[:, 1:], present[:, 1:], cfg.eps)
     margin_cont = continuous_margin(x[:, :, :2], Y_true, present, cfg.eps)
     C = np.where(predictions.defined[:, : table.H], table.C, np.inf)
-    covered = np.asarray(scores) <= C[None]
+    scores = np.asarray(predictions.scores)[:, :, : table.H]
+    covered = scores <= C[None]
     return BatchResult(
         mode=mode,
         x=x,
-        u=u_applied,
-        status=status,
-        iterations=iters,
-        qp_iterations=qp_iters,
-        slack=slack,
-        solve_time_s=stime,
+        u=u,
+        status=solves.status,
+        iterations=solves.iterations,
+        qp_iterations=solves.qp_iterations,
+        slack=solves.slack,
+        solve_time_s=solves.solve_time_s,
         fallback=fallback,
         margin=margin,
         margin_cont=margin_cont,
         cost=objective.paper_cost(x),
         goal_reached=np.linalg.norm(x[:, -1, :2] - goal, axis=-1) <= cfg.r_goal + cfg.feas_tol,
-        scores=np.asarray(scores),
+        scores=scores,
         covered=covered,
-        wall_s=time.perf_counter() - start,
+        wall_s=float(wall_s),
         eps=float(cfg.eps),
         H=int(H),
         L=float(cfg.L),
