@@ -76,21 +76,38 @@ class IntersectionConfig:
     def num_steps(self) -> int:
         return int(round(self.duration * self.rate)) + 1
 
-    def areas(self) -> np.ndarray:
-        """The walkable rectangles f64[12, 4] as (x_min, x_max, y_min, y_max)."""
+    def _walkable(self) -> list[tuple[str, list[float]]]:
+        """(kind, rectangle) of every walkable area, in the order scenes sample them."""
         w, s, L = self.road_half_width, self.sidewalk_width, self.extent
         c0, c1 = w + self.crosswalk_offset, w + self.crosswalk_offset + self.crosswalk_width
         rects = []
         for sgn in (-1, 1):
+            side = sorted([sgn * w, sgn * (w + s)])
             # sidewalks along the north-south road (both arms), then the east-west road
-            rects.append(sorted([sgn * w, sgn * (w + s)]) + [w, L])
-            rects.append(sorted([sgn * w, sgn * (w + s)]) + [-L, -w])
-            rects.append([w, L] + sorted([sgn * w, sgn * (w + s)]))
-            rects.append([-L, -w] + sorted([sgn * w, sgn * (w + s)]))
+            rects.append(("sidewalk", side + [w, L]))
+            rects.append(("sidewalk", side + [-L, -w]))
+            rects.append(("sidewalk", [w, L] + side))
+            rects.append(("sidewalk", [-L, -w] + side))
             # crosswalks across the north/south arms and the east/west arms
-            rects.append([-w, w] + sorted([sgn * c0, sgn * c1]))
-            rects.append(sorted([sgn * c0, sgn * c1]) + [-w, w])
-        return np.array(rects, np.float64)
+            rects.append(("crosswalk", [-w, w] + sorted([sgn * c0, sgn * c1])))
+            rects.append(("crosswalk", sorted([sgn * c0, sgn * c1]) + [-w, w]))
+        return rects
+
+    def areas(self) -> np.ndarray:
+        """The walkable rectangles f64[12, 4] as (x_min, x_max, y_min, y_max)."""
+        return np.array([r for _, r in self._walkable()], np.float64)
+
+    def layout(self, reach: float | None = None) -> dict[str, np.ndarray]:
+        """The scene's geometry for drawing, rectangles f64[n, 4] as (x_min, x_max, y_min,
+        y_max): "road" (the two roads crossing along the axes, out to ``reach``, default
+        ``extent``), "sidewalk" (8) and "crosswalk" (4), the walkable areas of
+        :meth:`areas`."""
+        w = self.road_half_width
+        L = self.extent if reach is None else float(reach)
+        out = {"road": np.array([[-w, w, -L, L], [-L, L, -w, w]], np.float64)}
+        for kind in ("sidewalk", "crosswalk"):
+            out[kind] = np.array([r for k, r in self._walkable() if k == kind], np.float64)
+        return out
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
