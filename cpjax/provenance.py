@@ -6,6 +6,7 @@ import datetime
 import importlib.metadata
 import os
 import platform
+import subprocess
 from pathlib import Path
 from typing import Any
 
@@ -39,11 +40,31 @@ def machine() -> dict[str, Any]:
     return info
 
 
+def git_commit(where: str | Path | None = None) -> dict[str, Any] | None:
+    """The git commit of the checkout cpjax runs from (``where``: default the package's
+    folder) and whether tracked files differ from it; None outside a git checkout."""
+    cwd = Path(where) if where is not None else Path(__file__).resolve().parent
+
+    def git(*args: str) -> str | None:
+        try:
+            r = subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return r.stdout.strip() if r.returncode == 0 else None
+
+    commit = git("rev-parse", "HEAD")
+    if not commit:
+        return None
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": commit, "dirty": None if status is None else bool(status)}
+
+
 def provenance(config: dict[str, Any], seed: int | None, wall_time_s: float | None) -> dict:
     return {
         "config": config,
         "seed": seed,
         "wall_time_s": wall_time_s,
+        "git": git_commit(),
         "versions": package_versions(),
         "machine": machine(),
         "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
