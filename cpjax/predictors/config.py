@@ -1,5 +1,6 @@
 """The training settings of the recurrent predictors: one frozen dataclass, validated on
-construction. No JAX here, so the command line reads its defaults from this module."""
+construction. It imports neither flax nor optax, so the command line reads its defaults
+from this module."""
 
 from __future__ import annotations
 

@@ -2,9 +2,9 @@
 
 Each study (:mod:`cpjax.studies`) is one of these configs plus its hooks; every run writes
 its effective config as ``config.toml`` (:mod:`cpjax.configfile`), which ``--config``
-reads back into the same class. Nothing here imports JAX or a solver, so the command
-line reads its defaults from this module (``cpjax evaluate``'s planner, the sweep's δ and
-H lists) instead of copying them.
+reads back into the same class. Importing it brings in no solver, simulator or training
+code, so the command line reads its defaults from this module (``cpjax evaluate``'s
+planner, the sweep's δ and H lists) instead of copying them.
 """
 
 from __future__ import annotations
