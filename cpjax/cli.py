@@ -386,6 +386,28 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from cpjax.report.html import write_report
+
+    path = write_report(args.results_dir, args.out)
+    print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
+    if args.screenshot:
+        from cpjax.report.browser import check_page
+
+        page = check_page(path, args.screenshot, width=args.width, height=args.height)
+        if page.errors:
+            raise RuntimeError(f"{path} logged errors in Chromium: {page.errors}")
+        print(f"wrote {args.screenshot} (the page loaded in Chromium without errors)")
+    return 0
+
+
+def _report_after_run(args: argparse.Namespace) -> None:
+    """``reproduce`` / ``sweep``: the report of the results just written."""
+    from cpjax.report.html import write_report
+
+    print(f"wrote {write_report(_default_out(args))}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     # the defaults come from the config dataclasses (cheap modules: no training, no solver)
     from cpjax.predictors.config import TrainConfig
@@ -504,6 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="a TOML file of the study's config (e.g. the config.toml a run wrote)",
     )
+    rep.add_argument(
+        "--no-report", dest="report", action="store_false", help="no report.html at the end"
+    )
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 
@@ -528,8 +553,23 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--config", default=None, help="a TOML file of a SweepConfig (the config.toml it wrote)"
     )
+    sw.add_argument(
+        "--no-report", dest="report", action="store_false", help="no report.html at the end"
+    )
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
+
+    rp = sub.add_parser("report", help="one self-contained HTML page of a study's results")
+    rp.add_argument("results_dir", help="a results folder of reproduce, sweep or the shift study")
+    rp.add_argument(
+        "--out", default=None, help="the page to write (default RESULTS_DIR/report.html)"
+    )
+    rp.add_argument(
+        "--screenshot", default=None, help="also a PNG of the page in headless Chromium"
+    )
+    rp.add_argument("--width", type=_positive_int, default=1280, help="screenshot width (px)")
+    rp.add_argument("--height", type=_positive_int, default=1000, help="screenshot height (px)")
+    rp.set_defaults(func=_cmd_report)
 
     ev = sub.add_parser("evaluate", help="calibrate, then run MPC episodes on test recordings")
     ev.add_argument("--cal", required=True, help="calibration recordings (.npz)")
@@ -586,6 +626,14 @@ def _outputs(args: argparse.Namespace) -> list[tuple[Path, str, bool]]:
         return [(Path(_default_out(args)), "dir", False)]
     if cmd == "train":  # the checkpoint folder is made only when training succeeded
         return [(Path(args.out), "dir", True)]
+    if cmd == "report":
+        from cpjax.report.html import REPORT_NAME
+
+        if not Path(args.results_dir).is_dir():  # before a lock would create it
+            raise FileNotFoundError(f"results folder {args.results_dir} does not exist.")
+        page = Path(args.out) if args.out else Path(args.results_dir) / REPORT_NAME
+        shot = [(Path(args.screenshot), "file", True)] if args.screenshot else []
+        return [(page, "file", True), *shot]
     outs = []
     for attr in ("out", "records"):
         v = getattr(args, attr, None)
@@ -652,7 +700,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             for path, kind, beside in _outputs(args):
                 (check_dir_target if kind == "dir" else check_file_target)(path)
                 stack.enter_context(OutputLock(path, "file" if beside else "dir"))
-            return int(args.func(args) or 0)
+            code = int(args.func(args) or 0)
+            if code == EXIT_OK and getattr(args, "report", False):
+                _report_after_run(args)  # reproduce, sweep: unless --no-report
+            return code
     except KeyboardInterrupt:
         if debug:
             raise

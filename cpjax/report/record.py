@@ -1,0 +1,159 @@
+"""What a study saves for its report to drill into: per-episode numbers of one cell and
+the figures of its worst episodes.
+
+A study calls :func:`record_cell` once per cell (a controller, a (δ, H, mode) of a sweep,
+a (level, controller) of the shift study) after its episodes ran. It writes, under the
+results folder's ``episodes/``:
+
+* ``<slug>.npz`` (compressed, no pickle, about 10 KB for 500 episodes): the cell's label
+  (JSON), and per episode f32/bool[B]: ``cost`` (J), ``margin`` (the smallest continuous
+  margin, m), ``margin_at_samples``, ``closest_step`` (the interval τ−1 of the smallest
+  margin, −1 where none is finite), ``violated``, ``violated_at_samples``, ``fallback``,
+  ``slack``, ``goal_reached``, ``in_event`` (inside the coverage event its theorem rests
+  on); for the ``worst`` episodes by margin their indices and whole margin timelines
+  f32[n, T]; and ``figures``, a JSON list of the files drawn for them;
+* when a :class:`~cpjax.reproduce.figures.Scene` is given, ``<slug>_e<k>.png`` for each of
+  the worst episodes (the scene at its closest approach) and ``<slug>_e<k>.gif`` for the
+  worst one.
+
+The report (:mod:`cpjax.report.html`) matches a record to its cell by the label, so the
+label must be the one the report reads from the study's metrics: ``{"controller": key}``
+for scenarios 1 and 2 (key as in metrics.json), ``{"mode", "delta", "H"}`` for a sweep
+row, ``{"level", "controller"}`` for a shift cell (see :func:`cpjax.report.study.load`).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpjax.io import atomic_save_npz
+
+RECORDS_DIR = "episodes"
+WORST = 3  # episodes drawn per cell
+
+
+def label_json(label: Mapping[str, Any]) -> str:
+    """The canonical text of a cell's label (the key records are matched by)."""
+    return json.dumps(dict(label), sort_keys=True, ensure_ascii=False)
+
+
+def cell_slug(label: Mapping[str, Any]) -> str:
+    """A file-name-safe name for a cell: its label's values, and a short hash of the
+    label so that two labels never share a name."""
+    text = "_".join(f"{k}-{v}" for k, v in sorted(dict(label).items()))
+    text = re.sub(r"[^A-Za-z0-9.]+", "-", text).strip("-")[:60]
+    digest = hashlib.sha1(label_json(label).encode()).hexdigest()[:6]
+    return f"{text}_{digest}"
+
+
+def worst_episodes(margin: np.ndarray, n: int) -> np.ndarray:
+    """The indices of the ``n`` episodes with the smallest finite margin, smallest first
+    (ties by index)."""
+    order = np.argsort(np.where(np.isfinite(margin), margin, np.inf), kind="stable")
+    return order[np.isfinite(margin[order])][:n]
+
+
+def episode_arrays(result, table) -> dict[str, np.ndarray]:
+    """The per-episode arrays of one cell (see the module docstring) from its
+    BatchResult and the RegionTable it planned with."""
+    from cpjax.episodes.metrics import event_cells
+
+    mc = np.asarray(result.margin_cont, np.float64)
+    finite = np.isfinite(mc)
+    closest = np.where(
+        finite.any(axis=1), np.argmin(np.where(finite, mc, np.inf), axis=1), -1
+    ).astype(np.int16)
+    return {
+        "cost": np.asarray(result.cost, np.float32),
+        "margin": mc.min(axis=1, initial=np.inf).astype(np.float32),
+        "margin_at_samples": np.asarray(result.margin)
+        .min(axis=1, initial=np.inf)
+        .astype(np.float32),
+        "closest_step": closest,
+        "violated": np.asarray(result.violated),
+        "violated_at_samples": np.asarray(result.violated_at_samples),
+        "fallback": np.asarray(result.failed),
+        "slack": np.asarray(result.slack_solves().any(axis=1)),
+        "goal_reached": np.asarray(result.goal_reached),
+        "in_event": np.asarray(result.covered[:, event_cells(table, result.mode)].all(axis=1)),
+    }
+
+
+def record_cell(
+    out: str | Path,
+    label: Mapping[str, Any],
+    result,
+    table,
+    scene=None,
+    worst: int = WORST,
+    gif: bool = True,
+) -> Path:
+    """Save one cell's per-episode numbers (and, with a ``scene``, the figures of its
+    ``worst`` episodes by margin) under ``out/episodes/``; returns the npz's path.
+
+    Args:
+      out: the study's results folder.
+      label: the cell's label, as the report reads it (module docstring).
+      result: the cell's BatchResult; table: the RegionTable it planned with.
+      scene: a :class:`cpjax.reproduce.figures.Scene` of the same episodes (its ``table``
+        the same), or None for numbers only.
+      worst: how many of the worst episodes to keep timelines (and figures) of.
+      gif: also animate the worst episode.
+    """
+    folder = Path(out) / RECORDS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    slug = cell_slug(label)
+    arrays = episode_arrays(result, table)
+    picked = worst_episodes(arrays["margin"], worst)
+    figures = []
+    if scene is not None:
+        from cpjax.reproduce import figures as figs
+
+        for rank, e in enumerate(picked):
+            png = f"{slug}_e{int(e)}.png"
+            figs.episode_snapshot(scene, result, int(e), folder / png)
+            anim = f"{slug}_e{int(e)}.gif" if gif and rank == 0 else ""
+            if anim:
+                figs.episode_animation(scene, result, int(e), folder / anim)
+            figures.append({"episode": int(e), "png": png, "gif": anim})
+    dt = float(scene.test.dt) if scene is not None else float("nan")
+    path = folder / f"{slug}.npz"
+    atomic_save_npz(
+        path,
+        label=np.array(label_json(label)),
+        mode=np.array(result.mode),
+        eps=np.float64(result.eps),
+        dt=np.float64(dt),
+        worst=picked.astype(np.int32),
+        worst_margin=np.asarray(result.margin_cont, np.float32)[picked],
+        worst_margin_at_samples=np.asarray(result.margin, np.float32)[picked],
+        figures=np.array(json.dumps(figures)),
+        **arrays,
+    )
+    return path
+
+
+def read_records(results_dir: str | Path) -> dict[str, dict[str, Any]]:
+    """Every record under ``results_dir/episodes/``, keyed by its label's text
+    (:func:`label_json`): the arrays, ``figures`` (a list of dicts), and ``folder``."""
+    folder = Path(results_dir) / RECORDS_DIR
+    out: dict[str, dict[str, Any]] = {}
+    for path in sorted(folder.glob("*.npz")):
+        with np.load(path, allow_pickle=False) as z:
+            rec = {k: z[k] for k in z.files}
+        try:
+            label = json.loads(str(rec.pop("label")))
+            rec["figures"] = json.loads(str(rec["figures"]))
+        except (KeyError, ValueError) as e:
+            raise ValueError(f"{path}: not a cell record of cpjax.report.record ({e}).") from e
+        rec["folder"] = folder
+        rec["mode"] = str(rec["mode"])
+        out[label_json(label)] = rec
+    return out

@@ -1,0 +1,239 @@
+"""The study report (cpjax.report): a tiny study's page in headless Chromium (no console
+or network errors, the expected table cells and images), its per-episode records, the
+figures' geometry (closest approach, the intersection's layout), and the committed
+reports' size and self-containment."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cpjax.report import record
+from cpjax.report.html import write_report
+
+RESULTS = Path(__file__).resolve().parents[1] / "results"
+T = 8
+GOAL = (-2.0, 0.0)  # 3 m in the mission's 1 s
+X0 = (-5.0, 0.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """A scenario-1-shaped results folder from 4 real episodes per controller among
+    random walkers (constant-velocity predictions, δ = 0.5): metrics.json, config.toml,
+    the snapshot figure, the GIF and the per-episode records with their figures."""
+    from cpjax import configfile
+    from cpjax.conformal import calibration_scores, table_from_scores
+    from cpjax.episodes import Predictions, run_episodes
+    from cpjax.episodes.metrics import summarize
+    from cpjax.planning.config import MPCConfig
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.provenance import provenance, write_json
+    from cpjax.reproduce import figures as figs
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    out = tmp_path_factory.mktemp("tiny") / "scenario1_tiny"
+    out.mkdir()
+    walkers = WalkerConfig(num_agents=3, num_steps=10 + T + 1, t0=10, arena=4.0)
+    cal, test = random_walkers(44, 7, walkers).split([40, 4], seed=0)
+    pred = ConstantVelocity()
+    scores, defined = calibration_scores(pred, cal, T, T)
+    table = table_from_scores(np.asarray(scores), 0.5, T, defined=defined)
+    preds = Predictions.of(pred, test, T, T)
+    mpc = MPCConfig(eps=0.5, slack=True, rho=1e4, max_iter=30, max_iter_warm=5)
+    results = {
+        m: run_episodes(
+            mpc,
+            pred,
+            table,
+            test,
+            np.array(X0),
+            np.array(GOAL),
+            mode=m,
+            processes=1,
+            predictions=preds,
+        )
+        for m in ("open", "closed")
+    }
+    metrics = {m: summarize(r, table) for m, r in results.items()}
+    doc = {
+        "scenario": "scenario1",
+        "paper": {"cost_open_loop": 414.0},
+        "predictor": {"name": "constant_velocity"},
+        "table": table.to_dict(),
+        "metrics": metrics,
+        "provenance": provenance({"T": T, "delta": 0.5}, 0, 1.0),
+    }
+    write_json(out / "metrics.json", doc)
+    (out / "config.toml").write_text(configfile.dumps(mpc))
+    (out / "table.md").write_text("# tiny study\n")
+    figs.snapshots(T, GOAL, mpc.r_goal, test, preds, table, results, 0, out / "fig3_snapshots.png")
+    figs.animation(
+        T, GOAL, mpc.r_goal, test, preds, table, results["closed"], 0, out / "episode.gif"
+    )
+    scene = figs.Scene(test, preds, table, GOAL, mpc.r_goal)
+    for m, r in results.items():
+        record.record_cell(out, {"controller": m}, r, table, scene)
+    return {"out": out, "results": results, "metrics": metrics, "test": test}
+
+
+def _check_page(path, **kw):
+    from cpjax.report.browser import BrowserMissing, check_page
+
+    try:
+        return check_page(path, **kw)
+    except BrowserMissing as e:
+        pytest.skip(f"headless Chromium unavailable, the browser test is skipped: {e}")
+
+
+def test_tiny_report_loads_in_chromium_with_its_cells_and_images(tiny, tmp_path):
+    page = write_report(tiny["out"], tmp_path / "report.html")
+    shot = tmp_path / "report.png"
+    seen = _check_page(page, screenshot=shot, width=1200, height=900)
+    assert seen.errors == [], seen.errors  # console errors, failed loads, network
+    assert seen.resources == []  # nothing fetched: every image is inline
+    assert seen.broken_images == []
+    # the study's two figures, and per cell 3 worst-episode snapshots and 1 GIF
+    assert len(seen.images) == 2 + 2 * (record.WORST + 1)
+    assert sum(i["kind"].startswith("data:image/gif") for i in seen.images) == 3
+    assert seen.svgs == 7  # violations, coverage event, per horizon, cost, heat map, 2 timelines
+    verdicts = next(t for t in seen.tables if t[0][:2] == ["controller", "verdict"])
+    m = tiny["metrics"]
+    for row, mode in zip(verdicts[1:], ("open", "closed"), strict=True):
+        v = m[mode]["violations"]
+        assert row[0] == {"open": "open loop", "closed": "closed loop"}[mode]
+        assert row[1] == m[mode]["verdict"]["value"]
+        assert row[2].startswith(f"{v['count']}/{v['n']} = ")
+        assert row[9] == f"{m[mode]['goal_reached']['count']}/4"
+    for heading in ("Verdict per cell", "Coverage per horizon", "Worst episodes by margin"):
+        assert heading in seen.text
+    from PIL import Image
+
+    with Image.open(shot) as im:
+        assert im.size == (1200, 900)
+
+
+def test_page_check_reports_console_errors_and_network_requests(tmp_path):
+    page = tmp_path / "bad.html"
+    page.write_text(
+        '<html><body><script>console.error("boom")</script>'
+        '<img src="http://example.invalid/x.png"></body></html>'
+    )
+    seen = _check_page(page)
+    text = " ".join(e["message"] for e in seen.errors)
+    assert "boom" in text and "example.invalid" in text
+    assert len(seen.broken_images) == 1
+
+
+def test_report_is_one_self_contained_file(tiny, tmp_path):
+    text = write_report(tiny["out"], tmp_path / "r.html").read_text()
+    assert "<script" not in text
+    assert not re.search(r'(src|href)="(https?:)?//', text)
+    assert text.count('<img src="data:image/png;base64,') == 1 + 2 * record.WORST
+    assert 'href="#cell-' in text  # the verdict table links to the cells' worst episodes
+
+
+def test_records_hold_every_episode_and_the_worst_by_margin(tiny):
+    recs = record.read_records(tiny["out"])
+    assert len(recs) == 2
+    for mode, r in tiny["results"].items():
+        rec = recs[record.label_json({"controller": mode})]
+        np.testing.assert_allclose(rec["margin"], r.margin_cont.min(axis=1), rtol=1e-6)
+        np.testing.assert_allclose(rec["cost"], r.cost, rtol=1e-6)
+        assert (rec["violated"] == r.violated).all() and (rec["fallback"] == r.failed).all()
+        order = np.argsort(r.margin_cont.min(axis=1), kind="stable")[: record.WORST]
+        assert rec["worst"].tolist() == order.tolist()
+        np.testing.assert_allclose(rec["worst_margin"], r.margin_cont[order], rtol=1e-6)
+        for f in rec["figures"]:
+            assert (rec["folder"] / f["png"]).stat().st_size > 0
+
+
+def test_report_without_records_lists_the_closest_approach_per_cell(tiny, tmp_path):
+    bare = tmp_path / "bare"
+    shutil.copytree(tiny["out"], bare, ignore=shutil.ignore_patterns(record.RECORDS_DIR))
+    text = write_report(bare).read_text()
+    assert "saved no per-episode records" in text and 'href="#cell-' not in text
+    mm = tiny["metrics"]["closed"]["min_margin"]["continuous"]
+    assert f"{mm:+.3f}" in text
+
+
+def test_cell_slugs_are_file_names_and_distinct():
+    labels = [
+        {"level": "speed ×1.0 (exchangeable)", "controller": "closed"},
+        {"level": "speed ×1.0 (exchangeable)", "controller": "closed_no_regions"},
+        {"mode": "closed", "delta": 0.05, "H": 20},
+        {"mode": "closed", "delta": 0.05, "H": 2},
+    ]
+    slugs = [record.cell_slug(lb) for lb in labels]
+    assert len(set(slugs)) == len(slugs)
+    assert all(re.fullmatch(r"[A-Za-z0-9._-]+", s) for s in slugs)
+    assert record.worst_episodes(np.array([0.3, np.inf, -0.1, 0.3]), 5).tolist() == [2, 0, 3]
+
+
+def test_closest_approach_is_where_the_continuous_margin_is_smallest(rng):
+    from cpjax.episodes.safety import continuous_margin
+    from cpjax.reproduce.figures import DENSE, closest_approach
+
+    for _ in range(20):
+        x = np.cumsum(rng.normal(0, 0.4, (T + 1, 4)), axis=0)
+        agents = np.cumsum(rng.normal(0, 0.4, (T + 1, 3, 2)), axis=0)
+        valid = rng.random((T + 1, 3)) > 0.2
+        mc = continuous_margin(x[None, :, :2], agents[None], valid[None], 0.5)[0]
+        c = closest_approach(x, agents, valid, mc, 0.5)
+        if not np.isfinite(mc).any():
+            assert c is None
+            continue
+        i = int(np.argmin(mc))  # the interval [i, i + 1] of the smallest margin
+        assert i <= c.step <= i + 1
+        # the grid finds the minimum to within the motion over 1/(DENSE - 1) of a step
+        speed = np.abs(np.diff(x[:, :2], axis=0)).sum() + np.abs(np.diff(agents, axis=0)).sum()
+        assert mc.min() - 1e-9 <= c.margin <= mc.min() + speed / (DENSE - 1)
+        assert c.distance == pytest.approx(np.linalg.norm(c.robot - c.other))
+
+
+def test_intersection_layout_is_the_walkable_areas_and_the_roads():
+    from cpjax.sim.intersection import IntersectionConfig
+
+    cfg = IntersectionConfig()
+    lay = cfg.layout()
+    walk = np.concatenate([lay["sidewalk"], lay["crosswalk"]])
+    assert sorted(map(tuple, walk)) == sorted(map(tuple, cfg.areas()))
+    w = cfg.road_half_width
+    for x0, x1, y0, y1 in lay["crosswalk"]:  # every crosswalk spans a road's width
+        assert (x0, x1) == (-w, w) or (y0, y1) == (-w, w)
+    assert np.abs(cfg.layout(reach=45.0)["road"]).max() == 45.0
+
+
+def test_cli_writes_the_report_and_reproduce_and_sweep_take_no_report(tiny, tmp_path):
+    from cpjax.cli import build_parser, main
+
+    out = tmp_path / "page.html"
+    assert main(["report", str(tiny["out"]), "--out", str(out)]) == 0
+    assert out.stat().st_size > 0
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert not (tmp_path / "missing").exists()
+    p = build_parser()
+    assert p.parse_args(["reproduce", "scenario1"]).report is True
+    assert p.parse_args(["reproduce", "scenario1", "--no-report"]).report is False
+    assert p.parse_args(["sweep", "--no-report"]).report is False
+
+
+@pytest.mark.parametrize("name", ["scenario1", "sweeps", "shift"])
+def test_committed_reports_are_small_and_self_contained(name):
+    page = RESULTS / name / "report.html"
+    if not page.exists():
+        pytest.skip(f"{page} not written yet")
+    assert page.stat().st_size < 5e6
+    text = page.read_text()
+    assert "<script" not in text and not re.search(r'(src|href)="(https?:)?//', text)
+    doc = RESULTS / name / "metrics.json"
+    if doc.exists():
+        m = json.loads(doc.read_text())
+        cells = m["cells"] if "cells" in m else list(m["metrics"].values())
+        for c in cells:
+            assert (c.get("metrics", c))["verdict"]["value"] in text
