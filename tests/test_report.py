@@ -237,3 +237,35 @@ def test_committed_reports_are_small_and_self_contained(name):
         cells = m["cells"] if "cells" in m else list(m["metrics"].values())
         for c in cells:
             assert (c.get("metrics", c))["verdict"]["value"] in text
+
+
+def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_path):
+    from cpjax.episodes.sweep import run_sweep
+    from cpjax.planning.config import MPCConfig
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.reproduce.figures import Scene
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    walkers = WalkerConfig(num_agents=2, num_steps=10 + T + 1, t0=10, arena=4.0)
+    cal, test = random_walkers(42, 8, walkers).split([40, 2], seed=0)
+    out = tmp_path / "sweeps"
+    seen = []
+
+    def on_cell(cell, result, table, preds):
+        seen.append((cell["delta"], cell["H"], cell["mode"]))
+        label = {k: cell[k] for k in ("mode", "delta", "H")}
+        scene = Scene(test, preds, table, GOAL, 0.25)
+        record.record_cell(out, label, result, table, scene, worst=1, gif=False)
+
+    kw = dict(T=T, deltas=[0.5], horizons=[4], modes=("closed", "open"), progress=False)
+    mpc = MPCConfig(eps=0.5, slack=True, rho=1e4, max_iter=15, max_iter_warm=5)
+    args = (mpc, ConstantVelocity(), cal, test, np.array(X0), np.array(GOAL))
+    run_sweep(*args, out=out / "scenario1_delta_H.jsonl", on_cell=on_cell, processes=1, **kw)
+    assert seen == [(0.5, 4, "closed"), (0.5, T, "open")]
+    text = write_report(out).read_text()
+    for label in ({"mode": "closed", "delta": 0.5, "H": 4}, {"mode": "open", "delta": 0.5, "H": T}):
+        assert f'href="#cell-{record.cell_slug(label)}"' in text
+    assert "saved no per-episode records" not in text
+    # a resumed sweep computes nothing, so it records nothing
+    run_sweep(*args, out=out / "scenario1_delta_H.jsonl", on_cell=on_cell, processes=1, **kw)
+    assert len(seen) == 2

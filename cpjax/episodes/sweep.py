@@ -11,7 +11,7 @@ line from a kill is dropped and that cell redone).
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -67,12 +67,16 @@ def run_sweep(
     processes: int = 1,
     progress: bool = True,
     extra: dict[str, Any] | None = None,
+    on_cell: Callable[[dict[str, Any], Any, Any, Predictions], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every (δ, H, mode) cell not yet in ``out`` and return all cells' rows.
 
     The open loop uses H = T whatever ``horizons`` says (Theorem 2), so it runs once per
     δ. Each row holds δ, H, mode, the metrics of :func:`~cpjax.episodes.metrics.summarize`
-    and ``extra`` (e.g. the predictor's name).
+    and ``extra`` (e.g. the predictor's name). ``on_cell(cell, result, table, preds)``,
+    if given, sees each cell computed in this run (its {δ, H, mode}, BatchResult,
+    RegionTable and the shared Predictions) before its row is appended: e.g. to save
+    per-episode records for the report (:func:`cpjax.report.record.record_cell`).
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -121,6 +125,8 @@ def run_sweep(
                 predictions=preds,
                 solver=solver,
             )
+            if on_cell is not None:
+                on_cell(c, r, table, preds)
             row = {
                 **c,
                 **(extra or {}),

@@ -233,6 +233,7 @@ def load(results_dir: str | Path) -> Study:
         cells, regions, summary = _sweep(rows)
         prov_path = jsonl.with_name(jsonl.stem + "_provenance.json")
         prov = _read_json(prov_path) if prov_path.exists() else {}
+        prov = prov.get("provenance", prov)  # the sweep's metrics file, or (older) its provenance
         kind, title, paper = "sweep", "δ × H sweep", {}
         notes = jsonl.with_suffix(".md")
     elif metrics.exists():
