@@ -16,7 +16,7 @@ from cpjax.planning import (
     structure_for,
 )
 from cpjax.planning.dynamics import Bicycle
-from cpjax.planning.qp import goal_polygon
+from cpjax.planning.qp import QPInputs, assemble_batch, goal_polygon
 
 jax.config.update("jax_enable_x64", False)
 
@@ -260,3 +260,54 @@ def test_cold_restart_recovers_a_solve_the_straight_guess_loses():
     best = solve_mpc(cfg, x0, Y, present, C, goal)
     assert best.status is Status.SOLVED and best.cost < 355.0
     assert best.iterations > once.iterations  # the restarts' iterations are counted
+
+
+def test_bulk_assembly_equals_one_qp_at_a_time_and_the_naive_curvature_terms():
+    """The lock-step driver assembles a round's QPs together: each must equal its own
+    assembly, and the curvature's linear and constant terms must equal the naive
+    −B z̄ and ½ z̄ᵀ B z̄ written out per stage."""
+    cfg, st, x0, A, B, c, xs, us, Y, radius, goal, _ = _tiny_problem()
+    rng = np.random.default_rng(0)
+    blocks = rng.normal(size=(2, 6, 6))
+    blocks = blocks @ blocks.transpose(0, 2, 1)
+    present = np.ones((2, 1), bool)
+    inputs = [
+        QPInputs(x0, A, B, c, xs, us, Y, present, radius, goal, 0.5),
+        QPInputs(x0 + 0.1, A, B, c + 0.01, xs, us * 0.5, Y + 0.2, ~present, radius, goal, 0.2),
+        QPInputs(x0, A, B, c, xs, us, Y, present, radius + 0.1, goal - 0.1, 0.3, blocks),
+    ]
+    bulk = assemble_batch(cfg, st, inputs)
+    for i, d in zip(inputs, bulk, strict=True):
+        one = assemble(
+            cfg,
+            st,
+            i.x0,
+            i.A,
+            i.B,
+            i.c,
+            i.xs,
+            i.us,
+            i.Y,
+            i.present,
+            i.radius,
+            i.goal,
+            i.trust,
+            i.blocks,
+        )
+        for f in ("P_diag", "q", "A_vals", "l", "u"):
+            np.testing.assert_allclose(getattr(one, f), getattr(d, f), rtol=1e-14, atol=1e-14)
+        assert one.const == pytest.approx(d.const, rel=1e-14)
+    plain = bulk[0].q.copy()
+    plain_shift = assemble(cfg, st, x0, A, B, c, xs, us, Y, present, radius + 0.1, goal - 0.1, 0.3)
+    q = plain_shift.q.copy()
+    const = 0.0
+    for k in range(2):
+        zbar = np.concatenate([xs[k], us[k]])
+        Bz = blocks[k] @ zbar
+        for a, var in enumerate(st.stage_vars(k)):
+            if var >= 0:
+                q[var] -= Bz[a]
+        const += 0.5 * zbar @ Bz
+    np.testing.assert_allclose(bulk[2].q, q, atol=1e-12)
+    assert bulk[2].const == pytest.approx(const)
+    assert bulk[2].P_blocks is blocks and not np.array_equal(plain, bulk[2].q)

@@ -25,6 +25,7 @@ so the serial loop and the batch follow the same algorithm.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -215,6 +216,12 @@ class Predictions:
         return cls(np.asarray(pred), np.asarray(scores), defined)
 
 
+@functools.lru_cache(maxsize=16)
+def _converged(cfg: MPCConfig) -> MPCConfig:
+    """``cfg`` without real-time iterations (the open loop's one plan is applied whole)."""
+    return dataclasses.replace(cfg, rti=False)
+
+
 def braking(cfg: MPCConfig, M: int, v0: float) -> np.ndarray:
     """Inputs f64[M, 2] that brake from speed v0 to a stop (never reversing)."""
     u = np.zeros((M, 2))
@@ -358,7 +365,12 @@ def run_episodes(
     x = np.zeros((B, T + 1, 4))
     x[:, 0] = x0
     u_applied = np.zeros((B, T, 2))
-    backends = [make_backend(solver, osqp) for _ in range(B)]
+    if solver == "piqp" and workers <= 1:
+        # PIQP takes no warm start, so the episodes' QPs (solved one after another) share
+        # one backend: one workspace set up per step's QP shape, not one per episode
+        backends = [make_backend(solver, osqp, max_workspaces=4)] * B
+    else:  # OSQP keeps each episode's warm-started workspace; threads need their own
+        backends = [make_backend(solver, osqp) for _ in range(B)]
     pool = ThreadPoolExecutor(workers) if workers > 1 else None
     bar = _bar(progress, n_solves, mode)
     try:
@@ -376,7 +388,7 @@ def run_episodes(
             if cfg.shared_cold_start:
                 problems = seed_first_solves(cfg, problems, solver, osqp)
             # the open loop applies its one plan whole: it is solved to convergence
-            sols = solve_mpc_batch(dataclasses.replace(cfg, rti=False), problems, backends, pool)
+            sols = solve_mpc_batch(_converged(cfg), problems, backends, pool)
             plans = np.zeros((B, T, 2))
             for b, s in enumerate(sols):
                 _record(status, iters, qp_iters, slack, stime, b, 0, s)

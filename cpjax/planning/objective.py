@@ -69,22 +69,26 @@ def stage_cost_hessian(cfg: MPCConfig, M: int) -> np.ndarray:
 def qp_cost_terms(
     cfg: MPCConfig, st: QPStructure, us_nom: np.ndarray, goal: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(P_diag f64[n], q f64[n]) of the QP around the nominal inputs us_nom f64[M, 2]:
-    J's quadratic form, the proximal term w_p Σ (u − ū)² (its constant dropped) and ρ
-    on each slack."""
+    """(P_diag f64[..., n], q f64[..., n]) of the QP around the nominal inputs us_nom
+    f64[..., M, 2] (goal f64[..., 2]; leading axes are a batch): J's quadratic form, the
+    proximal term w_p Σ (u − ū)² (its constant dropped) and ρ on each slack."""
+    us_nom = np.asarray(us_nom, np.float64)
+    goal = np.asarray(goal, np.float64)
+    lead = us_nom.shape[:-2]
     M, n = st.M, st.n
-    P = np.zeros(n)
-    q = np.zeros(n)
-    P[st.xi(np.arange(1, M + 1), 3)] = 2 * cfg.w_v
-    w_p = prox_weights(cfg)[None, :]  # [1, 2]
-    P[st.n_x : st.n_x + st.n_u] = (2 * cfg.w_u + 2 * np.broadcast_to(w_p, us_nom.shape)).ravel()
-    q[st.n_x : st.n_x + st.n_u] = (-2 * w_p * us_nom).ravel()
+    P = np.zeros(lead + (n,))
+    q = np.zeros(lead + (n,))
+    P[..., st.xi(np.arange(1, M + 1), 3)] = 2 * cfg.w_v
+    w_p = prox_weights(cfg)
+    u_part = slice(st.n_x, st.n_x + st.n_u)
+    P[..., u_part] = np.broadcast_to(2 * cfg.w_u + 2 * w_p, us_nom.shape).reshape(lead + (-1,))
+    q[..., u_part] = (-2 * w_p * us_nom).reshape(lead + (-1,))
     if cfg.goal_mode == "cost":
         for dim in (0, 1):
-            P[st.xi(M, dim)] += 2 * cfg.w_goal
-            q[st.xi(M, dim)] += -2 * cfg.w_goal * goal[dim]
+            P[..., st.xi(M, dim)] += 2 * cfg.w_goal
+            q[..., st.xi(M, dim)] += -2 * cfg.w_goal * goal[..., dim]
     if st.slack:
-        q[st.n_x + st.n_u :] = cfg.rho
+        q[..., st.n_x + st.n_u :] = cfg.rho
     return P, q
 
 

@@ -1,8 +1,14 @@
-"""The values of one QP around a nominal trajectory (the layout: :mod:`.layout`)."""
+"""The values of QPs around nominal trajectories (the layout: :mod:`.layout`).
+
+:func:`assemble_batch` builds the values of b QPs of one structure in one vectorised
+pass (the lock-step driver hands it every problem of a round that shares a pattern);
+:func:`assemble` is its b = 1 case.
+"""
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 
@@ -26,12 +32,36 @@ class QPData:
     l: np.ndarray
     u: np.ndarray
     P_blocks: np.ndarray | None = None
+    const: float = 0.0  # the model's constant beyond ½ zᵀPz + qᵀz (from the blocks)
 
 
+@dataclasses.dataclass(frozen=True)
+class QPInputs:
+    """What one QP is built from (the arguments of :func:`assemble`), with the optional
+    curvature ``blocks`` f64[M, 6, 6] of ½ (z − z̄)ᵀ B (z − z̄) around the nominal."""
+
+    x0: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    c: np.ndarray
+    xs: np.ndarray
+    us: np.ndarray
+    Y: np.ndarray
+    present: np.ndarray
+    radius: np.ndarray
+    goal: np.ndarray
+    trust: float
+    blocks: np.ndarray | None = None
+
+
+@functools.lru_cache(maxsize=16)
 def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
-    """Outward normals f64[G, 2] and the apothem factor cos(π/G) of the inscribed G-gon."""
+    """Outward normals f64[G, 2] (read-only, cached) and the apothem factor cos(π/G) of
+    the inscribed G-gon."""
     ang = (np.arange(sides) + 0.5) * 2 * np.pi / sides
-    return np.stack([np.cos(ang), np.sin(ang)], -1), float(np.cos(np.pi / sides))
+    normals = np.stack([np.cos(ang), np.sin(ang)], -1)
+    normals.flags.writeable = False
+    return normals, float(np.cos(np.pi / sides))
 
 
 def assemble(
@@ -48,6 +78,7 @@ def assemble(
     radius: np.ndarray,
     goal: np.ndarray,
     trust: float,
+    blocks: np.ndarray | None = None,
 ) -> QPData:
     """The QP values around the nominal trajectory.
 
@@ -58,46 +89,87 @@ def assemble(
       Y: f64[n_r, N, 2] predicted agent positions Ŷ_{t+k|t}; present: bool[n_r, N].
       radius: f64[n_r] region radius ε + L·C_{t+k|t} (finite).
       goal: f64[2]. trust: trust-region radius (fraction of the input bounds).
+      blocks: optional curvature f64[M, 6, 6] over (x_k, u_k) (see :class:`QPInputs`).
     """
+    inputs = QPInputs(x0, A, B, c, xs_nom, us_nom, Y, present, radius, goal, trust, blocks)
+    return assemble_batch(cfg, st, [inputs])[0]
+
+
+def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> list[QPData]:
+    """The values of b QPs of structure ``st`` in one vectorised pass (see
+    :func:`assemble` for the fields); the QPData are views into shared [b, ·] arrays."""
+    b = len(inputs)
     M, N, n_r = st.M, st.N, st.n_r
     n = st.n
+
+    def stack(name):
+        return np.stack([np.asarray(getattr(i, name), np.float64) for i in inputs])
+
+    x0, A, B, c = stack("x0"), stack("A"), stack("B"), stack("c")
+    xs, us, Y, radius, goal = stack("xs"), stack("us"), stack("Y"), stack("radius"), stack("goal")
+    present = np.stack([np.asarray(i.present, bool) for i in inputs])
+    trust = np.array([float(i.trust) for i in inputs])
     # cost: J's quadratic form (objective.py), the SQP's proximal term, the slack price
-    P, q = objective.qp_cost_terms(cfg, st, us_nom, goal)
+    P, q = objective.qp_cost_terms(cfg, st, us, goal)
     # A values in the pattern's order
-    vals = [np.ones(4 * M), (-A[1:]).ravel(), (-B).ravel()]
-    p_nom = xs_nom[1 : n_r + 1, :2]  # [n_r, 2]
-    diff = p_nom[:, None, :] - Y  # [n_r, N, 2]
+    p_nom = xs[:, 1 : n_r + 1, :2]  # [b, n_r, 2]
+    diff = p_nom[:, :, None, :] - Y  # [b, n_r, N, 2]
     dist = np.linalg.norm(diff, axis=-1)
-    normal = np.where(dist[..., None] > 1e-9, diff / np.maximum(dist, 1e-9)[..., None], 0.0)
-    normal = np.where((dist > 1e-9)[..., None], normal, np.array([1.0, 0.0]))
-    vals += [normal[..., 0].ravel(), normal[..., 1].ravel()]
-    if st.slack:
-        vals.append(np.ones(n_r * N))
+    far = dist > 1e-9
+    normal = np.where(far[..., None], diff / np.maximum(dist, 1e-9)[..., None], [1.0, 0.0])
     normals, apothem = goal_polygon(cfg.goal_sides)
+    vals = [
+        np.ones((b, 4 * M)),
+        (-A[:, 1:]).reshape(b, -1),
+        (-B).reshape(b, -1),
+        normal[..., 0].reshape(b, -1),
+        normal[..., 1].reshape(b, -1),
+    ]
+    if st.slack:
+        vals.append(np.ones((b, n_r * N)))
     if st.goal_rows:
-        vals += [normals[:, 0], normals[:, 1]]
-    vals.append(np.ones(n))
-    A_vals = np.concatenate(vals)
+        vals += [np.broadcast_to(normals[:, 0], (b, st.goal_rows))]
+        vals += [np.broadcast_to(normals[:, 1], (b, st.goal_rows))]
+    vals.append(np.ones((b, n)))
+    A_vals = np.concatenate(vals, axis=1)
     # bounds of the rows
-    m = st.m
-    lo = np.full(m, -INF)
-    hi = np.full(m, INF)
+    lo = np.full((b, st.m), -INF)
+    hi = np.full((b, st.m), INF)
     dyn = c.copy()
-    dyn[0] = dyn[0] + A[0] @ x0
-    lo[st.rows_dynamics] = hi[st.rows_dynamics] = dyn.ravel()
-    rhs = radius[:, None] + np.sum(normal * Y, axis=-1)  # [n_r, N]
-    lo[st.rows_regions] = np.where(present, rhs, -INF).ravel()
+    dyn[:, 0] += np.einsum("bij,bj->bi", A[:, 0], x0)
+    lo[:, st.rows_dynamics] = hi[:, st.rows_dynamics] = dyn.reshape(b, -1)
+    rhs = radius[:, :, None] + np.sum(normal * Y, axis=-1)  # [b, n_r, N]
+    lo[:, st.rows_regions] = np.where(present, rhs, -INF).reshape(b, -1)
     if st.goal_rows:
-        hi[st.rows_goal] = normals @ goal + cfg.r_goal * apothem
-    xlo = np.tile([cfg.box[0], cfg.box[2], -INF, cfg.v_min], M)
-    xhi = np.tile([cfg.box[1], cfg.box[3], INF, cfg.v_max], M)
+        hi[:, st.rows_goal] = goal @ normals.T + cfg.r_goal * apothem
     scale = cfg.input_scale
-    u_c = np.clip(us_nom, -scale, scale)  # a QP solution may overshoot a bound by ~1e-7
-    ulo = np.maximum(-scale, u_c - trust * scale).ravel()
-    uhi = np.minimum(scale, u_c + trust * scale).ravel()
-    lo[st.rows_bounds] = np.concatenate([xlo, ulo, np.zeros(st.n_s)])
-    hi[st.rows_bounds] = np.concatenate([xhi, uhi, np.full(st.n_s, INF)])
-    return QPData(P, q, A_vals, lo, hi)
+    u_c = np.clip(us, -scale, scale)  # a QP solution may overshoot a bound by ~1e-7
+    du = trust[:, None, None] * scale
+    bounds = st.rows_bounds
+    x_lo = np.tile([cfg.box[0], cfg.box[2], -INF, cfg.v_min], M)
+    x_hi = np.tile([cfg.box[1], cfg.box[3], INF, cfg.v_max], M)
+    nx, nu = st.n_x, st.n_u
+    lo[:, bounds.start : bounds.start + nx] = x_lo
+    hi[:, bounds.start : bounds.start + nx] = x_hi
+    lo[:, bounds.start + nx : bounds.start + nx + nu] = np.maximum(-scale, u_c - du).reshape(b, -1)
+    hi[:, bounds.start + nx : bounds.start + nx + nu] = np.minimum(scale, u_c + du).reshape(b, -1)
+    lo[:, bounds.start + nx + nu :] = 0.0
+    # curvature blocks: ½ (z − z̄)ᵀ B (z − z̄) adds −B z̄ to q and ½ z̄ᵀ B z̄ to the constant
+    const = np.zeros(b)
+    curved = [k for k, i in enumerate(inputs) if i.blocks is not None]
+    if curved:
+        blk = np.stack([inputs[k].blocks for k in curved])  # [k, M, 6, 6]
+        zbar = np.concatenate([xs[curved, :-1], us[curved]], axis=2)  # (x_k, u_k) [k, M, 6]
+        Bz = np.einsum("bkij,bkj->bki", blk, zbar)
+        rows = np.array(curved)[:, None]
+        idx = st.stage_index
+        q[rows, idx[:, 4:].ravel()] -= Bz[:, :, 4:].reshape(len(curved), -1)
+        q[rows, idx[1:, :4].ravel()] -= Bz[:, 1:, :4].reshape(len(curved), -1)
+        const[curved] = 0.5 * np.sum(zbar * Bz, axis=(1, 2))
+    return [
+        QPData(P[k], q[k], A_vals[k], lo[k], hi[k], inputs[k].blocks, float(const[k]))
+        for k in range(b)
+    ]
 
 
 def dense(st: QPStructure, data: QPData) -> tuple[np.ndarray, ...]:

@@ -24,6 +24,7 @@ lock-step batch follow the same iterates.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Generator
 from typing import Any
@@ -33,7 +34,7 @@ import numpy as np
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import feasible, violations
-from cpjax.planning.qp.assemble import assemble
+from cpjax.planning.qp.assemble import QPInputs
 from cpjax.planning.qp.layout import qp_structure, structure_for
 from cpjax.planning.qp.shift import shift_qp
 from cpjax.planning.sqp.requests import (
@@ -125,6 +126,13 @@ def prepare(cfg: MPCConfig, p: MPCProblem) -> _Prepared | None:
     return _Prepared(x0, Y, present, goal, us, radius, M, n_r, N)
 
 
+@functools.lru_cache(maxsize=64)
+def _elastic(cfg: MPCConfig) -> MPCConfig:
+    """The QP's view of ``cfg``: slack always on, priced at rho or mu_hard (cached: the
+    SQP asks for it at every solve)."""
+    return dataclasses.replace(cfg, slack=True, rho=cfg.rho if cfg.slack else cfg.mu_hard)
+
+
 def _curvature(cfg: MPCConfig, M: int, Hf: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Per-stage Lagrangian Hessian blocks f64[M, 6, 6] of the dynamics, −Σ_d y_{k,d}
     ∇²f_d, plus the stage's cost curvature, projected to PSD; returned without the cost
@@ -166,7 +174,7 @@ def sqp(
     # penalty) or at mu_hard for hard constraints; a hard problem whose solution still
     # needs slack is reported INFEASIBLE below.
     mu = cfg.rho if cfg.slack else cfg.mu_hard
-    qcfg = dataclasses.replace(cfg, slack=True, rho=mu)
+    qcfg = _elastic(cfg)
     st = structure_for(qcfg, M, n_r, N)
     if M == 1 and st.goal_rows:
         # p_T = p_{T-1} + Δ v cos θ is fixed by the current state: no input moves it, so
@@ -232,20 +240,12 @@ def sqp(
             if pending_y is not None and cfg.exact_hessian:
                 blocks = _curvature(cfg, M, Hf, pending_y)
         A, B, c = lin
-        data = assemble(qcfg, st, x0, A, B, c, xs, us, Y, present, radius, goal, trust)
         use_blocks = blocks is not None and cfg.exact_hessian
-        if use_blocks:
-            # ½ (z − z̄)ᵀ B (z − z̄): the blocks, the linear term −B z̄ and a constant
-            data.P_blocks = blocks
-            zbar_k = np.concatenate([xs[:-1], us], axis=1)  # (x_k, u_k), x_0 rows unused
-            Bz = np.einsum("kij,kj->ki", blocks, zbar_k)  # [M, 6]
-            data.q[stage_idx[:, 4:]] -= Bz[:, 4:]
-            data.q[stage_idx[1:, :4]] -= Bz[1:, :4]
-            hess_const = 0.5 * float(np.sum(zbar_k * Bz))
-        else:
-            hess_const = 0.0
+        inputs = QPInputs(
+            x0, A, B, c, xs, us, Y, present, radius, goal, trust, blocks if use_blocks else None
+        )
         trust_qp = trust
-        res = yield SolveQP(backend, st, data, warm_x, warm_y)
+        res, data = yield SolveQP(backend, st, qcfg, inputs, warm_x, warm_y)
         qp_it += res.iterations
         qp_time += res.solve_time_s
         if res.status is not QPStatus.SOLVED:
@@ -284,7 +284,7 @@ def sqp(
         quad = 0.5 * float(np.sum(data.P_diag * z * z))
         if use_blocks:
             quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
-        model = quad + float(data.q @ z) + const + hess_const
+        model = quad + float(data.q @ z) + const + data.const
         model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
         predicted = merit - model
         if predicted <= cfg.tol_merit * max(1.0, abs(merit)):

@@ -12,6 +12,7 @@ import numpy as np
 
 from cpjax.planning.backends import OSQPBackend, make_backend
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.qp.assemble import assemble_batch
 from cpjax.planning.sqp.core import initial_inputs, sqp_with_restarts
 from cpjax.planning.sqp.model import MODELS, ModelCache
 from cpjax.planning.sqp.requests import (
@@ -23,6 +24,9 @@ from cpjax.planning.sqp.requests import (
     SolveQP,
 )
 from cpjax.types import USABLE
+
+#: the shortest padded rollout: horizons up to it compile one program per batch size
+MIN_ROLLOUT_STEPS = 32
 
 
 def bucket(n: int) -> int:
@@ -37,8 +41,10 @@ def _pad0(a: np.ndarray, n: int) -> np.ndarray:
 
 def batched_rollouts(rollout, reqs: list[Rollout]) -> list[np.ndarray]:
     """All rollout requests in one call: inputs padded to a common length (extra steps do
-    not change the earlier states), batch padded to a bucket."""
-    Mb = bucket(max(len(r.us) for r in reqs))
+    not change the earlier states) of at least :data:`MIN_ROLLOUT_STEPS`, so a closed
+    loop's shrinking horizons share one program per batch bucket; batch padded to a
+    bucket."""
+    Mb = max(MIN_ROLLOUT_STEPS, bucket(max(len(r.us) for r in reqs)))
     us = np.zeros((len(reqs), Mb, 2))
     for i, r in enumerate(reqs):
         us[i, : len(r.us)] = r.us
@@ -60,6 +66,22 @@ def batched_models(model, reqs: list[Linearise]) -> list[list[np.ndarray]]:
     outs = [np.asarray(o, np.float64) for o in outs]
     cuts = np.cumsum([0] + sizes)
     return [[o[a:b] for o in outs] for a, b in zip(cuts[:-1], cuts[1:], strict=True)]
+
+
+def _solve_qps(reqs: list[SolveQP], pool: ThreadPoolExecutor | None) -> list:
+    """The QP requests of one round: assembled in bulk per (structure, config), then
+    solved one by one (or over the pool); answers in request order."""
+    datas: list = [None] * len(reqs)
+    groups: dict = {}
+    for i, r in enumerate(reqs):
+        groups.setdefault((r.structure, r.cfg), []).append(i)
+    for (st, qcfg), idx in groups.items():
+        for i, d in zip(idx, assemble_batch(qcfg, st, [reqs[i].inputs for i in idx]), strict=True):
+            datas[i] = d
+    jobs = list(zip(reqs, datas, strict=True))
+    if pool is not None:
+        return list(pool.map(lambda job: job[0].run(job[1]), jobs))
+    return [r.run(d) for r, d in jobs]
 
 
 def solve_mpc_batch(
@@ -111,11 +133,7 @@ def solve_mpc_batch(
             elif kind is Linearise:
                 outs = batched_models(model, [pending[i] for i in idx])
             elif kind is SolveQP:
-
-                def solve(i):
-                    return pending[i].run()
-
-                outs = list(pool.map(solve, idx)) if pool is not None else [solve(i) for i in idx]
+                outs = _solve_qps([pending[i] for i in idx], pool)
             else:  # pragma: no cover - a new request kind without a driver
                 raise TypeError(f"no driver for the SQP request {kind.__name__}")
             answers.update(zip(idx, outs, strict=True))

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.planning.qp.assemble import QPData
+from cpjax.planning.qp.assemble import QPData, QPInputs
 from cpjax.planning.qp.layout import QPStructure
 from cpjax.types import Status
 
@@ -114,17 +114,20 @@ class Linearise:
 
 @dataclasses.dataclass(frozen=True)
 class SolveQP:
-    """Request: one QP on the problem's backend. Answer: a
-    :class:`~cpjax.planning.backends.QPResult`."""
+    """Request: one QP on the problem's backend, built from ``inputs`` under the QP's
+    view of the config. Answer: ``(QPResult, QPData)``, the
+    :class:`~cpjax.planning.backends.QPResult` and the values it solved. The driver
+    assembles the QPs of one structure together (:func:`~cpjax.planning.qp.assemble_batch`)."""
 
     backend: Any
     structure: QPStructure
-    data: QPData
+    cfg: Any
+    inputs: QPInputs
     warm_x: np.ndarray | None
     warm_y: np.ndarray | None
 
-    def run(self):
-        return self.backend.solve(self.structure, self.data, self.warm_x, self.warm_y)
+    def run(self, data: QPData):
+        return self.backend.solve(self.structure, data, self.warm_x, self.warm_y), data
 
 
 Request = Rollout | Linearise | SolveQP
