@@ -1,10 +1,21 @@
 """The same MPC as a nonlinear program in CasADi, solved with Ipopt (the paper's solver).
 
-For the reference check and the benchmark only: CasADi is an optional dependency
-(``pip install -e ".[bench]"``), imported when this module is used. The NLP matches
-:mod:`cpjax.planning.qp`: the bicycle as equality constraints, the smooth region
-constraints ‖p_k − Ŷ_{k,j}‖² ≥ (ε + L·C_k)², the same inscribed goal polygon (or goal
-cost), the same bounds and cost. It has no trust region or proximal term.
+For the reference check and the benchmarks only: CasADi is an optional dependency
+(``pip install -e ".[bench]"``), imported when an :class:`IpoptMPC` is built. The NLP
+matches :mod:`cpjax.planning.qp` and the SQP (:mod:`cpjax.planning.sqp.core`): the
+bicycle as equality constraints (multiple shooting), the same bounds, the same inscribed
+goal polygon (or goal cost) and the same J (:func:`cpjax.planning.objective.mpc_cost`).
+It has no trust region or proximal term. The regions, r_k = ε + L·C_k for present agents:
+
+* hard (``cfg.slack`` False): ‖p_k − Ŷ_{k,j}‖² ≥ r_k², the smooth squared form;
+* soft (``cfg.slack`` True), the SQP's elastic formulation with L1 slack: variables
+  s_{k,j} ≥ 0, √(‖p_k − Ŷ_{k,j}‖² + τ) + s_{k,j} ≥ r_k (τ = 1e-6 m² keeps the root
+  smooth at 0), and the cost J + ρ Σ s. At the optimum s = max(0, r − ‖p − Ŷ‖), so this
+  is the SQP's merit J + ρ Σ (region violation).
+
+A solve reports its :class:`~cpjax.types.Status` mapped from Ipopt's return status
+(:func:`ipopt_status`), and its multipliers (:class:`IpoptDuals`), which
+:func:`shift_duals` moves one stage on for the next closed-loop step.
 """
 
 from __future__ import annotations
@@ -16,11 +27,146 @@ import numpy as np
 
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.feasibility import violations
 from cpjax.planning.qp.assemble import goal_polygon
+from cpjax.types import Status
+
+#: m²: added under the root of the soft region constraint, √(d² + τ), smooth at d = 0
+ROOT_SMOOTHING = 1e-6
+
+_SOLVED = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
+_INFEASIBLE = ("Infeasible_Problem_Detected",)
+
+# Ipopt's warm start of a primal-dual point: the point kept (almost) where it is instead
+# of pushed into the interior, and a small initial barrier parameter
+_WARM_OPTIONS = {
+    "ipopt.warm_start_init_point": "yes",
+    "ipopt.warm_start_bound_push": 1e-6,
+    "ipopt.warm_start_bound_frac": 1e-6,
+    "ipopt.warm_start_slack_bound_push": 1e-6,
+    "ipopt.warm_start_slack_bound_frac": 1e-6,
+    "ipopt.warm_start_mult_bound_push": 1e-6,
+    "ipopt.mu_init": 1e-4,
+}
+
+
+def ipopt_status(return_status: str) -> Status:
+    """The Status of an Ipopt return status: SOLVED (Solve_Succeeded,
+    Solved_To_Acceptable_Level), INFEASIBLE (Infeasible_Problem_Detected), else
+    SOLVER_ERROR (iteration limit, restoration failure, numerical trouble)."""
+    if return_status in _SOLVED:
+        return Status.SOLVED
+    if return_status in _INFEASIBLE:
+        return Status.INFEASIBLE
+    return Status.SOLVER_ERROR
+
+
+@dataclasses.dataclass(frozen=True)
+class NLPLayout:
+    """Where the blocks of one problem shape sit in the NLP.
+
+    Variables w = [u f[M, 2], x_1..x_M f[M, 4], s f[n_r, N] (soft regions only)];
+    constraints g = [dynamics f[M, 4], regions f[n_r, N], goal f[goal_rows]], each block
+    flattened row-major (stage first).
+    """
+
+    M: int
+    n_r: int
+    N: int
+    slack: bool
+    goal_rows: int
+
+    @property
+    def n_s(self) -> int:
+        return self.n_r * self.N if self.slack else 0
+
+    @property
+    def n_w(self) -> int:
+        return 6 * self.M + self.n_s
+
+    @property
+    def n_g(self) -> int:
+        return 4 * self.M + self.n_r * self.N + self.goal_rows
+
+    def w_blocks(self) -> tuple[tuple[int, int, bool], ...]:
+        """(stages, width, staged) of u, x, s in w's order (staged: one row a stage)."""
+        return ((self.M, 2, True), (self.M, 4, True), (self.n_r if self.slack else 0, self.N, True))
+
+    def g_blocks(self) -> tuple[tuple[int, int, bool], ...]:
+        """(stages, width, staged) of the dynamics, region and goal rows in g's order."""
+        return ((self.M, 4, True), (self.n_r, self.N, True), (1, self.goal_rows, False))
+
+
+def nlp_layout(cfg: MPCConfig, M: int, n_r: int, N: int) -> NLPLayout:
+    """The layout of shape (M, n_r, N). As in the SQP, M = 1 has no goal rows: p_1 is fixed
+    by the current state, so the terminal constraint is data (the episode's goal_reached
+    still reports it)."""
+    if not 1 <= n_r <= M or N < 0:
+        raise ValueError(f"need 1 <= n_r <= M and N >= 0; got M={M}, n_r={n_r}, N={N}.")
+    goal_rows = cfg.goal_sides if cfg.goal_mode == "terminal" and M > 1 else 0
+    return NLPLayout(M, n_r, N, bool(cfg.slack), goal_rows)
+
+
+@dataclasses.dataclass(frozen=True)
+class IpoptDuals:
+    """Multipliers of one solve: lam_w f64[n_w] (of the variable bounds) and lam_g
+    f64[n_g] (of the constraints), in ``layout``'s order."""
+
+    layout: NLPLayout
+    lam_w: np.ndarray
+    lam_g: np.ndarray
+
+
+def _shift_blocks(v: np.ndarray, old, new) -> np.ndarray:
+    """The blocks of v (``old``: (stages, width, staged) each) one stage on, laid out as
+    ``new``: new stage k is old stage k + 1 where that exists, else 0. A block that is not
+    staged (the goal rows) is kept where its width is unchanged, else 0."""
+    out, i = [], 0
+    for (ks, w, staged), (kn, wn, _) in zip(old, new, strict=True):
+        blk = v[i : i + ks * w].reshape(ks, w)
+        i += ks * w
+        nb = np.zeros((kn, wn))
+        if w == wn:
+            m = max(0, min(kn, ks - 1)) if staged else kn
+            nb[:m] = blk[1 : 1 + m] if staged else blk
+        out.append(nb.ravel())
+    return np.concatenate(out)
+
+
+def shift_duals(duals: IpoptDuals, layout: NLPLayout) -> IpoptDuals:
+    """The multipliers of a solve one stage on (the closed loop's next step), in the
+    layout of the next problem: stage k + 1's multipliers become stage k's; stages the old
+    solve did not have (a region step that enters the horizon) start at 0. Multipliers of
+    the same layout are returned as they are (a re-solve)."""
+    old = duals.layout
+    if old == layout:
+        return duals
+    if old.N != layout.N or old.slack != layout.slack:
+        raise ValueError(f"cannot shift the multipliers of {old} to {layout}.")
+    return IpoptDuals(
+        layout,
+        _shift_blocks(duals.lam_w, old.w_blocks(), layout.w_blocks()),
+        _shift_blocks(duals.lam_g, old.g_blocks(), layout.g_blocks()),
+    )
 
 
 @dataclasses.dataclass
 class IpoptResult:
+    """One Ipopt solve.
+
+    Attributes:
+      success: Ipopt's own success flag; status: its return status (str); outcome: the
+        :class:`~cpjax.types.Status` it maps to (:func:`ipopt_status`).
+      u: f64[M, 2] inputs; x: f64[M+1, 4] states (x_0 first), Ipopt's last iterate.
+      cost: the planner's J (objective.mpc_cost) of (u, x), NaN for a failed solve;
+        objective: Ipopt's objective, J + ρ Σ s with soft regions.
+      slack: the largest region violation max(0, r − ‖p − Ŷ‖) of x over present agents
+        (m; the SQP's Solution.slack); s: f64[n_r, N] the slack variables (soft regions),
+        else None.
+      iterations: Ipopt iterations; time_s: wall time of the solve.
+      duals: the multipliers (a warm start for the next solve), None for a failed solve.
+    """
+
     success: bool
     status: str
     u: np.ndarray
@@ -28,28 +174,55 @@ class IpoptResult:
     cost: float
     iterations: int
     time_s: float
+    outcome: Status = Status.SOLVER_ERROR
+    objective: float = float("nan")
+    slack: float = 0.0
+    s: np.ndarray | None = None
+    duals: IpoptDuals | None = None
 
 
 class IpoptMPC:
-    """A CasADi Opti problem for one shape (M steps, n_r region steps, N agents), built
-    once; :meth:`solve` sets the parameters and the initial guess."""
+    """The NLP of one shape (M steps, n_r region steps, N agents), built once in CasADi;
+    :meth:`solve` sets the parameters and the initial point. A thin shell: the NLP's
+    expressions are built here, the numbers come from Ipopt.
 
-    def __init__(self, cfg: MPCConfig, M: int, n_r: int, N: int):
+    Args:
+      cfg: the planner (``cfg.slack`` picks hard or soft regions, ``cfg.rho`` their price).
+      tol: Ipopt's convergence tolerance; max_iter: its iteration limit.
+      dual_warm_start: solves given multipliers (``lam_init``) start Ipopt from the
+        primal-dual point (warm_start_init_point, small bound push and initial barrier);
+        otherwise only the primal point is used.
+    """
+
+    def __init__(
+        self,
+        cfg: MPCConfig,
+        M: int,
+        n_r: int,
+        N: int,
+        *,
+        tol: float = 1e-8,
+        max_iter: int = 500,
+        dual_warm_start: bool = True,
+    ):
         import casadi as ca
 
-        self.cfg, self.M, self.n_r, self.N = cfg, M, n_r, N
-        opti = ca.Opti()
-        X = opti.variable(4, M + 1)
-        U = opti.variable(2, M)
-        x0 = opti.parameter(4)
-        Y = opti.parameter(2 * N, n_r)
-        R = opti.parameter(n_r)
-        act = opti.parameter(N, n_r)
-        g = opti.parameter(2)
-        opti.subject_to(X[:, 0] == x0)
+        lay = nlp_layout(cfg, M, n_r, N)
+        self.cfg, self.M, self.n_r, self.N, self.layout = cfg, M, n_r, N, lay
+        self.dual_warm_start = dual_warm_start
+        U = ca.SX.sym("u", 2, M)  # column k: u_k
+        X = ca.SX.sym("x", 4, M)  # column k: x_{k+1}
+        S = ca.SX.sym("s", N, n_r) if lay.slack else None  # column k: s_{k, :}
+        x0 = ca.SX.sym("x0", 4)
+        g = ca.SX.sym("goal", 2)
+        R = ca.SX.sym("r", n_r)
+        act = ca.SX.sym("act", N, n_r)
+        Y = ca.SX.sym("Y", 2 * N, n_r)  # column k: (x, y) of agent 0, 1, ...
         d, ell = cfg.dt, cfg.length
+        dyn = []
+        prev = x0
         for k in range(M):
-            px, py, th, v = X[0, k], X[1, k], X[2, k], X[3, k]
+            px, py, th, v = prev[0], prev[1], prev[2], prev[3]
             phi, a = U[0, k], U[1, k]
             nxt = ca.vertcat(
                 px + d * v * ca.cos(th),
@@ -57,74 +230,134 @@ class IpoptMPC:
                 th + d * v / ell * ca.tan(phi),
                 v + d * a,
             )
-            opti.subject_to(X[:, k + 1] == nxt)
-        opti.subject_to(opti.bounded(-cfg.phi_max, U[0, :], cfg.phi_max))
-        opti.subject_to(opti.bounded(-cfg.a_max, U[1, :], cfg.a_max))
-        opti.subject_to(opti.bounded(cfg.v_min, X[3, 1:], cfg.v_max))
-        opti.subject_to(opti.bounded(cfg.box[0], X[0, 1:], cfg.box[1]))
-        opti.subject_to(opti.bounded(cfg.box[2], X[1, 1:], cfg.box[3]))
+            dyn.append(X[:, k] - nxt)
+            prev = X[:, k]
+        reg = []
         for k in range(n_r):
             for j in range(N):
-                dx = X[0, k + 1] - Y[2 * j, k]
-                dy = X[1, k + 1] - Y[2 * j + 1, k]
-                # inactive agents get act = 0: the constraint reads 0 >= 0
-                opti.subject_to(act[j, k] * (dx**2 + dy**2 - R[k] ** 2) >= 0)
-        # the planner's J, the same expression the SQP evaluates (objective.mpc_cost)
-        J = objective.mpc_cost(cfg, X[3, 1:], U, X[0:2, M], g, sumsq=ca.sumsqr)
-        if cfg.goal_mode == "terminal":
+                dx = X[0, k] - Y[2 * j, k]
+                dy = X[1, k] - Y[2 * j + 1, k]
+                if lay.slack:
+                    reg.append(ca.sqrt(dx**2 + dy**2 + ROOT_SMOOTHING) + S[j, k] - act[j, k] * R[k])
+                else:
+                    # inactive agents get act = 0: the constraint reads 0 >= 0
+                    reg.append(act[j, k] * (dx**2 + dy**2 - R[k] ** 2))
+        goal = []
+        if lay.goal_rows:
             normals, apothem = goal_polygon(cfg.goal_sides)
             for nrm in normals:
-                opti.subject_to(
-                    nrm[0] * (X[0, M] - g[0]) + nrm[1] * (X[1, M] - g[1]) <= cfg.r_goal * apothem
+                goal.append(
+                    nrm[0] * (X[0, M - 1] - g[0])
+                    + nrm[1] * (X[1, M - 1] - g[1])
+                    - cfg.r_goal * apothem
                 )
-        opti.minimize(J)
-        opti.solver(
-            "ipopt",
-            {
-                "print_time": False,
-                "ipopt.print_level": 0,
-                "ipopt.sb": "yes",
-                "ipopt.max_iter": 500,
-                "ipopt.tol": 1e-8,
-            },
+        # the planner's J, the same expression the SQP evaluates (objective.mpc_cost)
+        J = objective.mpc_cost(cfg, X[3, :], U, X[0:2, M - 1], g, sumsq=ca.sumsqr)
+        f = J + cfg.rho * ca.sum1(ca.vec(S)) if lay.slack else J
+        self._J = ca.Function("J", [U, X, g], [J])
+        w = ca.vertcat(ca.vec(U), ca.vec(X), *([ca.vec(S)] if lay.slack else []))
+        p = ca.vertcat(x0, g, R, ca.vec(act), ca.vec(Y))
+        nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*dyn, *reg, *goal)}
+        opts = {
+            "print_time": False,
+            "error_on_fail": False,
+            "ipopt.print_level": 0,
+            "ipopt.sb": "yes",
+            "ipopt.max_iter": max_iter,
+            "ipopt.tol": tol,
+        }
+        self._solver = ca.nlpsol("ipopt_mpc", "ipopt", nlp, opts)
+        self._warm = (
+            ca.nlpsol("ipopt_mpc_warm", "ipopt", nlp, {**opts, **_WARM_OPTIONS})
+            if dual_warm_start
+            else self._solver
         )
-        self.ca, self.opti = ca, opti
-        self.X, self.U, self.x0, self.Y, self.R, self.act, self.g = X, U, x0, Y, R, act, g
-        self._last = None
+        # bounds: u, x_1..x_M (box on p, speed on v), s >= 0; g: dynamics = 0,
+        # regions >= 0, goal <= 0. w's blocks are column-major over (dim, stage).
+        lo_u = np.tile([-cfg.phi_max, -cfg.a_max], M)
+        hi_u = -lo_u
+        lo_x = np.tile([cfg.box[0], cfg.box[2], -np.inf, cfg.v_min], M)
+        hi_x = np.tile([cfg.box[1], cfg.box[3], np.inf, cfg.v_max], M)
+        self._lbw = np.concatenate([lo_u, lo_x, np.zeros(lay.n_s)])
+        self._ubw = np.concatenate([hi_u, hi_x, np.full(lay.n_s, np.inf)])
+        n_reg = n_r * N
+        self._lbg = np.concatenate(
+            [np.zeros(4 * M), np.zeros(n_reg), np.full(lay.goal_rows, -np.inf)]
+        )
+        self._ubg = np.concatenate(
+            [np.zeros(4 * M), np.full(n_reg, np.inf), np.zeros(lay.goal_rows)]
+        )
+        self._last: IpoptDuals | None = None
 
     def solve(self, x0, Y, present, C, goal, u_init, x_init, lam_init=None) -> IpoptResult:
-        """Y f[n_r, N, 2], present bool[n_r, N], C f[n_r], initial guesses u f[M, 2] and
-        x f[M+1, 4]; ``lam_init`` warm-starts the multipliers (a previous result's)."""
-        o = self.opti
-        o.set_value(self.x0, x0)
-        o.set_value(self.Y, np.asarray(Y).transpose(1, 2, 0).reshape(2 * self.N, self.n_r))
-        o.set_value(self.R, self.cfg.eps + self.cfg.L * np.asarray(C))
-        o.set_value(self.act, np.asarray(present, float).T)
-        o.set_value(self.g, goal)
-        o.set_initial(self.U, np.asarray(u_init).T)
-        o.set_initial(self.X, np.asarray(x_init).T)
-        if lam_init is not None:
-            o.set_initial(o.lam_g, lam_init)
+        """Solve from an initial point.
+
+        Args:
+          x0: f[4] current state. Y: f[n_r, N, 2] predictions (absent agents may be NaN);
+            present: bool[n_r, N]; C: f[n_r] region radii (+∞ for a present agent:
+            INFEASIBLE without a solve). goal: f[2].
+          u_init: f[M, 2], x_init: f[M+1, 4] (x_0 first) the initial point; the slacks
+            start at max(0, r − ‖p − Ŷ‖) of x_init.
+          lam_init: :class:`IpoptDuals` of this shape (e.g. :func:`shift_duals` of the
+            previous step's), or None.
+        """
         start = time.perf_counter()
-        try:
-            sol = o.solve()
-            ok, st = True, sol.stats()
-            u, x, J = sol.value(self.U).T, sol.value(self.X).T, float(sol.value(o.f))
-            self._last = sol.value(o.lam_g)
-        except RuntimeError:
-            st = o.stats()
-            ok = False
-            u, x, J = o.debug.value(self.U).T, o.debug.value(self.X).T, float("nan")
+        cfg, lay = self.cfg, self.layout
+        x0 = np.asarray(x0, np.float64)
+        goal = np.asarray(goal, np.float64)
+        present = np.asarray(present, bool)
+        Y = np.where(present[..., None], np.asarray(Y, np.float64), 0.0)
+        radius = cfg.eps + cfg.L * np.asarray(C, np.float64)
+        u_init, x_init = np.asarray(u_init, np.float64), np.asarray(x_init, np.float64)
+        if np.any(~np.isfinite(radius)[:, None] & present):
+            elapsed = time.perf_counter() - start
+            nan = float("nan")
+            return IpoptResult(
+                False, "infinite_region", u_init, x_init, nan, 0, elapsed, Status.INFEASIBLE
+            )
+        radius = np.where(np.isfinite(radius), radius, 0.0)
+        p = np.concatenate(
+            [x0, goal, radius, present.ravel(), Y.reshape(self.n_r, -1).ravel()]
+        )  # act and Y are (agent[, xy]) x stage, column-major: stage-major rows here
+        reg0, _ = violations(cfg, x_init, Y, present, radius, goal, False)
+        w0 = np.concatenate([u_init.ravel(), x_init[1:].ravel(), reg0.ravel()[: lay.n_s]])
+        args = dict(x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
+        solver = self._solver
+        if lam_init is not None:
+            if lam_init.layout != lay:
+                raise ValueError(f"lam_init is of {lam_init.layout}; this problem is {lay}.")
+            args.update(lam_x0=lam_init.lam_w, lam_g0=lam_init.lam_g)
+            solver = self._warm
+        sol = solver(**args)
+        st = solver.stats()
+        w = sol["x"].full().ravel()
+        u = w[: 2 * self.M].reshape(self.M, 2)
+        x = np.vstack([x0, w[2 * self.M : 6 * self.M].reshape(self.M, 4)])
+        s = w[6 * self.M :].reshape(self.n_r, self.N) if lay.slack else None
+        status = str(st.get("return_status"))
+        outcome = ipopt_status(status)
+        ok = outcome is Status.SOLVED
+        reg, _ = violations(cfg, x, Y, present, radius, goal, False)
+        duals = None
+        if ok:
+            duals = IpoptDuals(lay, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())
+            self._last = duals
         return IpoptResult(
-            ok,
-            str(st.get("return_status")),
-            np.atleast_2d(u),
-            np.atleast_2d(x),
-            J,
-            int(st.get("iter_count", -1)),
-            time.perf_counter() - start,
+            success=bool(st.get("success", ok)),
+            status=status,
+            u=u,
+            x=x,
+            cost=float(self._J(u.T, x[1:].T, goal)) if ok else float("nan"),
+            iterations=int(st.get("iter_count", -1)),
+            time_s=time.perf_counter() - start,
+            outcome=outcome,
+            objective=float(sol["f"]),
+            slack=float(reg.max(initial=0.0)),
+            s=s,
+            duals=duals,
         )
 
     @property
-    def last_multipliers(self):
+    def last_multipliers(self) -> IpoptDuals | None:
+        """The multipliers of the last successful solve (``lam_init`` of a re-solve)."""
         return self._last
