@@ -42,7 +42,8 @@ def machine() -> dict[str, Any]:
 
 def git_commit(where: str | Path | None = None) -> dict[str, Any] | None:
     """The git commit of the checkout cpjax runs from (``where``: default the package's
-    folder) and whether tracked files differ from it; None outside a git checkout."""
+    folder) and whether the tracked files below ``where`` differ from it (the package's
+    code, not the results a run is writing); None outside a git checkout."""
     cwd = Path(where) if where is not None else Path(__file__).resolve().parent
 
     def git(*args: str) -> str | None:
@@ -55,7 +56,7 @@ def git_commit(where: str | Path | None = None) -> dict[str, Any] | None:
     commit = git("rev-parse", "HEAD")
     if not commit:
         return None
-    status = git("status", "--porcelain", "--untracked-files=no")
+    status = git("status", "--porcelain", "--untracked-files=no", "--", ".")
     return {"commit": commit, "dirty": None if status is None else bool(status)}
 
 
