@@ -50,11 +50,15 @@ class EpisodeResult:
         return bool(np.any(self.margin_cont < 0))
 
 
-def _one(mode, cfg, predictor, table, pos, valid, t0, x0, goal, H=None) -> EpisodeResult:
+def _one(
+    mode, cfg, predictor, table, pos, valid, t0, x0, goal, H=None, solver="osqp"
+) -> EpisodeResult:
     traj = Trajectories(
         np.asarray(pos, np.float32)[None], np.asarray(valid, bool)[None], cfg.dt, t0
     )
-    r = run_episodes(cfg, predictor, table, traj, x0, goal, mode=mode, H=H, workers=1)
+    r = run_episodes(
+        cfg, predictor, table, traj, x0, goal, mode=mode, H=H, workers=1, solver=solver
+    )
     return EpisodeResult(
         x=r.x[0],
         u=r.u[0],
@@ -99,11 +103,13 @@ def closed_loop(
     x0: np.ndarray,
     goal: np.ndarray,
     H: int | None = None,
+    solver: str = "osqp",
 ) -> EpisodeResult:
     """Algorithm 1: at every t re-predict, re-solve (warm-started from the shifted
-    previous plan) and apply u_t only. H defaults to the table's horizon.
+    previous plan) and apply u_t only. H defaults to the table's horizon; ``solver`` is
+    the QP backend ("osqp" or "piqp").
 
     A failed solve (INFEASIBLE or SOLVER_ERROR) falls back to the shifted previous plan,
     or to braking when there is none, and is flagged in ``fallback``.
     """
-    return _one("closed", cfg, predictor, table, pos, valid, t0, x0, goal, H)
+    return _one("closed", cfg, predictor, table, pos, valid, t0, x0, goal, H, solver)

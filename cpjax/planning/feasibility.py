@@ -24,7 +24,8 @@ def violations(
     mode, when the goal rows are posed): how far p_M lies outside the goal polygon.
     """
     n_r = Y.shape[0]
-    d = np.linalg.norm(xs[1 : n_r + 1, None, :2] - Y, axis=-1)
+    diff = xs[1 : n_r + 1, None, :2] - Y
+    d = np.sqrt(np.einsum("kjd,kjd->kj", diff, diff))
     reg = np.where(present, np.maximum(radius[:, None] - d, 0.0), 0.0)
     goal_v = 0.0
     if cfg.goal_mode == "terminal" and goal_rows:
