@@ -196,7 +196,7 @@ def _figure(svg: str | None, caption: str) -> str:
 def _worst_table(study: Study) -> str:
     picked = []
     for c in study.cells:
-        if c.records is None:
+        if c.records is None or c.metrics["eps"] <= 0:  # at ε = 0 a margin is a distance
             continue
         for e in c.records["worst"]:
             picked.append((float(c.records["margin"][e]), c, int(e)))
@@ -251,7 +251,7 @@ def _cell_episodes(c: Cell, dt: float | None) -> str:
             if f["gif"]:
                 gif = _img(rec["folder"] / f["gif"], f"episode {e}, every step")
                 tiles.append(
-                    f'<div class="ep">{gif}<div class="note">episode {e}, every step</div></div>'
+                    f'<div class="ep">{gif}<div class="note">episode {e}, step by step</div></div>'
                 )
     table = (
         "<table><thead><tr><th>episode</th><th>min margin (m)</th><th>closest (m)</th>"
@@ -284,7 +284,11 @@ def _worst_section(study: Study, dt: float | None) -> str:
             "margin; each links to its row, its margin timeline and its snapshot below.</p>"
         )
         out.append(_worst_table(study))
-        order = sorted(recorded, key=lambda c: float(np.min(c.records["margin"])))
+        # the cells judged at ε > 0 first, each by its smallest margin
+        order = sorted(
+            recorded,
+            key=lambda c: (c.metrics["eps"] <= 0, float(np.min(c.records["margin"]))),
+        )
         out += [_cell_episodes(c, dt) for c in order]
     if missing:
         rows = sorted(

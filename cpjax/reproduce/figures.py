@@ -415,8 +415,11 @@ def episode_snapshot(scene: Scene, result, e: int, path, t: int | None = None) -
     return Path(path)
 
 
-def episode_animation(scene: Scene, result, e: int, path, dpi: int = 64) -> Path:
-    """A GIF of episode e, one frame per step (4 per second)."""
+def episode_animation(
+    scene: Scene, result, e: int, path, dpi: int = 64, max_frames: int = 31
+) -> Path:
+    """A GIF of episode e at 4 frames per second: one frame per step, or every k-th step
+    where the mission has more than ``max_frames`` steps (each frame names its step)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
 
     ep = _episode(scene, result, e)
@@ -427,7 +430,8 @@ def episode_animation(scene: Scene, result, e: int, path, dpi: int = 64) -> Path
         ax.clear()
         _draw(ax, scene, ep, e, t, inter)
 
-    anim = FuncAnimation(fig, frame, frames=T + 1)
+    every = -(-(T + 1) // max_frames)  # ceil: the GIF's size grows with its frames
+    anim = FuncAnimation(fig, frame, frames=range(0, T + 1, every))
     with atomic_path(path) as tmp:
         anim.save(tmp, writer=PillowWriter(fps=4), dpi=dpi)
     plt.close(fig)
