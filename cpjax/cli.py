@@ -323,7 +323,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         if args.test_episodes:
             cfg = Scenario1Config.with_test_episodes(cfg, args.test_episodes)
     else:
-        sweep = SweepConfig()
+        sweep = SweepConfig.quick() if args.quick else SweepConfig()
         cfg = Scenario1Config.make(args.quick, args.test_episodes)
     if args.predictor:
         cfg = dataclasses.replace(cfg, predictor=args.predictor)
@@ -538,7 +538,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--deltas",
         type=_parse_deltas,
         default=None,
-        help=f"default: {','.join(map(str, sweep_defaults.deltas))}",
+        help=f"default: {','.join(map(str, sweep_defaults.deltas))} (with --quick: "
+        f"{','.join(map(str, SweepConfig.quick().deltas))})",
     )
     sw.add_argument(
         "--horizons",

@@ -25,13 +25,7 @@ from cpjax.conformal.quantile import (
 from cpjax.conformal.scores import check_score
 from cpjax.data.trajectories import Trajectories
 from cpjax.predictors.base import Predictor
-
-# prediction_sweep lives in cpjax.predictors.sweep; re-exported only because
-# cpjax.episodes.runner still imports it from here
-from cpjax.predictors.sweep import (
-    prediction_sweep,  # noqa: F401
-    score_sweep,
-)
+from cpjax.predictors.sweep import score_sweep
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

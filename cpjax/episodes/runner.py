@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.table import RegionTable, prediction_sweep
+from cpjax.conformal.table import RegionTable
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.plant import PLANTS
 from cpjax.episodes.safety import continuous_margin, sample_margin
@@ -42,6 +42,7 @@ from cpjax.planning import objective
 from cpjax.planning.backends import OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.sqp import MPCProblem, QPWarmStart, seed_first_solves, solve_mpc_batch
+from cpjax.predictors import prediction_sweep
 from cpjax.types import FAILED_VALUES, STATUS_DTYPE, USABLE
 
 MODES = ("open", "closed")

@@ -1,7 +1,7 @@
 """The planner: the kinematic bicycle, the MPC's objective and constraints as sequential
 sparse QPs, QP backends behind one protocol, and the CasADi + Ipopt reference.
 
-Nothing here imports :mod:`cpjax.episodes`, :mod:`cpjax.reproduce` or the CLI: data flow
+Nothing here imports :mod:`cpjax.episodes`, :mod:`cpjax.studies` or the CLI: data flow
 one way, from the planner to its consumers.
 """
 

@@ -21,8 +21,11 @@ from cpjax.validate import check_choice, check_int, check_probability, check_rea
 #: on the region constraints (penalty ρ = 1e4). A re-prediction can put p_{t+1}, which
 #: u_t cannot move, inside a region, so hard regions lose recursive feasibility in the
 #: closed loop; solves that use slack are counted in the metrics and keep a verdict from
-#: HELD. Each study changes what its scenario needs.
-SOFT_REGION_PLANNER = MPCConfig(eps=SAFETY_DISTANCE, slack=True, rho=1e4)
+#: HELD. It is the fast planner of issue #16 (MPCConfig.realtime: real-time iterations,
+#: the shared cold start, the exact-penalty rule for the goal, second-order corrections;
+#: docs/benchmarks.md measures it against the converged SQP and Ipopt). Each study
+#: changes what its scenario needs.
+SOFT_REGION_PLANNER = MPCConfig.realtime(eps=SAFETY_DISTANCE, slack=True, rho=1e4)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -180,6 +183,10 @@ class Scenario2Config:
         return d
 
 
+#: the quick sweep's δ list (see SweepConfig.quick)
+QUICK_DELTAS = (0.05, 0.1, 0.2)
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepConfig:
     """A δ × H sweep: the scenario-1 study it runs on, and its grid (every δ in (0, 1),
@@ -198,6 +205,12 @@ class SweepConfig:
                 raise ValueError(f"SweepConfig.horizons: every H must be >= 1; got {H}.")
         if not self.deltas or not self.horizons:
             raise ValueError("SweepConfig needs at least one δ and one H.")
+
+    @classmethod
+    def quick(cls) -> SweepConfig:
+        """The sweep on scenario 1's quick data: its K = 600 calibration recordings give
+        finite regions for δ ≥ 0.05 at T = 20 (δ = 0.01 needs p = 601 > K)."""
+        return cls(scenario=Scenario1Config.quick(), deltas=QUICK_DELTAS)
 
     def to_dict(self) -> dict[str, Any]:
         return {
