@@ -109,7 +109,7 @@ def test_tiny_report_loads_in_chromium_with_its_cells_and_images(tiny, tmp_path)
         assert row[0] == {"open": "open loop", "closed": "closed loop"}[mode]
         assert row[1] == m[mode]["verdict"]["value"]
         assert row[2].startswith(f"{v['count']}/{v['n']} = ")
-        assert row[9] == f"{m[mode]['goal_reached']['count']}/4"
+        assert row[8] == f"{m[mode]['goal_reached']['count']}/4"
     for heading in ("Verdict per cell", "Coverage per horizon", "Worst episodes by margin"):
         assert heading in seen.text
     from PIL import Image

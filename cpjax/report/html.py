@@ -47,7 +47,7 @@ nav a{margin-right:14px;color:#0969da;text-decoration:none}
 main{padding:4px 24px 40px}
 h2{margin:26px 0 8px;padding-top:6px;border-top:1px solid #eaeef2;font-size:18px}
 h3{margin:18px 0 6px;font-size:15px}
-table{border-collapse:collapse;font-size:12.5px;margin:6px 0}
+table{border-collapse:collapse;font-size:12px;margin:6px 0}
 th,td{border:1px solid #d0d7de;padding:3px 6px;text-align:left;vertical-align:top}
 th{background:#f6f8fa;font-weight:600}
 td.l{white-space:nowrap}
@@ -87,6 +87,12 @@ def _rate(r: dict[str, Any], digits: int = 3) -> str:
     return f"{r['count']}/{r['n']} = {rate} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+def _two_lines(text: str) -> str:
+    """A rate "k/n = r [lo, hi]" with its interval on a second line (narrow columns)."""
+    head, sep, ci = text.partition(" [")
+    return _e(head) + (f"<br>[{_e(ci)}" if sep else "")
+
+
 def _num(x: float | None, fmt: str = ".1f") -> str:
     return "—" if x is None else format(x, fmt)
 
@@ -113,10 +119,12 @@ def _img(path: Path, alt: str) -> str:
 
 def _verdict_table(study: Study) -> str:
     keys = list(study.cells[0].label)
+    # a δ column where the cells' δ differ and their label does not say it
+    with_delta = "delta" not in keys and len({c.delta for c in study.cells}) > 1
     head = [LABEL_NAMES.get(k, k) for k in keys] + [
         "verdict",
         "violations (95 % CI)",
-        *([] if "delta" in keys else ["δ"]),
+        *(["δ"] if with_delta else []),
         "at samples",
         "coverage event (95 % CI)",
         "guaranteed",
@@ -149,10 +157,10 @@ def _verdict_table(study: Study) -> str:
             "<tr>"
             + "".join(labels)
             + f"<td>{_badge(c.verdict)}</td>"
-            + f'<td class="n{" bad" if v_bad else ""}">{_e(viol)}</td>'
-            + ("" if "delta" in keys else f'<td class="n">{c.delta:g}</td>')
+            + f'<td class="n{" bad" if v_bad else ""}">{_two_lines(viol)}</td>'
+            + (f'<td class="n">{c.delta:g}</td>' if with_delta else "")
             + f'<td class="n">{m["violations_at_samples"]["count"]}</td>'
-            + f'<td class="n{" bad" if ev_bad else ""}">{_e(_rate(ev))}</td>'
+            + f'<td class="n{" bad" if ev_bad else ""}">{_two_lines(_rate(ev))}</td>'
             + f'<td class="n">{"none" if g is None else f"{g:.4g}"}</td>'
             + f'<td class="n">{m["episodes_with_slack"]["count"]}</td>'
             + f'<td class="n">{m["episodes_with_fallback"]["count"]}</td>'
@@ -385,6 +393,9 @@ def render(study: Study) -> str:
     for c in study.cells:
         counts[c.verdict] = counts.get(c.verdict, 0) + 1
     verdicts = ", ".join(f"{n} {_badge(v)}" for v, n in sorted(counts.items()))
+    deltas = sorted({c.delta for c in study.cells})
+    if len(deltas) == 1:
+        verdicts += f"; δ = {deltas[0]:g}"
     sections = [
         (
             "verdicts",

@@ -28,8 +28,8 @@ from cpjax.report.record import cell_slug, label_json, read_records
 CONTROLLERS = {
     "open": "open loop",
     "closed": "closed loop",
-    "open_eps0": "open loop, planner ε = 0 (the paper's cost only)",
-    "closed_eps0": "closed loop, planner ε = 0 (the paper's cost only)",
+    "open_eps0": "open loop, ε = 0 (paper's cost)",
+    "closed_eps0": "closed loop, ε = 0 (paper's cost)",
     "closed_planner_eps0": "ablation: closed loop, planner ε = 0",
     "closed_no_regions": "ablation: closed loop, no regions (C = 0)",
 }
