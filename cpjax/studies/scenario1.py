@@ -167,6 +167,13 @@ class Scenario1Study(Study):
         shown = {m: runs.results[m] for m in ("open", "closed")}
         figs.snapshots(*g, test, runs.preds, table, shown, e, out / "fig3_snapshots.png")
         figs.animation(*g, test, runs.preds, table, runs.results["closed"], e, out / "episode.gif")
+        # per-episode records for the report: its worst episodes by margin, drawn
+        from cpjax.report.record import record_cell
+
+        scene = figs.Scene(test, runs.preds, table, cfg.goal, cfg.mpc.r_goal)
+        for key, r in runs.results.items():
+            drawn = scene if key in ("open", "closed") else None
+            record_cell(out, {"controller": key}, r, table, drawn)
 
     def report(self, prep: Prepared, runs: Scenario1Runs, wall_s: float) -> Report:
         from cpjax.episodes.metrics import table_rows

@@ -180,6 +180,12 @@ class Scenario2Study(Study):
             box=(-25, 25, -35, 45),
             modes=("closed",),
         )
+        from cpjax.report.record import record_cell
+
+        scene = figs.Scene(
+            prep.data.test, run.preds, run.mission, cfg.goal, cfg.mpc.r_goal, box=(-25, 25, -35, 45)
+        )
+        record_cell(ctx.out, {"controller": "closed"}, run.result, run.mission, scene)
 
     def report(self, prep: Prepared, run: Scenario2Run, wall_s: float) -> Report:
         from cpjax.episodes.metrics import table_rows

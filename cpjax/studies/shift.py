@@ -90,6 +90,8 @@ class ShiftStudy(Scenario1Study):
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.io import append_jsonl, read_jsonl
+        from cpjax.report.record import record_cell
+        from cpjax.reproduce import figures as figs
 
         cfg, b, table = self.config, self.config.base, prep.calibration.table
         jsonl = ctx.out / "cells.jsonl"
@@ -121,7 +123,11 @@ class ShiftStudy(Scenario1Study):
                 with ctx.lap(f"{level.name}: {c}"):
                     r = run_controller(b, mode, mpc, prep.predictor, tab, test, preds)
                     # every controller is judged at the study's safety distance
-                    m = summarize(r.judged_at(b.mpc.eps), tab)
+                    judged = r.judged_at(b.mpc.eps)
+                    m = summarize(judged, tab)
+                    scene = figs.Scene(test, preds, tab, b.goal, b.mpc.r_goal)
+                    label = {"level": level.name, "controller": c}
+                    record_cell(ctx.out, label, judged, tab, scene, worst=2, gif=False)
                 row = {
                     "id": _cell_id(cfg, level, c),
                     "level": level.name,

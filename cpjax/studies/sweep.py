@@ -48,6 +48,8 @@ class SweepStudy(Scenario1Study):
 
     def episodes(self, prep: Prepared, ctx: Context) -> SweepCells:
         from cpjax.episodes.sweep import read_cells, run_sweep
+        from cpjax.report.record import record_cell
+        from cpjax.reproduce import figures as figs
 
         cfg = self.scenario
         jsonl = ctx.out / JSONL
@@ -69,6 +71,15 @@ class SweepStudy(Scenario1Study):
             processes=cfg.processes,
             progress=ctx.progress,
             extra={"predictor": prep.predictor_info["name"]},
+            on_cell=lambda c, r, t, p: record_cell(
+                ctx.out,
+                {k: c[k] for k in ("mode", "delta", "H")},
+                r,
+                t,
+                figs.Scene(prep.data.test, p, t, cfg.goal, cfg.mpc.r_goal),
+                worst=2,
+                gif=False,
+            ),
         )
         return SweepCells(rows, resumed)
 
