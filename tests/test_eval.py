@@ -166,6 +166,37 @@ def test_sweep_appends_cells_and_resumes_after_a_torn_line(tmp_path):
     assert np.all(np.array(cells[1]["C_t0"]) <= np.array(cells[0]["C_t0"]) + 1e-9)
 
 
+def test_a_sweep_rerun_with_other_settings_is_refused_naming_them(tmp_path):
+    """Cells are keyed by everything that determines them, not by (δ, H, mode) alone: a
+    rerun with another start, planner or test set into the same file must stop and name
+    the difference instead of resuming from stale cells."""
+    import dataclasses
+
+    from cpjax.episodes.sweep import read_cells, run_sweep
+
+    cal, test = _episodes(60, seed=3), _episodes(2, seed=4)
+    out = tmp_path / "sweep.jsonl"
+    kw = dict(T=T, deltas=[0.5], horizons=[4], out=out, progress=False, solver="osqp")
+    run_sweep(CFG, ConstantVelocity(), cal, test, X0, GOAL, **kw)
+    before = out.read_text()
+    with pytest.raises(ValueError, match="differ in x0"):
+        run_sweep(CFG, ConstantVelocity(), cal, test, X0 + [0.5, 0, 0, 0], GOAL, **kw)
+    with pytest.raises(ValueError, match="differ in planner"):
+        run_sweep(dataclasses.replace(CFG, rho=10.0), ConstantVelocity(), cal, test, X0, GOAL, **kw)
+    with pytest.raises(ValueError, match="differ in test_data"):
+        run_sweep(CFG, ConstantVelocity(), cal, _episodes(3, seed=9), X0, GOAL, **kw)
+    assert out.read_text() == before  # nothing appended by a refused run
+    # the same settings resume: no cell redone
+    rows = run_sweep(CFG, ConstantVelocity(), cal, test, X0, GOAL, **kw)
+    assert len(read_cells(out)) == 1 and rows[0]["run"]["solver"] == "osqp"
+    # a file from before the run fields existed is refused too
+    row = read_cells(out)[0]
+    del row["run"]
+    out.write_text(__import__("json").dumps(row) + "\n")
+    with pytest.raises(ValueError, match="older cpjax"):
+        run_sweep(CFG, ConstantVelocity(), cal, test, X0, GOAL, **kw)
+
+
 def test_worker_processes_give_the_same_episodes():
     ep = _episodes(4, seed=5)
     table = _table()

@@ -5,11 +5,15 @@ an order statistic of the same sorted scores) and the test predictions (one swee
 largest H; a cell with a smaller H reads the first H steps). Each finished cell is
 appended to the JSONL file as one line and flushed; a rerun skips the cells already
 there, so an interrupted sweep resumes without repeating or losing a cell (a torn last
-line from a kill is dropped and that cell redone).
+line from a kill is dropped and that cell redone). Each row carries the digests of
+everything else that determines it (:func:`run_fields`); a rerun with another planner,
+predictor, data, start, goal, T, solver or version into the same file is refused with
+the fields that differ, never resumed from stale cells.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -28,6 +32,69 @@ from cpjax.planning.config import MPCConfig
 
 def cell_key(cell: dict[str, Any]) -> str:
     return json.dumps({k: cell[k] for k in ("delta", "H", "mode")}, sort_keys=True)
+
+
+def _digest(*arrays: Any) -> str:
+    h = hashlib.sha1()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()[:12]
+
+
+def run_fields(
+    cfg: MPCConfig,
+    predictor,
+    cal: Trajectories,
+    test: Trajectories,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    T: int,
+    solver: str,
+    extra: dict[str, Any] | None,
+) -> dict[str, str]:
+    """What determines a sweep's cells besides (δ, H, mode), each as a short digest: the
+    planner, the predictor (its type, the row's ``extra`` and its parameters, if it has
+    any), the calibration and test recordings, start, goal, T, the QP solver and the
+    package version. Every row carries them; a rerun whose fields differ is refused."""
+    import dataclasses
+
+    import jax
+
+    from cpjax import __version__
+
+    params = jax.tree_util.tree_leaves(getattr(predictor, "params", None))
+    planner = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
+    return {
+        "planner": hashlib.sha1(planner.encode()).hexdigest()[:12],
+        "predictor": f"{type(predictor).__name__}:{(extra or {}).get('predictor', '')}:"
+        f"{_digest(*params) if params else '-'}",
+        "calibration_data": _digest(cal.pos, cal.valid, cal.t0, cal.dt),
+        "test_data": _digest(test.pos, test.valid, test.t0, test.dt),
+        "x0": _digest(np.asarray(x0, np.float64)),
+        "goal": _digest(np.asarray(goal, np.float64)),
+        "T": str(int(T)),
+        "solver": str(solver),
+        "version": __version__,
+    }
+
+
+def _check_run(path: Path, rows: list[dict[str, Any]], fields: dict[str, str]) -> None:
+    """Refuse a file whose cells another run computed, naming what differs."""
+    for i, row in enumerate(rows, start=1):
+        theirs = row.get("run")
+        if theirs == fields:
+            continue
+        if not isinstance(theirs, dict):
+            differ = "the file has no run fields (written by an older cpjax)"
+        else:
+            keys = sorted(k for k in set(fields) | set(theirs) if fields.get(k) != theirs.get(k))
+            differ = "they differ in " + ", ".join(keys)
+        raise ValueError(
+            f"{path}:{i} holds a cell of another sweep run ({differ}); its cells would be "
+            "stale here. Write to another --out, or delete the file to recompute."
+        )
 
 
 def read_cells(path: Path) -> list[dict[str, Any]]:
@@ -80,7 +147,10 @@ def run_sweep(
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    done = {cell_key(c): c for c in read_cells(out)}
+    fields = run_fields(cfg, predictor, cal, test, x0, goal, T, solver, extra)
+    rows = read_cells(out)
+    _check_run(out, rows, fields)
+    done = {cell_key(c): c for c in rows}
     deltas, horizons, modes = list(deltas), sorted(set(horizons)), list(modes)
     cells = []
     for mode in modes:
@@ -132,6 +202,7 @@ def run_sweep(
                 **(extra or {}),
                 "metrics": summarize(r, table),
                 "C_t0": table.C[0].tolist(),
+                "run": fields,
             }
             _append(out, row)
             # the row as it reads back from the file (strict JSON: NaN -> null, inf ->
