@@ -49,6 +49,20 @@ LOCK_NAME = ".cpjax.lock"
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest zip timestamp: fixed, so bytes repeat
 
 
+def array_digest(*arrays: Any, extra: str = "") -> str:
+    """A short stable hash (12 hex digits) of arrays (their dtype, shape and bytes, in
+    order) and an optional text: the one content hash of cache keys and sweep rows."""
+    import hashlib
+
+    h = hashlib.sha1()
+    for a in arrays:
+        a = np.ascontiguousarray(np.asarray(a))
+        h.update(str((a.dtype.str, a.shape)).encode())
+        h.update(a.tobytes())
+    h.update(extra.encode())
+    return h.hexdigest()[:12]
+
+
 def _file_mode() -> int:
     """0o666 less the umask: the mode ``open`` would give (``mkstemp`` uses 0o600)."""
     mask = os.umask(0)

@@ -151,6 +151,13 @@ class Trajectories:
         return cached
 
     # --- derived containers --------------------------------------------------------------
+    def digest(self) -> str:
+        """A short hash of the recordings (pos, valid, dt, t0): cache keys of models
+        trained on them, and the data fields of a sweep's rows."""
+        from cpjax.io import array_digest
+
+        return array_digest(self.pos, self.valid, extra=repr((float(self.dt), int(self.t0))))
+
     def subset(self, index: np.ndarray | Sequence[int] | slice) -> Trajectories:
         """The recordings at ``index`` (an index array or a slice), same dt, t0 and meta."""
         return Trajectories(self.pos[index], self.valid[index], self.dt, self.t0, self.meta)

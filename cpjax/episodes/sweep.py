@@ -26,21 +26,12 @@ from cpjax.conformal.table import calibration_scores, table_from_scores
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.metrics import summarize
 from cpjax.episodes.runner import Predictions, run_episodes
-from cpjax.io import append_jsonl, dumps_strict, loads_strict, read_jsonl
+from cpjax.io import append_jsonl, array_digest, dumps_strict, loads_strict, read_jsonl
 from cpjax.planning.config import MPCConfig
 
 
 def cell_key(cell: dict[str, Any]) -> str:
     return json.dumps({k: cell[k] for k in ("delta", "H", "mode")}, sort_keys=True)
-
-
-def _digest(*arrays: Any) -> str:
-    h = hashlib.sha1()
-    for a in arrays:
-        a = np.ascontiguousarray(np.asarray(a))
-        h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()[:12]
 
 
 def run_fields(
@@ -69,11 +60,11 @@ def run_fields(
     return {
         "planner": hashlib.sha1(planner.encode()).hexdigest()[:12],
         "predictor": f"{type(predictor).__name__}:{(extra or {}).get('predictor', '')}:"
-        f"{_digest(*params) if params else '-'}",
-        "calibration_data": _digest(cal.pos, cal.valid, cal.t0, cal.dt),
-        "test_data": _digest(test.pos, test.valid, test.t0, test.dt),
-        "x0": _digest(np.asarray(x0, np.float64)),
-        "goal": _digest(np.asarray(goal, np.float64)),
+        f"{array_digest(*params) if params else '-'}",
+        "calibration_data": cal.digest(),
+        "test_data": test.digest(),
+        "x0": array_digest(np.asarray(x0, np.float64)),
+        "goal": array_digest(np.asarray(goal, np.float64)),
         "T": str(int(T)),
         "solver": str(solver),
         "version": __version__,

@@ -16,8 +16,6 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from cpjax.data.trajectories import Trajectories
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
@@ -31,13 +29,7 @@ def cache_key(obj: Any) -> str:
 
 def data_digest(traj: Trajectories) -> str:
     """A short hash of a Trajectories' arrays (cache keys of models trained on them)."""
-    h = hashlib.sha1()
-    for a in (traj.pos, traj.valid):
-        a = np.ascontiguousarray(np.asarray(a))
-        h.update(str((a.dtype.str, a.shape)).encode())
-        h.update(a.tobytes())
-    h.update(repr((float(traj.dt), int(traj.t0))).encode())
-    return h.hexdigest()[:12]
+    return traj.digest()
 
 
 @dataclasses.dataclass(frozen=True)

@@ -12,6 +12,7 @@ import numpy as np
 
 from cpjax.planning.backends import OSQPBackend, make_backend
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.feasibility import violations
 from cpjax.planning.qp.assemble import assemble_batch
 from cpjax.planning.sqp.core import initial_inputs, sqp_with_restarts
 from cpjax.planning.sqp.model import MODELS, ModelCache
@@ -221,13 +222,11 @@ SEED_CLEARANCE_PRICE = 100.0
 def _seed_merit(cfg: MPCConfig, sol: Solution, p: MPCProblem) -> float:
     """How good a start a library plan is for problem p: the planner's J, the region
     violation priced as in the SQP, and the clearance shortfall priced softly."""
-    Y = np.asarray(p.Y, np.float64)
     present = np.asarray(p.present, bool)
-    n_r = Y.shape[0]
-    radius = (cfg.eps + cfg.L * np.asarray(p.C, np.float64))[:, None]
-    d = np.linalg.norm(sol.x[1 : n_r + 1, None, :2] - np.where(present[..., None], Y, 0.0), axis=-1)
-    short = np.where(present, np.maximum(radius - d, 0.0), 0.0)
-    room = np.where(present, np.maximum(radius + SEED_CLEARANCE - d, 0.0), 0.0)
+    Y = np.where(present[..., None], np.asarray(p.Y, np.float64), 0.0)
+    radius = cfg.eps + cfg.L * np.asarray(p.C, np.float64)
+    short, _ = violations(cfg, sol.x, Y, present, radius, p.goal, goal_rows=False)
+    room, _ = violations(cfg, sol.x, Y, present, radius + SEED_CLEARANCE, p.goal, False)
     mu = cfg.rho if cfg.slack else cfg.mu_hard
     return sol.cost + mu * float(np.sum(short)) + SEED_CLEARANCE_PRICE * float(np.sum(room))
 
