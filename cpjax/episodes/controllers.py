@@ -83,14 +83,15 @@ def open_loop(
     t0: int,
     x0: np.ndarray,
     goal: np.ndarray,
+    solver: str = "osqp",
 ) -> EpisodeResult:
     """Theorem 2: solve once at t = 0 with H = T, apply the whole sequence.
 
     Args:
       pos, valid: f32[S, N, 2], bool[S, N], one recording (mission step 0 at t0).
-      x0: f64[4] robot state; goal: f64[2].
+      x0: f64[4] robot state; goal: f64[2]. solver: the QP backend ("osqp", "piqp").
     """
-    return _one("open", cfg, predictor, table, pos, valid, t0, x0, goal)
+    return _one("open", cfg, predictor, table, pos, valid, t0, x0, goal, None, solver)
 
 
 def closed_loop(

@@ -41,7 +41,7 @@ from cpjax.episodes.runner import (
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.reference_ipopt import IpoptMPC, shift_duals
 from cpjax.planning.sqp import initial_inputs
-from cpjax.types import STATUS_DTYPE, Status
+from cpjax.types import Status
 
 
 class IpoptSolvers:
@@ -154,10 +154,13 @@ def _run(cfg, table, episodes, x0, goal, H, predictions, solvers, restarts) -> B
     pred = predictions.pred
     valid = np.asarray(episodes.valid)
     plant = PLANTS.get(cfg)
-    status = np.full((B, T), "", dtype=STATUS_DTYPE)
-    iters = np.zeros((B, T), np.int64)
-    slack = np.zeros((B, T))
-    stime = np.zeros((B, T))
+    solves = Solves.empty(B, T)  # qp_iterations stay 0: Ipopt solves no QPs
+    status, iters, slack, stime = (
+        solves.status,
+        solves.iterations,
+        solves.slack,
+        solves.solve_time_s,
+    )
     fallback = np.zeros((B, T), bool)
     x = np.zeros((B, T + 1, 4))
     x[:, 0] = x0
@@ -210,7 +213,6 @@ def _run(cfg, table, episodes, x0, goal, H, predictions, solvers, restarts) -> B
             xs = plant.rollout(x[idx, t + 1], np.stack([guess_u[b] for b in no_states]))
             for i, b in enumerate(no_states):
                 guess_x[b] = xs[i]
-    solves = Solves(status, iters, np.zeros_like(iters), slack, stime)
     return batch_result(
         cfg, "closed", episodes, predictions, table, goal, H, solves, x, u_applied, fallback, 0.0
     )

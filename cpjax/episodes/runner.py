@@ -357,11 +357,7 @@ def run_episodes(
     t0 = episodes.t0
     plant = PLANTS.get(cfg)  # the true nonlinear plant, batched
     n_solves = 1 if mode == "open" else T
-    status = np.full((B, n_solves), "", dtype=STATUS_DTYPE)
-    iters = np.zeros((B, n_solves), np.int64)
-    qp_iters = np.zeros((B, n_solves), np.int64)
-    slack = np.zeros((B, n_solves))
-    stime = np.zeros((B, n_solves))
+    solves = Solves.empty(B, n_solves)
     fallback = np.zeros((B, T), bool)
     x = np.zeros((B, T + 1, 4))
     x[:, 0] = x0
@@ -392,7 +388,7 @@ def run_episodes(
             sols = solve_mpc_batch(_converged(cfg), problems, backends, pool)
             plans = np.zeros((B, T, 2))
             for b, s in enumerate(sols):
-                _record(status, iters, qp_iters, slack, stime, b, 0, s)
+                _record(solves, b, 0, s)
                 if s.status in USABLE and s.u is not None:
                     plans[b] = s.u
                 else:
@@ -426,7 +422,7 @@ def run_episodes(
                     problems = seed_first_solves(cfg, problems, solver, osqp)
                 sols = solve_mpc_batch(cfg, problems, backends, pool)
                 for b, s in enumerate(sols):
-                    _record(status, iters, qp_iters, slack, stime, b, t, s)
+                    _record(solves, b, t, s)
                     shifted = problems[b].u_init if problems[b].continues else None
                     if s.status in USABLE and s.u is not None:
                         plans[b], qps[b] = s.u, s.qp
@@ -449,7 +445,7 @@ def run_episodes(
         table,
         goal,
         H,
-        Solves(status, iters, qp_iters, slack, stime),
+        solves,
         x,
         u_applied,
         fallback,
@@ -467,6 +463,18 @@ class Solves:
     qp_iterations: np.ndarray
     slack: np.ndarray
     solve_time_s: np.ndarray
+
+    @classmethod
+    def empty(cls, B: int, n: int) -> Solves:
+        """Records of B episodes with n solves each, to be filled in."""
+        ints = np.zeros((B, n), np.int64)
+        return cls(
+            np.full((B, n), "", dtype=STATUS_DTYPE),
+            ints,
+            ints.copy(),
+            np.zeros((B, n)),
+            np.zeros((B, n)),
+        )
 
 
 def batch_result(
@@ -572,12 +580,12 @@ def concatenate(parts: list[BatchResult]) -> BatchResult:
     return BatchResult(**kw)
 
 
-def _record(status, iters, qp_iters, slack, stime, b, j, s) -> None:
-    status[b, j] = s.status.value
-    iters[b, j] = s.iterations
-    qp_iters[b, j] = s.qp_iterations
-    slack[b, j] = s.slack
-    stime[b, j] = s.time_s
+def _record(solves: Solves, b: int, j: int, s) -> None:
+    solves.status[b, j] = s.status.value
+    solves.iterations[b, j] = s.iterations
+    solves.qp_iterations[b, j] = s.qp_iterations
+    solves.slack[b, j] = s.slack
+    solves.solve_time_s[b, j] = s.time_s
 
 
 class _NoBar:
