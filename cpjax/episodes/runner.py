@@ -26,16 +26,16 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import os
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
 
 from cpjax.conformal.table import RegionTable
 from cpjax.data.trajectories import Trajectories
+from cpjax.episodes.executors import chunks
 from cpjax.episodes.plant import PLANTS
 from cpjax.episodes.safety import continuous_margin, sample_margin
 from cpjax.planning import objective
@@ -292,6 +292,8 @@ def run_episodes(
     solver: str = "osqp",
     osqp: OSQPSettings | None = None,
     processes: int = 1,
+    executor=None,
+    chunk: int | None = None,
     progress: bool = False,
 ) -> BatchResult:
     """Run B episodes of one controller in lock-step.
@@ -307,45 +309,32 @@ def run_episodes(
       predictions: a precomputed :class:`Predictions` of these episodes for (T, table.H).
       solver: the QP backend, "osqp" (warm-started ADMM, settings ``osqp``) or "piqp"
         (interior point; several times faster on these QPs, see docs/mpc.md).
-      processes: split the batch over this many worker processes (spawned once and
-        kept, so later calls reuse their compiled code). The episodes are independent,
-        so the result is the same as one process; it pays when B is large, since each
-        worker starts JAX and compiles once (several seconds).
+      processes: split the batch over this many local worker processes
+        (:func:`~cpjax.episodes.executors.local_pool`: spawned once and kept, so later
+        calls reuse their compiled code, and rebuilt if a worker dies). The episodes are
+        independent, so the result is the same as one process; it pays when B is large,
+        since each worker starts JAX and compiles once (seconds; less with the
+        persistent compilation cache).
+      executor: or run the chunks on any ``concurrent.futures.Executor`` (a Dask
+        cluster's, :func:`~cpjax.episodes.executors.dask_executor`); overrides
+        ``processes``.
+      chunk: episodes per task (default: B / the executor's width).
     """
     start = time.perf_counter()
     x0, goal, T, H = _check_inputs(cfg, table, episodes, x0, goal, mode, H)
     B, N = episodes.num_recordings, episodes.num_agents
     if predictions is None:
         predictions = Predictions.of(predictor, episodes, T, table.H)
-    if processes > 1 and B >= 2 * processes:
-        chunks = np.array_split(np.arange(B), processes)
-        t0_ = episodes.t0
-        pool = _process_pool(processes)
-        futures = [
-            pool.submit(
-                _run_chunk,
-                cfg,
-                table,
-                (np.asarray(episodes.pos[idx]), np.asarray(episodes.valid[idx]), episodes.dt, t0_),
-                x0[idx],
-                goal[idx],
-                dict(mode=mode, H=H, workers=workers, solver=solver, osqp=osqp),
-                predictions.take(idx),
-            )
-            for idx in chunks
-        ]
-        try:
-            parts = [f.result() for f in futures]
-        except BrokenProcessPool as e:
-            _POOLS.pop(processes, None)  # a broken pool is never reused
-            raise RuntimeError(
-                f"a worker process of run_episodes(processes={processes}) died ({e}). The "
-                'usual cause is a script without an `if __name__ == "__main__":` guard: '
-                "worker processes are spawned and re-import the main module. Add the guard, "
-                "or pass processes=1. (A worker killed for memory gives the same error: use "
-                "smaller batches.)"
-            ) from e
-        merged = concatenate(parts)
+    if executor is None and processes > 1 and B >= 2 * processes:
+        from cpjax.episodes.executors import local_pool
+
+        executor = local_pool(processes)
+    if executor is not None:
+        shared = SharedEpisodes.of(episodes, x0, goal, predictions)
+        spec = ChunkSpec(cfg, table, mode, H, workers, solver, osqp)
+        merged = concatenate(
+            run_chunks(executor, shared, [(spec, c) for c in chunks(B, chunk, executor)])
+        )
         merged.wall_s = time.perf_counter() - start
         return merged
     pred = predictions.pred
@@ -529,42 +518,126 @@ def batch_result(
     )
 
 
-_POOLS: dict = {}
+@dataclasses.dataclass(frozen=True)
+class SharedEpisodes:
+    """What every chunk of a run (every cell of a sweep) reads: the test recordings
+    (pos f32[B, S, N, 2], valid bool[B, S, N], dt, t0), the robot's x0 f64[B, 4] and goal
+    f64[B, 2], and the prediction sweep. On Dask it is scattered to the workers once
+    (:func:`~cpjax.episodes.executors.share`); other executors get each chunk's slice."""
 
+    pos: np.ndarray
+    valid: np.ndarray
+    dt: float
+    t0: int
+    x0: np.ndarray
+    goal: np.ndarray
+    predictions: Predictions
 
-def _process_pool(n: int):
-    """A kept pool of n spawned worker processes (fork is unsafe under JAX's threads)."""
-    if n not in _POOLS:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        _POOLS[n] = ProcessPoolExecutor(
-            n,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_exit_with_parent,
-            initargs=(os.getpid(),),
+    @classmethod
+    def of(cls, episodes: Trajectories, x0, goal, predictions: Predictions) -> SharedEpisodes:
+        return cls(
+            np.asarray(episodes.pos),
+            np.asarray(episodes.valid),
+            float(episodes.dt),
+            int(episodes.t0),
+            np.asarray(x0),
+            np.asarray(goal),
+            predictions,
         )
-    return _POOLS[n]
+
+    def take(self, idx) -> SharedEpisodes:
+        """The episodes ``idx`` (a range or index array)."""
+        idx = np.asarray(idx)
+        return dataclasses.replace(
+            self,
+            pos=self.pos[idx],
+            valid=self.valid[idx],
+            x0=self.x0[idx],
+            goal=self.goal[idx],
+            predictions=self.predictions.take(idx),
+        )
 
 
-def _exit_with_parent(parent: int) -> None:
-    """In a worker: exit as soon as the parent process is gone (a killed run must not
-    leave workers computing an orphaned chunk)."""
-    import threading
+@dataclasses.dataclass(frozen=True)
+class ChunkSpec:
+    """One controller run of a chunk: the planner, table, mode, horizon and QP settings
+    of :func:`run_episodes`."""
 
-    def watch():
-        while True:
-            time.sleep(1.0)
-            if os.getppid() != parent:
-                os._exit(1)
+    cfg: MPCConfig
+    table: RegionTable
+    mode: str
+    H: int
+    workers: int = 1
+    solver: str = "piqp"
+    osqp: OSQPSettings | None = None
 
-    threading.Thread(target=watch, daemon=True).start()
+
+def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> BatchResult:
+    """The task a worker runs: the episodes ``idx`` of ``shared`` (None: all of them,
+    when the driver already sent only the chunk) under ``spec``. ``settings``
+    (:class:`~cpjax.episodes.executors.WorkerSettings`) configure the worker first."""
+    from cpjax.episodes.executors import configure_worker
+
+    if settings is not None:
+        configure_worker(settings)
+    part = shared if idx is None else shared.take(idx)
+    episodes = Trajectories(part.pos, part.valid, part.dt, part.t0)
+    return run_episodes(
+        spec.cfg,
+        None,
+        spec.table,
+        episodes,
+        part.x0,
+        part.goal,
+        mode=spec.mode,
+        H=spec.H,
+        workers=spec.workers,
+        predictions=part.predictions,
+        solver=spec.solver,
+        osqp=spec.osqp,
+    )
 
 
-def _run_chunk(cfg, table, arrays, x0, goal, kw, predictions) -> BatchResult:
-    pos, valid, dt, t0 = arrays
-    episodes = Trajectories(pos, valid, dt, t0)
-    return run_episodes(cfg, None, table, episodes, x0, goal, predictions=predictions, **kw)
+def iter_chunks(executor, shared: SharedEpisodes, tasks) -> Iterator[tuple[int, BatchResult]]:
+    """Run ``tasks`` (a list of (ChunkSpec, episode range)) on ``executor``; yield
+    (task index, BatchResult) as each finishes. ``shared`` goes to Dask workers once;
+    other executors are sent each chunk's slice. A failed task cancels the rest and
+    raises, naming the chunk."""
+    from concurrent.futures import as_completed
+
+    from cpjax.episodes.executors import share, worker_settings
+
+    settings = worker_settings(executor)
+    placed = share(executor, shared)
+    futures = {}
+    for i, (spec, rng) in enumerate(tasks):
+        if placed is shared:  # no scatter: send the slice
+            f = executor.submit(run_chunk, shared.take(rng), None, spec, settings)
+        else:
+            f = executor.submit(run_chunk, placed, rng, spec, settings)
+        futures[f] = i
+    try:
+        for f in as_completed(futures):
+            i = futures[f]
+            try:
+                r = f.result()
+            except Exception as e:
+                rng = tasks[i][1]
+                raise RuntimeError(
+                    f"the chunk of episodes {rng.start}..{rng.stop - 1} failed: {e}"
+                ) from e
+            yield i, r
+    finally:
+        for f in futures:
+            f.cancel()
+
+
+def run_chunks(executor, shared: SharedEpisodes, tasks) -> list[BatchResult]:
+    """:func:`iter_chunks`' results in task order."""
+    out: list[BatchResult | None] = [None] * len(tasks)
+    for i, r in iter_chunks(executor, shared, tasks):
+        out[i] = r
+    return out  # type: ignore[return-value]
 
 
 def concatenate(parts: list[BatchResult]) -> BatchResult:
