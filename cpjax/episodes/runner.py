@@ -155,8 +155,9 @@ class BatchResult:
         """bool[B, T]: the one-step regions C_{t+1|t} (what Algorithm 1 relies on)."""
         return self.covered[:, :, 0]
 
-    def save_npz(self, path) -> None:
-        """All per-episode arrays (no pickle: status is a fixed-width string array)."""
+    def save_npz(self, path, **extra: np.ndarray) -> None:
+        """All per-episode arrays (no pickle: status is a fixed-width string array), plus
+        ``extra`` arrays (e.g. episode ids; :meth:`load_npz` leaves them out)."""
         arrays = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
@@ -173,12 +174,14 @@ class BatchResult:
             H=self.H,
             L=self.L,
             **arrays,
+            **extra,
         )
 
     @classmethod
     def load_npz(cls, path) -> BatchResult:
+        names = {f.name for f in dataclasses.fields(cls)}
         with np.load(path, allow_pickle=False) as z:
-            kw = {k: z[k] for k in z.files}
+            kw = {k: z[k] for k in z.files if k in names}
         kw["mode"] = str(kw["mode"])
         kw["wall_s"] = float(kw["wall_s"])
         kw["eps"] = float(kw["eps"])
@@ -599,14 +602,18 @@ def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> Ba
 
 
 def iter_chunks(executor, shared: SharedEpisodes, tasks) -> Iterator[tuple[int, BatchResult]]:
-    """Run ``tasks`` (a list of (ChunkSpec, episode range)) on ``executor``; yield
-    (task index, BatchResult) as each finishes. ``shared`` goes to Dask workers once;
-    other executors are sent each chunk's slice. A failed task cancels the rest and
+    """Run ``tasks`` (a list of (ChunkSpec, episode range)) on ``executor`` (None: here,
+    in order); yield (task index, BatchResult) as each finishes. ``shared`` goes to Dask
+    workers once; other executors are sent each chunk's slice. A failed task cancels the rest and
     raises, naming the chunk."""
     from concurrent.futures import as_completed
 
     from cpjax.episodes.executors import share, worker_settings
 
+    if executor is None:  # in this process, one chunk after another
+        for i, (spec, rng) in enumerate(tasks):
+            yield i, run_chunk(shared, rng, spec)
+        return
     settings = worker_settings(executor)
     placed = share(executor, shared)
     futures = {}
