@@ -1,20 +1,31 @@
-"""δ × H (× controller) sweeps with shared work and resumable JSON-lines output.
+"""δ × H (× controller) sweeps with shared work, on any executor, resumable.
 
 Shared across cells: the calibration scores (one sweep, sorted once; every δ's table is
 an order statistic of the same sorted scores) and the test predictions (one sweep at the
-largest H; a cell with a smaller H reads the first H steps). Each finished cell is
-appended to the JSONL file as one line and flushed; a rerun skips the cells already
-there, so an interrupted sweep resumes without repeating or losing a cell (a torn last
-line from a kill is dropped and that cell redone). Each row carries the digests of
-everything else that determines it (:func:`run_fields`); a rerun with another planner,
-predictor, data, start, goal, T, solver or version into the same file is refused with
-the fields that differ, never resumed from stale cells.
+largest H; a cell with a smaller H reads the first H steps; on Dask they are scattered to
+the workers once). The work is (cell × chunk) tasks on a ``concurrent.futures``
+executor (:mod:`cpjax.episodes.executors`); the driver is the only writer:
+
+* each finished chunk is saved (npz) and logged as one fsynced JSON line, so a killed
+  run (driver or worker) redoes only the chunks it had not logged;
+* once all chunks of a cell are in, the cell's per-episode file (``<cell id>.npz``, with
+  episode ids; ``cpjax replay`` draws any episode of it) is written and the cell's row
+  appended to the JSONL file; a rerun skips the cells already there (a torn last line
+  from a kill is dropped and that cell redone);
+* each row carries its ``cell_id``, a hash of (δ, H, mode) and of the digests of
+  everything else that determines it (:func:`run_fields`); a rerun with another planner,
+  predictor, data, start, goal, T, solver or version into the same file is refused with
+  the fields that differ, never resumed from stale cells;
+* a lock on the file makes a second concurrent run into it stop at once.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
+import logging
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -24,10 +35,27 @@ import numpy as np
 from cpjax.conformal.quantile import InsufficientCalibrationData, min_calibration_size
 from cpjax.conformal.table import calibration_scores, table_from_scores
 from cpjax.data.trajectories import Trajectories
+from cpjax.episodes.executors import chunks
 from cpjax.episodes.metrics import summarize
-from cpjax.episodes.runner import Predictions, run_episodes
-from cpjax.io import append_jsonl, array_digest, dumps_strict, loads_strict, read_jsonl
+from cpjax.episodes.runner import (
+    BatchResult,
+    ChunkSpec,
+    Predictions,
+    SharedEpisodes,
+    concatenate,
+    iter_chunks,
+)
+from cpjax.io import (
+    OutputLock,
+    append_jsonl,
+    array_digest,
+    dumps_strict,
+    loads_strict,
+    read_jsonl,
+)
 from cpjax.planning.config import MPCConfig
+
+log = logging.getLogger(__name__)
 
 
 def cell_key(cell: dict[str, Any]) -> str:
@@ -107,6 +135,50 @@ def _append(path: Path, row: dict[str, Any]) -> None:
     append_jsonl(path, row)
 
 
+def cell_id(cell: dict[str, Any], fields: dict[str, str]) -> str:
+    """The key of a cell: a hash of its (δ, H, mode) and of everything else that
+    determines it (the run fields: planner, predictor, data, start, goal, T, solver,
+    version)."""
+    text = json.dumps({"cell": json.loads(cell_key(cell)), "run": fields}, sort_keys=True)
+    return hashlib.sha1(text.encode()).hexdigest()[:16]
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepFiles:
+    """Where a sweep whose cells go to ``cells`` (a JSONL file) writes the rest:
+
+    * ``chunks``: ``<stem>.chunks.jsonl``, one line per finished chunk (cell id, episode
+      range, file), appended and fsynced by the driver as each chunk completes;
+    * ``episodes``: the folder ``<stem>_episodes/``: ``<cell id>.npz`` per finished cell
+      (every episode's arrays, :meth:`BatchResult.save_npz`, with ``episode`` int[B] ids
+      and the table ``C`` f64[T, H]; :func:`load_cell`), and ``chunks/`` holding the
+      finished chunks of unfinished cells (removed once their cell is written).
+    """
+
+    cells: Path
+
+    @property
+    def chunks(self) -> Path:
+        return self.cells.with_name(self.cells.stem + ".chunks.jsonl")
+
+    @property
+    def episodes(self) -> Path:
+        return self.cells.with_name(self.cells.stem + "_episodes")
+
+    def cell(self, cid: str) -> Path:
+        return self.episodes / f"{cid}.npz"
+
+    def chunk(self, cid: str, rng: range) -> Path:
+        return self.episodes / "chunks" / f"{cid}-{rng.start}-{rng.stop}.npz"
+
+
+def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, np.ndarray]:
+    """A finished cell's per-episode file: (BatchResult, episode ids int[B], C f64[T, H])."""
+    r = BatchResult.load_npz(path)
+    with np.load(path, allow_pickle=False) as z:
+        return r, z["episode"], z["C"]
+
+
 def run_sweep(
     cfg: MPCConfig,
     predictor,
@@ -123,26 +195,57 @@ def run_sweep(
     solver: str = "piqp",
     workers: int = 2,
     processes: int = 1,
+    executor=None,
+    chunk: int | None = None,
     progress: bool = True,
     extra: dict[str, Any] | None = None,
     on_cell: Callable[[dict[str, Any], Any, Any, Predictions], None] | None = None,
+    lock: bool = True,
 ) -> list[dict[str, Any]]:
     """Run every (δ, H, mode) cell not yet in ``out`` and return all cells' rows.
 
     The open loop uses H = T whatever ``horizons`` says (Theorem 2), so it runs once per
-    δ. Each row holds δ, H, mode, the metrics of :func:`~cpjax.episodes.metrics.summarize`
-    and ``extra`` (e.g. the predictor's name). ``on_cell(cell, result, table, preds)``,
-    if given, sees each cell computed in this run (its {δ, H, mode}, BatchResult,
-    RegionTable and the shared Predictions) before its row is appended: e.g. to save
-    per-episode records for the report (:func:`cpjax.report.record.record_cell`).
+    δ. Each row holds δ, H, mode, its ``cell_id``, the metrics of
+    :func:`~cpjax.episodes.metrics.summarize`, ``extra`` (e.g. the predictor's name) and
+    the run fields.
+
+    The work is (cell × chunk) tasks on ``executor`` (any ``concurrent.futures``
+    executor, e.g. a Dask cluster's; default: ``processes`` local workers, or this
+    process). The driver is the only writer: each finished chunk is saved and logged
+    (:class:`SweepFiles`) as it completes, so a killed run redoes only the chunks it had
+    not logged; a cell's row is appended once all its chunks are in. ``on_cell(cell,
+    result, table, preds)``, if given, sees each cell computed in this run (its
+    {δ, H, mode}, BatchResult, RegionTable and the shared Predictions) before its row is
+    appended: e.g. to save per-episode records for the report
+    (:func:`cpjax.report.record.record_cell`).
+
+    Args:
+      chunk: episodes per task (default: B / the executor's width; all B in-process).
+        Chunks logged with another size are recomputed.
+      lock: hold a lock on ``out`` for the run: a second run into the same file stops at
+        once (:class:`~cpjax.io.OutputLocked`).
     """
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out, kind="file") if lock else contextlib.nullcontext():
+        return _run_sweep(
+            cfg, predictor, cal, test, x0, goal, T, list(deltas), sorted(set(horizons)),
+            list(modes), SweepFiles(out), solver, workers, processes, executor, chunk,
+            progress, extra, on_cell,
+        )  # fmt: skip
+
+
+def _run_sweep(
+    cfg, predictor, cal, test, x0, goal, T, deltas, horizons, modes, files, solver, workers,
+    processes, executor, chunk, progress, extra, on_cell,
+):  # fmt: skip
+    out = files.cells
     fields = run_fields(cfg, predictor, cal, test, x0, goal, T, solver, extra)
     rows = read_cells(out)
     _check_run(out, rows, fields)
+    logged = read_jsonl(files.chunks)
+    _check_run(files.chunks, logged, fields)
     done = {cell_key(c): c for c in rows}
-    deltas, horizons, modes = list(deltas), sorted(set(horizons)), list(modes)
     cells = []
     for mode in modes:
         for d in deltas:
@@ -157,51 +260,80 @@ def run_sweep(
                 f"δ={d:g} over T={T} needs at least K={need} calibration recordings for "
                 f"finite regions; the sweep has K={K}. Drop that δ or add recordings."
             )
-    if todo:
-        H_max = max(c["H"] for c in cells)
-        scores, defined = calibration_scores(predictor, cal, T, H_max)
-        sorted_scores = np.sort(np.asarray(scores), axis=0)
-        preds = Predictions.of(predictor, test, T, H_max)
-        bar = None
-        if progress:
-            from tqdm import tqdm
+    if not todo:
+        return [done[cell_key(c)] for c in cells]
+    if executor is None and processes > 1:
+        from cpjax.episodes.executors import local_pool
 
-            bar = tqdm(total=len(todo), desc="sweep cells", unit="cell")
-        for c in todo:
-            H = c["H"]
-            table = table_from_scores(
-                sorted_scores[:, :, :H], c["delta"], T, defined=defined[:, :H]
-            )
-            r = run_episodes(
-                cfg,
-                predictor,
-                table,
-                test,
-                x0,
-                goal,
-                mode=c["mode"],
-                H=c["H"],
-                workers=workers,
-                processes=processes,
-                predictions=preds,
-                solver=solver,
-            )
-            if on_cell is not None:
-                on_cell(c, r, table, preds)
-            row = {
-                **c,
-                **(extra or {}),
-                "metrics": summarize(r, table),
-                "C_t0": table.C[0].tolist(),
-                "run": fields,
-            }
-            _append(out, row)
-            # the row as it reads back from the file (strict JSON: NaN -> null, inf ->
-            # "inf"), so fresh and resumed rows look the same
-            done[cell_key(c)] = loads_strict(dumps_strict(row))
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")
+        executor = local_pool(processes)
+    B = test.num_recordings
+    x0 = np.broadcast_to(np.asarray(x0, np.float64), (B, 4)).copy()
+    goal = np.broadcast_to(np.asarray(goal, np.float64), (B, 2)).copy()
+    H_max = max(c["H"] for c in cells)
+    scores, defined = calibration_scores(predictor, cal, T, H_max)
+    sorted_scores = np.sort(np.asarray(scores), axis=0)
+    preds = Predictions.of(predictor, test, T, H_max)
+    ranges = chunks(B, chunk if executor is not None or chunk else B, executor)
+    # the chunks a previous run finished (a chunk's line is written after its file)
+    have = {(r["cell_id"], r["start"], r["stop"]) for r in logged if isinstance(r, dict)}
+    parts: dict[str, dict[int, BatchResult]] = {}
+    tables, tasks = {}, []
+    for c in todo:
+        cid = cell_id(c, fields)
+        c = {**c, "cell_id": cid}
+        H = c["H"]
+        table = table_from_scores(sorted_scores[:, :, :H], c["delta"], T, defined=defined[:, :H])
+        tables[cid] = (c, table)
+        parts[cid] = {}
+        spec = ChunkSpec(cfg, table, c["mode"], H, workers, solver)
+        for j, rng in enumerate(ranges):
+            path = files.chunk(cid, rng)
+            if (cid, rng.start, rng.stop) in have and path.exists():
+                try:
+                    parts[cid][j] = BatchResult.load_npz(path)
+                    continue
+                except (OSError, ValueError, KeyError) as e:  # a damaged file: redo it
+                    log.warning("chunk file %s is unreadable (%s); recomputing it", path, e)
+            tasks.append((cid, j, spec, rng))
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(tables), desc="sweep cells", unit="cell")
+
+    def finish_ready(cid: str) -> None:
+        c, table = tables[cid]
+        if len(parts[cid]) < len(ranges):
+            return
+        r = concatenate([parts[cid][j] for j in range(len(ranges))])
+        if on_cell is not None:
+            on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
+        r.save_npz(files.cell(cid), episode=np.arange(B), C=np.asarray(table.C))
+        row = {**c, **(extra or {}), "metrics": summarize(r, table), "C_t0": table.C[0].tolist()}
+        row["run"] = fields
+        _append(out, row)
+        # the row as it reads back from the file (strict JSON: NaN -> null, inf ->
+        # "inf"), so fresh and resumed rows look the same
+        done[cell_key(c)] = loads_strict(dumps_strict(row))
+        for rng in ranges:
+            with contextlib.suppress(FileNotFoundError):
+                files.chunk(cid, rng).unlink()
+        del parts[cid]
         if bar is not None:
-            bar.close()
+            bar.update(1)
+            bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")
+
+    for cid in list(tables):  # cells whose every chunk a previous run finished
+        finish_ready(cid)
+    shared = SharedEpisodes.of(test, x0, goal, preds)
+    for i, r in iter_chunks(executor, shared, [(t[2], t[3]) for t in tasks]):
+        cid, j, _, rng = tasks[i]
+        files.chunk(cid, rng).parent.mkdir(parents=True, exist_ok=True)
+        r.save_npz(files.chunk(cid, rng))
+        chunk_row = {"cell_id": cid, "start": rng.start, "stop": rng.stop, "run": fields}
+        append_jsonl(files.chunks, chunk_row)
+        parts[cid][j] = r
+        finish_ready(cid)
+    if bar is not None:
+        bar.close()
     return [done[cell_key(c)] for c in cells]
