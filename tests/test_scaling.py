@@ -1,0 +1,207 @@
+"""Scale-out: sweeps and batches on executors (a Dask LocalCluster of 2 workers, the
+self-healing local pool), killed workers and drivers, resumption, refused reruns."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scaling_case as case
+
+from cpjax.episodes import run_episodes
+from cpjax.episodes.executors import LocalPool, chunks, configure_worker, worker_info
+from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells
+from cpjax.io import OutputLock, OutputLocked, read_jsonl
+from cpjax.predictors import ConstantVelocity
+
+distributed = pytest.importorskip("distributed")
+
+HERE = Path(__file__).parent
+
+
+@pytest.fixture(scope="module")
+def serial(tmp_path_factory):
+    """The reference: the sweep in this process, one chunk at a time."""
+    out = tmp_path_factory.mktemp("serial") / "sweep.jsonl"
+    rows = case.sweep(out)
+    return out, rows
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from cpjax.episodes.executors import dask_executor
+
+    with dask_executor(workers=2) as ex:
+        yield ex
+
+
+def _same_cells(a: Path, b: Path) -> None:
+    """Two sweep files hold the same cells, and their episodes are the same."""
+    ra, rb = read_cells(a), read_cells(b)
+    assert sorted(r["cell_id"] for r in ra) == sorted(r["cell_id"] for r in rb)
+    by_id = {r["cell_id"]: r for r in rb}
+    for r in ra:
+        assert _without_timings(r["metrics"]) == _without_timings(by_id[r["cell_id"]]["metrics"])
+        ea, ia, Ca = load_cell(SweepFiles(a).cell(r["cell_id"]))
+        eb, ib, Cb = load_cell(SweepFiles(b).cell(r["cell_id"]))
+        np.testing.assert_array_equal(ia, ib)
+        np.testing.assert_array_equal(Ca, Cb)
+        np.testing.assert_allclose(ea.x, eb.x, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(ea.status, eb.status)
+        np.testing.assert_array_equal(ea.margin_cont, eb.margin_cont)
+        np.testing.assert_array_equal(ea.covered, eb.covered)
+
+
+def _without_timings(m):
+    """A summary without its wall and solve times (which differ between runs)."""
+    if isinstance(m, dict):
+        return {k: _without_timings(v) for k, v in m.items() if "time" not in k and k != "wall_s"}
+    if isinstance(m, list):
+        return [_without_timings(v) for v in m]
+    return m
+
+
+def test_the_sweep_on_a_cluster_equals_the_sweep_in_one_process(serial, cluster, tmp_path):
+    out = tmp_path / "sweep.jsonl"
+    rows = case.sweep(out, executor=cluster)
+    assert len(rows) == 4 and all(r["metrics"]["episodes"] == 8 for r in rows)
+    _same_cells(serial[0], out)
+    # every chunk logged exactly once; none left behind once its cell is written
+    logged = read_jsonl(SweepFiles(out).chunks)
+    keys = [(r["cell_id"], r["start"], r["stop"]) for r in logged]
+    assert len(keys) == len(set(keys)) == 4 * len(chunks(8, 2, None))
+    assert not list((SweepFiles(out).episodes / "chunks").glob("*.npz"))
+
+
+def test_a_worker_killed_mid_task_is_retried_and_the_results_are_unchanged(
+    serial, cluster, tmp_path
+):
+    client = cluster._client
+    pids = client.run(os.getpid)  # worker address -> pid
+    killed = []
+
+    def kill_first_busy_worker():
+        deadline = time.time() + 120
+        while time.time() < deadline and not killed:
+            busy = [w for w, keys in client.processing().items() if keys]
+            if busy:
+                os.kill(pids[busy[0]], signal.SIGKILL)
+                killed.append(busy[0])
+            time.sleep(0.05)
+
+    t = threading.Thread(target=kill_first_busy_worker)
+    t.start()
+    out = tmp_path / "sweep.jsonl"
+    case.sweep(out, executor=cluster)
+    t.join()
+    assert killed, "no task was seen running, so no worker was killed"
+    assert pids[killed[0]] not in client.run(os.getpid).values()  # it really died
+    _same_cells(serial[0], out)
+
+
+def test_the_local_pool_survives_a_killed_worker(tmp_path):
+    """A ProcessPoolExecutor breaks for good when a worker dies; LocalPool rebuilds
+    itself and resubmits the lost task, and the episodes come out the same."""
+    ep = case.episodes(6, seed=5)
+    table = _table()
+    one = run_episodes(case.CFG, ConstantVelocity(), table, ep, case.X0, case.GOAL)
+    pool = LocalPool(2, retries=2)
+    try:
+        # the task's first attempt kills its worker: the pool breaks, is rebuilt and the
+        # task is run again
+        assert pool.submit(case.die_once, str(tmp_path / "marker"), 7).result() == 7
+        assert pool.rebuilds == 1
+        got = run_episodes(
+            case.CFG, ConstantVelocity(), table, ep, case.X0, case.GOAL, executor=pool, chunk=3
+        )
+        np.testing.assert_allclose(got.x, one.x, rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(got.status, one.status)
+    finally:
+        pool.shutdown()
+
+
+def test_a_task_that_keeps_killing_its_worker_fails_with_a_message():
+    pool = LocalPool(1, retries=1)
+    try:
+        f = pool.submit(os._exit, 3)
+        with pytest.raises(RuntimeError, match="died 2 times"):
+            f.result(timeout=120)
+    finally:
+        pool.shutdown()
+
+
+def test_a_killed_driver_resumes_without_lost_or_duplicated_chunks(serial, tmp_path):
+    out = tmp_path / "sweep.jsonl"
+    files = SweepFiles(out)
+    env = {**os.environ, "PYTHONPATH": str(HERE) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    p = subprocess.Popen([sys.executable, str(HERE / "scaling_case.py"), str(out)], env=env)
+    k = 5
+    try:
+        deadline = time.time() + 300
+        while time.time() < deadline and p.poll() is None:
+            if files.chunks.exists() and len(files.chunks.read_text().splitlines()) >= k:
+                p.send_signal(signal.SIGKILL)
+                break
+            time.sleep(0.02)
+    finally:
+        p.wait()
+    assert p.returncode == -signal.SIGKILL, "the driver finished before it could be killed"
+    before = [(r["cell_id"], r["start"], r["stop"]) for r in read_jsonl(files.chunks)]
+    assert k <= len(before) < 16
+    case.sweep(out)  # the rerun resumes
+    after = [(r["cell_id"], r["start"], r["stop"]) for r in read_jsonl(files.chunks)]
+    assert after[: len(before)] == before  # the logged chunks were kept, not redone
+    assert len(after) == len(set(after)) == 16  # every chunk once: none lost or repeated
+    assert len(read_cells(out)) == 4
+    _same_cells(serial[0], out)
+
+
+def test_a_changed_rerun_is_refused_and_a_concurrent_run_stops_at_once(serial, tmp_path):
+    out = tmp_path / "sweep.jsonl"
+    case.sweep(out, deltas=(0.5,), horizons=(4,))
+    before = out.read_text()
+    with pytest.raises(ValueError, match="differ in test_data"):
+        case.sweep(out, deltas=(0.5,), horizons=(4,), B=6)
+    assert out.read_text() == before
+    # a chunk log of another run is refused too (a run killed before its first cell)
+    other = tmp_path / "other.jsonl"
+    SweepFiles(other).chunks.write_text(
+        SweepFiles(out).chunks.read_text().replace('"solver": "osqp"', '"solver": "piqp"')
+    )
+    with pytest.raises(ValueError, match="differ in solver"):
+        case.sweep(other, deltas=(0.5,), horizons=(4,))
+    with OutputLock(out, kind="file"), pytest.raises(OutputLocked, match="in use"):
+        case.sweep(out, deltas=(0.5, 0.9), horizons=(4,))
+    assert out.read_text() == before
+
+
+def test_workers_pin_themselves_to_disjoint_cores(cluster):
+    infos = list(cluster.map(worker_info, [cluster.cpjax_settings] * 2))
+    cores = os.sched_getaffinity(0)
+    if len(cores) >= 2:
+        per = {i.pid: i.cores for i in infos}
+        assert all(len(c) == cluster.cpjax_settings.threads for c in per.values())
+        if len(per) == 2:
+            a, b = per.values()
+            assert not set(a) & set(b)
+
+
+def test_an_unwritable_compile_cache_is_turned_off_with_a_reason(tmp_path):
+    from cpjax.episodes import executors
+
+    blocked = tmp_path / "file"
+    blocked.write_text("not a folder")
+    cache, note = executors._compile_cache(str(blocked / "cache"))
+    assert cache is None and "not writable" in note
+    assert configure_worker(None).pid == os.getpid()
+
+
+def _table(C=0.3):
+    from cpjax.conformal import table_from_scores
+
+    return table_from_scores(np.full((50, case.T, case.T), C), 0.5, case.T)
