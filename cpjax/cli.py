@@ -297,10 +297,26 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v})
     out = _default_out(args)
     # main() holds the lock on the results folder already
-    doc = study(cfg).run(out, args.cache, progress=not args.quiet, lock=False)
+    with _executor(args) as executor:
+        doc = study(cfg).run(
+            out, args.cache, progress=not args.quiet, lock=False, executor=executor
+        )
     print((Path(out) / "table.md").read_text())
     print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
     return 0
+
+
+def _executor(args: argparse.Namespace):
+    """``--workers N`` (a local Dask cluster) or ``--scheduler ADDRESS`` (a running one):
+    the executor the study's episodes run on, closed at the end; else the config's
+    local processes."""
+    if args.workers is None and args.scheduler is None:
+        return contextlib.nullcontext(None)
+    if args.workers is not None and args.scheduler is not None:
+        raise UsageError("--workers starts a local cluster, --scheduler joins one: give one.")
+    from cpjax.episodes.executors import dask_executor
+
+    return dask_executor(workers=args.workers, scheduler=args.scheduler)
 
 
 def _config_file(cls, args: argparse.Namespace):
@@ -331,7 +347,10 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     sweep = dataclasses.replace(sweep, scenario=cfg, **{k: tuple(v) for k, v in grid.items() if v})
     out = _default_out(args)
     # main() holds the lock on the results folder already
-    SweepStudy(sweep).run(out, args.cache, progress=not args.quiet, lock=False)
+    with _executor(args) as executor:
+        SweepStudy(sweep).run(
+            out, args.cache, progress=not args.quiet, lock=False, executor=executor
+        )
     print((Path(out) / "scenario1_delta_H.md").read_text())
     return 0
 
@@ -398,6 +417,30 @@ def _cmd_report(args: argparse.Namespace) -> int:
         if page.errors:
             raise RuntimeError(f"{path} logged errors in Chromium: {page.errors}")
         print(f"wrote {args.screenshot} (the page loaded in Chromium without errors)")
+    return 0
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from cpjax.studies.replay import replay
+
+    r = replay(
+        args.results_dir,
+        args.cell,
+        args.episode,
+        png=args.out,
+        gif=args.gif,
+        cache_dir=args.cache,
+        progress=not args.quiet,
+    )
+    m = r.row["metrics"]
+    print(
+        f"cell {r.row['cell_id']} (delta={r.row['delta']}, H={r.row['H']}, "
+        f"mode={r.row['mode']}): {m['verdict']['value']}; episode {r.episode}"
+    )
+    if r.recomputed:
+        print("its per-episode file was missing: the cell was recomputed (and saved)")
+    for f in r.files:
+        print(f"wrote {f}")
     return 0
 
 
@@ -529,6 +572,15 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--no-report", dest="report", action="store_false", help="no report.html at the end"
     )
+    rep.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="run the episodes on a local Dask cluster of N worker processes",
+    )
+    rep.add_argument(
+        "--scheduler", default=None, help="or on a running Dask cluster (tcp://HOST:8786)"
+    )
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 
@@ -557,8 +609,31 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--no-report", dest="report", action="store_false", help="no report.html at the end"
     )
+    sw.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="run the episodes on a local Dask cluster of N worker processes",
+    )
+    sw.add_argument(
+        "--scheduler", default=None, help="or on a running Dask cluster (tcp://HOST:8786)"
+    )
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
+
+    rl = sub.add_parser("replay", help="draw or animate one episode of a sweep cell")
+    rl.add_argument("results_dir", help="the results folder of cpjax sweep")
+    rl.add_argument(
+        "--cell", required=True, help="a cell id (or its prefix), or delta=D,H=H[,mode=M]"
+    )
+    rl.add_argument("--episode", type=_nonneg_int, required=True, help="the episode's index")
+    rl.add_argument(
+        "--out", default=None, help="the snapshot PNG (default RESULTS/replay_<cell>_e<k>.png)"
+    )
+    rl.add_argument("--gif", default=None, help="also an animation of the episode")
+    rl.add_argument("--cache", default="cache", help="the cache the sweep used")
+    rl.add_argument("--quiet", action="store_true")
+    rl.set_defaults(func=_cmd_replay)
 
     rp = sub.add_parser("report", help="one self-contained HTML page of a study's results")
     rp.add_argument("results_dir", help="a results folder of reproduce, sweep or the shift study")
@@ -636,7 +711,7 @@ def _outputs(args: argparse.Namespace) -> list[tuple[Path, str, bool]]:
         shot = [(Path(args.screenshot), "file", True)] if args.screenshot else []
         return [(page, "file", True), *shot]
     outs = []
-    for attr in ("out", "records"):
+    for attr in ("out", "records", "gif"):
         v = getattr(args, attr, None)
         if v:
             outs.append((Path(v), "file", True))

@@ -170,3 +170,14 @@ def test_the_defaults_are_read_from_the_config_dataclasses():
     )
     help_text = p._subparsers._group_actions[0].choices["sweep"].format_help()
     assert ",".join(map(str, SweepConfig().deltas)) in help_text
+
+
+def test_workers_and_scheduler_are_one_choice(tmp_path, capsys):
+    from cpjax.cli import main
+
+    code = main(["sweep", "--workers", "2", "--scheduler", "tcp://h:8786", "--out", str(tmp_path)])
+    assert code == 2
+    assert "give one" in capsys.readouterr().err
+    code = main(["replay", str(tmp_path / "none"), "--cell", "x", "--episode", "0"])
+    assert code == 2
+    assert "not a results folder" in capsys.readouterr().err

@@ -50,7 +50,8 @@ def _same_cells(a: Path, b: Path) -> None:
         ea, ia, Ca = load_cell(SweepFiles(a).cell(r["cell_id"]))
         eb, ib, Cb = load_cell(SweepFiles(b).cell(r["cell_id"]))
         np.testing.assert_array_equal(ia, ib)
-        np.testing.assert_array_equal(Ca, Cb)
+        np.testing.assert_array_equal(Ca.C, Cb.C)
+        assert (Ca.delta, Ca.p, Ca.K) == (Cb.delta, Cb.p, Cb.K) == (r["delta"], Ca.p, 60)
         np.testing.assert_allclose(ea.x, eb.x, rtol=0, atol=1e-9)
         np.testing.assert_array_equal(ea.status, eb.status)
         np.testing.assert_array_equal(ea.margin_cont, eb.margin_cont)
@@ -199,6 +200,49 @@ def test_an_unwritable_compile_cache_is_turned_off_with_a_reason(tmp_path):
     cache, note = executors._compile_cache(str(blocked / "cache"))
     assert cache is None and "not writable" in note
     assert configure_worker(None).pid == os.getpid()
+
+
+def test_a_sweep_study_on_the_cluster_replays_any_episode(cluster, tmp_path):
+    """cpjax replay: one episode of a cell drawn from its per-episode file, and, where
+    that file is missing (committed results leave it out), from the cell recomputed,
+    which must give the row's metrics again."""
+    import dataclasses
+
+    from cpjax.studies import Scenario1Config
+    from cpjax.studies.config import SweepConfig
+    from cpjax.studies.replay import replay
+    from cpjax.studies.sweep import JSONL, SweepStudy
+
+    base = dataclasses.replace(
+        Scenario1Config(), recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1
+    )
+    cfg = SweepConfig(scenario=base, deltas=(0.2,), horizons=(4,))
+    out, cache = tmp_path / "sweep", tmp_path / "cache"
+    SweepStudy(cfg).run(out, cache, progress=False, executor=cluster)
+    rows = read_cells(out / JSONL)
+    assert {(r["mode"], r["H"]) for r in rows} == {("closed", 4), ("open", 8)}
+    r = replay(out, "delta=0.2,H=4", 2, gif=tmp_path / "e2.gif", cache_dir=cache)
+    assert not r.recomputed and r.row["mode"] == "closed"
+    assert [f.stat().st_size > 1000 for f in r.files] == [True, True]
+    # the cell id's prefix names it too; a missing file is recomputed (with a warning
+    # only if the metrics differ, which the episodes' determinism rules out)
+    cell = SweepFiles(out / JSONL).cell(r.row["cell_id"])
+    before = load_cell(cell)[0]
+    cell.unlink()
+    again = replay(out, r.row["cell_id"][:6], 2, cache_dir=cache)
+    assert again.recomputed
+    np.testing.assert_array_equal(load_cell(cell)[0].x, before.x)
+    with pytest.raises(ValueError, match="outside 0..3"):
+        replay(out, "delta=0.2,H=4", 4, cache_dir=cache)
+    with pytest.raises(ValueError, match="matches no cell"):
+        replay(out, "delta=0.1,H=4", 0, cache_dir=cache)
+    # another cache (other recordings) is refused, not drawn against the wrong agents
+    other = dataclasses.replace(cfg, scenario=dataclasses.replace(base, seed=1))
+    from cpjax import configfile
+
+    (out / "config.toml").write_text(configfile.dumps(other))
+    with pytest.raises(ValueError, match="differs from the run"):
+        replay(out, "delta=0.2,H=4", 0, cache_dir=cache)
 
 
 def _table(C=0.3):

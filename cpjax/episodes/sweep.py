@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.conformal.quantile import InsufficientCalibrationData, min_calibration_size
-from cpjax.conformal.table import calibration_scores, table_from_scores
+from cpjax.conformal.table import RegionTable, calibration_scores, table_from_scores
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
 from cpjax.episodes.metrics import summarize
@@ -151,7 +151,7 @@ class SweepFiles:
       range, file), appended and fsynced by the driver as each chunk completes;
     * ``episodes``: the folder ``<stem>_episodes/``: ``<cell id>.npz`` per finished cell
       (every episode's arrays, :meth:`BatchResult.save_npz`, with ``episode`` int[B] ids
-      and the table ``C`` f64[T, H]; :func:`load_cell`), and ``chunks/`` holding the
+      and the table it planned with; :func:`load_cell`), and ``chunks/`` holding the
       finished chunks of unfinished cells (removed once their cell is written).
     """
 
@@ -172,11 +172,24 @@ class SweepFiles:
         return self.episodes / "chunks" / f"{cid}-{rng.start}-{rng.stop}.npz"
 
 
-def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, np.ndarray]:
-    """A finished cell's per-episode file: (BatchResult, episode ids int[B], C f64[T, H])."""
+def _table_arrays(table: RegionTable) -> dict[str, np.ndarray]:
+    return {
+        "C": np.asarray(table.C, np.float64),
+        "table": np.array(
+            json.dumps(
+                {k: getattr(table, k) for k in ("delta", "delta_bar", "K", "p", "T", "method")}
+            )
+        ),
+    }
+
+
+def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, RegionTable]:
+    """A finished cell's per-episode file: (BatchResult, episode ids int[B], the
+    RegionTable it planned with)."""
     r = BatchResult.load_npz(path)
     with np.load(path, allow_pickle=False) as z:
-        return r, z["episode"], z["C"]
+        meta = json.loads(str(z["table"]))
+        return r, z["episode"], RegionTable(C=z["C"], **meta)
 
 
 def run_sweep(
@@ -308,7 +321,7 @@ def _run_sweep(
         r = concatenate([parts[cid][j] for j in range(len(ranges))])
         if on_cell is not None:
             on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
-        r.save_npz(files.cell(cid), episode=np.arange(B), C=np.asarray(table.C))
+        r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
         row = {**c, **(extra or {}), "metrics": summarize(r, table), "C_t0": table.C[0].tolist()}
         row["run"] = fields
         _append(out, row)

@@ -118,6 +118,7 @@ class Context:
     cache: StudyCache
     laps: Laps
     progress: bool
+    executor: Any = None  # where the episodes run (None: the config's processes)
 
     def lap(self, name: str):
         """Time a stage (``with ctx.lap("closed_loop"): ...``)."""
@@ -184,6 +185,7 @@ class Study(abc.ABC):
         *,
         progress: bool = True,
         lock: bool = True,
+        executor: Any = None,
     ) -> dict[str, Any]:
         """Run the study; write its results to ``out`` and return the metrics document.
 
@@ -192,12 +194,15 @@ class Study(abc.ABC):
           progress: log a line per stage (logger "cpjax").
           lock: hold :class:`~cpjax.io.OutputLock` on ``out`` for the run (False when the
             caller already holds it, as the command line does).
+          executor: run the episodes on this ``concurrent.futures`` executor (e.g. a
+            Dask cluster's, :func:`cpjax.episodes.executors.dask_executor`) instead of the
+            config's local processes; the results are the same.
         """
         start = time.perf_counter()
         out = Path(out)
         with OutputLock(out) if lock else contextlib.nullcontext():
             out.mkdir(parents=True, exist_ok=True)
-            ctx = Context(out, StudyCache(cache_dir), Laps(self.name, progress), progress)
+            ctx = Context(out, StudyCache(cache_dir), Laps(self.name, progress), progress, executor)
             with ctx.lap("data"):
                 data = self.data(ctx)
             with ctx.lap("predictor"):

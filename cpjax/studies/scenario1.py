@@ -139,7 +139,15 @@ class Scenario1Study(Study):
         for key, mode, mpc in runs:
             with ctx.lap(f"{key}_loop"):
                 r = run_controller(
-                    cfg, mode, mpc, prep.predictor, table, test, preds, progress=ctx.progress
+                    cfg,
+                    mode,
+                    mpc,
+                    prep.predictor,
+                    table,
+                    test,
+                    preds,
+                    progress=ctx.progress,
+                    executor=ctx.executor,
                 )
             results[key], metrics[key] = r, summarize(r, table)
             ctx.log("%s loop: %s", key, metrics[key]["verdict_line"])

@@ -141,6 +141,7 @@ class Scenario2Study(Study):
                 H=cfg.H,
                 workers=1,
                 processes=cfg.processes,
+                executor=ctx.executor,
                 predictions=preds,
                 solver=cfg.solver,
                 progress=ctx.progress,

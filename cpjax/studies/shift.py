@@ -121,7 +121,9 @@ class ShiftStudy(Scenario1Study):
             for c in todo:
                 mode, mpc, tab = runs[c]
                 with ctx.lap(f"{level.name}: {c}"):
-                    r = run_controller(b, mode, mpc, prep.predictor, tab, test, preds)
+                    r = run_controller(
+                        b, mode, mpc, prep.predictor, tab, test, preds, executor=ctx.executor
+                    )
                     # every controller is judged at the study's safety distance
                     judged = r.judged_at(b.mpc.eps)
                     m = summarize(judged, tab)

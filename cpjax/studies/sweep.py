@@ -69,6 +69,7 @@ class SweepStudy(Scenario1Study):
             solver=cfg.solver,
             workers=cfg.workers,
             processes=cfg.processes,
+            executor=ctx.executor,
             progress=ctx.progress,
             extra={"predictor": prep.predictor_info["name"]},
             on_cell=lambda c, r, t, p: record_cell(

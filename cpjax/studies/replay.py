@@ -1,0 +1,193 @@
+"""Replay one episode of a sweep: the robot, the agents, the predictions and the regions.
+
+A sweep keeps every episode of every cell (``<stem>_episodes/<cell id>.npz``, written by
+:func:`cpjax.episodes.sweep.run_sweep`) but not the agents or the predictions, which are
+large: they are rebuilt from the study's config (``config.toml`` beside the results),
+the cached recordings and the cached predictor, and checked against the digests the
+cell's row carries, so a replay never draws an episode against the wrong data.
+
+    cpjax replay results/sweeps --cell "delta=0.1,H=10,mode=closed" --episode 137 --gif e.gif
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass(frozen=True)
+class Replayed:
+    """One episode drawn: the cell's row, the episode's index and the files written."""
+
+    row: dict[str, Any]
+    episode: int
+    files: list[Path]
+    recomputed: bool = False  # the cell's per-episode file was missing and was rebuilt
+
+
+def find_cell(rows: list[dict[str, Any]], key: str) -> dict[str, Any]:
+    """The row ``key`` names: a cell id (or a unique prefix of one), or
+    ``delta=D,H=H,mode=M`` (any order; mode defaults to closed)."""
+    key = key.strip()
+    if "=" in key:
+        want: dict[str, Any] = {"mode": "closed"}
+        for part in key.split(","):
+            name, _, value = part.partition("=")
+            name = name.strip()
+            if name not in ("delta", "H", "mode"):
+                raise ValueError(f"--cell {key!r}: unknown field {name!r} (use delta, H, mode).")
+            want[name] = value.strip()
+        hits = [
+            r
+            for r in rows
+            if ("delta" not in want or float(want["delta"]) == float(r["delta"]))
+            and ("H" not in want or int(want["H"]) == int(r["H"]))
+            and want["mode"] == r["mode"]
+        ]
+    else:
+        hits = [r for r in rows if str(r.get("cell_id", "")).startswith(key)]
+    if len(hits) != 1:
+        have = ", ".join(
+            f"{r.get('cell_id', '?')[:8]} (delta={r['delta']},H={r['H']},mode={r['mode']})"
+            for r in rows
+        )
+        what = "no cell" if not hits else f"{len(hits)} cells"
+        raise ValueError(f"--cell {key!r} matches {what}; the sweep has: {have}.")
+    return hits[0]
+
+
+def replay(
+    results: str | Path,
+    cell: str,
+    episode: int,
+    *,
+    png: str | Path | None = None,
+    gif: str | Path | None = None,
+    cache_dir: str | Path = "cache",
+    progress: bool = False,
+) -> Replayed:
+    """Draw episode ``episode`` of the sweep cell ``cell`` of the results folder
+    ``results`` (a snapshot at its closest approach to ``png``, default
+    ``results/replay_<cell>_e<k>.png``; with ``gif``, an animation too)."""
+    from cpjax import configfile
+    from cpjax.episodes.runner import Predictions
+    from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells, run_fields
+    from cpjax.reproduce import figures as figs
+    from cpjax.studies.base import Context, Laps
+    from cpjax.studies.cache import StudyCache
+    from cpjax.studies.config import SweepConfig
+    from cpjax.studies.sweep import JSONL, SweepStudy
+
+    results = Path(results)
+    if not results.is_dir():
+        raise FileNotFoundError(f"{results} is not a results folder of cpjax sweep.")
+    jsonl, config = results / JSONL, results / "config.toml"
+    for f in (jsonl, config):
+        if not f.exists():
+            raise FileNotFoundError(f"{f} is missing: is {results} the folder cpjax sweep wrote?")
+    row = find_cell(read_cells(jsonl), cell)
+    cid = row.get("cell_id")
+    if not cid:
+        raise ValueError(
+            f"{jsonl} was written by an older cpjax (its rows have no cell ids); rerun the "
+            "sweep into a new folder to replay its episodes."
+        )
+    path = SweepFiles(jsonl).cell(cid)
+    study = SweepStudy(configfile.load(SweepConfig, config))
+    ctx = Context(results, StudyCache(cache_dir), Laps("replay", progress), progress)
+    data = study.data(ctx)
+    predictor, info = study.predictor(data, ctx)
+    sc = study.scenario
+    ours = run_fields(
+        sc.mpc,
+        predictor,
+        data.cal,
+        data.test,
+        np.array(sc.x0),
+        np.array(sc.goal),
+        sc.T,
+        sc.solver,
+        {"predictor": info["name"]},
+    )
+    theirs = row.get("run", {})
+    differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    if differ:
+        raise ValueError(
+            f"the study rebuilt from {config} and the cache {cache_dir} differs from the run "
+            f"of cell {cid} in {', '.join(differ)}; replay with the cache that run used."
+        )
+    recomputed = not path.exists()
+    if recomputed:  # e.g. committed results, which leave the bulky per-episode files out
+        _recompute_cell(study, row, data, predictor, path, progress)
+    result, ids, table = load_cell(path)
+    if not (int(episode) == episode and 0 <= episode < len(ids)):
+        raise ValueError(f"--episode {episode} is outside 0..{len(ids) - 1} (the cell's episodes).")
+    k = int(episode)
+    test = data.test
+    if not np.array_equal(ids, np.arange(test.num_recordings)):
+        raise ValueError(f"{path} holds episodes {ids[:5]}..., not the study's test set.")
+    # the predictions of every episode, so the figure's title carries the cell's verdict
+    preds = Predictions.of(predictor, test, table.T, max(1, int(row["H"])))
+    scene = figs.Scene(test, preds, table, sc.goal, sc.mpc.r_goal)
+    stem = f"replay_{cid[:8]}_e{k}"
+    files = [figs.episode_snapshot(scene, result, k, Path(png or results / f"{stem}.png"))]
+    if gif:
+        files.append(figs.episode_animation(scene, result, k, Path(gif)))
+    return Replayed(row, k, files, recomputed)
+
+
+def _recompute_cell(study, row, data, predictor, path: Path, progress: bool) -> None:
+    """Rerun a cell whose per-episode file is missing and save it at ``path``; warn if
+    it does not give the row's metrics (timings aside: the episodes are deterministic)."""
+    import shutil
+    import tempfile
+
+    from cpjax.episodes.sweep import SweepFiles, run_sweep
+
+    sc = study.scenario
+    log.warning("cell %s has no per-episode file; recomputing its episodes", row["cell_id"])
+    with tempfile.TemporaryDirectory() as tmp:
+        scratch = Path(tmp) / "cell.jsonl"
+        fresh = run_sweep(
+            sc.mpc,
+            predictor,
+            data.cal,
+            data.test,
+            np.array(sc.x0),
+            np.array(sc.goal),
+            T=sc.T,
+            deltas=[row["delta"]],
+            horizons=[row["H"]],
+            modes=[row["mode"]],
+            out=scratch,
+            solver=sc.solver,
+            workers=sc.workers,
+            processes=sc.processes,
+            progress=progress,
+            extra={"predictor": row.get("predictor")},
+        )[0]
+        if fresh["cell_id"] != row["cell_id"]:
+            raise RuntimeError(f"recomputed cell id {fresh['cell_id']} != {row['cell_id']}")
+        if _timeless(fresh["metrics"]) != _timeless(row["metrics"]):
+            log.warning(
+                "cell %s recomputed: its metrics differ from the row's (another machine or "
+                "library version?); drawing the recomputed episodes",
+                row["cell_id"],
+            )
+        path.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(SweepFiles(scratch).cell(row["cell_id"]), path)
+
+
+def _timeless(m):
+    """Metrics without their wall and solve times."""
+    if isinstance(m, dict):
+        return {k: _timeless(v) for k, v in m.items() if "time" not in k and k != "wall_s"}
+    if isinstance(m, list):
+        return [_timeless(v) for v in m]
+    return m
