@@ -93,15 +93,50 @@ def aci_init(
 
 def aci_regions(state: ACIState) -> np.ndarray:
     """f64[B..., H]: the (1 − α) conformal region of each history (+∞ with no history
-    or α ≤ 0, 0 with α ≥ 1): the p-th smallest, p = ⌈(n+1)(1−α)⌉ (``quantile_index``)."""
+    or α ≤ 0, 0 with α ≥ 1): the p-th smallest, p = ⌈(n+1)(1−α)⌉ (``quantile_index``).
+
+    One vectorised pass over the batch: the rank p of every level at once
+    (:func:`_ranks`, exact: the same p as ``quantile_index``) and a partial sort of every
+    history from the smallest rank asked for."""
     W = state.history.shape[-1]
     n = np.minimum(state.count, W)
-    live = np.arange(W) < n[..., None]
-    ordered = np.sort(np.where(live, state.history, np.inf), axis=-1)
-    out = np.empty(state.alpha.shape)
-    for idx in np.ndindex(*state.alpha.shape):
-        out[idx] = _region_of_sorted(ordered[idx][: n[idx]], float(state.alpha[idx]))
-    return out
+    if (n == W).all():  # full windows (e.g. a warm-up at least a window long)
+        values = state.history
+    else:
+        values = np.where(np.arange(W) < n[..., None], state.history, np.inf)
+    alpha = np.asarray(state.alpha, np.float64)
+    inside = (alpha > 0) & (alpha < 1) & (n > 0)
+    p = _ranks(np.where(inside, n, 1), np.where(inside, alpha, 0.5))
+    k = np.clip(p - 1, 0, W - 1)  # 0-based rank in the sorted history
+    # only ranks >= the smallest asked for matter: partition there, sort the tail only
+    # (small α asks for the top few of each window); the tail's order statistics are
+    # those of the full sort
+    lo = int(k[inside].min()) if inside.any() else W - 1
+    tail = np.sort(np.partition(values, lo, axis=-1)[..., lo:], axis=-1)
+    pick = np.take_along_axis(tail, np.maximum(k - lo, 0)[..., None], axis=-1)[..., 0]
+    out = np.where(p > n, np.inf, pick)
+    out = np.where(alpha >= 1, 0.0, out)
+    return np.where((alpha <= 0) | (n == 0), np.inf, out)
+
+
+#: |(n+1)(1−α) − nearest integer| below which :func:`_ranks` asks ``quantile_index``
+#: (the float product is then too close to an integer for its ceiling to be trusted)
+_NEAR_INTEGER = 1e-6
+
+
+def _ranks(n: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """i64[...]: ``quantile_index(n, α)`` elementwise for n ≥ 1, 0 < α < 1.
+
+    The float (n+1)(1−α) is within ~1e-13 (n+1) of the exact value (α read as its decimal
+    repr, as ``quantile_index`` does), so its ceiling is exact unless it lies within
+    :data:`_NEAR_INTEGER` of an integer; those few elements go to ``quantile_index``."""
+    n, alpha = np.broadcast_arrays(np.asarray(n), np.asarray(alpha, np.float64))
+    v = (n + 1.0) * (1.0 - alpha)
+    p = np.ceil(v).astype(np.int64).reshape(-1)
+    flat_n, flat_a = n.reshape(-1), alpha.reshape(-1)
+    for i in np.flatnonzero(np.abs(v - np.rint(v)) < _NEAR_INTEGER):
+        p[i] = quantile_index(int(flat_n[i]), float(flat_a[i]))
+    return p.reshape(v.shape)
 
 
 def aci_update(

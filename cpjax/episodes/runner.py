@@ -5,9 +5,13 @@ robot, as in the paper) plus the robot's start state and goal. Per mission step 
 runner
 
 1. reads the predictions Ŷ_{t+κ|t} of all B episodes. A predictor is a function of the
-   agents' past only, so the runner makes *one* batched sweep for every t up front
-   (``prediction_sweep``: the encode-once path of recurrent predictors), which gives the
-   same Ŷ as B·T separate calls;
+   agents' past only, so with replayed agents the runner makes *one* batched sweep for
+   every t up front (``prediction_sweep``: the encode-once path of recurrent
+   predictors), which gives the same Ŷ as B·T separate calls; agents that react to the
+   robot (``reactive=``, :mod:`cpjax.episodes.interactive`) are predicted each step from
+   the history so far instead. The radii come from a region policy (``policy=``,
+   :mod:`cpjax.episodes.policies`: the table by default, or adaptive ones that learn
+   from each episode's revealed errors after every step);
 2. solves the B MPC problems with :func:`~cpjax.planning.solve_mpc_batch`: the SQP
    iterations of all episodes in lock-step, one vmapped JAX call per request kind
    (rollouts, linearisations with their Hessians), QPs on per-episode OSQP workspaces
@@ -36,7 +40,9 @@ import numpy as np
 from cpjax.conformal.table import RegionTable
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
+from cpjax.episodes.interactive import ReplayedAgents
 from cpjax.episodes.plant import PLANTS
+from cpjax.episodes.policies import FixedTable, RegionPolicy, check_policy
 from cpjax.episodes.safety import continuous_margin, sample_margin
 from cpjax.planning import objective
 from cpjax.planning.backends import OSQPSettings, make_backend
@@ -74,8 +80,15 @@ class BatchResult:
       cost: f64[B] J = Σ_τ v_τ² of the executed trajectory (the paper's J).
       goal_reached: bool[B] ‖p_T − g‖ ≤ r_goal + feas_tol.
       scores: f32[B, T, H] test nonconformity scores R_{t+κ|t} of the predictions used.
-      covered: bool[B, T, H] R ≤ C cell by cell (True where the cell is undefined).
+      covered: bool[B, T, H] R ≤ C_used cell by cell (True where the cell is undefined).
       wall_s: wall time of the run (predictions included).
+      C_used: f64[B, T, H] the radii the region policy gave at each step (the planner
+        used the first min(H, T − t) of row t); None in files written before policies
+        (their radii were the table's). ``covered`` compares the scores with these.
+      policy: the region policy's name ("fixed": the table).
+      agent_pos: f32[B, T+1, N, 2] the agents' positions at mission steps 0..T when they
+        reacted to the robot (the recordings they produced; margins and scores are
+        measured against them); None for replayed recordings.
     """
 
     mode: str
@@ -98,10 +111,27 @@ class BatchResult:
     planner_eps: float | None = None  # the planner's ε when it differs (see judged_at)
     H: int = 0  # the closed loop's prediction horizon (0: the table's)
     L: float = 1.0  # the planner's Lipschitz constant in c >= L·C
+    C_used: np.ndarray | None = None  # f64[B, T, H] the radii planned with
+    policy: str = "fixed"
+    agent_pos: np.ndarray | None = None  # f32[B, T+1, N, 2] reactive agents only
 
     @property
     def B(self) -> int:
         return self.x.shape[0]
+
+    def mission_cells(self) -> np.ndarray:
+        """bool[T, H]: the cells revealed inside the mission, t + κ ≤ T (every one is
+        defined: the runner requires recordings that reach mission step T)."""
+        T, H = self.scores.shape[1:]
+        return np.arange(T)[:, None] + np.arange(1, H + 1)[None, :] <= T
+
+    def miscoverage(self) -> np.ndarray:
+        """f64[H]: per horizon κ, the fraction of the mission's cells (t + κ ≤ T, pooled
+        over episodes and t) whose score exceeded the radius used, C_used. Column 0 is
+        the one-step miscoverage, a Bonferroni table's target for it δ̄ = δ/T."""
+        cells = self.mission_cells()
+        miss = ~self.covered & cells[None]
+        return miss.sum(axis=(0, 1)) / (self.B * cells.sum(axis=0))
 
     @property
     def violated(self) -> np.ndarray:
@@ -173,6 +203,7 @@ class BatchResult:
             planner_eps=np.nan if self.planner_eps is None else self.planner_eps,
             H=self.H,
             L=self.L,
+            policy=np.array(self.policy),
             **arrays,
             **extra,
         )
@@ -189,6 +220,7 @@ class BatchResult:
         kw["planner_eps"] = None if np.isnan(pe) else pe
         kw["H"] = int(kw.get("H", 0))
         kw["L"] = float(kw.get("L", 1.0))
+        kw["policy"] = str(kw.get("policy", "fixed"))
         return cls(**kw)
 
     def take(self, idx) -> BatchResult:
@@ -297,6 +329,8 @@ def run_episodes(
     processes: int = 1,
     executor=None,
     chunk: int | None = None,
+    policy: RegionPolicy | None = None,
+    reactive=None,
     progress: bool = False,
 ) -> BatchResult:
     """Run B episodes of one controller in lock-step.
@@ -322,11 +356,43 @@ def run_episodes(
         cluster's, :func:`~cpjax.episodes.executors.dask_executor`); overrides
         ``processes``.
       chunk: episodes per task (default: B / the executor's width).
+      policy: the region policy (:mod:`cpjax.episodes.policies`) the closed loop asks
+        for the radii at each step and updates with each episode's revealed scores;
+        None: :class:`~cpjax.episodes.policies.FixedTable` of ``table`` (the table's
+        radii). The open loop solves once, so it takes the table only.
+      reactive: a :class:`~cpjax.sim.reactive.ReactiveConfig`: the agents react to the
+        robot (scenario 1's ORCA pedestrians with the robot among them, starting from
+        each recorded episode's scene); the predictor is called each step on the
+        history so far, margins and coverage are measured against what the agents did
+        (returned in ``agent_pos``). Closed loop, one process. None: the recordings.
     """
     start = time.perf_counter()
     x0, goal, T, H = _check_inputs(cfg, table, episodes, x0, goal, mode, H)
     B, N = episodes.num_recordings, episodes.num_agents
-    if predictions is None:
+    policy = check_policy(policy, table)
+    if mode == "open" and not isinstance(policy, FixedTable):
+        raise ValueError(
+            f"the open loop solves once at t = 0 and never observes an error, so a "
+            f"{type(policy).__name__} policy has nothing to adapt to; pass policy=None or "
+            "FixedTable (or use mode='closed')."
+        )
+    if reactive is not None:
+        if mode != "closed":
+            raise ValueError(
+                "reactive agents need the closed loop (mode='closed'): the open loop's one "
+                "plan at t = 0 never sees how they react."
+            )
+        if predictions is not None:
+            raise ValueError(
+                "reactive agents are predicted step by step from the history so far; an "
+                "up-front prediction sweep (predictions=) cannot be used with them."
+            )
+        if executor is not None or processes > 1:
+            raise ValueError(
+                "reactive agents run in one process (the predictor is called every step "
+                "and does not travel to workers); pass processes=1 and no executor."
+            )
+    elif predictions is None:
         predictions = Predictions.of(predictor, episodes, T, table.H)
     if executor is None and processes > 1 and B >= 2 * processes:
         from cpjax.episodes.executors import local_pool
@@ -334,19 +400,25 @@ def run_episodes(
         executor = local_pool(processes)
     if executor is not None:
         shared = SharedEpisodes.of(episodes, x0, goal, predictions)
-        spec = ChunkSpec(cfg, table, mode, H, workers, solver, osqp)
+        spec = ChunkSpec(cfg, table, mode, H, workers, solver, osqp, policy)
         merged = concatenate(
             run_chunks(executor, shared, [(spec, c) for c in chunks(B, chunk, executor)])
         )
         merged.wall_s = time.perf_counter() - start
         return merged
-    pred = predictions.pred
-    if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
-        raise ValueError(
-            f"predictions of shape {pred.shape} do not match T={T}, H>={table.H}, B={B}."
-        )
-    valid = np.asarray(episodes.valid)  # [B, S, N]
-    t0 = episodes.t0
+    if reactive is None:
+        pred = predictions.pred
+        if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
+            raise ValueError(
+                f"predictions of shape {pred.shape} do not match T={T}, H>={table.H}, B={B}."
+            )
+        agents = ReplayedAgents(episodes, predictions)
+    else:
+        from cpjax.episodes.interactive import ReactiveAgents
+
+        agents = ReactiveAgents(predictor, episodes, T, table.H, reactive)
+    state = policy.init(B)
+    C_used = np.zeros((B, T, table.H))
     plant = PLANTS.get(cfg)  # the true nonlinear plant, batched
     n_solves = 1 if mode == "open" else T
     solves = Solves.empty(B, n_solves)
@@ -364,12 +436,14 @@ def run_episodes(
     bar = _bar(progress, n_solves, mode)
     try:
         if mode == "open":
+            C_used[:] = policy.table.C  # a FixedTable (checked above)
+            Y0, present0 = agents.forecast(0), agents.present(0)
             problems = [
                 MPCProblem(
                     x0=x0[b],
-                    Y=pred[0, :T, :, :, b],
-                    present=np.broadcast_to(valid[b, t0], (T, N)),
-                    C=table.C[0, :T],
+                    Y=Y0[:T, :, :, b],
+                    present=np.broadcast_to(present0[b], (T, N)),
+                    C=C_used[b, 0, :T],
                     goal=goal[b],
                 )
                 for b in range(B)
@@ -395,15 +469,18 @@ def run_episodes(
             for t in range(T):
                 M = T - t
                 n_r = min(H, M)
+                C_t, state = policy.radii(state, t)
+                C_used[:, t] = C_t
+                Y_t, present_t = agents.forecast(t), agents.present(t)
                 problems = []
                 for b in range(B):
                     prev = plans[b]
                     problems.append(
                         MPCProblem(
                             x0=x[b, t],
-                            Y=pred[t, :n_r, :, :, b],
-                            present=np.broadcast_to(valid[b, t0 + t], (n_r, N)),
-                            C=table.C[t, :n_r],
+                            Y=Y_t[:n_r, :, :, b],
+                            present=np.broadcast_to(present_t[b], (n_r, N)),
+                            C=C_used[b, t, :n_r],
                             goal=goal[b],
                             u_init=None if prev is None else prev[1:],
                             warm=qps[b],
@@ -424,12 +501,20 @@ def run_episodes(
                         plans[b] = shifted if shifted is not None else braking(cfg, M, x[b, t, 3])
                     u_applied[b, t] = plans[b][0]
                 x[:, t + 1] = plant.rollout(x[:, t], u_applied[:, t, None])[:, 1]
+                # the agents move to t + 1: the predictions whose target that is get scored
+                agents.advance(t, x[:, t], x[:, t + 1])
+                state = policy.update(state, t, *agents.revealed(t))
                 bar.update(1)
     finally:
         bar.close()
         if pool is not None:
             pool.shutdown()
-    return batch_result(
+    agent_pos = None
+    if reactive is not None:
+        episodes, (p, sc, d) = agents.finish()
+        predictions = Predictions(p, sc, d)
+        agent_pos = np.asarray(episodes.pos[:, episodes.t0 : episodes.t0 + T + 1])
+    result = batch_result(
         cfg,
         mode,
         episodes,
@@ -442,7 +527,11 @@ def run_episodes(
         u_applied,
         fallback,
         time.perf_counter() - start,
+        C_used=C_used,
     )
+    result.policy = policy.name
+    result.agent_pos = agent_pos
+    return result
 
 
 @dataclasses.dataclass(frozen=True)
@@ -482,11 +571,13 @@ def batch_result(
     u: np.ndarray,
     fallback: np.ndarray,
     wall_s: float,
+    C_used: np.ndarray | None = None,
 ) -> BatchResult:
     """The :class:`BatchResult` of executed trajectories x f64[B, T+1, 4] (inputs u
     f64[B, T, 2], fallback bool[B, T]) against the episodes' actual agents: margins,
-    cost, goal, coverage of the table's cells. Any closed loop (this runner, a reference
-    planner) reports its episodes through it, so all are measured alike."""
+    cost, goal, coverage of the radii used, ``C_used`` f64[B, T, H] (None: the table's
+    for every episode). Any closed loop (this runner, a reference planner) reports its
+    episodes through it, so all are measured alike."""
     T = table.T
     t0 = episodes.t0
     valid = np.asarray(episodes.valid)
@@ -495,9 +586,12 @@ def batch_result(
     present = valid[:, t0 : t0 + T + 1]
     margin = sample_margin(x[:, 1:, :2], Y_true[:, 1:], present[:, 1:], cfg.eps)
     margin_cont = continuous_margin(x[:, :, :2], Y_true, present, cfg.eps)
-    C = np.where(predictions.defined[:, : table.H], table.C, np.inf)
+    B = x.shape[0]
+    if C_used is None:
+        C_used = np.broadcast_to(table.C, (B, *table.C.shape)).copy()
+    C = np.where(predictions.defined[None, :, : table.H], C_used, np.inf)
     scores = np.asarray(predictions.scores)[:, :, : table.H]
-    covered = scores <= C[None]
+    covered = scores <= C
     return BatchResult(
         mode=mode,
         x=x,
@@ -518,6 +612,7 @@ def batch_result(
         eps=float(cfg.eps),
         H=int(H),
         L=float(cfg.L),
+        C_used=C_used,
     )
 
 
@@ -573,6 +668,7 @@ class ChunkSpec:
     workers: int = 1
     solver: str = "piqp"
     osqp: OSQPSettings | None = None
+    policy: RegionPolicy | None = None  # None: FixedTable(table)
 
 
 def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> BatchResult:
@@ -598,6 +694,7 @@ def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> Ba
         predictions=part.predictions,
         solver=spec.solver,
         osqp=spec.osqp,
+        policy=spec.policy,
     )
 
 
