@@ -1,0 +1,227 @@
+"""Benchmark: one 1000-episode closed-loop sweep cell on 1 and 2 Dask workers.
+
+Scenario-1 episodes (ORCA recordings, seed 0; 1000 of the 2000 train recordings serve as
+test episodes, the calibration split gives the table), the constant-velocity predictor,
+δ = 0.05, T = H = 20, ε = 0.5 m, the studies' planner (``SOFT_REGION_PLANNER``), PIQP.
+The cell runs through :func:`cpjax.episodes.sweep.run_sweep` as (cell × chunk) tasks,
+each finished chunk saved and logged by the driver. Measured in one run:
+
+* ``cold_start``: a fresh local cluster's start-up, and its first chunk on a cold worker
+  (compiles every JAX program) with an empty persistent compilation cache and again on a
+  fresh cluster whose workers read the filled cache; compile time = first chunk minus
+  the same chunk on the warm worker;
+* ``in_process``: the cell in the driver process, no executor (the same chunks);
+* ``workers_1`` / ``workers_2``: the cell on warm clusters of 1 and 2 workers (each
+  pinned to cores / workers cores); the speed-up is workers_1 / workers_2 wall time;
+* ``driver_overhead_per_chunk_s``: (1-worker wall − in-process wall) / chunks: what the
+  executor adds per chunk (transfers, scheduling), and the driver's own save + log of a
+  chunk timed alone;
+* ``ipopt_closed_loop``: the CasADi + Ipopt closed loop (serial, its solvers built
+  before the timing) on the first ``--ipopt`` episodes of the same cell: the baseline a
+  user would pick instead, per core.
+
+Writes results/bench/scaling.json.
+
+    python experiments/bench_scaling.py [--episodes 1000] [--chunk 125] [--ipopt 200]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import ROOT, cached_orca  # noqa: E402
+
+from cpjax.episodes import Predictions  # noqa: E402
+from cpjax.episodes.executors import WorkerSettings, dask_executor, worker_info  # noqa: E402
+from cpjax.episodes.sweep import SweepFiles, load_cell, run_sweep  # noqa: E402
+from cpjax.io import append_jsonl  # noqa: E402
+from cpjax.predictors import ConstantVelocity  # noqa: E402
+from cpjax.provenance import provenance, write_json  # noqa: E402
+from cpjax.studies.config import SOFT_REGION_PLANNER  # noqa: E402
+
+DELTA, T = 0.05, 20
+X0, GOAL = np.array([-5.0, 0.0, 0.0, 0.0]), np.array([5.0, 0.0])
+CFG = dataclasses.replace(SOFT_REGION_PLANNER, max_iter=80, max_iter_warm=8)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--chunk", type=int, default=125)
+    ap.add_argument("--ipopt", type=int, default=200)
+    ap.add_argument("--out", default=str(ROOT / "results/bench/scaling.json"))
+    args = ap.parse_args(argv)
+    start = time.perf_counter()
+    data, _ = cached_orca(4500, 0)
+    pool, cal, _ = data.split([2000, 2000, 500], seed=0)
+    test = pool.subset(np.arange(args.episodes))
+    predictor = ConstantVelocity()
+    tmp = Path(tempfile.mkdtemp(prefix="cpjax-bench-scaling-"))
+    cores = len(os.sched_getaffinity(0))
+
+    def cell(name, executor=None, chunk=args.chunk, episodes=test):
+        out = tmp / name / "cell.jsonl"
+        t = time.perf_counter()
+        row = run_sweep(
+            CFG,
+            predictor,
+            cal,
+            episodes,
+            X0,
+            GOAL,
+            T=T,
+            deltas=[DELTA],
+            horizons=[T],
+            out=out,
+            solver="piqp",
+            workers=1,
+            executor=executor,
+            chunk=chunk,
+            progress=False,
+        )[0]
+        wall = time.perf_counter() - t
+        return row, wall, out
+
+    def describe(row, wall):
+        m = row["metrics"]
+        return {
+            "wall_s": wall,
+            "episodes_per_s": m["episodes"] / wall,
+            "violations": m["violations"]["count"],
+            "episodes_with_fallback": m["episodes_with_fallback"]["count"],
+            "mean_cost": m["cost"]["all"]["mean"],
+        }
+
+    doc: dict = {
+        "setup": {
+            "episodes": args.episodes,
+            "chunk": args.chunk,
+            "chunks": -(-args.episodes // args.chunk),
+            "delta": DELTA,
+            "T": T,
+            "H": T,
+            "planner": "SOFT_REGION_PLANNER (MPCConfig.realtime, eps 0.5, slack rho 1e4)",
+            "solver": "piqp",
+            "predictor": "constant_velocity",
+            "machine_cores": cores,
+        }
+    }
+    print("cold start and compile ...", flush=True)
+    small = test.subset(np.arange(8))
+    cache_dir = tmp / "jax-cache"
+    cold = {}
+    for label in ("empty_cache", "filled_cache"):
+        settings = WorkerSettings(threads=cores, compile_cache=str(cache_dir))
+        t = time.perf_counter()
+        with dask_executor(workers=1, settings=settings) as ex:
+            started = time.perf_counter() - t
+            info = ex.submit(worker_info, settings).result()
+            _, first, _ = cell(f"cold_{label}", ex, chunk=8, episodes=small)
+            _, warm, _ = cell(f"warm_{label}", ex, chunk=8, episodes=small)
+        files = sum(1 for _ in cache_dir.rglob("*") if _.is_file())
+        cold[label] = {
+            "cluster_start_s": started,
+            "first_chunk_s": first,
+            "same_chunk_warm_s": warm,
+            "compile_s": first - warm,
+            "cache_files_after": files,
+            "worker_cores": list(info.cores),
+        }
+        print(label, cold[label], flush=True)
+    doc["cold_start"] = {
+        **cold,
+        "compile_saved_by_cache_s": cold["empty_cache"]["compile_s"]
+        - cold["filled_cache"]["compile_s"],
+        "note": "8-episode chunk on one fresh worker; compile = first chunk - the same "
+        "chunk again on the now warm worker",
+    }
+
+    # the cell itself (predictions of the shared sweep are made in the driver: timed too)
+    t = time.perf_counter()
+    Predictions.of(predictor, test, T, T)
+    doc["driver_prediction_sweep_s"] = time.perf_counter() - t
+    cell("warmup_in_process", None, episodes=small, chunk=8)
+    print("in process ...", flush=True)
+    row0, wall0, out0 = cell("in_process", None)
+    doc["in_process"] = describe(row0, wall0)
+    print(doc["in_process"], flush=True)
+    results = {}
+    for n in (1, 2):
+        settings = WorkerSettings.default(n)
+        settings = dataclasses.replace(settings, compile_cache=str(cache_dir))
+        with dask_executor(workers=n, settings=settings) as ex:
+            infos = [f.result() for f in [ex.submit(worker_info, settings) for _ in range(4 * n)]]
+            cell(f"warmup_{n}", ex, chunk=8, episodes=test.subset(np.arange(8 * n)))
+            print(f"{n} workers ...", flush=True)
+            row, wall, out = cell(f"workers_{n}", ex)
+        results[n] = (row, wall, out)
+        cores_by_pid = {i.pid: list(i.cores) for i in infos}
+        doc[f"workers_{n}"] = {
+            **describe(row, wall),
+            "worker_cores": sorted(cores_by_pid.values()),
+        }
+        print(doc[f"workers_{n}"], flush=True)
+    w1, w2 = results[1][1], results[2][1]
+    doc["speedup_2_vs_1_workers"] = w1 / w2
+    doc["speedup_goal"] = 1.8
+    doc["speedup_2_workers_vs_in_process"] = wall0 / w2
+    # the same episodes, whichever executor ran them
+    a = load_cell(SweepFiles(out0).cell(row0["cell_id"]))[0]
+    for n in (1, 2):
+        b = load_cell(SweepFiles(results[n][2]).cell(results[n][0]["cell_id"]))[0]
+        doc[f"workers_{n}"]["max_abs_x_difference_vs_in_process"] = float(np.abs(a.x - b.x).max())
+        doc[f"workers_{n}"]["same_statuses_as_in_process"] = bool((a.status == b.status).all())
+    n_chunks = doc["setup"]["chunks"]
+    part = a.take(np.arange(args.chunk))
+    t = time.perf_counter()
+    part.save_npz(tmp / "one_chunk.npz")
+    append_jsonl(tmp / "one_chunk.jsonl", {"cell_id": "x", "start": 0, "stop": args.chunk})
+    doc["driver_overhead_per_chunk_s"] = {
+        "executor_1_worker_vs_in_process": (w1 - wall0) / n_chunks,
+        "save_and_log_one_chunk": time.perf_counter() - t,
+    }
+
+    print("ipopt ...", flush=True)
+    from cpjax.conformal.table import calibration_scores, table_from_scores
+    from cpjax.episodes.reference import IpoptSolvers, ipopt_closed_loop
+
+    scores, defined = calibration_scores(predictor, cal, T, T)
+    table = table_from_scores(np.sort(np.asarray(scores), axis=0), DELTA, T, defined=defined)
+    sub = test.subset(np.arange(args.ipopt))
+    preds = Predictions.of(predictor, sub, T, T)
+    solvers = IpoptSolvers(CFG).build(T, T, sub.num_agents)  # built outside the timing
+    t = time.perf_counter()
+    ip = ipopt_closed_loop(CFG, table, sub, X0, GOAL, predictions=preds, solvers=solvers)
+    ip_wall = time.perf_counter() - t
+    doc["ipopt_closed_loop"] = {
+        "episodes": args.ipopt,
+        "processes": 1,
+        "wall_s": ip_wall,
+        "episodes_per_s": args.ipopt / ip_wall,
+        "violations": int(ip.violated.sum()),
+        "note": "serial, CasADi nlpsol built before the timing (bench_episodes measures "
+        "2 processes at about twice this)",
+    }
+    ip_rate = doc["ipopt_closed_loop"]["episodes_per_s"]
+    doc["speedup_1_worker_vs_ipopt_serial"] = doc["workers_1"]["episodes_per_s"] / ip_rate
+    doc["speedup_2_workers_vs_ipopt_serial"] = doc["workers_2"]["episodes_per_s"] / ip_rate
+    print(doc["ipopt_closed_loop"], flush=True)
+    doc["provenance"] = provenance(vars(args), 0, time.perf_counter() - start)
+    write_json(args.out, doc)
+    shutil.rmtree(tmp, ignore_errors=True)
+    print(f"speed-up 2 vs 1 workers: {w1 / w2:.2f} (goal 1.8); wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
