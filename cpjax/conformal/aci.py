@@ -127,9 +127,10 @@ _NEAR_INTEGER = 1e-6
 def _ranks(n: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     """i64[...]: ``quantile_index(n, α)`` elementwise for n ≥ 1, 0 < α < 1.
 
-    The float (n+1)(1−α) is within ~1e-13 (n+1) of the exact value (α read as its decimal
-    repr, as ``quantile_index`` does), so its ceiling is exact unless it lies within
-    :data:`_NEAR_INTEGER` of an integer; those few elements go to ``quantile_index``."""
+    The float (n+1)(1−α) is within a few 1e-16 · (n+1) of the exact value (α read as its
+    decimal repr, as ``quantile_index`` does), so for any window below ~1e9 its ceiling is
+    exact unless it lies within :data:`_NEAR_INTEGER` of an integer; those few elements
+    go to ``quantile_index``."""
     n, alpha = np.broadcast_arrays(np.asarray(n), np.asarray(alpha, np.float64))
     v = (n + 1.0) * (1.0 - alpha)
     p = np.ceil(v).astype(np.int64).reshape(-1)
@@ -156,10 +157,10 @@ def aci_update(
     miss = rev & (R > np.asarray(regions, np.float64))
     alpha = np.where(rev, state.alpha + gamma * (d - miss), state.alpha)
     W = state.history.shape[-1]
-    slot = state.count % W
-    history = state.history.copy()
-    onehot = (np.arange(W) == slot[..., None]) & rev[..., None]
-    history = np.where(onehot, R[..., None], history)
+    slot = np.asarray(state.count % W)
+    history = np.array(state.history, np.float64)  # a new state: the old one is kept
+    where = np.nonzero(rev)  # the histories that get a score, each in its slot
+    history[(*where, slot[where])] = R[where]
     return ACIState(alpha, history, state.count + rev)
 
 
