@@ -52,10 +52,10 @@ def table():
 
 def test_the_stepping_reproduces_the_recordings_with_the_robot_out_of_sight(scenes):
     """The history re-run and the N+1-agent stepping with the robot invisible (or far out
-    of ORCA's range) give the recorded walk: the same simulator. (On 500 scenes of the
-    study's data the mission steps agree to 2e-6 m in the median scene and within 1.5 cm
-    in the worst: last-bit differences of the N+1-agent kernel that ORCA amplifies, as
-    circle_crossing.LANES describes; docs/adaptive.md.)"""
+    of ORCA's range) give the recorded walk: the same simulator. (On scenario 1's 500 test
+    episodes the mission steps agree within 1e-4 m in 87 % of the scenes, 1 mm in 96 %
+    and 2.3 cm in the worst: last-bit differences of the N+1-agent kernel that ORCA
+    amplifies, as circle_crossing.LANES describes; docs/adaptive.md.)"""
     sim = sim_config_of(scenes)
     assert sim == SIM
     start, hist = scenes_at_start(scenes, sim)

@@ -658,8 +658,9 @@ class SharedEpisodes:
 
 @dataclasses.dataclass(frozen=True)
 class ChunkSpec:
-    """One controller run of a chunk: the planner, table, mode, horizon and QP settings
-    of :func:`run_episodes`."""
+    """One controller run of a chunk: the planner, table, mode, horizon, QP settings and
+    region policy of :func:`run_episodes` (the policy's state is per episode, so a
+    chunk starts its own)."""
 
     cfg: MPCConfig
     table: RegionTable

@@ -17,7 +17,10 @@ reciprocate, so they may get closer than ORCA between two pedestrians would allo
 
 With the robot out of range (``visible=False``, or farther than ORCA's neighbour
 distance) the stepping reproduces the recordings to float tolerance: the same simulator,
-only compiled for N + 1 agents (tests/test_reactive.py).
+only compiled for N + 1 agents and run without the generator's blocks of LANES scenes,
+whose last-bit differences ORCA amplifies in a few scenes (scenario 1's 500 test
+episodes: within 1e-4 m in 87 % of them, 1 mm in 96 %, 2.3 cm in the worst;
+tests/test_reactive.py, docs/adaptive.md).
 """
 
 from __future__ import annotations
