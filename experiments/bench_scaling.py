@@ -13,6 +13,7 @@ each finished chunk saved and logged by the driver. Measured in one run:
 * ``in_process``: the cell in the driver process, no executor (the same chunks);
 * ``workers_1`` / ``workers_2``: the cell on warm clusters of 1 and 2 workers (each
   pinned to cores / workers cores); the speed-up is workers_1 / workers_2 wall time;
+  the three are timed in turn ``--repeats`` times and the best wall time of each kept;
 * ``driver_overhead_per_chunk_s``: (1-worker wall − in-process wall) / chunks: what the
   executor adds per chunk (transfers, scheduling), and the driver's own save + log of a
   chunk timed alone;
@@ -28,6 +29,7 @@ Writes results/bench/scaling.json.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import os
 import shutil
@@ -59,6 +61,7 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=1000)
     ap.add_argument("--chunk", type=int, default=125)
     ap.add_argument("--ipopt", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--out", default=str(ROOT / "results/bench/scaling.json"))
     args = ap.parse_args(argv)
     start = time.perf_counter()
@@ -151,23 +154,42 @@ def main(argv=None) -> int:
     Predictions.of(predictor, test, T, T)
     doc["driver_prediction_sweep_s"] = time.perf_counter() - t
     cell("warmup_in_process", None, episodes=small, chunk=8)
-    print("in process ...", flush=True)
-    row0, wall0, out0 = cell("in_process", None)
-    doc["in_process"] = describe(row0, wall0)
-    print(doc["in_process"], flush=True)
-    results = {}
+    # both clusters stay up; the three configurations are timed in turn, --repeats
+    # times (this machine's timings vary by ±30 %), and the best wall time is reported
+    stack = contextlib.ExitStack()
+    clusters, infos = {}, {}
     for n in (1, 2):
         settings = WorkerSettings.default(n)
         settings = dataclasses.replace(settings, compile_cache=str(cache_dir))
-        with dask_executor(workers=n, settings=settings) as ex:
-            infos = [f.result() for f in [ex.submit(worker_info, settings) for _ in range(4 * n)]]
-            cell(f"warmup_{n}", ex, chunk=8, episodes=test.subset(np.arange(8 * n)))
-            print(f"{n} workers ...", flush=True)
-            row, wall, out = cell(f"workers_{n}", ex)
-        results[n] = (row, wall, out)
-        cores_by_pid = {i.pid: list(i.cores) for i in infos}
+        ex = stack.enter_context(dask_executor(workers=n, settings=settings))
+        infos[n] = [f.result() for f in [ex.submit(worker_info, settings) for _ in range(4 * n)]]
+        cell(f"warmup_{n}", ex, chunk=8, episodes=test.subset(np.arange(8 * n)))
+        clusters[n] = ex
+    walls: dict = {"in_process": [], 1: [], 2: []}
+    loads: dict = {"in_process": [], 1: [], 2: []}  # 1-min load average before each
+    results = {}
+    with stack:
+        for rep in range(args.repeats):
+            for key, ex in (("in_process", None), (1, clusters[1]), (2, clusters[2])):
+                print(f"{key} (repeat {rep}) ...", flush=True)
+                load = os.getloadavg()[0]
+                row, wall, out = cell(f"{key}_{rep}", ex)
+                walls[key].append(wall)
+                loads[key].append(load)
+                results[key] = (row, min(walls[key]), out)
+    row0, wall0, out0 = results["in_process"]
+    doc["in_process"] = {
+        **describe(row0, wall0),
+        "wall_s_all": walls["in_process"],
+        "loadavg_before": loads["in_process"],
+    }
+    for n in (1, 2):
+        row, wall, _ = results[n]
+        cores_by_pid = {i.pid: list(i.cores) for i in infos[n]}
         doc[f"workers_{n}"] = {
             **describe(row, wall),
+            "wall_s_all": walls[n],
+            "loadavg_before": loads[n],
             "worker_cores": sorted(cores_by_pid.values()),
         }
         print(doc[f"workers_{n}"], flush=True)

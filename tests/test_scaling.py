@@ -245,6 +245,43 @@ def test_a_sweep_study_on_the_cluster_replays_any_episode(cluster, tmp_path):
         replay(out, "delta=0.2,H=4", 0, cache_dir=cache)
 
 
+def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
+    """Study.run(executor=) (cpjax reproduce --workers N): every controller's episodes go
+    through the executor, and the metrics equal those of the run without one."""
+    import dataclasses
+    import json
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cpjax.studies import Scenario1Config, Scenario1Study
+
+    class Counting(ThreadPoolExecutor):
+        submits = 0
+
+        def submit(self, fn, /, *args, **kwargs):
+            Counting.submits += 1
+            return super().submit(fn, *args, **kwargs)
+
+    cfg = dataclasses.replace(
+        Scenario1Config(),
+        recordings=175,
+        split=(1, 170, 4),
+        predictor="cv",
+        T=8,
+        processes=1,
+        paper_eps0=False,
+    )
+    cache = tmp_path / "cache"
+    Scenario1Study(cfg).run(tmp_path / "a", cache, progress=False)
+    with Counting(1) as ex:
+        Scenario1Study(cfg).run(tmp_path / "b", cache, progress=False, executor=ex)
+    assert Counting.submits == 2  # the open and the closed loop, one chunk each
+
+    def metrics(d):
+        return _without_timings(json.loads((tmp_path / d / "metrics.json").read_text())["metrics"])
+
+    assert metrics("a") == metrics("b")
+
+
 def _table(C=0.3):
     from cpjax.conformal import table_from_scores
 

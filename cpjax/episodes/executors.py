@@ -301,7 +301,8 @@ def dask_executor(
       retries: how often a task whose worker died is rerun on another worker.
       settings: how each worker sets itself up (default: cores / workers threads each
         and the default compile cache); applied by the first chunk a worker runs.
-      dashboard: serve the local cluster's dashboard (off: no port opened).
+      dashboard: serve the local cluster's dashboard on Dask's usual port 8787 (else
+        on a free port, where Dask serves anything).
     """
     if (workers is None) == (scheduler is None):
         raise ValueError("give exactly one of workers=N (a local cluster) or scheduler=ADDRESS.")
@@ -313,13 +314,22 @@ def dask_executor(
     if workers is not None:
         if int(workers) != workers or workers < 1:
             raise ValueError(f"workers must be a positive integer; got {workers}.")
-        cluster = LocalCluster(
-            n_workers=int(workers),
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":0" if dashboard else None,
-            silence_logs=logging.WARNING,
-        )
+        import dask
+
+        # Dask's statistical profiler samples the worker's threads every 10 ms and holds
+        # the GIL to do it: it slowed GIL-bound chunks (the SQP's Python, PIQP) by 25 %
+        # (experiments/bench_scaling.py). The workers get the config the cluster is
+        # made under.
+        with dask.config.set({"distributed.worker.profile.enabled": False}):
+            cluster = LocalCluster(
+                n_workers=int(workers),
+                threads_per_worker=1,
+                processes=True,
+                # a free port either way: two clusters (or another program) must not
+                # fight over Dask's default 8787
+                dashboard_address=":8787" if dashboard else ":0",
+                silence_logs=logging.WARNING,
+            )
         client = Client(cluster)
     else:
         client = Client(scheduler, timeout=30)
