@@ -10,13 +10,14 @@ each finished chunk saved and logged by the driver. Measured in one run:
   (compiles every JAX program) with an empty persistent compilation cache and again on a
   fresh cluster whose workers read the filled cache; compile time = first chunk minus
   the same chunk on the warm worker;
-* ``in_process``: the cell in the driver process, no executor (the same chunks);
+* ``in_process``: the cell in the driver process, no executor (the same chunks), timed
+  before any cluster exists (a Dask client's threads would share the driver's GIL);
 * ``workers_1`` / ``workers_2``: the cell on warm clusters of 1 and 2 workers (each
-  pinned to cores / workers cores); the speed-up is workers_1 / workers_2 wall time;
-  the three are timed in turn ``--repeats`` times and the best wall time of each kept;
-* ``driver_overhead_per_chunk_s``: (1-worker wall − in-process wall) / chunks: what the
-  executor adds per chunk (transfers, scheduling), and the driver's own save + log of a
-  chunk timed alone;
+  pinned to cores / workers cores), timed in turn; the speed-up is workers_1 /
+  workers_2 wall time. Each configuration runs ``--repeats`` times, the best kept;
+* ``driver_overhead_per_chunk_s``: on 1 worker, the driver's wall time minus the chunks'
+  run times measured inside the worker, per chunk (scatter, scheduling, transfers), and
+  the driver's own save + log of a chunk timed alone;
 * ``ipopt_closed_loop``: the CasADi + Ipopt closed loop (serial, its solvers built
   before the timing) on the first ``--ipopt`` episodes of the same cell: the baseline a
   user would pick instead, per core.
@@ -43,8 +44,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _common import ROOT, cached_orca  # noqa: E402
 
+from cpjax.conformal.table import calibration_scores, table_from_scores  # noqa: E402
 from cpjax.episodes import Predictions  # noqa: E402
-from cpjax.episodes.executors import WorkerSettings, dask_executor, worker_info  # noqa: E402
+from cpjax.episodes.executors import (  # noqa: E402
+    WorkerSettings,
+    chunks,
+    dask_executor,
+    worker_info,
+)
+from cpjax.episodes.reference import IpoptSolvers, ipopt_closed_loop  # noqa: E402
+from cpjax.episodes.runner import ChunkSpec, SharedEpisodes, iter_chunks  # noqa: E402
 from cpjax.episodes.sweep import SweepFiles, load_cell, run_sweep  # noqa: E402
 from cpjax.io import append_jsonl  # noqa: E402
 from cpjax.predictors import ConstantVelocity  # noqa: E402
@@ -154,8 +163,23 @@ def main(argv=None) -> int:
     Predictions.of(predictor, test, T, T)
     doc["driver_prediction_sweep_s"] = time.perf_counter() - t
     cell("warmup_in_process", None, episodes=small, chunk=8)
-    # both clusters stay up; the three configurations are timed in turn, --repeats
-    # times (this machine's timings vary by ±30 %), and the best wall time is reported
+    walls: dict = {"in_process": [], 1: [], 2: []}
+    loads: dict = {"in_process": [], 1: [], 2: []}  # 1-min load average before each
+    results = {}
+
+    def timed(key, ex, rep):
+        print(f"{key} (repeat {rep}) ...", flush=True)
+        load = os.getloadavg()[0]
+        row, wall, out = cell(f"{key}_{rep}", ex)
+        walls[key].append(wall)
+        loads[key].append(load)
+        if wall == min(walls[key]):
+            results[key] = (row, wall, out)
+
+    # in the driver first, before any Dask client's threads share its GIL; this
+    # machine's timings vary by ±30 %, so each is repeated and the best wall time kept
+    for rep in range(args.repeats):
+        timed("in_process", None, rep)
     stack = contextlib.ExitStack()
     clusters, infos = {}, {}
     for n in (1, 2):
@@ -163,20 +187,27 @@ def main(argv=None) -> int:
         settings = dataclasses.replace(settings, compile_cache=str(cache_dir))
         ex = stack.enter_context(dask_executor(workers=n, settings=settings))
         infos[n] = [f.result() for f in [ex.submit(worker_info, settings) for _ in range(4 * n)]]
-        cell(f"warmup_{n}", ex, chunk=8, episodes=test.subset(np.arange(8 * n)))
+        cell(f"warmup_{n}", ex, chunk=args.chunk, episodes=test.subset(np.arange(args.chunk * n)))
         clusters[n] = ex
-    walls: dict = {"in_process": [], 1: [], 2: []}
-    loads: dict = {"in_process": [], 1: [], 2: []}  # 1-min load average before each
-    results = {}
     with stack:
-        for rep in range(args.repeats):
-            for key, ex in (("in_process", None), (1, clusters[1]), (2, clusters[2])):
-                print(f"{key} (repeat {rep}) ...", flush=True)
-                load = os.getloadavg()[0]
-                row, wall, out = cell(f"{key}_{rep}", ex)
-                walls[key].append(wall)
-                loads[key].append(load)
-                results[key] = (row, min(walls[key]), out)
+        for rep in range(args.repeats):  # the two clusters in turn
+            for n in (1, 2):
+                timed(n, clusters[n], rep)
+        # what the executor adds per chunk: the chunks' own run times (measured in the
+        # worker) against the driver's wall time, one worker, one chunk at a time
+        scores, defined = calibration_scores(predictor, cal, T, T)
+        table = table_from_scores(np.sort(np.asarray(scores), axis=0), DELTA, T, defined=defined)
+        shared = SharedEpisodes.of(
+            test,
+            np.broadcast_to(X0, (test.num_recordings, 4)),
+            np.broadcast_to(GOAL, (test.num_recordings, 2)),
+            Predictions.of(predictor, test, T, T),
+        )
+        spec = ChunkSpec(CFG, table, "closed", T, 1, "piqp")
+        tasks = [(spec, r) for r in chunks(test.num_recordings, args.chunk, None)]
+        t = time.perf_counter()
+        inside = sum(r.wall_s for _, r in iter_chunks(clusters[1], shared, tasks))
+        outside = time.perf_counter() - t
     row0, wall0, out0 = results["in_process"]
     doc["in_process"] = {
         **describe(row0, wall0),
@@ -203,22 +234,21 @@ def main(argv=None) -> int:
         b = load_cell(SweepFiles(results[n][2]).cell(results[n][0]["cell_id"]))[0]
         doc[f"workers_{n}"]["max_abs_x_difference_vs_in_process"] = float(np.abs(a.x - b.x).max())
         doc[f"workers_{n}"]["same_statuses_as_in_process"] = bool((a.status == b.status).all())
-    n_chunks = doc["setup"]["chunks"]
+    n_chunks = len(tasks)
     part = a.take(np.arange(args.chunk))
     t = time.perf_counter()
     part.save_npz(tmp / "one_chunk.npz")
     append_jsonl(tmp / "one_chunk.jsonl", {"cell_id": "x", "start": 0, "stop": args.chunk})
     doc["driver_overhead_per_chunk_s"] = {
-        "executor_1_worker_vs_in_process": (w1 - wall0) / n_chunks,
-        "save_and_log_one_chunk": time.perf_counter() - t,
+        "executor": (outside - inside) / n_chunks,
+        "save_and_log": time.perf_counter() - t,
+        "chunk_run_s_mean": inside / n_chunks,
+        "note": "executor: (driver wall - the chunks' run times in the worker) / chunks, one "
+        "worker (scatter, scheduling, transfer of results); save_and_log: the driver "
+        "writing one chunk's npz and its log line",
     }
 
     print("ipopt ...", flush=True)
-    from cpjax.conformal.table import calibration_scores, table_from_scores
-    from cpjax.episodes.reference import IpoptSolvers, ipopt_closed_loop
-
-    scores, defined = calibration_scores(predictor, cal, T, T)
-    table = table_from_scores(np.sort(np.asarray(scores), axis=0), DELTA, T, defined=defined)
     sub = test.subset(np.arange(args.ipopt))
     preds = Predictions.of(predictor, sub, T, T)
     solvers = IpoptSolvers(CFG).build(T, T, sub.num_agents)  # built outside the timing
