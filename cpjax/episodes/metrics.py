@@ -52,12 +52,35 @@ def _finite_min(a: np.ndarray) -> float | None:
 def regions_used(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
     """The radii a controller plans with: C_{τ|0}, τ = 1..T (open loop), or every
     C_{t+κ|t} with κ ≤ min(H, T − t) (closed loop; H defaults to the table's)."""
+    return table.C[planned_cells(table, mode, H)]
+
+
+def planned_cells(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
+    """bool[T, H]: the cells whose radii a controller plans with (the mask behind
+    :func:`regions_used`)."""
     T = min(table.T, table.C.shape[0])
+    cells = np.zeros(table.C.shape, bool)
     if mode == "open":
-        return table.C[0, :T]
+        cells[0, :T] = True
+        return cells
     H = table.H if not H else min(int(H), table.H)
     t, k = np.meshgrid(np.arange(table.C.shape[0]), np.arange(table.H), indexing="ij")
-    return table.C[k < np.minimum(H, T - t)]
+    return k < np.minimum(H, T - t)
+
+
+def radii_planned(result: BatchResult, table: RegionTable) -> np.ndarray:
+    """f64[B, n]: the radii each episode planned with, from the policy's ``C_used``
+    (a fixed table's radii where the result has none)."""
+    cells = planned_cells(table, result.mode, result.H)
+    if result.C_used is None:
+        return np.broadcast_to(table.C[cells], (result.B, int(cells.sum())))
+    return result.C_used[:, cells]
+
+
+def adaptive(result: BatchResult) -> bool:
+    """Whether the radii came from a policy other than the fixed table (ACI, a constant
+    inflation): no theorem of the paper covers those."""
+    return result.policy != "fixed"
 
 
 def event_cells(table: RegionTable, mode: str) -> np.ndarray:
@@ -78,18 +101,22 @@ def verdict_of(
     """The typed safety verdict of one controller's episodes (see
     :func:`cpjax.episodes.safety.safety_verdict` for the rules)."""
     cells = event_cells(table, result.mode)
+    policy = adaptive(result)
     return safety_verdict(
         mode=result.mode,
         delta=table.delta,
         eps=result.eps,
         violated=result.violated,
         covered_event=result.covered[:, cells].all(axis=1),
-        guaranteed=table.event_level(cells),
-        regions_used=regions_used(table, result.mode, result.H),
+        # a policy's radii (ACI, a constant) carry no theorem's level: not HELD
+        guaranteed=None if policy else table.event_level(cells),
+        regions_used=radii_planned(result, table)
+        if policy
+        else regions_used(table, result.mode, result.H),
         margin=result.margin_cont,
         fallback_episodes=result.failed,
         slack_episodes=result.slack_solves(slack_tol).any(axis=1),
-        method=table.method,
+        method=f"{result.policy} policy" if policy else table.method,
         planner_eps=result.planner_eps,
         L=result.L,
         violated_at_samples=result.violated_at_samples,
@@ -162,6 +189,9 @@ def summarize(
             for k, n in zip(*np.unique(result.status, return_counts=True), strict=True)
         },
         "coverage": cov.to_dict(),
+        "policy": result.policy,
+        "regions_planned": _radii(radii_planned(result, table)),
+        "miscoverage_used": miscoverage_used(result, table),
         "coverage_event": v.to_dict()["coverage_event"] | {"theorem": v.theorem},
         "certification": v.certification,
         "verdict": v.to_dict(),
@@ -169,6 +199,34 @@ def summarize(
         "wall_s": result.wall_s,
     }
     return out
+
+
+def _radii(r: np.ndarray) -> dict[str, Any]:
+    """Mean and max of the finite radii a controller planned with (m), and how many
+    were infinite or undefined."""
+    finite = np.isfinite(r)
+    return {
+        "mean": float(r[finite].mean()) if finite.any() else None,
+        "max": float(r[finite].max()) if finite.any() else None,
+        "infinite": int((~finite).sum()),
+        "cells": int(r.size),
+    }
+
+
+def miscoverage_used(result: BatchResult, table: RegionTable) -> dict[str, Any]:
+    """The long-run miscoverage of the radii actually used (``C_used``): the share of
+    the mission's cells (t + κ ≤ T, pooled over episodes and t) whose score exceeded
+    its radius, per horizon κ, and the one-step one (κ = 1) with its 95 % interval
+    against its target δ̄ (the Bonferroni table's per-cell level δ/T)."""
+    cells = result.mission_cells()
+    miss = ~result.covered & cells[None]
+    n = result.B * cells.sum(axis=0)
+    per = miss.sum(axis=(0, 1)) / np.maximum(n, 1)
+    return {
+        "per_horizon": [float(x) for x in per],
+        "one_step": _rate(int(miss[:, :, 0].sum()), int(n[0]), table.delta_bar),
+        "target": float(table.delta_bar),
+    }
 
 
 def fmt_rate(r: dict[str, Any], digits: int = 3) -> str:
