@@ -60,3 +60,44 @@ def cached_orca(num: int, seed: int, cfg=None, progress: bool = True):
     traj.save(path)
     atomic_save_npz(walk, goal_time=report.goal_time, min_dist=report.min_dist)
     return traj, {**report.to_dict(), "goal_time": report.goal_time, "min_dist": report.min_dist}
+
+
+def study_script(doc: str, config_cls, study_cls, name: str, argv=None, report: bool = False):
+    """The command line of a study script whose config has a scenario-1 ``base`` and
+    ``test_episodes`` (the shift and adaptive studies): --quick, --out, --cache,
+    --predictor, --test-episodes, --config, --quiet. Runs the study into
+    results/NAME[_quick]/, prints its table (and, with ``report``, writes report.html)."""
+    import argparse
+    import dataclasses
+    import logging
+
+    from cpjax import configfile
+
+    ap = argparse.ArgumentParser(description=doc.splitlines()[0])
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--cache", default="cache")
+    ap.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
+    ap.add_argument("--test-episodes", type=int, default=None)
+    ap.add_argument("--config", default=None, help=f"a {config_cls.__name__} TOML (config.toml)")
+    ap.add_argument("--quiet", action="store_true")
+    args = ap.parse_args(argv)
+    if args.config and args.quick:
+        ap.error("--config and --quick both choose the config; give one.")
+    if args.config:
+        cfg = configfile.load(config_cls, args.config)
+    else:
+        cfg = config_cls.quick() if args.quick else config_cls()
+    if args.predictor:
+        cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
+    if args.test_episodes:
+        cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
+    out = args.out or f"results/{name}{'_quick' if args.quick else ''}"
+    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
+    study_cls(cfg).run(out, args.cache, progress=not args.quiet)
+    print(Path(out, "table.md").read_text())
+    if report:
+        from cpjax.report.html import write_report
+
+        print(f"wrote {write_report(out)}")
+    return 0

@@ -12,42 +12,13 @@ cells.jsonl (one line per finished cell; a rerun resumes). Data are cached in ca
 
 from __future__ import annotations
 
-import argparse
-import dataclasses
-import logging
 import sys
+from pathlib import Path
 
-from cpjax import configfile
-from cpjax.studies import ShiftConfig, ShiftStudy
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import study_script  # noqa: E402
 
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--out", default=None)
-    ap.add_argument("--cache", default="cache")
-    ap.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
-    ap.add_argument("--test-episodes", type=int, default=None)
-    ap.add_argument("--config", default=None, help="a ShiftConfig TOML (the config.toml it wrote)")
-    ap.add_argument("--quiet", action="store_true")
-    args = ap.parse_args(argv)
-    if args.config and args.quick:
-        ap.error("--config and --quick both choose the config; give one.")
-    if args.config:
-        cfg = configfile.load(ShiftConfig, args.config)
-    else:
-        cfg = ShiftConfig.quick() if args.quick else ShiftConfig()
-    if args.predictor:
-        cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
-    if args.test_episodes:
-        cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
-    out = args.out or f"results/shift{'_quick' if args.quick else ''}"
-    logging.basicConfig(level=logging.WARNING if args.quiet else logging.INFO, format="%(message)s")
-    ShiftStudy(cfg).run(out, args.cache, progress=not args.quiet)
-    with open(f"{out}/table.md") as f:
-        print(f.read())
-    return 0
-
+from cpjax.studies import ShiftConfig, ShiftStudy  # noqa: E402
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(study_script(__doc__, ShiftConfig, ShiftStudy, "shift", report=False))

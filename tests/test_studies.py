@@ -237,3 +237,46 @@ def test_the_cache_trains_a_predictor_once_and_keys_it_by_its_data(tmp_path):
     assert cache.checkpoint_dir(other, train_a) != cache.checkpoint_dir(spec, train_a)
     with pytest.raises(ValueError, match="cv, lstm or social_lstm"):
         cache.predictor(dataclasses.replace(spec, model="gru"), train_a)
+
+
+def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
+    from cpjax.studies import AdaptiveConfig, AdaptiveStudy
+    from cpjax.studies.config import PLANNERS
+
+    base = dataclasses.replace(
+        Scenario1Config(), recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1
+    )
+    cfg = AdaptiveConfig(base=base, test_episodes=3)
+    out = tmp_path / "adaptive"
+    doc = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    assert len(doc["cells"]) == 4 * 4 and doc["cells_computed_this_run"] == 16
+    for f in ("table.md", "metrics.json", "adaptive.png", "cells.jsonl", "config.toml"):
+        assert (out / f).stat().st_size > 0, f
+    by = {(c["condition"], c["planner"]): c["metrics"] for c in doc["cells"]}
+    for (_cond, planner), m in by.items():
+        assert m["episodes"] == 3 and m["mode"] == "closed"
+        assert m["policy"] == {"bonferroni": "fixed", "joint_lp": "fixed"}.get(planner, planner)
+        if planner in ("aci", "constant"):  # no theorem covers these radii
+            assert m["verdict"]["value"] != "HELD"
+            assert m["verdict"]["premises_broken_episodes"]["guarantee_defined"] == 3
+        # the table's own per-cell level: δ/T for Bonferroni (and the policies built on
+        # it), δ for a joint table (its quantile covers all cells at once)
+        level = base.delta if planner == "joint_lp" else base.delta / base.T
+        assert m["miscoverage_used"]["target"] == pytest.approx(level)
+    # the constant policy plans with one radius everywhere: the Bonferroni table's mean
+    c = by[("exchangeable", "constant")]["regions_planned"]
+    assert c["mean"] == pytest.approx(c["max"])
+    # the reactive column moved the agents: its episodes differ from the replayed ones
+    assert by[("reactive", "bonferroni")] != by[("exchangeable", "bonferroni")]
+    table = (out / "table.md").read_text()
+    assert "ACI (ACP-MPC)" in table and "reactive" in table
+    from cpjax import configfile
+    from cpjax.report.study import load
+
+    assert configfile.load(AdaptiveConfig, out / "config.toml") == cfg
+    study = load(out)
+    assert study.kind == "adaptive" and len(study.cells) == 16
+    assert all(c.records is not None for c in study.cells)
+    assert set(PLANNERS) == {c.label["planner"] for c in study.cells}
+    again = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]

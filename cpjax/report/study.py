@@ -9,6 +9,7 @@ The folders it reads, as the studies write them:
 * scenario 2 (``"scenario": "scenario2"``): one closed-loop cell; the Theorem-1 table and
   the mission's min-over-t regions;
 * the shift study (``"study": "shift"``): one cell per (level, controller);
+* the adaptive study (``"study": "adaptive"``): one cell per (condition, planner);
 * a δ × H sweep (``*_delta_H.jsonl`` with ``*_delta_H_provenance.json``): one cell per row,
   the regions C_{κ|0} of every δ.
 """
@@ -41,6 +42,8 @@ FIGURES = {
     "fig2_scores.png": "Calibration scores R_{τ|t} with the regions C for several T (the "
     "paper's Fig. 2).",
     "shift.png": "Coverage and violations per shift level (the study's own figure).",
+    "adaptive.png": "Violation rate, one-step miscoverage of the radii used and cost per "
+    "region policy across the test conditions (the study's own figure).",
 }
 
 
@@ -170,6 +173,36 @@ def _shift(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]
     return cells, regions, summary
 
 
+def _adaptive(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
+    labels = doc.get("labels", {})
+    t = doc["table"]
+    C = _table(t)
+    cells = [
+        Cell(
+            {"condition": c["condition"], "planner": c["planner"]},
+            f"{c['condition']} · {labels.get(c['planner'], c['planner'])}",
+            c["metrics"],
+        )
+        for c in doc["cells"]
+    ]
+    regions = [
+        RegionMap(
+            f"Bonferroni C_{{t+κ|t}} (δ = {t['delta']:g}, K = {t['K']}): the fixed row's "
+            "regions, ACI's start and the constant inflation's mean",
+            C,
+            "t (mission step)",
+            "κ (steps ahead)",
+            [str(i) for i in range(C.shape[0])],
+        )
+    ]
+    summary = [
+        f"predictor: {doc['predictor']['name']}",
+        "conditions: " + ", ".join(c["name"] for c in doc["conditions"]),
+        "planners: " + ", ".join(labels.get(p, p) for p in doc["planners"]),
+    ]
+    return cells, regions, summary
+
+
 def _sweep(rows: list[dict[str, Any]]) -> tuple[list[Cell], list[RegionMap], list[str]]:
     cells = [
         Cell(
@@ -242,6 +275,9 @@ def load(results_dir: str | Path) -> Study:
         if doc.get("study") == "shift":
             cells, regions, summary = _shift(doc)
             kind, title = "shift", "Shift study"
+        elif doc.get("study") == "adaptive":
+            cells, regions, summary = _adaptive(doc)
+            kind, title = "adaptive", "Adaptive study"
         elif doc.get("scenario") in ("scenario1", "scenario2"):
             cells, regions, summary = _scenario(doc)
             kind = doc["scenario"]
@@ -249,15 +285,16 @@ def load(results_dir: str | Path) -> Study:
         else:
             raise ValueError(
                 f"{metrics}: not a study's metrics (no 'scenario' or 'study' key); "
-                "cpjax report reads the folders of cpjax reproduce, cpjax sweep and the "
-                "shift study."
+                "cpjax report reads the folders of cpjax reproduce, cpjax sweep, the shift "
+                "and adaptive studies."
             )
         prov = doc.get("provenance", {})
         notes = folder / "table.md"
     else:
         raise ValueError(
             f"{folder} holds no study results (no metrics.json, no *_delta_H.jsonl); "
-            "cpjax report reads the folders of cpjax reproduce, cpjax sweep and the shift study."
+            "cpjax report reads the folders of cpjax reproduce, cpjax sweep, the shift and "
+            "adaptive studies."
         )
     records = read_records(folder)
     for c in cells:

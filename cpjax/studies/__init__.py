@@ -11,9 +11,12 @@ imports it. Heavy modules (the episodes, the simulators, training) are imported 
 the hooks, so importing this package stays cheap for the command line.
 """
 
+from cpjax.studies.adaptive import AdaptiveStudy
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
 from cpjax.studies.cache import PredictorSpec, StudyCache
 from cpjax.studies.config import (
+    AdaptiveCondition,
+    AdaptiveConfig,
     EvaluateConfig,
     Scenario1Config,
     Scenario2Config,
@@ -27,6 +30,9 @@ from cpjax.studies.shift import ShiftStudy
 from cpjax.studies.sweep import SweepStudy
 
 __all__ = [
+    "AdaptiveCondition",
+    "AdaptiveConfig",
+    "AdaptiveStudy",
     "Calibration",
     "Context",
     "Data",

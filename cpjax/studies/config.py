@@ -316,3 +316,103 @@ class EvaluateConfig:
     modes: tuple[str, ...] = ("open", "closed")
     solver: str = "piqp"
     processes: int = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveCondition:
+    """One test condition of the adaptive study.
+
+    Attributes:
+      name: the column label. speed: factor on the pedestrians' preferred and maximum
+        speed (1: exchangeable with calibration). reactive: the pedestrians see the robot
+        and avoid it (cpjax.sim.reactive), and the predictor is called each step.
+    """
+
+    name: str
+    speed: float = 1.0
+    reactive: bool = False
+
+    def __post_init__(self):
+        ShiftLevel(self.name, self.speed)  # the same checks
+
+    def level(self) -> ShiftLevel:
+        """The test scenes' distribution (the shift study's level of this speed)."""
+        return ShiftLevel(self.name, self.speed)
+
+
+CONDITIONS = (
+    AdaptiveCondition("exchangeable"),
+    AdaptiveCondition("speed ×1.25", 1.25),
+    AdaptiveCondition("speed ×1.5", 1.5),
+    AdaptiveCondition("reactive", 1.0, reactive=True),
+)
+PLANNERS = ("bonferroni", "joint_lp", "aci", "constant")
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveConfig:
+    """Settings of the adaptive study: region policies × test conditions, each cell the
+    closed loop on ``test_episodes`` fresh scenes.
+
+    Attributes:
+      base: scenario 1 (calibration data, predictor, δ, T, the planner).
+      conditions: the columns. planners: the rows, any of :data:`PLANNERS`:
+        "bonferroni" (Theorem 1's table), "joint_lp" (a joint table with the LP
+        normaliser fitted on half the calibration recordings, the other half
+        calibrating), "aci" (ACP-MPC: per-episode, per-horizon ACI from the Bonferroni
+        table's scores and target δ/T, step ``gamma``, capped at ``aci_max_radius`` × the
+        table's largest radius so an infinite region does not end planning), "constant"
+        (one radius, the Bonferroni table's mean planned radius).
+      test_episodes, test_seed: scenes per condition and their seed (as the shift
+        study's levels; ≠ the calibration seed).
+      gamma: ACI's step size. aci_max_radius: the cap, a factor on the table's max.
+    """
+
+    base: Scenario1Config = Scenario1Config()
+    conditions: tuple[AdaptiveCondition, ...] = CONDITIONS
+    planners: tuple[str, ...] = PLANNERS
+    test_episodes: int = 500
+    test_seed: int = 1
+    gamma: float = 0.005
+    aci_max_radius: float = 1.0
+
+    def __post_init__(self):
+        check_int("AdaptiveConfig.test_episodes", self.test_episodes, 1)
+        check_seed("AdaptiveConfig.test_seed", self.test_seed)
+        if self.test_seed == self.base.seed:
+            raise ValueError(
+                f"AdaptiveConfig.test_seed must differ from the calibration seed "
+                f"{self.base.seed}; got {self.test_seed}."
+            )
+        for p in self.planners:
+            check_choice("AdaptiveConfig.planners", p, PLANNERS)
+        if not self.planners or len(set(self.planners)) != len(self.planners):
+            raise ValueError("AdaptiveConfig.planners must be non-empty and distinct.")
+        names = [c.name for c in self.conditions]
+        if not names or len(set(names)) != len(names):
+            raise ValueError("AdaptiveConfig.conditions must be non-empty with distinct names.")
+        check_real("AdaptiveConfig.gamma", self.gamma, 0.0)
+        check_real("AdaptiveConfig.aci_max_radius", self.aci_max_radius, 0.0, lo_open=True)
+
+    @property
+    def seed(self) -> int:
+        return self.base.seed
+
+    def shift(self) -> ShiftConfig:
+        """The shift study's config that draws the same test scenes."""
+        return ShiftConfig(
+            base=self.base,
+            levels=tuple(c.level() for c in self.conditions),
+            test_episodes=self.test_episodes,
+            test_seed=self.test_seed,
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["base"] = self.base.to_dict()
+        return d
+
+    @classmethod
+    def quick(cls) -> AdaptiveConfig:
+        """A reduced run: the quick scenario-1 split and predictor, 100 scenes each."""
+        return cls(base=Scenario1Config.quick(), test_episodes=100)

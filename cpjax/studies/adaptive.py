@@ -1,0 +1,274 @@
+"""The adaptive study: region policies inside the closed loop, under exchangeable, shifted
+and reactive test pedestrians, on the same episodes.
+
+Calibration is scenario 1's (:mod:`.scenario1`: 2000 ORCA recordings, δ = 0.05, T = 20,
+the studies' planner). The rows are region policies of the closed loop
+(:mod:`cpjax.episodes.policies`):
+
+* ``bonferroni`` — Theorem 1's table (the paper's regions);
+* ``joint_lp`` — a joint table over all cells, its LP normaliser fitted on half of the
+  calibration recordings and its quantile on the other half (:mod:`cpjax.conformal.joint`);
+* ``aci`` — ACP-MPC (Dixit et al., L4DC 2023): per-episode, per-horizon adaptive
+  conformal inference warmed up with the calibration scores, targeting the Bonferroni
+  table's per-region level δ/T, its radii capped at the table's largest;
+* ``constant`` — the peers' simple baseline: one radius for every κ and t, the
+  Bonferroni table's mean planned radius.
+
+The columns are test conditions, each with fresh scenes from the scenario-1 simulator
+(the shift study's levels, :func:`cpjax.studies.shift.level_data`): exchangeable,
+pedestrian speed ×1.25 and ×1.5, and reactive (the exchangeable scenes, the pedestrians
+avoiding the robot, the predictor called each step: :mod:`cpjax.sim.reactive`). Each
+(condition, planner) cell is appended to ``cells.jsonl`` as it finishes and a rerun with
+the same config skips it; ``metrics.json``, ``table.md`` and ``adaptive.png`` are
+written from all cells at the end.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cpjax.studies.base import Calibration, Context, Prepared, Report
+from cpjax.studies.cache import cache_key
+from cpjax.studies.config import AdaptiveCondition, AdaptiveConfig, Scenario1Config
+from cpjax.studies.scenario1 import Scenario1Study, run_controller
+
+LABELS = {
+    "bonferroni": "fixed, Bonferroni (paper)",
+    "joint_lp": "fixed, joint (LP)",
+    "aci": "ACI (ACP-MPC)",
+    "constant": "constant inflation",
+}
+
+
+def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str) -> str:
+    return cache_key([cfg.to_dict(), dataclasses.asdict(cond), planner])
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveCells:
+    """Every (condition, planner) cell's row in the config's order, how many this run
+    computed, and the policies' descriptions."""
+
+    cells: list[dict[str, Any]]
+    computed: int
+    policies: dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class AdaptiveStudy(Scenario1Study):
+    """Region policies × test conditions on scenario 1's calibration (its ``base``)."""
+
+    config: AdaptiveConfig = AdaptiveConfig()
+    name = "adaptive"
+
+    @property
+    def scenario(self) -> Scenario1Config:
+        return self.config.base
+
+    def policies(self, calibration: Calibration) -> dict[str, Any]:
+        """The policy of every planner of the config (None: the Bonferroni table)."""
+        from cpjax.conformal.joint import joint_table
+        from cpjax.episodes.policies import AdaptiveACI, ConstantInflation, FixedTable
+
+        cfg, table = self.config, calibration.table
+        finite = table.C[np.isfinite(table.C)]
+        out: dict[str, Any] = {}
+        for p in cfg.planners:
+            if p == "bonferroni":
+                out[p] = None
+            elif p == "joint_lp":
+                R = np.asarray(calibration.scores, np.float64)
+                half = R.shape[0] // 2
+                j = joint_table(R[:half], R[half:], table.delta, "all", "lp", table.defined)
+                out[p] = FixedTable(j.table)
+            elif p == "aci":
+                out[p] = AdaptiveACI.matching(
+                    table,
+                    calibration.scores,
+                    gamma=cfg.gamma,
+                    max_radius=float(cfg.aci_max_radius * finite.max()),
+                )
+            else:
+                out[p] = ConstantInflation.matching(table)
+        return out
+
+    def episodes(self, prep: Prepared, ctx: Context) -> AdaptiveCells:
+        from cpjax.episodes import Predictions
+        from cpjax.episodes.metrics import summarize
+        from cpjax.io import append_jsonl, read_jsonl
+        from cpjax.report.record import record_cell
+        from cpjax.sim.reactive import ReactiveConfig
+        from cpjax.studies.shift import level_data
+
+        cfg, b, table = self.config, self.config.base, prep.calibration.table
+        jsonl = ctx.out / "cells.jsonl"
+        done = {row["id"]: row for row in read_jsonl(jsonl)}
+        policies = self.policies(prep.calibration)
+        described = {
+            p: ({"name": "fixed", "table": "bonferroni"} if pol is None else pol.describe())
+            for p, pol in policies.items()
+        }
+        computed = 0
+        for cond in cfg.conditions:
+            todo = [p for p in cfg.planners if _cell_id(cfg, cond, p) not in done]
+            if not todo:
+                continue
+            with ctx.lap(f"{cond.name}: data and predictions"):
+                test, sim = level_data(cfg.shift(), cond.level(), ctx.cache, ctx.progress)
+                preds = None if cond.reactive else Predictions.of(prep.predictor, test, b.T, b.T)
+            for p in todo:
+                policy = policies[p]
+                with ctx.lap(f"{cond.name}: {p}"):
+                    # reactive agents are predicted step by step, in one process
+                    run_cfg = dataclasses.replace(b, processes=1) if cond.reactive else b
+                    r = run_controller(
+                        run_cfg,
+                        "closed",
+                        b.mpc,
+                        prep.predictor,
+                        table,
+                        test,
+                        preds,
+                        policy=policy,
+                        reactive=ReactiveConfig(sim=sim) if cond.reactive else None,
+                        executor=None if cond.reactive else ctx.executor,
+                        progress=ctx.progress,
+                    )
+                    used_table = policy.table if p == "joint_lp" else table
+                    m = summarize(r, used_table)
+                    record_cell(ctx.out, {"condition": cond.name, "planner": p}, r, used_table)
+                row = {
+                    "id": _cell_id(cfg, cond, p),
+                    "condition": cond.name,
+                    "speed": cond.speed,
+                    "reactive": cond.reactive,
+                    "planner": p,
+                    "policy": described[p],
+                    "metrics": m,
+                }
+                append_jsonl(jsonl, row)
+                done[row["id"]] = row
+                computed += 1
+                ctx.log("%s / %s: %s", cond.name, p, m["verdict_line"])
+        cells = [done[_cell_id(cfg, c, p)] for c in cfg.conditions for p in cfg.planners]
+        return AdaptiveCells(cells, computed, described)
+
+    def figures(self, prep: Prepared, cells: AdaptiveCells, ctx: Context) -> None:
+        plot(self.config, cells.cells, ctx.out / "adaptive.png")
+
+    def report(self, prep: Prepared, cells: AdaptiveCells, wall_s: float) -> Report:
+        cfg = self.config
+        doc = {
+            "study": "adaptive",
+            "predictor": prep.predictor_info,
+            "table": prep.calibration.table.to_dict(),
+            "conditions": [dataclasses.asdict(c) for c in cfg.conditions],
+            "planners": list(cfg.planners),
+            "labels": {p: LABELS[p] for p in cfg.planners},
+            "policies": cells.policies,
+            "cells": cells.cells,
+            "cells_computed_this_run": cells.computed,
+        }
+        text = markdown(cfg, cells.cells, prep.predictor_info, wall_s, cells.computed)
+        return Report(doc, {"table.md": text})
+
+
+def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int) -> str:
+    from cpjax.episodes.metrics import fmt_rate, reason_line
+
+    b = cfg.base
+    lines = [
+        "# Adaptive study: region policies in the closed loop",
+        "",
+        f"Calibrated on scenario 1 ({b.split[1]} ORCA recordings, predictor {pinfo['name']}, "
+        f"δ = {b.delta}, T = {b.T}); each condition draws {cfg.test_episodes} fresh test "
+        f"scenes (seed {cfg.test_seed}). Closed loop, H = T, judged at ε = {b.mpc.eps:g} m "
+        "with the continuous margin. One-step miscoverage: the share of the mission's "
+        "one-step cells R_{t+1|t} above the radius the planner used (95 % interval), against "
+        f"the study's target δ/T = {b.delta / b.T:g}; cell level: the level its table "
+        "promises each cell (δ/T for Bonferroni and the policies built on it, δ for the "
+        "joint table, which covers all cells at once). Radius: mean and max over the cells "
+        "planned with. ACI: γ = "
+        f"{cfg.gamma:g}, capped at {cfg.aci_max_radius:g} × the Bonferroni table's largest "
+        "radius. Verdicts of radii that no theorem covers (ACI, constant) are at best "
+        f"NOT_ESTABLISHED. This run: {wall:.0f} s ({computed} of {len(cells)} cells "
+        "computed in it).",
+        "",
+        "| condition | planner | violations (95 % CI) | at samples | one-step miscoverage "
+        "(95 % CI) | cell level | mean radius | max radius | slack ep. | fallback ep. | "
+        "cost J | verdict |",
+        "|" + "---|" * 12,
+    ]
+    for r in cells:
+        m = r["metrics"]
+        mis = m["miscoverage_used"]["one_step"]
+        rad = m["regions_planned"]
+        mean = "—" if rad["mean"] is None else f"{rad['mean']:.3f}"
+        mx = "—" if rad["max"] is None else f"{rad['max']:.3f}"
+        mx += f" (+{rad['infinite']} ∞)" if rad["infinite"] else ""
+        lines.append(
+            f"| {r['condition']} | {LABELS[r['planner']]} | {fmt_rate(m['violations'])} | "
+            f"{m['violations_at_samples']['count']} | {fmt_rate(mis, 4)} | "
+            f"{m['miscoverage_used']['target']:.4f} | "
+            f"{mean} | {mx} | {m['episodes_with_slack']['count']} | "
+            f"{m['episodes_with_fallback']['count']} | {m['cost']['all']['mean']:.1f} | "
+            f"{m['verdict']['value']} |"
+        )
+    lines += ["", "Per-horizon long-run miscoverage (κ = 1, 5, 10, 20) against δ/T:", ""]
+    for r in cells:
+        per = r["metrics"]["miscoverage_used"]["per_horizon"]
+        pick = [per[k - 1] for k in (1, 5, 10, 20) if k <= len(per)]
+        lines.append(
+            f"- {r['condition']}, {LABELS[r['planner']]}: " + ", ".join(f"{x:.4f}" for x in pick)
+        )
+    lines += ["", "Verdict reasons per cell:", ""]
+    for r in cells:
+        lines.append(reason_line(f"{r['condition']}, {LABELS[r['planner']]}", r["metrics"]))
+    return "\n".join(lines) + "\n"
+
+
+def plot(cfg: AdaptiveConfig, cells, path: Path) -> None:
+    """Violation rate, one-step miscoverage and cost per planner across conditions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    conds = [c.name for c in cfg.conditions]
+    x = np.arange(len(conds))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    width = 0.8 / len(cfg.planners)
+    for i, p in enumerate(cfg.planners):
+        rows = {r["condition"]: r for r in cells if r["planner"] == p}
+        ms = [rows[c]["metrics"] for c in conds]
+        off = x - 0.4 + width * (i + 0.5)
+        for ax, get in (
+            (axes[0], lambda m: m["violations"]),
+            (axes[1], lambda m: m["miscoverage_used"]["one_step"]),
+        ):
+            rate = np.array([get(m)["rate"] for m in ms])
+            lo = np.array([get(m)["ci95"][0] for m in ms])
+            hi = np.array([get(m)["ci95"][1] for m in ms])
+            ax.bar(off, rate, width, label=LABELS[p], yerr=[rate - lo, hi - rate], capsize=2)
+        axes[2].bar(off, [m["cost"]["all"]["mean"] for m in ms], width, label=LABELS[p])
+    axes[0].axhline(cfg.base.delta, color="k", ls=":", label="δ (the bound)")
+    axes[0].set_title("violation rate (continuous margin, 95 % CI)")
+    axes[1].axhline(cfg.base.delta / cfg.base.T, color="k", ls=":", label="target δ/T")
+    axes[1].set_title("one-step miscoverage of the radii used")
+    axes[1].set_yscale("symlog", linthresh=1e-3)
+    axes[2].set_title("mean cost J = Σ v²")
+    lo = min(m["metrics"]["cost"]["all"]["mean"] for m in cells)
+    axes[2].set_ylim(0.95 * lo, None)
+    for ax in axes:
+        ax.set_xticks(x, conds, fontsize=8)
+    axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)

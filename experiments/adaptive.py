@@ -1,0 +1,24 @@
+"""The adaptive study (see cpjax.studies.adaptive): region policies in the closed loop —
+the paper's Bonferroni table, a joint (LP) table, ACI (ACP-MPC) and a constant
+inflation — under exchangeable, faster (×1.25, ×1.5) and reactive test pedestrians.
+
+    python experiments/adaptive.py            # 500 episodes per cell
+    python experiments/adaptive.py --quick    # the quick split, 100 episodes per cell
+
+Writes results/adaptive/ (or results/adaptive_quick/): table.md, metrics.json,
+adaptive.png, cells.jsonl (one line per finished cell; a rerun resumes), episodes/ (the
+report's per-episode records) and report.html. Data are cached in cache/.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _common import study_script  # noqa: E402
+
+from cpjax.studies import AdaptiveConfig, AdaptiveStudy  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(study_script(__doc__, AdaptiveConfig, AdaptiveStudy, "adaptive", report=True))
