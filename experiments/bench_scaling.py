@@ -128,8 +128,11 @@ def main(argv=None) -> int:
             "machine_cores": cores,
         }
     }
-    print("cold start and compile ...", flush=True)
     small = test.subset(np.arange(8))
+    # the driver compiles its own sweeps (calibration, predictions) and the in-process
+    # planner first, so that the cold-start numbers below are the workers' alone
+    cell("driver_warmup", None, chunk=8, episodes=small)
+    print("cold start and compile ...", flush=True)
     cache_dir = tmp / "jax-cache"
     cold = {}
     for label in ("empty_cache", "filled_cache"):
@@ -154,15 +157,15 @@ def main(argv=None) -> int:
         **cold,
         "compile_saved_by_cache_s": cold["empty_cache"]["compile_s"]
         - cold["filled_cache"]["compile_s"],
-        "note": "8-episode chunk on one fresh worker; compile = first chunk - the same "
-        "chunk again on the now warm worker",
+        "note": "8-episode chunk on one fresh worker (the driver warmed up first); "
+        "compile = first chunk - the same chunk again on the now warm worker",
     }
 
     # the cell itself (predictions of the shared sweep are made in the driver: timed too)
     t = time.perf_counter()
     Predictions.of(predictor, test, T, T)
     doc["driver_prediction_sweep_s"] = time.perf_counter() - t
-    cell("warmup_in_process", None, episodes=small, chunk=8)
+    cell("warmup_in_process", None, episodes=test.subset(np.arange(args.chunk)))
     walls: dict = {"in_process": [], 1: [], 2: []}
     loads: dict = {"in_process": [], 1: [], 2: []}  # 1-min load average before each
     results = {}
@@ -243,6 +246,7 @@ def main(argv=None) -> int:
         "executor": (outside - inside) / n_chunks,
         "save_and_log": time.perf_counter() - t,
         "chunk_run_s_mean": inside / n_chunks,
+        "in_process_wall_per_chunk_s": wall0 / n_chunks,
         "note": "executor: (driver wall - the chunks' run times in the worker) / chunks, one "
         "worker (scatter, scheduling, transfer of results); save_and_log: the driver "
         "writing one chunk's npz and its log line",

@@ -34,8 +34,9 @@ def serial(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def cluster():
-    from cpjax.episodes.executors import dask_executor
+    from cpjax.episodes.executors import dask_executor, shutdown_local_pools
 
+    shutdown_local_pools()  # earlier tests' kept workers would hold the cores
     with dask_executor(workers=2) as ex:
         yield ex
 
@@ -124,6 +125,32 @@ def test_the_local_pool_survives_a_killed_worker(tmp_path):
         np.testing.assert_array_equal(got.status, one.status)
     finally:
         pool.shutdown()
+
+
+def test_tasks_queued_behind_a_worker_killer_are_not_charged_for_it():
+    """Only the task that was running when its worker died uses up a retry; the ones
+    queued behind it (which a broken ProcessPoolExecutor fails too) run normally."""
+    pool = LocalPool(1, retries=0)
+    try:
+        poison = pool.submit(os._exit, 3)
+        queued = [pool.submit(abs, -i) for i in range(3)]
+        with pytest.raises(RuntimeError, match="died 1 times"):
+            poison.result(timeout=120)
+        assert [f.result(timeout=120) for f in queued] == [0, 1, 2]
+    finally:
+        pool.shutdown()
+
+
+def test_cancelled_and_shut_down_tasks_resolve_instead_of_hanging():
+    pool = LocalPool(1)
+    slow = pool.submit(time.sleep, 2.0)
+    waiting = pool.submit(abs, -5)
+    assert waiting.cancel()  # not started: it can be cancelled
+    pool.shutdown(wait=True, cancel_futures=True)
+    assert slow.done() and waiting.cancelled()
+    late = pool.submit(abs, -1)  # a shut-down pool starts afresh
+    assert late.result(timeout=120) == 1
+    pool.shutdown()
 
 
 def test_a_task_that_keeps_killing_its_worker_fails_with_a_message():

@@ -11,9 +11,10 @@ process that writes files). Three kinds are supported:
   code; :func:`shutdown_local_pools` ends them (also at exit).
 * Dask distributed (``pip install cpjax[dask]``), the engine for more than one machine:
   :func:`dask_executor` opens a ``LocalCluster`` of n workers or joins a running
-  scheduler and yields ``Client.get_executor(retries=...)``: a worker lost mid-task is
-  replaced and its task rerun. Large inputs shared by every chunk (the predictions) are
-  scattered to the workers once (:func:`share`).
+  scheduler and yields ``Client.get_executor()``: a worker lost mid-task is replaced and
+  its task rerun elsewhere (up to the scheduler's ``allowed-failures``). Large inputs
+  shared by every chunk (the predictions) are scattered to the workers once
+  (:func:`share`).
 * Anything else with ``submit`` returning ``concurrent.futures.Future`` objects, e.g. a
   ``ThreadPoolExecutor`` (tests) or Ray through ``ObjectRef.future()`` (docs/scaling.md).
 
@@ -31,9 +32,11 @@ from __future__ import annotations
 import atexit
 import contextlib
 import dataclasses
+import itertools
 import logging
 import math
 import os
+import shutil
 import tempfile
 import threading
 import time
@@ -109,22 +112,36 @@ def configure_worker(settings: WorkerSettings | None) -> WorkerInfo:
 
 
 def _claim_cores(cores: tuple[int, ...], threads: int) -> tuple[int, ...]:
-    """The first free slot of ``threads`` consecutive cores among ``cores``, held by a
-    lock file until this process exits; all of them when every slot is taken."""
+    """``threads`` of ``cores`` that no other cpjax worker on this machine holds, each
+    claimed by a lock file per core until this process exits. When fewer are free (more
+    workers than cores, or another run's workers), the process keeps every core and says
+    so: it then shares them."""
     import fcntl
 
-    slots = max(1, len(cores) // threads)
     folder = Path(tempfile.gettempdir()) / f"cpjax-cores-{os.getuid()}"
     folder.mkdir(exist_ok=True)
-    for s in range(slots):
-        fd = os.open(folder / f"slot-{s}-of-{slots}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    got: list[tuple[int, int]] = []
+    for c in cores:
+        fd = os.open(folder / f"core-{c}.lock", os.O_RDWR | os.O_CREAT, 0o600)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
             continue
-        _SLOT_FDS.append(fd)
-        return cores[s * threads : (s + 1) * threads]
+        got.append((c, fd))
+        if len(got) == threads:
+            _SLOT_FDS.extend(fd for _, fd in got)
+            return tuple(c for c, _ in got)
+    for _, fd in got:  # not enough free cores: release the partial claim
+        os.close(fd)
+    log.warning(
+        "worker %d: only %d of the %d cores it asked for are free of other cpjax workers; "
+        "it runs unpinned on all %d (the workers share them)",
+        os.getpid(),
+        len(got),
+        threads,
+        len(cores),
+    )
     return cores
 
 
@@ -172,11 +189,14 @@ class LocalPool(Executor):
     """n spawned worker processes that survive the death of a worker.
 
     A ``ProcessPoolExecutor`` breaks for good when one of its workers dies: every
-    pending and later task fails with ``BrokenProcessPool``. Here a task lost that way is
-    resubmitted to a fresh pool, up to ``retries`` times; after that its future raises
-    :class:`WorkerLost`, which names the usual causes. (fork is unsafe under JAX's
-    threads, so workers are spawned: a script needs an ``if __name__ == "__main__":``
-    guard.)
+    pending and later task fails with ``BrokenProcessPool``. Here the pool is rebuilt and
+    the lost tasks resubmitted: a task that had started (its worker marks it) is charged
+    one retry, up to ``retries``, after which its future raises :class:`WorkerLost`
+    naming the usual causes; tasks still queued behind it are resubmitted free. (When a
+    pool breaks all its workers stop, so a task running beside the one that killed its
+    worker is charged too.) Cancelling a future cancels its task if it has not started.
+    (fork is unsafe under JAX's threads, so workers are spawned: a script needs an
+    ``if __name__ == "__main__":`` guard.)
     """
 
     def __init__(self, n: int, retries: int = 2, settings: WorkerSettings | None = None):
@@ -186,6 +206,8 @@ class LocalPool(Executor):
         self.settings = settings if settings is not None else WorkerSettings.default(self.n)
         self._lock = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
+        self._markers: str | None = None  # where started tasks leave a mark
+        self._ids = itertools.count()
         self.rebuilds = 0  # how many times a broken pool was replaced
 
     def _current(self) -> ProcessPoolExecutor:
@@ -209,42 +231,68 @@ class LocalPool(Executor):
         broken.shutdown(wait=False, cancel_futures=True)
 
     def submit(self, fn, /, *args, **kwargs) -> Future:
-        outer: Future = Future()
-        outer.set_running_or_notify_cancel()
-        self._attempt(outer, fn, args, kwargs, 0)
+        outer: Future = Future()  # pending until its result: cancel() reaches the task
+        task = _Task(fn, args, kwargs, self._marker_dir(), next(self._ids))
+        self._attempt(outer, task, 0)
         return outer
 
-    def _attempt(self, outer: Future, fn, args, kwargs, tries: int) -> None:
-        pool = self._current()
+    def _marker_dir(self) -> str:
+        with self._lock:
+            if self._markers is None:
+                self._markers = tempfile.mkdtemp(prefix="cpjax-pool-")
+            return self._markers
+
+    def _attempt(self, outer: Future, task: _Task, charged: int) -> None:
         try:
-            inner = pool.submit(fn, *args, **kwargs)
-        except BrokenProcessPool as e:  # broke between _current and submit
-            self._lost(outer, pool, fn, args, kwargs, tries, e)
+            if outer.cancelled():
+                return
+            pool = self._current()
+            gen = self.rebuilds  # this pool's generation
+            try:
+                inner = pool.submit(_run_task, task, gen)
+            except BrokenProcessPool as e:  # broke between _current and submit
+                self._lost(outer, pool, task, charged, e, gen)
+                return
+        except Exception as e:  # e.g. the pool was shut down: never leave outer unresolved
+            if not outer.done():
+                outer.set_exception(e)
             return
 
-        def done(f: Future) -> None:
+        def forward(f: Future) -> None:
+            if outer.done():
+                return
+            if f.cancelled():
+                outer.cancel()
+                return
             e = f.exception()
             if isinstance(e, BrokenProcessPool):
-                self._lost(outer, pool, fn, args, kwargs, tries, e)
+                self._lost(outer, pool, task, charged, e, gen)
             elif e is not None:
                 outer.set_exception(e)
             else:
                 outer.set_result(f.result())
 
-        inner.add_done_callback(done)
+        inner.add_done_callback(forward)
+        outer.add_done_callback(lambda o: inner.cancel() if o.cancelled() else None)
 
-    def _lost(self, outer, pool, fn, args, kwargs, tries, e) -> None:
+    def _lost(self, outer, pool, task: _Task, charged: int, e, gen: int) -> None:
+        """A worker died: this task is resubmitted; it is charged a retry if it had
+        started, or if no task of that pool ever started (its workers die on start-up,
+        e.g. a script without a main guard); a task queued behind one that killed its
+        worker is not."""
         self._replace(pool)
-        if tries < self.retries:
-            log.warning("a worker process died (%s); resubmitting its task", e)
+        started = task.started() or not task.pool_ran(gen)
+        if started:
+            charged += 1
+        if charged <= self.retries:
+            if started:
+                log.warning("a worker process died running a task (%s); resubmitting it", e)
             # not from the dying pool's manager thread
-            threading.Thread(
-                target=self._attempt, args=(outer, fn, args, kwargs, tries + 1), daemon=True
-            ).start()
-        else:
+            threading.Thread(target=self._attempt, args=(outer, task, charged), daemon=True).start()
+        elif not outer.done():
             outer.set_exception(
                 WorkerLost(
-                    f"a worker process died {tries + 1} times running one task ({e}). The "
+                    f"a worker process died {charged} times running one task ({e}). The "
                     'usual cause is a script without an `if __name__ == "__main__":` guard: '
                     "worker processes are spawned and re-import the main module. Add the "
                     "guard, or pass processes=1. A worker killed for memory gives the same "
@@ -255,8 +303,37 @@ class LocalPool(Executor):
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         with self._lock:
             pool, self._pool = self._pool, None
+            markers, self._markers = self._markers, None
         if pool is not None:
             pool.shutdown(wait=wait, cancel_futures=cancel_futures)
+        if markers is not None:
+            shutil.rmtree(markers, ignore_errors=True)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Task:
+    """A LocalPool task: the call, and where its worker marks that it started."""
+
+    fn: Any
+    args: tuple
+    kwargs: dict
+    markers: str
+    id: int
+
+    def started(self) -> bool:
+        return os.path.exists(os.path.join(self.markers, str(self.id)))
+
+    def pool_ran(self, gen: int) -> bool:
+        """Whether some task started on the pool of generation ``gen``."""
+        return os.path.exists(os.path.join(self.markers, f"pool-{gen}"))
+
+
+def _run_task(task: _Task, gen: int):
+    """In a worker: mark the task (and its pool) started, then run it."""
+    with contextlib.suppress(OSError):
+        open(os.path.join(task.markers, str(task.id)), "w").close()
+        open(os.path.join(task.markers, f"pool-{gen}"), "w").close()
+    return task.fn(*task.args, **task.kwargs)
 
 
 class WorkerLost(RuntimeError):
@@ -289,24 +366,34 @@ def dask_executor(
     workers: int | None = None,
     scheduler: str | None = None,
     *,
-    retries: int = 2,
+    lost_worker_retries: int = 3,
+    retries: int = 0,
     settings: WorkerSettings | None = None,
     dashboard: bool = False,
+    wait_s: float = 120.0,
 ) -> Iterator[Executor]:
     """An executor on Dask distributed, closed on exit.
 
     Args:
       workers: start a ``LocalCluster`` of this many single-threaded worker processes.
-      scheduler: or join a running cluster at this address (``tcp://HOST:8786``).
-      retries: how often a task whose worker died is rerun on another worker.
-      settings: how each worker sets itself up (default: cores / workers threads each
-        and the default compile cache); applied by the first chunk a worker runs.
-      dashboard: serve the local cluster's dashboard on Dask's usual port 8787 (else
-        on a free port, where Dask serves anything).
+      scheduler: or join a running cluster at this address (``tcp://HOST:8786``); waits up
+        to ``wait_s`` for its first worker.
+      lost_worker_retries: how many workers may die running one task before it fails
+        (Dask's ``distributed.scheduler.allowed-failures``; for a running cluster it is
+        the scheduler's own setting, this argument applies to the local one).
+      retries: how often a task that *raises* is rerun (0: a chunk's error surfaces at
+        once; the episodes are deterministic, so a rerun fails again).
+      settings: how each worker sets itself up (default on a local cluster: cores /
+        workers threads each and the default compile cache; on a running cluster the
+        compile cache only, pinning left to its deployment); applied by the first chunk
+        a worker runs.
+      dashboard: serve the local cluster's dashboard on Dask's usual port 8787 (else on
+        a free port, where Dask serves anything).
     """
     if (workers is None) == (scheduler is None):
         raise ValueError("give exactly one of workers=N (a local cluster) or scheduler=ADDRESS.")
     try:
+        import dask
         from distributed import Client, LocalCluster
     except ImportError as e:
         raise ImportError("Dask distributed is not installed: pip install 'cpjax[dask]'.") from e
@@ -314,13 +401,15 @@ def dask_executor(
     if workers is not None:
         if int(workers) != workers or workers < 1:
             raise ValueError(f"workers must be a positive integer; got {workers}.")
-        import dask
-
         # Dask's statistical profiler samples the worker's threads every 10 ms and holds
         # the GIL to do it: it slowed GIL-bound chunks (the SQP's Python, PIQP) by 25 %
         # (experiments/bench_scaling.py). The workers get the config the cluster is
-        # made under.
-        with dask.config.set({"distributed.worker.profile.enabled": False}):
+        # made under; the scheduler runs in this process.
+        conf = {
+            "distributed.worker.profile.enabled": False,
+            "distributed.scheduler.allowed-failures": int(lost_worker_retries),
+        }
+        with dask.config.set(conf):
             cluster = LocalCluster(
                 n_workers=int(workers),
                 threads_per_worker=1,
@@ -334,10 +423,28 @@ def dask_executor(
     else:
         client = Client(scheduler, timeout=30)
     try:
-        n = workers or max(1, len(client.scheduler_info().get("workers", {})))
+        if workers is None:
+            try:
+                client.wait_for_workers(1, timeout=wait_s)
+            except (TimeoutError, OSError) as e:
+                raise RuntimeError(
+                    f"the Dask cluster at {scheduler} has no worker after {wait_s:g} s; start "
+                    "its workers (e.g. cluster.scale(...)) or check the address."
+                ) from e
+        # the threads of every worker now connected (a cluster that grows later still
+        # gets all its workers used: this only sizes the default chunk)
+        width_ = max(1, sum(client.nthreads().values()))
+        if settings is None:
+            settings = (
+                WorkerSettings.default(int(workers))
+                if workers is not None
+                else WorkerSettings(
+                    threads=None, compile_cache=WorkerSettings.default(1).compile_cache
+                )
+            )
         ex = client.get_executor(retries=int(retries), pure=False)
-        ex.cpjax_width = int(n)
-        ex.cpjax_settings = settings if settings is not None else WorkerSettings.default(int(n))
+        ex.cpjax_width = int(width_)
+        ex.cpjax_settings = settings
         yield ex
     finally:
         client.close()

@@ -50,13 +50,15 @@ def diagonal(scores: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
 
 class ReplayedAgents:
     """The recorded agents, with the up-front prediction sweep (``predictions``: a
-    :class:`~cpjax.episodes.runner.Predictions` of ``episodes``)."""
+    :class:`~cpjax.episodes.runner.Predictions` of ``episodes``, of which the policy is
+    shown the first ``H`` horizons: the table's)."""
 
-    def __init__(self, episodes: Trajectories, predictions):
+    def __init__(self, episodes: Trajectories, predictions, H: int | None = None):
         self.episodes = episodes
         self.predictions = predictions
         self._valid = np.asarray(episodes.valid)
-        self._scores = np.asarray(predictions.scores)
+        # a shared sweep may reach further than the table: the policy sees H columns
+        self._scores = np.asarray(predictions.scores)[:, :, :H]
 
     def forecast(self, t: int) -> np.ndarray:
         return self.predictions.pred[t]

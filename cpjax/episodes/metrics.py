@@ -148,7 +148,7 @@ def summarize(
     delta = table.delta
     failed_solve = result.failed_solves
     slack_solve = result.slack_solves(slack_tol)
-    cov = coverage_from_scores(table, result.scores)
+    cov = coverage_of_used(result, table)
     v = verdict_of(result, table, slack_tol)
     goal = result.goal_reached
     margin_c = result.margin_cont
@@ -201,6 +201,27 @@ def summarize(
     return out
 
 
+def coverage_of_used(result: BatchResult, table: RegionTable):
+    """The coverage report of the radii the episodes planned with: the table's
+    (:func:`~cpjax.conformal.coverage.coverage_from_scores`) for the fixed table, else
+    the same events of ``result.covered`` (scores against ``C_used``) with no theorem's
+    level (``guaranteed`` None)."""
+    import dataclasses
+
+    if not adaptive(result):
+        return coverage_from_scores(table, result.scores)
+    defined = table.defined
+    # each cell as covered (0 ≤ 1) or not (2 > 1) against a unit table no theorem covers
+    unit = dataclasses.replace(
+        table,
+        C=np.where(defined, 1.0, np.nan),
+        method=f"{result.policy}-policy",
+        joint=False,
+        K_cell=None,
+    )
+    return coverage_from_scores(unit, np.where(result.covered, 0.0, 2.0))
+
+
 def _radii(r: np.ndarray) -> dict[str, Any]:
     """Mean and max of the finite radii a controller planned with (m), and how many
     were infinite or undefined."""
@@ -216,15 +237,18 @@ def _radii(r: np.ndarray) -> dict[str, Any]:
 def miscoverage_used(result: BatchResult, table: RegionTable) -> dict[str, Any]:
     """The long-run miscoverage of the radii actually used (``C_used``): the share of
     the mission's cells (t + κ ≤ T, pooled over episodes and t) whose score exceeded
-    its radius, per horizon κ, and the one-step one (κ = 1) with its 95 % interval
-    against its target δ̄ (the Bonferroni table's per-cell level δ/T)."""
+    its radius, per horizon κ (:meth:`BatchResult.miscoverage`), and the one-step one
+    (κ = 1) with its 95 % Clopper–Pearson interval over the cells (cell-level: the cells
+    of one episode are dependent, so it is optimistic) against the table's per-cell
+    level δ̄ (δ/T for a Bonferroni table)."""
     cells = result.mission_cells()
-    miss = ~result.covered & cells[None]
     n = result.B * cells.sum(axis=0)
-    per = miss.sum(axis=(0, 1)) / np.maximum(n, 1)
+    miss_one = int((~result.covered[:, :, 0] & cells[None, :, 0]).sum())
     return {
-        "per_horizon": [float(x) for x in per],
-        "one_step": _rate(int(miss[:, :, 0].sum()), int(n[0]), table.delta_bar),
+        "per_horizon": [float(x) for x in result.miscoverage()],
+        # a cell-level interval: the T cells of one episode are not independent, so it
+        # is narrower than an episode-level one would be
+        "one_step": _rate(miss_one, int(n[0]), table.delta_bar),
         "target": float(table.delta_bar),
     }
 

@@ -284,6 +284,13 @@ class AdaptiveACI:
         self, state: ACIPolicyState, t: int, scores: np.ndarray, revealed: np.ndarray
     ) -> ACIPolicyState:
         H = self.H
+        B = state.issued.shape[0]
+        if np.shape(scores) != (B, H) or np.shape(revealed) != (B, H):
+            raise ValueError(
+                f"AdaptiveACI.update takes scores and revealed of shape (B, H) = ({B}, {H}); "
+                f"got {np.shape(scores)} and {np.shape(revealed)} (a sweep wider than the "
+                "policy's horizons must be cut to its H)."
+            )
         src, ok = revealed_cells(t, H)
         rev = np.asarray(revealed, bool) & ok[None]
         # the radius each revealed prediction was planned with: issued at step t + 1 − κ

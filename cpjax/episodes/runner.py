@@ -412,7 +412,7 @@ def run_episodes(
             raise ValueError(
                 f"predictions of shape {pred.shape} do not match T={T}, H>={table.H}, B={B}."
             )
-        agents = ReplayedAgents(episodes, predictions)
+        agents = ReplayedAgents(episodes, predictions, table.H)
     else:
         from cpjax.episodes.interactive import ReactiveAgents
 
@@ -667,7 +667,7 @@ class ChunkSpec:
     mode: str
     H: int
     workers: int = 1
-    solver: str = "piqp"
+    solver: str = "osqp"
     osqp: OSQPSettings | None = None
     policy: RegionPolicy | None = None  # None: FixedTable(table)
 
@@ -699,11 +699,13 @@ def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> Ba
     )
 
 
-def iter_chunks(executor, shared: SharedEpisodes, tasks) -> Iterator[tuple[int, BatchResult]]:
+def iter_chunks(
+    executor, shared: SharedEpisodes, tasks, labels: list[str] | None = None
+) -> Iterator[tuple[int, BatchResult]]:
     """Run ``tasks`` (a list of (ChunkSpec, episode range)) on ``executor`` (None: here,
     in order); yield (task index, BatchResult) as each finishes. ``shared`` goes to Dask
     workers once; other executors are sent each chunk's slice. A failed task cancels the rest and
-    raises, naming the chunk."""
+    raises, naming the chunk (and its ``labels[i]``, e.g. the sweep cell)."""
     from concurrent.futures import as_completed
 
     from cpjax.episodes.executors import share, worker_settings
@@ -714,10 +716,13 @@ def iter_chunks(executor, shared: SharedEpisodes, tasks) -> Iterator[tuple[int, 
         return
     settings = worker_settings(executor)
     placed = share(executor, shared)
-    futures = {}
+    futures, slices = {}, {}
     for i, (spec, rng) in enumerate(tasks):
-        if placed is shared:  # no scatter: send the slice
-            f = executor.submit(run_chunk, shared.take(rng), None, spec, settings)
+        if placed is shared:  # no scatter: send the slice (one per range, not per cell)
+            key = (rng.start, rng.stop)
+            if key not in slices:
+                slices[key] = shared.take(rng)
+            f = executor.submit(run_chunk, slices[key], None, spec, settings)
         else:
             f = executor.submit(run_chunk, placed, rng, spec, settings)
         futures[f] = i
@@ -728,8 +733,9 @@ def iter_chunks(executor, shared: SharedEpisodes, tasks) -> Iterator[tuple[int, 
                 r = f.result()
             except Exception as e:
                 rng = tasks[i][1]
+                of = f" of {labels[i]}" if labels else ""
                 raise RuntimeError(
-                    f"the chunk of episodes {rng.start}..{rng.stop - 1} failed: {e}"
+                    f"the chunk of episodes {rng.start}..{rng.stop - 1}{of} failed: {e}"
                 ) from e
             yield i, r
     finally:

@@ -110,9 +110,15 @@ def _check_run(path: Path, rows: list[dict[str, Any]], fields: dict[str, str]) -
         else:
             keys = sorted(k for k in set(fields) | set(theirs) if fields.get(k) != theirs.get(k))
             differ = "they differ in " + ", ".join(keys)
+        files = SweepFiles(
+            path
+            if not path.name.endswith(".chunks.jsonl")
+            else (path.with_name(path.name[: -len(".chunks.jsonl")] + ".jsonl"))
+        )
         raise ValueError(
             f"{path}:{i} holds a cell of another sweep run ({differ}); its cells would be "
-            "stale here. Write to another --out, or delete the file to recompute."
+            f"stale here. Write to another --out, or delete {files.cells}, {files.chunks} "
+            f"and {files.episodes}/ to recompute."
         )
 
 
@@ -242,8 +248,9 @@ def run_sweep(
     out.parent.mkdir(parents=True, exist_ok=True)
     with OutputLock(out, kind="file") if lock else contextlib.nullcontext():
         return _run_sweep(
-            cfg, predictor, cal, test, x0, goal, T, list(deltas), sorted(set(horizons)),
-            list(modes), SweepFiles(out), solver, workers, processes, executor, chunk,
+            cfg, predictor, cal, test, x0, goal, T, list(dict.fromkeys(deltas)),
+            sorted(set(horizons)), list(dict.fromkeys(modes)), SweepFiles(out), solver,
+            workers, processes, executor, chunk,
             progress, extra, on_cell,
         )  # fmt: skip
 
@@ -305,7 +312,7 @@ def _run_sweep(
                 try:
                     parts[cid][j] = BatchResult.load_npz(path)
                     continue
-                except (OSError, ValueError, KeyError) as e:  # a damaged file: redo it
+                except Exception as e:  # a damaged file (truncated, not a zip): redo it
                     log.warning("chunk file %s is unreadable (%s); recomputing it", path, e)
             tasks.append((cid, j, spec, rng))
     bar = None
@@ -339,7 +346,8 @@ def _run_sweep(
     for cid in list(tables):  # cells whose every chunk a previous run finished
         finish_ready(cid)
     shared = SharedEpisodes.of(test, x0, goal, preds)
-    for i, r in iter_chunks(executor, shared, [(t[2], t[3]) for t in tasks]):
+    labels = ["cell δ={delta}, H={H}, {mode}".format(**tables[t[0]][0]) for t in tasks]
+    for i, r in iter_chunks(executor, shared, [(t[2], t[3]) for t in tasks], labels):
         cid, j, _, rng = tasks[i]
         files.chunk(cid, rng).parent.mkdir(parents=True, exist_ok=True)
         r.save_npz(files.chunk(cid, rng))

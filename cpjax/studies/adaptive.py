@@ -34,7 +34,7 @@ import numpy as np
 from cpjax.studies.base import Calibration, Context, Prepared, Report
 from cpjax.studies.cache import cache_key
 from cpjax.studies.config import AdaptiveCondition, AdaptiveConfig, Scenario1Config
-from cpjax.studies.scenario1 import Scenario1Study, run_controller
+from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
 
 LABELS = {
     "bonferroni": "fixed, Bonferroni (paper)",
@@ -44,8 +44,12 @@ LABELS = {
 }
 
 
-def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str) -> str:
-    return cache_key([cfg.to_dict(), dataclasses.asdict(cond), planner])
+def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str, run: dict) -> str:
+    """A cell's key: the config, the condition, the planner and the run fields (digests
+    of the predictor's parameters, the calibration and test recordings, the planner, the
+    package version: :func:`cpjax.episodes.sweep.run_fields`), so a retrained predictor
+    or regenerated data never resumes from stale rows."""
+    return cache_key([cfg.to_dict(), dataclasses.asdict(cond), planner, run])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,13 +116,17 @@ class AdaptiveStudy(Scenario1Study):
             p: ({"name": "fixed", "table": "bonferroni"} if pol is None else pol.describe())
             for p, pol in policies.items()
         }
-        computed = 0
+        computed, ids = 0, {}
         for cond in cfg.conditions:
-            todo = [p for p in cfg.planners if _cell_id(cfg, cond, p) not in done]
+            with ctx.lap(f"{cond.name}: data"):
+                test, sim = level_data(cfg.shift(), cond.level(), ctx.cache, ctx.progress)
+            run = scene_run_fields(b, prep, test)
+            for p in cfg.planners:
+                ids[cond.name, p] = _cell_id(cfg, cond, p, run)
+            todo = [p for p in cfg.planners if ids[cond.name, p] not in done]
             if not todo:
                 continue
-            with ctx.lap(f"{cond.name}: data and predictions"):
-                test, sim = level_data(cfg.shift(), cond.level(), ctx.cache, ctx.progress)
+            with ctx.lap(f"{cond.name}: predictions"):
                 preds = None if cond.reactive else Predictions.of(prep.predictor, test, b.T, b.T)
             for p in todo:
                 policy = policies[p]
@@ -142,19 +150,20 @@ class AdaptiveStudy(Scenario1Study):
                     m = summarize(r, used_table)
                     record_cell(ctx.out, {"condition": cond.name, "planner": p}, r, used_table)
                 row = {
-                    "id": _cell_id(cfg, cond, p),
+                    "id": ids[cond.name, p],
                     "condition": cond.name,
                     "speed": cond.speed,
                     "reactive": cond.reactive,
                     "planner": p,
                     "policy": described[p],
                     "metrics": m,
+                    "run": run,
                 }
                 append_jsonl(jsonl, row)
                 done[row["id"]] = row
                 computed += 1
                 ctx.log("%s / %s: %s", cond.name, p, m["verdict_line"])
-        cells = [done[_cell_id(cfg, c, p)] for c in cfg.conditions for p in cfg.planners]
+        cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.planners]
         return AdaptiveCells(cells, computed, described)
 
     def figures(self, prep: Prepared, cells: AdaptiveCells, ctx: Context) -> None:

@@ -41,6 +41,26 @@ PAPER = {
 }
 
 
+def scene_run_fields(cfg: Scenario1Config, prep, test, mpc=None) -> dict[str, str]:
+    """The digests of what determines a cell on ``test`` besides the study's config
+    (:func:`cpjax.episodes.sweep.run_fields`: the planner, the predictor's parameters,
+    the calibration and test recordings, start, goal, T, solver, version), for cell ids
+    that a retrained predictor or regenerated data cannot match."""
+    from cpjax.episodes.sweep import run_fields
+
+    return run_fields(
+        cfg.mpc if mpc is None else mpc,
+        prep.predictor,
+        prep.data.cal,
+        test,
+        np.array(cfg.x0),
+        np.array(cfg.goal),
+        cfg.T,
+        cfg.solver,
+        {"predictor": prep.predictor_info["name"]},
+    )
+
+
 def run_controller(cfg: Scenario1Config, mode: str, mpc, predictor, table, test, preds, **kw):
     """One controller ("open" or "closed") with planner ``mpc`` on scenario 1's test
     episodes: the robot's start and goal, solver, threads and processes of ``cfg``."""

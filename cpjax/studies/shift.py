@@ -31,7 +31,7 @@ import numpy as np
 from cpjax.studies.base import Context, Prepared, Report
 from cpjax.studies.cache import StudyCache, cache_key
 from cpjax.studies.config import LEVELS, Scenario1Config, ShiftConfig, ShiftLevel
-from cpjax.studies.scenario1 import Scenario1Study, run_controller
+from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
 
 __all__ = ["CONTROLLERS", "LEVELS", "ShiftConfig", "ShiftLevel", "ShiftStudy", "level_data"]
 
@@ -58,8 +58,11 @@ def level_data(cfg: ShiftConfig, level: ShiftLevel, cache: StudyCache, progress:
     return cache.trajectories(name, simulate), sim
 
 
-def _cell_id(cfg: ShiftConfig, level: ShiftLevel, controller: str) -> str:
-    return cache_key([cfg.to_dict(), dataclasses.asdict(level), controller])
+def _cell_id(cfg: ShiftConfig, level: ShiftLevel, controller: str, run: dict) -> str:
+    """A cell's key: the config, the level, the controller and the run fields of its
+    scenes (:func:`~cpjax.studies.scenario1.scene_run_fields`: predictor parameters,
+    data, planner, version), so a retrained predictor never resumes stale rows."""
+    return cache_key([cfg.to_dict(), dataclasses.asdict(level), controller, run])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,13 +113,17 @@ class ShiftStudy(Scenario1Study):
             ),
         }
         names = self.controllers()
-        computed = 0
+        computed, ids = 0, {}
         for level in cfg.levels:
-            todo = [c for c in names if _cell_id(cfg, level, c) not in done]
+            with ctx.lap(f"{level.name}: data"):
+                test, sim = level_data(cfg, level, ctx.cache, ctx.progress)
+            run = scene_run_fields(b, prep, test)
+            for c in names:
+                ids[level.name, c] = _cell_id(cfg, level, c, run)
+            todo = [c for c in names if ids[level.name, c] not in done]
             if not todo:
                 continue
-            with ctx.lap(f"{level.name}: data and predictions"):
-                test, sim = level_data(cfg, level, ctx.cache, ctx.progress)
+            with ctx.lap(f"{level.name}: predictions"):
                 preds = Predictions.of(prep.predictor, test, b.T, b.T)
             for c in todo:
                 mode, mpc, tab = runs[c]
@@ -131,19 +138,20 @@ class ShiftStudy(Scenario1Study):
                     label = {"level": level.name, "controller": c}
                     record_cell(ctx.out, label, judged, tab, scene, worst=2, gif=False)
                 row = {
-                    "id": _cell_id(cfg, level, c),
+                    "id": ids[level.name, c],
                     "level": level.name,
                     "speed": level.speed,
                     "num_agents": sim.num_agents,
                     "controller": c,
                     "planner_eps": mpc.eps,
                     "metrics": m,
+                    "run": run,
                 }
                 append_jsonl(jsonl, row)
                 done[row["id"]] = row
                 computed += 1
                 ctx.log("%s / %s: %s", level.name, c, m["verdict_line"])
-        cells = [done[_cell_id(cfg, lv, c)] for lv in cfg.levels for c in names]
+        cells = [done[ids[lv.name, c]] for lv in cfg.levels for c in names]
         return ShiftCells(cells, computed)
 
     def figures(self, prep: Prepared, cells: ShiftCells, ctx: Context) -> None:
