@@ -278,5 +278,14 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
     assert study.kind == "adaptive" and len(study.cells) == 16
     assert all(c.records is not None for c in study.cells)
     assert set(PLANNERS) == {c.label["planner"] for c in study.cells}
+    # each planner paired with the Bonferroni row on the same scenes, from the records
+    paired = doc["paired_violations_vs_bonferroni"]
+    assert len(paired) == 4 * 3
+    recs = {(c.label["condition"], c.label["planner"]): c.records for c in study.cells}
+    for q in paired:
+        a = recs[q["condition"], q["planner"]]["violated"]
+        b = recs[q["condition"], "bonferroni"]["violated"]
+        assert (q["only_planner"], q["only_bonferroni"]) == ((a & ~b).sum(), (~a & b).sum())
+        assert 0 <= q["p_value"] <= 1
     again = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]

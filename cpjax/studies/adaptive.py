@@ -60,6 +60,42 @@ class AdaptiveCells:
     cells: list[dict[str, Any]]
     computed: int
     policies: dict[str, Any]
+    paired: list[dict[str, Any]] = dataclasses.field(default_factory=list)
+
+
+def paired_violations(cfg: AdaptiveConfig, out: Path) -> list[dict[str, Any]]:
+    """Each planner against the Bonferroni row on the same scenes (per-episode records):
+    the episodes only one of the two violated in, and the exact two-sided sign test
+    (McNemar's) on them; where the 95 % intervals of two rates overlap, this paired test
+    is what says whether they differ."""
+    from scipy.stats import binomtest
+
+    from cpjax.report.record import label_json, read_records
+
+    if "bonferroni" not in cfg.planners:
+        return []
+    records = read_records(out)
+    rows = []
+    for c in cfg.conditions:
+        ref = records.get(label_json({"condition": c.name, "planner": "bonferroni"}))
+        for p in cfg.planners:
+            other = records.get(label_json({"condition": c.name, "planner": p}))
+            if p == "bonferroni" or ref is None or other is None:
+                continue
+            a, b = np.asarray(other["violated"], bool), np.asarray(ref["violated"], bool)
+            only_p, only_ref = int((a & ~b).sum()), int((~a & b).sum())
+            n = only_p + only_ref
+            pval = binomtest(only_p, n, 0.5).pvalue if n else 1.0
+            rows.append(
+                {
+                    "condition": c.name,
+                    "planner": p,
+                    "only_planner": only_p,
+                    "only_bonferroni": only_ref,
+                    "p_value": float(pval),
+                }
+            )
+    return rows
 
 
 @dataclasses.dataclass(frozen=True)
@@ -164,7 +200,7 @@ class AdaptiveStudy(Scenario1Study):
                 computed += 1
                 ctx.log("%s / %s: %s", cond.name, p, m["verdict_line"])
         cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.planners]
-        return AdaptiveCells(cells, computed, described)
+        return AdaptiveCells(cells, computed, described, paired_violations(cfg, ctx.out))
 
     def figures(self, prep: Prepared, cells: AdaptiveCells, ctx: Context) -> None:
         plot(self.config, cells.cells, ctx.out / "adaptive.png")
@@ -181,12 +217,13 @@ class AdaptiveStudy(Scenario1Study):
             "policies": cells.policies,
             "cells": cells.cells,
             "cells_computed_this_run": cells.computed,
+            "paired_violations_vs_bonferroni": cells.paired,
         }
-        text = markdown(cfg, cells.cells, prep.predictor_info, wall_s, cells.computed)
+        text = markdown(cfg, cells.cells, prep.predictor_info, wall_s, cells.computed, cells.paired)
         return Report(doc, {"table.md": text})
 
 
-def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int) -> str:
+def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, paired=()) -> str:
     from cpjax.episodes.metrics import fmt_rate, reason_line
 
     b = cfg.base
@@ -197,7 +234,8 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int) -> s
         f"δ = {b.delta}, T = {b.T}); each condition draws {cfg.test_episodes} fresh test "
         f"scenes (seed {cfg.test_seed}). Closed loop, H = T, judged at ε = {b.mpc.eps:g} m "
         "with the continuous margin. One-step miscoverage: the share of the mission's "
-        "one-step cells R_{t+1|t} above the radius the planner used (95 % interval), against "
+        "one-step cells R_{t+1|t} above the radius the planner used (a cell-level 95 % "
+        "interval: the cells of one episode are dependent, so it is optimistic), against "
         f"the study's target δ/T = {b.delta / b.T:g}; cell level: the level its table "
         "promises each cell (δ/T for Bonferroni and the policies built on it, δ for the "
         "joint table, which covers all cells at once). Radius: mean and max over the cells "
@@ -234,6 +272,20 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int) -> s
         lines.append(
             f"- {r['condition']}, {LABELS[r['planner']]}: " + ", ".join(f"{x:.4f}" for x in pick)
         )
+    if paired:
+        lines += [
+            "",
+            "Violations paired with the Bonferroni row on the same scenes (episodes only "
+            "one of the two violated in; exact two-sided sign test):",
+            "",
+            "| condition | planner | only this planner | only Bonferroni | p |",
+            "|---|---|---|---|---|",
+        ]
+        for q in paired:
+            lines.append(
+                f"| {q['condition']} | {LABELS[q['planner']]} | {q['only_planner']} | "
+                f"{q['only_bonferroni']} | {q['p_value']:.3g} |"
+            )
     lines += ["", "Verdict reasons per cell:", ""]
     for r in cells:
         lines.append(reason_line(f"{r['condition']}, {LABELS[r['planner']]}", r["metrics"]))
