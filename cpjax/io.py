@@ -282,11 +282,13 @@ def read_jsonl(path: str | Path, repair: bool = True) -> list[Any]:
 
 
 def append_jsonl(path: str | Path, row: Any) -> None:
-    """Append ``row`` as one strict JSON line, in one ``write``, then fsync."""
-    line = (dumps_strict(row) + "\n").encode("utf-8")
+    """Append ``row`` as one strict JSON line (written until complete: a short write is
+    continued), then fsync."""
+    line = memoryview((dumps_strict(row) + "\n").encode("utf-8"))
     fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
-        os.write(fd, line)
+        while line:
+            line = line[os.write(fd, line) :]
         os.fsync(fd)
     finally:
         os.close(fd)

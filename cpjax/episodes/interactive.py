@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cpjax.data.trajectories import Trajectories
+from cpjax.episodes.policies import revealed_cells
 from cpjax.predictors.metrics import episode_scores
 from cpjax.sim.reactive import ReactiveConfig, Scenes, scenes_at_start, sim_config_of, step_scenes
 
@@ -42,8 +43,7 @@ def diagonal(scores: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
     """The cells scored after mission step t from scores f[B, T, H]: column κ − 1 holds
     R_{t+1|t+1−κ} (0 where t + 1 − κ < 0), with bool[B, H] True where it exists."""
     B, _, H = scores.shape
-    src = t + 1 - np.arange(1, H + 1)
-    ok = src >= 0
+    src, ok = revealed_cells(t, H)
     R = np.asarray(scores[:, np.maximum(src, 0), np.arange(H)], np.float64)
     return np.where(ok[None], R, 0.0), np.broadcast_to(ok, (B, H))
 
