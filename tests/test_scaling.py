@@ -313,3 +313,33 @@ def _table(C=0.3):
     from cpjax.conformal import table_from_scores
 
     return table_from_scores(np.full((50, case.T, case.T), C), 0.5, case.T)
+
+
+def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsys):
+    """The command line end to end: cpjax sweep --workers 2, then cpjax replay."""
+    import dataclasses
+
+    from cpjax import configfile
+    from cpjax.cli import main
+    from cpjax.studies import Scenario1Config
+    from cpjax.studies.config import SweepConfig
+
+    base = dataclasses.replace(
+        Scenario1Config(), recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1
+    )
+    conf = tmp_path / "sweep.toml"
+    conf.write_text(configfile.dumps(SweepConfig(scenario=base, deltas=(0.2,), horizons=(4,))))
+    out, cache = tmp_path / "out", tmp_path / "cache"
+    args = ["--config", str(conf), "--out", str(out), "--cache", str(cache), "--quiet"]
+    assert main(["sweep", *args, "--workers", "2", "--no-report"]) == 0
+    rows = read_cells(out / "scenario1_delta_H.jsonl")
+    assert len(rows) == 2 and all(SweepFiles(out / "scenario1_delta_H.jsonl").cell(
+        r["cell_id"]).exists() for r in rows)  # fmt: skip
+    capsys.readouterr()
+    gif = tmp_path / "e1.gif"
+    code = main(
+        ["replay", str(out), "--cell", "delta=0.2,H=8,mode=open", "--episode", "1",
+         "--gif", str(gif), "--cache", str(cache), "--quiet"]
+    )  # fmt: skip
+    assert code == 0 and gif.stat().st_size > 1000
+    assert "mode=open" in capsys.readouterr().out
