@@ -44,9 +44,7 @@ def test_radii_no_theorem_covers_are_never_held(runs):
     # ...under a policy is not: the guarantee premise is broken, and named
     assert mc["verdict"]["value"] != "HELD"
     assert mc["verdict"]["premises_broken_episodes"]["guarantee_defined"] == const.B
-    assert "constant" in " ".join(mc["verdict"]["reasons"]) or "policy" in " ".join(
-        mc["verdict"]["reasons"]
-    )
+    assert "radii chosen by the constant policy" in " ".join(mc["verdict"]["reasons"])
 
 
 def test_the_radii_and_miscoverage_are_those_used_by_a_loop(runs):
@@ -86,4 +84,5 @@ def test_an_infinite_radius_breaks_the_finite_regions_premise(runs):
     m = summarize(r, table)
     assert m["regions_planned"]["infinite"] == 1
     assert m["verdict"]["premises_broken_episodes"]["regions_finite"] == r.B
+    assert "1 radii the constant policy gave were infinite" in " ".join(m["verdict"]["reasons"])
     assert FixedTable(table).name == "fixed"

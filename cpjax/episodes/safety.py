@@ -234,6 +234,14 @@ PREMISE_TEXT = {
     "planner_eps_matches": "the planner kept ε = {planner_eps:g} from the predictions, the "
     "metric uses ε = {eps:g}",
 }
+#: the texts that differ when the radii came from a region policy (``method`` "<name>
+#: policy": ACI, a constant inflation) rather than a calibrated table
+POLICY_PREMISE_TEXT = {
+    "guarantee_defined": "no theorem gives the coverage event a level for radii chosen by "
+    "the {method} (the paper's theorems cover calibrated tables)",
+    "regions_finite": "{infinite} radii the {method} gave were infinite (an adaptive "
+    "level α ≤ 0, or too little calibration data)",
+}
 
 
 def safety_verdict(
@@ -265,8 +273,10 @@ def safety_verdict(
       regions_used: f[...] the region radii the controller plans with.
       margin: f[B, T] the continuous margins.
       fallback_episodes, slack_episodes: bool[B].
-      method: the table's method (named in a reason). planner_eps: the planner's ε when
-        it differs from the metric's (an ablation; the theorem needs the same ε).
+      method: the table's method (named in a reason), or "<name> policy" for radii a
+        region policy chose (its own reason texts, :data:`POLICY_PREMISE_TEXT`).
+      planner_eps: the planner's ε when it differs from the metric's (an ablation; the
+        theorem needs the same ε).
       L: the planner's Lipschitz constant in c ≥ L·C (the theorems need L ≥ 1 for this c).
       violated_at_samples: bool[B] episodes with a violation at a sample time (named in
         the reason beside the continuous count).
@@ -329,9 +339,11 @@ def safety_verdict(
             f"below the guarantee {guaranteed:.4f} (the regions failed)"
         )
     broken = [k for k, n in premises.items() if n]
+    policy = method.endswith(" policy")  # radii from a region policy, not a table
     for k in broken:
+        text = POLICY_PREMISE_TEXT.get(k, PREMISE_TEXT[k]) if policy else PREMISE_TEXT[k]
         reasons.append(
-            PREMISE_TEXT[k].format(
+            text.format(
                 n=premises[k],
                 eps=eps,
                 method=method,
