@@ -69,7 +69,7 @@ def test_the_radii_and_miscoverage_are_those_used_by_a_loop(runs):
 def test_the_miscoverage_fails_when_the_radii_shrink(runs):
     """A metric that cannot fail is a defect: radii of zero miss every scored cell."""
     table, fixed, _ = runs
-    shrunk = dataclasses.replace(fixed, C_used=np.zeros_like(fixed.C_used))
+    shrunk = dataclasses.replace(fixed, C_used=np.zeros_like(fixed.C_used), policy="shrunk")
     shrunk.covered = fixed.scores <= 0
     m = summarize(shrunk, table)
     assert m["miscoverage_used"]["one_step"]["rate"] > 0.5
@@ -86,3 +86,10 @@ def test_an_infinite_radius_breaks_the_finite_regions_premise(runs):
     assert m["verdict"]["premises_broken_episodes"]["regions_finite"] == r.B
     assert "1 radii the constant policy gave were infinite" in " ".join(m["verdict"]["reasons"])
     assert FixedTable(table).name == "fixed"
+
+
+def test_a_fixed_table_run_summarised_with_another_table_is_refused(runs):
+    table, fixed, _ = runs
+    other = table_from_scores(np.full((60, T, T), 0.2), 0.5, T)
+    with pytest.raises(ValueError, match="other than the one these episodes planned with"):
+        summarize(fixed, other)

@@ -144,6 +144,7 @@ def summarize(
     * verdict: :class:`~cpjax.episodes.safety.SafetyVerdict` as a dict (value, reasons,
       counts); ``verdict_line``: the same in one line.
     """
+    _check_table(result, table)
     B = result.B
     delta = table.delta
     failed_solve = result.failed_solves
@@ -199,6 +200,21 @@ def summarize(
         "wall_s": result.wall_s,
     }
     return out
+
+
+def _check_table(result: BatchResult, table: RegionTable) -> None:
+    """A fixed-table result must be summarised with the table it planned with (its
+    coverage and verdict are the table's)."""
+    if adaptive(result) or result.C_used is None:
+        return
+    C = np.where(np.isnan(table.C), 0.0, table.C)
+    used = np.where(np.isnan(result.C_used), 0.0, result.C_used)
+    if used.shape[1:] != C.shape or not np.array_equal(used, np.broadcast_to(C, used.shape)):
+        raise ValueError(
+            "summarize got a table other than the one these episodes planned with "
+            f"(table {table.method}, δ = {table.delta:g}, C of shape {table.C.shape}; the "
+            f"radii used have shape {result.C_used.shape[1:]}); pass the run's own table."
+        )
 
 
 def coverage_of_used(result: BatchResult, table: RegionTable):
