@@ -451,6 +451,19 @@ def _report_after_run(args: argparse.Namespace) -> None:
     print(f"wrote {write_report(_default_out(args))}")
 
 
+def _add_executor_args(p: argparse.ArgumentParser) -> None:
+    """--workers / --scheduler: where a study's episodes run (:func:`_executor`)."""
+    p.add_argument(
+        "--workers",
+        type=_positive_int,
+        default=None,
+        help="run the episodes on a local Dask cluster of N worker processes",
+    )
+    p.add_argument(
+        "--scheduler", default=None, help="or on a running Dask cluster (tcp://HOST:8786)"
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     # the defaults come from the config dataclasses (cheap modules: no training, no solver)
     from cpjax.predictors.config import TrainConfig
@@ -572,15 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument(
         "--no-report", dest="report", action="store_false", help="no report.html at the end"
     )
-    rep.add_argument(
-        "--workers",
-        type=_positive_int,
-        default=None,
-        help="run the episodes on a local Dask cluster of N worker processes",
-    )
-    rep.add_argument(
-        "--scheduler", default=None, help="or on a running Dask cluster (tcp://HOST:8786)"
-    )
+    _add_executor_args(rep)
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 
@@ -609,15 +614,7 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--no-report", dest="report", action="store_false", help="no report.html at the end"
     )
-    sw.add_argument(
-        "--workers",
-        type=_positive_int,
-        default=None,
-        help="run the episodes on a local Dask cluster of N worker processes",
-    )
-    sw.add_argument(
-        "--scheduler", default=None, help="or on a running Dask cluster (tcp://HOST:8786)"
-    )
+    _add_executor_args(sw)
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
 

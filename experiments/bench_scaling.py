@@ -49,8 +49,8 @@ from cpjax.episodes import Predictions  # noqa: E402
 from cpjax.episodes.executors import (  # noqa: E402
     WorkerSettings,
     chunks,
+    configure_worker,
     dask_executor,
-    worker_info,
 )
 from cpjax.episodes.reference import IpoptSolvers, ipopt_closed_loop  # noqa: E402
 from cpjax.episodes.runner import ChunkSpec, SharedEpisodes, iter_chunks  # noqa: E402
@@ -140,7 +140,7 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         with dask_executor(workers=1, settings=settings) as ex:
             started = time.perf_counter() - t
-            info = ex.submit(worker_info, settings).result()
+            info = ex.submit(configure_worker, settings).result()
             _, first, _ = cell(f"cold_{label}", ex, chunk=8, episodes=small)
             _, warm, _ = cell(f"warm_{label}", ex, chunk=8, episodes=small)
         files = sum(1 for _ in cache_dir.rglob("*") if _.is_file())
@@ -189,7 +189,9 @@ def main(argv=None) -> int:
         settings = WorkerSettings.default(n)
         settings = dataclasses.replace(settings, compile_cache=str(cache_dir))
         ex = stack.enter_context(dask_executor(workers=n, settings=settings))
-        infos[n] = [f.result() for f in [ex.submit(worker_info, settings) for _ in range(4 * n)]]
+        infos[n] = [
+            f.result() for f in [ex.submit(configure_worker, settings) for _ in range(4 * n)]
+        ]
         cell(f"warmup_{n}", ex, chunk=args.chunk, episodes=test.subset(np.arange(args.chunk * n)))
         clusters[n] = ex
     with stack:

@@ -26,6 +26,17 @@ def episodes(B: int, seed: int) -> Trajectories:
     return Trajectories(pos, dt=CFG.dt, t0=2)
 
 
+def tiny_scenario1(**kw):
+    """Scenario 1 at test size: 175 ORCA recordings (170 calibrate, 4 test), constant
+    velocity, T = 8, one process; ``kw`` overrides."""
+    import dataclasses
+
+    from cpjax.studies import Scenario1Config
+
+    base = dict(recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1)
+    return dataclasses.replace(Scenario1Config(), **{**base, **kw})
+
+
 def sweep(out, executor=None, chunk=2, B=8, deltas=(0.5, 0.9), horizons=(4, 8), **kw):
     from cpjax.episodes.sweep import run_sweep
 

@@ -3,9 +3,9 @@
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import scaling_case
 
 from cpjax.conformal import table_from_scores
-from cpjax.data import Trajectories
 from cpjax.episodes import BatchResult, closed_loop, run_episodes
 from cpjax.episodes.metrics import summarize
 from cpjax.planning import MPCConfig
@@ -19,15 +19,7 @@ CFG = MPCConfig(max_iter=15, dt=0.25, slack=True, rho=1e4)
 
 def _episodes(B=3, seed=0):
     """B recordings of 2 agents walking straight across the robot's path (t0 = 2)."""
-    rng = np.random.default_rng(seed)
-    S = 2 + T + 1
-    pos = np.zeros((B, S, 2, 2), np.float32)
-    for b in range(B):
-        for j in range(2):
-            p0 = np.array([rng.uniform(-1, 1), rng.uniform(-3, -2) * (1 if j else -1)])
-            v = np.array([rng.uniform(-0.2, 0.2), rng.uniform(0.5, 1.0) * (-1 if j else 1)])
-            pos[b, :, j] = p0 + (np.arange(S)[:, None] - 2) * CFG.dt * v
-    return Trajectories(pos, dt=CFG.dt, t0=2)
+    return scaling_case.episodes(B, seed)
 
 
 def _table(C=0.3):

@@ -14,7 +14,8 @@ import pytest
 import scaling_case as case
 
 from cpjax.episodes import run_episodes
-from cpjax.episodes.executors import LocalPool, chunks, configure_worker, worker_info
+from cpjax.episodes.executors import LocalPool, chunks, configure_worker
+from cpjax.episodes.metrics import without_timings
 from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells
 from cpjax.io import OutputLock, OutputLocked, read_jsonl
 from cpjax.predictors import ConstantVelocity
@@ -47,7 +48,7 @@ def _same_cells(a: Path, b: Path) -> None:
     assert sorted(r["cell_id"] for r in ra) == sorted(r["cell_id"] for r in rb)
     by_id = {r["cell_id"]: r for r in rb}
     for r in ra:
-        assert _without_timings(r["metrics"]) == _without_timings(by_id[r["cell_id"]]["metrics"])
+        assert without_timings(r["metrics"]) == without_timings(by_id[r["cell_id"]]["metrics"])
         ea, ia, Ca = load_cell(SweepFiles(a).cell(r["cell_id"]))
         eb, ib, Cb = load_cell(SweepFiles(b).cell(r["cell_id"]))
         np.testing.assert_array_equal(ia, ib)
@@ -57,15 +58,6 @@ def _same_cells(a: Path, b: Path) -> None:
         np.testing.assert_array_equal(ea.status, eb.status)
         np.testing.assert_array_equal(ea.margin_cont, eb.margin_cont)
         np.testing.assert_array_equal(ea.covered, eb.covered)
-
-
-def _without_timings(m):
-    """A summary without its wall and solve times (which differ between runs)."""
-    if isinstance(m, dict):
-        return {k: _without_timings(v) for k, v in m.items() if "time" not in k and k != "wall_s"}
-    if isinstance(m, list):
-        return [_without_timings(v) for v in m]
-    return m
 
 
 def test_the_sweep_on_a_cluster_equals_the_sweep_in_one_process(serial, cluster, tmp_path):
@@ -209,7 +201,7 @@ def test_a_changed_rerun_is_refused_and_a_concurrent_run_stops_at_once(serial, t
 
 
 def test_workers_pin_themselves_to_disjoint_cores(cluster):
-    infos = list(cluster.map(worker_info, [cluster.cpjax_settings] * 2))
+    infos = list(cluster.map(configure_worker, [cluster.cpjax_settings] * 2))
     cores = os.sched_getaffinity(0)
     if len(cores) >= 2:
         per = {i.pid: i.cores for i in infos}
@@ -235,14 +227,11 @@ def test_a_sweep_study_on_the_cluster_replays_any_episode(cluster, tmp_path):
     which must give the row's metrics again."""
     import dataclasses
 
-    from cpjax.studies import Scenario1Config
     from cpjax.studies.config import SweepConfig
     from cpjax.studies.replay import replay
     from cpjax.studies.sweep import JSONL, SweepStudy
 
-    base = dataclasses.replace(
-        Scenario1Config(), recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1
-    )
+    base = case.tiny_scenario1()
     cfg = SweepConfig(scenario=base, deltas=(0.2,), horizons=(4,))
     out, cache = tmp_path / "sweep", tmp_path / "cache"
     SweepStudy(cfg).run(out, cache, progress=False, executor=cluster)
@@ -275,11 +264,10 @@ def test_a_sweep_study_on_the_cluster_replays_any_episode(cluster, tmp_path):
 def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
     """Study.run(executor=) (cpjax reproduce --workers N): every controller's episodes go
     through the executor, and the metrics equal those of the run without one."""
-    import dataclasses
     import json
     from concurrent.futures import ThreadPoolExecutor
 
-    from cpjax.studies import Scenario1Config, Scenario1Study
+    from cpjax.studies import Scenario1Study
 
     class Counting(ThreadPoolExecutor):
         submits = 0
@@ -288,15 +276,7 @@ def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
             Counting.submits += 1
             return super().submit(fn, *args, **kwargs)
 
-    cfg = dataclasses.replace(
-        Scenario1Config(),
-        recordings=175,
-        split=(1, 170, 4),
-        predictor="cv",
-        T=8,
-        processes=1,
-        paper_eps0=False,
-    )
+    cfg = case.tiny_scenario1(paper_eps0=False)
     cache = tmp_path / "cache"
     Scenario1Study(cfg).run(tmp_path / "a", cache, progress=False)
     with Counting(1) as ex:
@@ -304,7 +284,7 @@ def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
     assert Counting.submits == 2  # the open and the closed loop, one chunk each
 
     def metrics(d):
-        return _without_timings(json.loads((tmp_path / d / "metrics.json").read_text())["metrics"])
+        return without_timings(json.loads((tmp_path / d / "metrics.json").read_text())["metrics"])
 
     assert metrics("a") == metrics("b")
 
@@ -317,16 +297,12 @@ def _table(C=0.3):
 
 def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsys):
     """The command line end to end: cpjax sweep --workers 2, then cpjax replay."""
-    import dataclasses
 
     from cpjax import configfile
     from cpjax.cli import main
-    from cpjax.studies import Scenario1Config
     from cpjax.studies.config import SweepConfig
 
-    base = dataclasses.replace(
-        Scenario1Config(), recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1
-    )
+    base = case.tiny_scenario1()
     conf = tmp_path / "sweep.toml"
     conf.write_text(configfile.dumps(SweepConfig(scenario=base, deltas=(0.2,), horizons=(4,))))
     out, cache = tmp_path / "out", tmp_path / "cache"

@@ -240,12 +240,12 @@ def test_the_cache_trains_a_predictor_once_and_keys_it_by_its_data(tmp_path):
 
 
 def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
+    from scaling_case import tiny_scenario1
+
     from cpjax.studies import AdaptiveConfig, AdaptiveStudy
     from cpjax.studies.config import PLANNERS
 
-    base = dataclasses.replace(
-        Scenario1Config(), recordings=175, split=(1, 170, 4), predictor="cv", T=8, processes=1
-    )
+    base = tiny_scenario1()
     cfg = AdaptiveConfig(base=base, test_episodes=3)
     out = tmp_path / "adaptive"
     doc = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)

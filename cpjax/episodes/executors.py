@@ -165,11 +165,6 @@ def _compile_cache(folder: str | None) -> tuple[str | None, str]:
     return str(path), ""
 
 
-def worker_info(settings: WorkerSettings | None = None) -> WorkerInfo:
-    """A task that reports a worker's setup (submit it to see where chunks run)."""
-    return configure_worker(settings)
-
-
 # --- the local pool ---------------------------------------------------------------------
 def _init_local_worker(parent: int, settings: WorkerSettings | None) -> None:
     """In a spawned worker: configure it, and exit as soon as the parent is gone (a

@@ -202,6 +202,16 @@ def summarize(
     return out
 
 
+def without_timings(m: Any) -> Any:
+    """A metrics document without its wall and solve times (which differ between runs
+    of the same episodes): what two runs must agree on."""
+    if isinstance(m, dict):
+        return {k: without_timings(v) for k, v in m.items() if "time" not in k and k != "wall_s"}
+    if isinstance(m, list):
+        return [without_timings(v) for v in m]
+    return m
+
+
 def _check_table(result: BatchResult, table: RegionTable) -> None:
     """A fixed-table result must be summarised with the table it planned with (its
     coverage and verdict are the table's)."""

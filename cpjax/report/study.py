@@ -111,21 +111,25 @@ def _table(d: dict[str, Any]) -> np.ndarray:
     return np.array([[np.nan if c is None else float(c) for c in row] for row in d["C"]])
 
 
+def _table_map(t: dict[str, Any], title: str) -> RegionMap:
+    """The heat map of a study's region table C[t, κ] (its ``table`` dict)."""
+    C = _table(t)
+    return RegionMap(
+        title, C, "t (mission step)", "κ (steps ahead)", [str(i) for i in range(C.shape[0])]
+    )
+
+
 def _controller(key: str) -> str:
     return CONTROLLERS.get(key, key.replace("_", " "))
 
 
 def _scenario(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
     t = doc["table"]
-    C = _table(t)
     regions = [
-        RegionMap(
+        _table_map(
+            t,
             f"C_{{t+κ|t}} (δ = {t['delta']:g}, δ̄ = {t['delta_bar']:.4g}, K = {t['K']}, "
             f"{t['method']})",
-            C,
-            "t (mission step)",
-            "κ (steps ahead)",
-            [str(i) for i in range(C.shape[0])],
         )
     ]
     if doc["scenario"] == "scenario2":
@@ -148,7 +152,6 @@ def _scenario(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[st
 
 def _shift(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
     t = doc["table"]
-    C = _table(t)
     cells = [
         Cell(
             {"level": c["level"], "controller": c["controller"]},
@@ -158,12 +161,8 @@ def _shift(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]
         for c in doc["cells"]
     ]
     regions = [
-        RegionMap(
-            f"C_{{t+κ|t}} calibrated on the unshifted data (δ = {t['delta']:g}, K = {t['K']})",
-            C,
-            "t (mission step)",
-            "κ (steps ahead)",
-            [str(i) for i in range(C.shape[0])],
+        _table_map(
+            t, f"C_{{t+κ|t}} calibrated on the unshifted data (δ = {t['delta']:g}, K = {t['K']})"
         )
     ]
     summary = [
@@ -176,7 +175,6 @@ def _shift(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]
 def _adaptive(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
     labels = doc.get("labels", {})
     t = doc["table"]
-    C = _table(t)
     cells = [
         Cell(
             {"condition": c["condition"], "planner": c["planner"]},
@@ -186,13 +184,10 @@ def _adaptive(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[st
         for c in doc["cells"]
     ]
     regions = [
-        RegionMap(
+        _table_map(
+            t,
             f"Bonferroni C_{{t+κ|t}} (δ = {t['delta']:g}, K = {t['K']}): the fixed row's "
             "regions, ACI's start and the constant inflation's mean",
-            C,
-            "t (mission step)",
-            "κ (steps ahead)",
-            [str(i) for i in range(C.shape[0])],
         )
     ]
     summary = [

@@ -77,11 +77,12 @@ def replay(
     ``results/replay_<cell>_e<k>.png``; with ``gif``, an animation too)."""
     from cpjax import configfile
     from cpjax.episodes.runner import Predictions
-    from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells, run_fields
+    from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells
     from cpjax.reproduce import figures as figs
-    from cpjax.studies.base import Context, Laps
+    from cpjax.studies.base import Context, Laps, Prepared
     from cpjax.studies.cache import StudyCache
     from cpjax.studies.config import SweepConfig
+    from cpjax.studies.scenario1 import scene_run_fields
     from cpjax.studies.sweep import JSONL, SweepStudy
 
     results = Path(results)
@@ -104,17 +105,7 @@ def replay(
     data = study.data(ctx)
     predictor, info = study.predictor(data, ctx)
     sc = study.scenario
-    ours = run_fields(
-        sc.mpc,
-        predictor,
-        data.cal,
-        data.test,
-        np.array(sc.x0),
-        np.array(sc.goal),
-        sc.T,
-        sc.solver,
-        {"predictor": info["name"]},
-    )
+    ours = scene_run_fields(sc, Prepared(data, predictor, info, None), data.test)
     theirs = row.get("run", {})
     differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
     if differ:
@@ -148,6 +139,7 @@ def _recompute_cell(study, row, data, predictor, path: Path, progress: bool) -> 
     import shutil
     import tempfile
 
+    from cpjax.episodes.metrics import without_timings
     from cpjax.episodes.sweep import SweepFiles, run_sweep
 
     sc = study.scenario
@@ -174,7 +166,7 @@ def _recompute_cell(study, row, data, predictor, path: Path, progress: bool) -> 
         )[0]
         if fresh["cell_id"] != row["cell_id"]:
             raise RuntimeError(f"recomputed cell id {fresh['cell_id']} != {row['cell_id']}")
-        if _timeless(fresh["metrics"]) != _timeless(row["metrics"]):
+        if without_timings(fresh["metrics"]) != without_timings(row["metrics"]):
             log.warning(
                 "cell %s recomputed: its metrics differ from the row's (another machine or "
                 "library version?); drawing the recomputed episodes",
@@ -182,12 +174,3 @@ def _recompute_cell(study, row, data, predictor, path: Path, progress: bool) -> 
             )
         path.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(SweepFiles(scratch).cell(row["cell_id"]), path)
-
-
-def _timeless(m):
-    """Metrics without their wall and solve times."""
-    if isinstance(m, dict):
-        return {k: _timeless(v) for k, v in m.items() if "time" not in k and k != "wall_s"}
-    if isinstance(m, list):
-        return [_timeless(v) for v in m]
-    return m
