@@ -93,3 +93,17 @@ def test_a_fixed_table_run_summarised_with_another_table_is_refused(runs):
     other = table_from_scores(np.full((60, T, T), 0.2), 0.5, T)
     with pytest.raises(ValueError, match="other than the one these episodes planned with"):
         summarize(fixed, other)
+
+
+def test_the_coverage_block_of_a_policy_is_that_of_its_radii_and_can_fail(runs):
+    """For a policy the coverage events are those of C_used, with no theorem's level:
+    radii of zero make the one-step event fail in every episode that has an agent."""
+    table, fixed, const = runs
+    m = summarize(const, table)
+    one = m["coverage"]["one_step"]
+    assert one["guaranteed"] is None
+    assert one["covered"] == int(const.covered[:, :, 0].all(axis=1).sum())
+    shrunk = dataclasses.replace(fixed, C_used=np.zeros_like(fixed.C_used), policy="shrunk")
+    shrunk.covered = fixed.scores <= 0
+    low = summarize(shrunk, table)["coverage"]["one_step"]
+    assert low["covered"] == int((fixed.scores[:, :, 0] <= 0).all(axis=1).sum()) < fixed.B
