@@ -58,7 +58,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
     T = 20
-    cfg = MPCConfig()
+    cfg = MPCConfig(safety="samples")  # the sample-time planner the committed results used
     bike = Bicycle(cfg.dt, cfg.length)
     backend = OSQPBackend()
     piqp = PIQPBackend()

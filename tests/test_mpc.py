@@ -53,8 +53,8 @@ def test_linearization_matches_finite_differences():
         np.testing.assert_allclose(A[k] @ xs[k] + B[k] @ us[k] + c[k], f(xs[k], us[k]), atol=1e-4)
 
 
-def _tiny_problem(slack=True):
-    cfg = MPCConfig(slack=slack, goal_sides=4, w_u=0.1, w_prox=0.5)
+def _tiny_problem(slack=True, safety="samples"):
+    cfg = MPCConfig(slack=slack, goal_sides=4, w_u=0.1, w_prox=0.5, safety=safety)
     st = structure_for(cfg, M=2, H=2, N=1)
     x0 = np.array([0.0, 0.0, 0.1, 1.0])
     us = np.array([[0.1, 0.5], [-0.1, 0.2]])
@@ -129,6 +129,92 @@ def test_assembled_qp_equals_hand_built_dense():
     np.testing.assert_allclose(Amat, np.stack([r for r, _, _ in rows]), atol=1e-12)
     np.testing.assert_allclose(lo, [v for _, v, _ in rows], atol=1e-9)
     np.testing.assert_allclose(hi, [v for _, _, v in rows], atol=1e-9)
+
+
+def _closest_by_sampling(D0, D1, r0, r1, n=200001):
+    """The naive minimiser of ‖D0 + s(D1 − D0)‖ − ((1−s) r0 + s r1) on a dense grid."""
+    s = np.linspace(0.0, 1.0, n)
+    f = np.linalg.norm(D0 + s[:, None] * (D1 - D0), axis=1) - ((1 - s) * r0 + s * r1)
+    i = int(np.argmin(f))
+    return s[i], f[i]
+
+
+def test_swept_closest_point_matches_dense_sampling():
+    from cpjax.planning.geometry import swept_closest
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        D0, D1 = rng.normal(0, 1, 2), rng.normal(0, 1, 2)
+        r0, r1 = rng.uniform(0.2, 1.0), rng.uniform(0.2, 1.0)
+        if rng.random() < 0.2:  # radii that grow faster than the relative motion
+            D1 = D0 + 0.05 * rng.normal(0, 1, 2)
+        s, f, Ds = swept_closest(D0, D1, r0, r1)
+        s_ref, f_ref = _closest_by_sampling(D0, D1, r0, r1)
+        assert f == pytest.approx(f_ref, abs=1e-8)
+        np.testing.assert_allclose(Ds, D0 + s * (D1 - D0), atol=1e-12)
+
+
+def test_swept_qp_equals_hand_built_rows():
+    """Continuous safety: each interval's two rows share the normal of the nominal's
+    closest point (found here by dense sampling), the first interval's start row is data
+    (x0 and the agents' observed positions Y0), and the two slacks are priced ρ·s* and
+    ρ·(1 − s*) (floored)."""
+    from cpjax.planning.qp.assemble import SLACK_PRICE_FLOOR, QPInputs, assemble_batch
+
+    cfg, st, x0, A, B, c, xs, us, Y, radius, goal, _ = _tiny_problem(safety="continuous")
+    assert st.swept and st.n_s == 4 and st.m == 8 + 4 + 4 + st.n
+    Y0 = np.array([[1.0, 0.6]])
+    inputs = QPInputs(x0, A, B, c, xs, us, Y, np.ones((2, 1), bool), radius, goal, 0.5, None, Y0)
+    data = assemble_batch(cfg, st, [inputs])[0]
+    P, q, Amat, lo, hi = dense(st, data)
+    # the intervals: [x0, p1] from Y0 (radius ε) to Y1, [p1, p2] from Y1 to Y2
+    ends = [
+        (x0[:2] - Y0[0], xs[1, :2] - Y[0, 0], cfg.eps, radius[0]),
+        (xs[1, :2] - Y[0, 0], xs[2, :2] - Y[1, 0], radius[0], radius[1]),
+    ]
+    R0 = 8
+    for k, (D0, D1, r0, r1) in enumerate(ends):
+        s, _ = _closest_by_sampling(D0, D1, r0, r1)
+        Ds = D0 + s * (D1 - D0)
+        nvec = Ds / np.linalg.norm(Ds)
+        if k == 0 and nvec @ D0 < r0:  # the first interval's normal is rotated
+            continue
+        end_row = np.zeros(st.n)
+        end_row[4 * k : 4 * k + 2] = nvec
+        end_row[12 + k] = 1
+        np.testing.assert_allclose(Amat[R0 + k], end_row, atol=1e-4)
+        assert lo[R0 + k] == pytest.approx(radius[k] + nvec @ Y[k, 0], abs=1e-4)
+        start_row = np.zeros(st.n)
+        if k == 1:
+            start_row[0:2] = nvec
+        start_row[14 + k] = 1
+        np.testing.assert_allclose(Amat[R0 + 2 + k], start_row, atol=1e-4)
+        Yp = Y0[0] if k == 0 else Y[0, 0]
+        rhs = r0 + nvec @ Yp - (nvec @ x0[:2] if k == 0 else 0.0)
+        assert lo[R0 + 2 + k] == pytest.approx(rhs, abs=1e-4)
+        assert q[12 + k] == pytest.approx(cfg.rho * max(s, SLACK_PRICE_FLOOR), rel=1e-3)
+        assert q[14 + k] == pytest.approx(cfg.rho * max(1 - s, SLACK_PRICE_FLOOR), rel=1e-3)
+
+
+def test_the_first_interval_normal_keeps_its_start_row_reachable():
+    """Where the nominal's normal leaves the (fixed) start short of r0, it is rotated
+    towards the start just enough that the start row holds with equality."""
+    from cpjax.planning.qp.assemble import first_interval_normal
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        D0 = rng.normal(0, 1, 2) * 2
+        r0 = rng.uniform(0.1, 0.9) * np.linalg.norm(D0)
+        ang = rng.uniform(0, 2 * np.pi)
+        n = np.array([np.cos(ang), np.sin(ang)])
+        out = first_interval_normal(n[None], D0[None], np.array([r0]))[0]
+        assert np.linalg.norm(out) == pytest.approx(1.0)
+        if n @ D0 >= r0:
+            np.testing.assert_allclose(out, n)
+        else:
+            assert out @ D0 == pytest.approx(r0, abs=1e-9)
+            # rotated on n's side of D0, so no further than needed from n
+            assert out @ n >= (D0 / np.linalg.norm(D0)) @ n - 1e-9
 
 
 def test_osqp_agrees_with_a_second_solver():

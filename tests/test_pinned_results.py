@@ -30,7 +30,7 @@ def test_committed_mpc_benchmark_costs_are_reproduced(backend):
 
     bench = _bench()
     doc = json.loads((ROOT / "results/bench/mpc.json").read_text())
-    cfg = MPCConfig()
+    cfg = MPCConfig(safety="samples")  # the committed benchmark: the sample-time planner
     rng = np.random.default_rng(doc["provenance"]["seed"])
     T = 20
     present = np.ones((T, 3), bool)

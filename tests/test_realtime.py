@@ -21,7 +21,7 @@ from cpjax.types import USABLE, Status
 
 T = 10
 BASE = dict(dt=0.25, slack=True, rho=1e4, eps=0.3, max_iter=40, max_iter_warm=8)
-CONVERGED = MPCConfig(**BASE)
+CONVERGED = MPCConfig(**BASE, slack_rescue=True)  # like for like: both rescue slack plans
 FAST = MPCConfig.realtime(**BASE)
 X0 = np.array([-3.0, 0.0, 0.0, 0.0])
 GOAL = np.array([3.0, 0.0])

@@ -18,6 +18,7 @@ from cpjax.episodes.reference import IpoptSolvers, ipopt_closed_loop  # noqa: E4
 from cpjax.episodes.runner import Predictions  # noqa: E402
 from cpjax.planning import MPCConfig, Status, solve_mpc  # noqa: E402
 from cpjax.planning.dynamics import Bicycle  # noqa: E402
+from cpjax.planning.feasibility import violations  # noqa: E402
 from cpjax.planning.reference_ipopt import (  # noqa: E402
     IpoptDuals,
     IpoptMPC,
@@ -52,24 +53,39 @@ def _clearance(cfg, x, Y, C):
     return float((d - (cfg.eps + cfg.L * C)[:, None]).min())
 
 
-def test_soft_regions_agree_with_the_sqp_on_cost_and_clearance():
+@pytest.mark.parametrize("safety", ["samples", "continuous"])
+def test_soft_regions_agree_with_the_sqp_on_cost_and_clearance(safety):
     # agent 0 reaches the robot before it can get away from rest: both need ≈ 0.25 m of
-    # slack, and both find the same plan around the others
+    # slack, and both find the same plan around the others. Under continuous safety the
+    # slack is forced over whole intervals; there the SQP needs the exact-penalty rule
+    # for the goal and the corrections (MPCConfig.realtime's) to come within 5 % of
+    # Ipopt's J (without them it stalls 27 % above: the goal's Maratos effect), and its
+    # merit J + ρ Σ(violation) within 0.5 %
     T = 20
-    x0, goal, Y, C = _crossing(T, SOFT)
+    cfg = dataclasses.replace(SOFT, safety=safety)
+    if safety == "continuous":
+        cfg = dataclasses.replace(cfg, adaptive_penalty=True, soc_steps=3)
+    x0, goal, Y, C = _crossing(T, cfg)
     present = np.ones((T, 3), bool)
-    s = solve_mpc(SOFT, x0, Y, present, C, goal)
-    u0 = initial_inputs(SOFT, x0, goal, T)
-    r = IpoptMPC(SOFT, T, T, 3).solve(x0, Y, present, C, goal, u0, _rollout(SOFT, x0, u0))
+    s = solve_mpc(cfg, x0, Y, present, C, goal)
+    u0 = initial_inputs(cfg, x0, goal, T)
+    r = IpoptMPC(cfg, T, T, 3).solve(x0, Y, present, C, goal, u0, _rollout(cfg, x0, u0))
     assert s.status is Status.SOLVED and r.outcome is Status.SOLVED and r.success
-    assert r.cost == pytest.approx(s.cost, rel=0.01)
+    rel = 0.01 if safety == "samples" else 0.06  # measured 4.7-5.3 % (continuous)
+    assert r.cost == pytest.approx(s.cost, rel=rel)
     assert r.slack == pytest.approx(s.slack, abs=2e-3) and r.slack > 0.1
-    assert _clearance(SOFT, r.x, Y, C) == pytest.approx(_clearance(SOFT, s.x, Y, C), abs=2e-3)
+    radius = cfg.eps + cfg.L * C
+    reg_s, _ = violations(cfg, s.x, Y, present, radius, goal, False)
+    reg_r, _ = violations(cfg, r.x, Y, present, radius, goal, False)
+    merit_s, merit_r = s.cost + cfg.rho * reg_s.sum(), r.cost + cfg.rho * reg_r.sum()
+    assert merit_s == pytest.approx(merit_r, rel=0.005)
+    if safety == "samples":
+        assert _clearance(cfg, r.x, Y, C) == pytest.approx(_clearance(cfg, s.x, Y, C), abs=2e-3)
     # Ipopt's states are the bicycle's rollout of its inputs (multiple shooting, converged)
     np.testing.assert_allclose(r.x, _rollout(SOFT, x0, r.u), atol=1e-4)
     # the slack variables are the region violations, priced at ρ in the objective
     assert r.s.max() == pytest.approx(r.slack, abs=1e-6)
-    assert r.objective == pytest.approx(r.cost + SOFT.rho * r.s.sum(), rel=1e-6)
+    assert r.objective == pytest.approx(r.cost + cfg.rho * r.s.sum(), rel=1e-6)
 
 
 def test_a_region_the_robot_starts_in_is_paid_for_with_slack():
@@ -108,7 +124,8 @@ def test_status_mapping_and_the_shift_of_the_multipliers():
     assert ipopt_status("Infeasible_Problem_Detected") is Status.INFEASIBLE
     assert ipopt_status("Maximum_Iterations_Exceeded") is Status.SOLVER_ERROR
     assert ipopt_status("Restoration_Failed") is Status.SOLVER_ERROR
-    old, new = nlp_layout(SOFT, 4, 2, 3), nlp_layout(SOFT, 3, 2, 3)
+    samples = dataclasses.replace(SOFT, safety="samples")
+    old, new = nlp_layout(samples, 4, 2, 3), nlp_layout(samples, 3, 2, 3)
     # each multiplier holds its block's number * 100 + stage * 10 + column
     blocks = [old.w_blocks(), old.g_blocks()]
     vecs = [
@@ -128,14 +145,33 @@ def test_status_mapping_and_the_shift_of_the_multipliers():
     np.testing.assert_array_equal(s[0], 200 + 10 + np.arange(3))  # stage 1 -> 0
     np.testing.assert_array_equal(s[1], 0)  # a region step the old solve did not have
     goal = d.lam_g[-new.goal_rows :]
-    np.testing.assert_array_equal(goal, 200 + np.arange(new.goal_rows))  # kept as it was
+    np.testing.assert_array_equal(goal, 300 + np.arange(new.goal_rows))  # kept as it was
     assert shift_duals(d, new) is d
     # at M = 1 the terminal polygon is data (as in the SQP): no goal rows
     assert nlp_layout(SOFT, 1, 1, 3).goal_rows == 0
+    # continuous safety: a θ block (the separating directions) after the slacks, and the
+    # intervals' start rows after the end rows, both shifted stage by stage
+    old, new = nlp_layout(SOFT, 4, 2, 3), nlp_layout(SOFT, 3, 2, 3)
+    assert old.swept and old.n_w == 6 * 4 + 2 * 6 and old.n_g == 16 + 6 + 6 + old.goal_rows
+    vecs = [
+        np.concatenate(
+            [
+                (100 * i + 10 * np.arange(k)[:, None] + np.arange(w)[None]).ravel()
+                for i, (k, w, _) in enumerate(bl)
+            ]
+        ).astype(float)
+        for bl in (old.w_blocks(), old.g_blocks())
+    ]
+    d = shift_duals(IpoptDuals(old, *vecs), new)
+    th = d.lam_w[6 * 3 + 6 :].reshape(2, 3)
+    np.testing.assert_array_equal(th[0], 300 + 10 + np.arange(3))
+    starts = d.lam_g[12 + 6 : 12 + 12].reshape(2, 3)
+    np.testing.assert_array_equal(starts[0], 200 + 10 + np.arange(3))
 
 
 T = 8
 CFG = MPCConfig(max_iter=30, dt=0.25, eps=0.5, slack=True, rho=1e4)
+REALTIME_KEYS = dict(rti=True, shared_cold_start=True, adaptive_penalty=True, soc_steps=3)
 X0 = np.array([-3.0, 0.0, 0.0, 0.0])
 GOAL = np.array([3.0, 0.0])
 
@@ -174,9 +210,21 @@ def test_ipopt_closed_loop_runs_the_runners_episodes_and_costs_agree():
     for b in range(3):
         np.testing.assert_allclose(_rollout(CFG, X0, r.u[b]), r.x[b], atol=1e-4)
     assert r.goal_reached.all()
-    assert np.all(r.margin >= 0.3 - 1e-3) and np.any(r.margin < 0.31)  # regions active
-    sqp = run_episodes(CFG, None, table, ep, X0, GOAL, predictions=pred)
-    np.testing.assert_allclose(r.cost, sqp.cost, rtol=0.03)
+    # regions active: the robot rides them, between the samples too (continuous safety)
+    assert np.all(r.margin_cont >= 0.3 - 1e-3) and np.any(r.margin_cont < 0.31)
+    # the studies' SQP (real-time iterations, the shared cold start, the goal's exact
+    # penalty) on the same episodes: here, with Δ = 0.25 s and walkers crossing mid-path,
+    # its shared-normal rows cost up to 6 % more than Ipopt's exact intervals (measured
+    # 3-6 %; on scenario 1's Δ = 1/8 s the two agree to 0.1 % on average, docs/mpc.md);
+    # the sample-time planners agree within 3 %
+    fast = MPCConfig.realtime(**{**dataclasses.asdict(CFG), **REALTIME_KEYS})
+    sqp = run_episodes(fast, None, table, ep, X0, GOAL, predictions=pred)
+    np.testing.assert_allclose(sqp.cost, r.cost, rtol=0.07)
+    assert (sqp.cost >= r.cost - 1e-6).mean() >= 2 / 3  # Ipopt's exact form is the looser
+    samples = dataclasses.replace(CFG, safety="samples")
+    r_s = ipopt_closed_loop(samples, table, ep, X0, GOAL, predictions=pred)
+    sqp_s = run_episodes(samples, None, table, ep, X0, GOAL, predictions=pred)
+    np.testing.assert_allclose(r_s.cost, sqp_s.cost, rtol=0.03)
     # the same solvers again: nothing new is built, the same episodes come back
     again = ipopt_closed_loop(CFG, table, ep, X0, GOAL, predictions=pred, solvers=solvers)
     assert solvers.built == T

@@ -336,19 +336,48 @@ def test_correct_regions_on_the_same_scene_hold():
 
 def test_exact_regions_can_still_be_tunnelled_between_samples():
     """Exact predictions and regions that all hold, pedestrians walking head-on along the
-    robot's path: the planner keeps every sample-time margin ≥ 0 yet jumps across the
-    pedestrians between two samples (1 m of relative motion per step against a 0.55 m
-    radius). Only the continuous margin sees it, and the verdict is VIOLATED: the
-    sample-time theorem held, the robot's safety did not."""
+    robot's path: the sample-time planner (the paper's, ``safety="samples"``) keeps every
+    sample-time margin ≥ 0 yet jumps across the pedestrians between two samples (1 m of
+    relative motion per step against a 0.55 m radius). Only the continuous margin sees
+    it, and the verdict is VIOLATED: the sample-time theorem held, the robot's safety
+    did not."""
     table = _table(0.05)
     ep = _head_on(20, seed=2)
-    r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
+    cfg = dataclasses.replace(CFG, safety="samples")
+    r = run_episodes(cfg, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
     m = summarize(r, table)
     assert m["coverage_event"]["count"] == 20  # the regions held
     assert m["violations_at_samples"]["count"] == 0
     assert m["min_margin"]["at_samples"] >= -CFG.feas_tol
     assert m["violations"]["ci95"][0] > table.delta
     assert m["verdict"]["value"] == "VIOLATED"
+
+
+@pytest.mark.parametrize("mode", ["closed", "open"])
+def test_the_continuous_planner_does_not_tunnel(mode):
+    """The same head-on crossings with the continuous-time planner (the default): the
+    regions are kept over each whole interval between samples, so no chord crosses a
+    pedestrian and no margin between the samples is negative."""
+    table = _table(0.05)
+    ep = _head_on(20, seed=2)
+    assert CFG.safety == "continuous"
+    r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode=mode)
+    m = summarize(r, table)
+    assert r.safety == "continuous"
+    assert m["coverage_event"]["count"] == 20
+    assert m["violations"]["count"] == 0
+    assert r.margin_cont.min() >= -CFG.feas_tol
+    assert r.goal_reached.all()
+    samples = run_episodes(
+        dataclasses.replace(CFG, safety="samples"),
+        ConstantVelocity(),
+        table,
+        ep,
+        X0,
+        GOAL,
+        mode=mode,
+    )
+    assert summarize(samples, table)["violations"]["count"] >= 10  # the ablation tunnels
 
 
 def test_a_run_with_fallbacks_is_not_established():

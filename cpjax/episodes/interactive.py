@@ -48,6 +48,12 @@ def diagonal(scores: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
     return np.where(ok[None], R, 0.0), np.broadcast_to(ok, (B, H))
 
 
+def observed_at(pos, valid, s: int) -> np.ndarray:
+    """f64[B, N, 2]: positions pos f[B, S, N, 2] at absolute step s, NaN where not valid."""
+    p = np.asarray(pos[:, s], np.float64)
+    return np.where(np.asarray(valid)[:, s, :, None], p, np.nan)
+
+
 class ReplayedAgents:
     """The recorded agents, with the up-front prediction sweep (``predictions``: a
     :class:`~cpjax.episodes.runner.Predictions` of ``episodes``, of which the policy is
@@ -65,6 +71,10 @@ class ReplayedAgents:
 
     def present(self, t: int) -> np.ndarray:
         return self._valid[:, self.episodes.t0 + t]
+
+    def observed(self, t: int) -> np.ndarray:
+        """f64[B, N, 2]: the agents' positions at mission step t (NaN where absent)."""
+        return observed_at(self.episodes.pos, self._valid, self.episodes.t0 + t)
 
     def advance(self, t: int, x_t: np.ndarray, x_next: np.ndarray) -> None:
         pass  # the recordings do not react
@@ -148,6 +158,10 @@ class ReactiveAgents:
 
     def present(self, t: int) -> np.ndarray:
         return self.valid[:, self.t0 + t]
+
+    def observed(self, t: int) -> np.ndarray:
+        """f64[B, N, 2]: the agents' positions at mission step t (NaN where absent)."""
+        return observed_at(self.pos, self.valid, self.t0 + t)
 
     def advance(self, t: int, x_t: np.ndarray, x_next: np.ndarray) -> None:
         c = self.config

@@ -28,6 +28,7 @@ import numpy as np
 
 from cpjax.conformal.table import RegionTable
 from cpjax.data.trajectories import Trajectories
+from cpjax.episodes.interactive import observed_at
 from cpjax.episodes.plant import PLANTS
 from cpjax.episodes.runner import (
     SLACK_TOL,
@@ -177,18 +178,20 @@ def _run(cfg, table, episodes, x0, goal, H, predictions, solvers, restarts) -> B
         n_r = min(H, M)
         mpc = solvers.get(M, n_r, N)
         C = table.C[t, :n_r]
+        seen = observed_at(episodes.pos, valid, t0 + t)  # f64[B, N, 2]
         no_states = []  # episodes whose next initial point needs a rollout (fallbacks)
         for b in range(B):
             lam = None if duals[b] is None else shift_duals(duals[b], mpc.layout)
             present = np.broadcast_to(valid[b, t0 + t], (n_r, N))
             Y = pred[t, :n_r, :, :, b]
-            r = mpc.solve(x[b, t], Y, present, C, goal[b], guess_u[b], guess_x[b], lam)
+            Y0 = seen[b]
+            r = mpc.solve(x[b, t], Y, present, C, goal[b], guess_u[b], guess_x[b], lam, Y0)
             its, secs = r.iterations, r.time_s
             if t == 0 and restarts and _needs_restart(r):
                 for phi in cfg.cold_restarts:
                     u = _detour(guess_u[b], phi)
                     xg = plant.rollout(x0[b, None], u[None])[0]
-                    r2 = mpc.solve(x0[b], Y, present, C, goal[b], u, xg)
+                    r2 = mpc.solve(x0[b], Y, present, C, goal[b], u, xg, None, Y0)
                     its, secs = its + r2.iterations, secs + r2.time_s
                     if _rank(r2) < _rank(r):
                         r = r2

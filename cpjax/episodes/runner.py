@@ -89,6 +89,9 @@ class BatchResult:
       agent_pos: f32[B, T+1, N, 2] the agents' positions at mission steps 0..T when they
         reacted to the robot (the recordings they produced; margins and scores are
         measured against them); None for replayed recordings.
+      safety: where the planner kept its regions (``MPCConfig.safety``): "continuous"
+        (over each interval between samples) or "samples" (at the sample times only);
+        None where unknown (files written before the option, other planners).
     """
 
     mode: str
@@ -114,6 +117,7 @@ class BatchResult:
     C_used: np.ndarray | None = None  # f64[B, T, H] the radii planned with
     policy: str = "fixed"
     agent_pos: np.ndarray | None = None  # f32[B, T+1, N, 2] reactive agents only
+    safety: str | None = None  # "continuous" | "samples" (MPCConfig.safety); None: unknown
 
     @property
     def B(self) -> int:
@@ -204,6 +208,7 @@ class BatchResult:
             H=self.H,
             L=self.L,
             policy=np.array(self.policy),
+            safety=np.array(self.safety or ""),
             **arrays,
             **extra,
         )
@@ -221,6 +226,7 @@ class BatchResult:
         kw["H"] = int(kw.get("H", 0))
         kw["L"] = float(kw.get("L", 1.0))
         kw["policy"] = str(kw.get("policy", "fixed"))
+        kw["safety"] = str(kw.get("safety", "")) or None
         return cls(**kw)
 
     def take(self, idx) -> BatchResult:
@@ -437,14 +443,15 @@ def run_episodes(
     try:
         if mode == "open":
             C_used[:] = policy.table.C  # a FixedTable (checked above)
-            Y0, present0 = agents.forecast(0), agents.present(0)
+            Y_0, present0, seen0 = agents.forecast(0), agents.present(0), agents.observed(0)
             problems = [
                 MPCProblem(
                     x0=x0[b],
-                    Y=Y0[:T, :, :, b],
+                    Y=Y_0[:T, :, :, b],
                     present=np.broadcast_to(present0[b], (T, N)),
                     C=C_used[b, 0, :T],
                     goal=goal[b],
+                    Y0=seen0[b],
                 )
                 for b in range(B)
             ]
@@ -472,6 +479,7 @@ def run_episodes(
                 C_t, state = policy.radii(state, t)
                 C_used[:, t] = C_t
                 Y_t, present_t = agents.forecast(t), agents.present(t)
+                seen_t = agents.observed(t)
                 problems = []
                 for b in range(B):
                     prev = plans[b]
@@ -485,6 +493,7 @@ def run_episodes(
                             u_init=None if prev is None else prev[1:],
                             warm=qps[b],
                             steps=M,  # a cold solve plans to the end of the mission
+                            Y0=seen_t[b],
                         )
                     )
                 if t == 0 and cfg.shared_cold_start:
@@ -613,6 +622,7 @@ def batch_result(
         H=int(H),
         L=float(cfg.L),
         C_used=C_used,
+        safety=cfg.safety,
     )
 
 

@@ -16,6 +16,13 @@ class MPCConfig:
       dt, length: the bicycle's Δ and l (Sec. 5: l = 1).
       eps: the safety distance ε in c(p, Y) = min_j ‖p − Y_j‖ − ε; L: Lipschitz constant
         of c (1 for this c).
+      safety: where the regions are kept. "continuous" (the default): over each whole
+        interval between two samples, with the robot and the predictions moving linearly
+        and the radius interpolated, starting from the agents' observed positions (radius
+        ε) at the current step, so that the chords between samples keep ε from every
+        agent that stays inside its regions (planning.feasibility; docs/safety.md).
+        "samples": at the sample times only (the paper's planner, kept for the ablation;
+        the robot can cut corners, or tunnel through an agent, between samples).
       phi_max, a_max: steering (rad) and acceleration (m/s²) bounds.
       v_min, v_max: speed bounds (m/s). box: workspace (x_min, x_max, y_min, y_max).
       w_v: weight of Σ v² (the paper's J). w_u: small input regularisation.
@@ -62,6 +69,11 @@ class MPCConfig:
         mission and back in the second (a detour left or right); the best result is
         kept (SOLVED over MAX_ITER over failures, then lower cost). From rest the
         straight guess can leave the SQP in a poor basin next to an agent.
+      slack_rescue: with slack on, a usable plan that still needs region slack is solved
+        again to convergence from the straight guess, the cold restarts' detours and
+        braking, keeping the plan with the least slack (planning.sqp.core.
+        sqp_with_restarts): slack only where none of them finds a plan without it.
+        On in :meth:`realtime`.
       exact_hessian: add the dynamics' Lagrangian curvature (from the QP duals, per
         stage, PSD-projected) to the QP Hessian; needs a backend that returns duals
         (OSQP). Without it the SQP is Gauss-Newton-like and converges linearly.
@@ -75,6 +87,7 @@ class MPCConfig:
     length: float = 1.0
     eps: float = 0.0
     L: float = 1.0
+    safety: str = "continuous"
     phi_max: float = 0.6
     a_max: float = 8.0
     v_min: float = 0.0
@@ -101,6 +114,7 @@ class MPCConfig:
     cold_funnel: float = 0.03
     soc_steps: int = 0
     cold_restarts: tuple[float, ...] = (0.15, -0.15, 0.3, -0.3)
+    slack_rescue: bool = False
     tol: float = 1e-3
     trust_init: float = 0.5
     trust_max: float = 2.0
@@ -148,6 +162,12 @@ class MPCConfig:
             raise ValueError(
                 f"MPCConfig.box must be (x_min, x_max, y_min, y_max) with min < max; got {bx}."
             )
+        if self.safety not in SAFETY_MODES:
+            raise ValueError(
+                f"MPCConfig.safety must be one of {SAFETY_MODES}; got {self.safety!r} "
+                '("continuous": the regions kept between samples too; "samples": the paper\'s '
+                "sample-time planner)."
+            )
         if self.goal_mode not in ("terminal", "cost"):
             raise ValueError(f"goal_mode must be 'terminal' or 'cost'; got {self.goal_mode!r}.")
         if self.dt <= 0 or self.length <= 0:
@@ -169,5 +189,10 @@ class MPCConfig:
         return np.array([self.phi_max, self.a_max])
 
 
+#: the planner's safety modes (:attr:`MPCConfig.safety`)
+SAFETY_MODES = ("continuous", "samples")
+
 #: the fields :meth:`MPCConfig.realtime` sets
-REALTIME = dict(rti=True, shared_cold_start=True, adaptive_penalty=True, soc_steps=3)
+REALTIME = dict(
+    rti=True, shared_cold_start=True, adaptive_penalty=True, soc_steps=3, slack_rescue=True
+)

@@ -1,11 +1,17 @@
 """How far a rollout is from meeting the MPC's constraints: the one definition the SQP's
-merit, its SOLVED/INFEASIBLE test and the benchmarks' agreement checks use."""
+merit, its SOLVED/INFEASIBLE test and the benchmarks' agreement checks use.
+
+Two safety modes (``MPCConfig.safety``): ``"samples"`` (the paper's planner) keeps
+‖p_k − Ŷ_{k,j}‖ ≥ r_k at the sample times only; ``"continuous"`` keeps the whole interval
+between two samples (:mod:`cpjax.planning.geometry`).
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.geometry import swept_terms
 from cpjax.planning.qp.assemble import goal_polygon
 
 
@@ -17,16 +23,24 @@ def violations(
     radius: np.ndarray,
     goal: np.ndarray,
     goal_rows: bool = True,
+    Y0: np.ndarray | None = None,
 ) -> tuple[np.ndarray, float]:
     """(region violation f64[n_r, N], goal violation) of a rollout xs f64[M+1, 4] (m).
 
-    Region: max(0, r_k − ‖p_k − Ŷ_{k,j}‖) for present agents, r = ε + L·C. Goal (terminal
-    mode, when the goal rows are posed): how far p_M lies outside the goal polygon.
+    Region: for present agents, max(0, r_k − ‖p_k − Ŷ_{k,j}‖) at the samples
+    (``cfg.safety == "samples"``), or max(0, −min_s f(s)) over interval k (``"continuous"``,
+    see the module docstring; ``Y0`` f[N, 2] the agents' observed positions, NaN or None
+    where unknown); r = ε + L·C. Goal (terminal mode, when the goal rows are posed): how
+    far p_M lies outside the goal polygon.
     """
     n_r = Y.shape[0]
-    diff = xs[1 : n_r + 1, None, :2] - Y
-    d = np.sqrt(np.einsum("kjd,kjd->kj", diff, diff))
-    reg = np.where(present, np.maximum(radius[:, None] - d, 0.0), 0.0)
+    if cfg.safety == "continuous":
+        _, f, _ = swept_terms(xs[:n_r, :2], xs[1 : n_r + 1, :2], Y, radius, cfg.eps, Y0)
+        reg = np.where(present, np.maximum(-f, 0.0), 0.0)
+    else:
+        diff = xs[1 : n_r + 1, None, :2] - Y
+        d = np.sqrt(np.einsum("kjd,kjd->kj", diff, diff))
+        reg = np.where(present, np.maximum(radius[:, None] - d, 0.0), 0.0)
     goal_v = 0.0
     if cfg.goal_mode == "terminal" and goal_rows:
         normals, apothem = goal_polygon(cfg.goal_sides)

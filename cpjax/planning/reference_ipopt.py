@@ -13,6 +13,17 @@ It has no trust region or proximal term. The regions, r_k = ε + L·C_k for pres
   smooth at 0), and the cost J + ρ Σ s. At the optimum s = max(0, r − ‖p − Ŷ‖), so this
   is the SQP's merit J + ρ Σ (region violation).
 
+With ``cfg.safety == "continuous"`` the regions hold over each whole interval between
+samples (:mod:`cpjax.planning.geometry`), as a smooth NLP with one more variable per
+interval and agent, the angle θ_{k,j} of a separating direction n = (cos θ, sin θ):
+nᵀ(p_{k−1} − Ŷ_{k−1,j}) ≥ r_{k−1} and nᵀ(p_k − Ŷ_{k,j}) ≥ r_k (+ s_{k,j} in the soft
+form). Both are linear in s along the interval, so they hold over it; conversely the
+direction of the interval's closest point separates whenever the interval keeps out
+(min_s ‖D(s)‖ − r(s) = max_n min over the two ends of nᵀD − r, by the minimax theorem),
+so the formulation is exact, and at the optimum s = max(0, −min_s (‖D(s)‖ − r(s))), the
+SQP's continuous violation. The first interval starts at x_0 and the agents' observed
+positions Y0 (radius ε); without them it is kept at its end only.
+
 A solve reports its :class:`~cpjax.types.Status` mapped from Ipopt's return status
 (:func:`ipopt_status`), and its multipliers (:class:`IpoptDuals`), which
 :func:`shift_duals` moves one stage on for the next closed-loop step.
@@ -28,6 +39,7 @@ import numpy as np
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import violations
+from cpjax.planning.geometry import swept_terms
 from cpjax.planning.qp.assemble import goal_polygon
 from cpjax.types import Status
 
@@ -65,9 +77,11 @@ def ipopt_status(return_status: str) -> Status:
 class NLPLayout:
     """Where the blocks of one problem shape sit in the NLP.
 
-    Variables w = [u f[M, 2], x_1..x_M f[M, 4], s f[n_r, N] (soft regions only)];
-    constraints g = [dynamics f[M, 4], regions f[n_r, N], goal f[goal_rows]], each block
-    flattened row-major (stage first).
+    Variables w = [u f[M, 2], x_1..x_M f[M, 4], s f[n_r, N] (soft regions only),
+    θ f[n_r, N] (continuous safety only)]; constraints g = [dynamics f[M, 4], regions
+    f[n_r, N] (at the intervals' ends), regions at the intervals' starts f[n_r, N]
+    (continuous safety only), goal f[goal_rows]], each block flattened row-major (stage
+    first).
     """
 
     M: int
@@ -75,26 +89,42 @@ class NLPLayout:
     N: int
     slack: bool
     goal_rows: int
+    swept: bool = False
 
     @property
     def n_s(self) -> int:
         return self.n_r * self.N if self.slack else 0
 
     @property
+    def n_th(self) -> int:
+        return self.n_r * self.N if self.swept else 0
+
+    @property
     def n_w(self) -> int:
-        return 6 * self.M + self.n_s
+        return 6 * self.M + self.n_s + self.n_th
 
     @property
     def n_g(self) -> int:
-        return 4 * self.M + self.n_r * self.N + self.goal_rows
+        return 4 * self.M + self.n_r * self.N + self.n_th + self.goal_rows
 
     def w_blocks(self) -> tuple[tuple[int, int, bool], ...]:
-        """(stages, width, staged) of u, x, s in w's order (staged: one row a stage)."""
-        return ((self.M, 2, True), (self.M, 4, True), (self.n_r if self.slack else 0, self.N, True))
+        """(stages, width, staged) of u, x, s, θ in w's order (staged: one row a stage)."""
+        return (
+            (self.M, 2, True),
+            (self.M, 4, True),
+            (self.n_r if self.slack else 0, self.N, True),
+            (self.n_r if self.swept else 0, self.N, True),
+        )
 
     def g_blocks(self) -> tuple[tuple[int, int, bool], ...]:
-        """(stages, width, staged) of the dynamics, region and goal rows in g's order."""
-        return ((self.M, 4, True), (self.n_r, self.N, True), (1, self.goal_rows, False))
+        """(stages, width, staged) of the dynamics, region (ends, starts) and goal rows in
+        g's order."""
+        return (
+            (self.M, 4, True),
+            (self.n_r, self.N, True),
+            (self.n_r if self.swept else 0, self.N, True),
+            (1, self.goal_rows, False),
+        )
 
 
 def nlp_layout(cfg: MPCConfig, M: int, n_r: int, N: int) -> NLPLayout:
@@ -104,7 +134,7 @@ def nlp_layout(cfg: MPCConfig, M: int, n_r: int, N: int) -> NLPLayout:
     if not 1 <= n_r <= M or N < 0:
         raise ValueError(f"need 1 <= n_r <= M and N >= 0; got M={M}, n_r={n_r}, N={N}.")
     goal_rows = cfg.goal_sides if cfg.goal_mode == "terminal" and M > 1 else 0
-    return NLPLayout(M, n_r, N, bool(cfg.slack), goal_rows)
+    return NLPLayout(M, n_r, N, bool(cfg.slack), goal_rows, cfg.safety == "continuous")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,7 +171,7 @@ def shift_duals(duals: IpoptDuals, layout: NLPLayout) -> IpoptDuals:
     old = duals.layout
     if old == layout:
         return duals
-    if old.N != layout.N or old.slack != layout.slack:
+    if old.N != layout.N or old.slack != layout.slack or old.swept != layout.swept:
         raise ValueError(f"cannot shift the multipliers of {old} to {layout}.")
     return IpoptDuals(
         layout,
@@ -213,11 +243,14 @@ class IpoptMPC:
         U = ca.SX.sym("u", 2, M)  # column k: u_k
         X = ca.SX.sym("x", 4, M)  # column k: x_{k+1}
         S = ca.SX.sym("s", N, n_r) if lay.slack else None  # column k: s_{k, :}
+        Th = ca.SX.sym("th", N, n_r) if lay.swept else None  # column k: θ_{k, :}
         x0 = ca.SX.sym("x0", 4)
         g = ca.SX.sym("goal", 2)
         R = ca.SX.sym("r", n_r)
         act = ca.SX.sym("act", N, n_r)
         Y = ca.SX.sym("Y", 2 * N, n_r)  # column k: (x, y) of agent 0, 1, ...
+        Y0 = ca.SX.sym("Y0", 2 * N)  # the agents' observed positions (interval 1's start)
+        act0 = ca.SX.sym("act0", N)  # 1 where Y0 is known
         d, ell = cfg.dt, cfg.length
         dyn = []
         prev = x0
@@ -232,12 +265,25 @@ class IpoptMPC:
             )
             dyn.append(X[:, k] - nxt)
             prev = X[:, k]
-        reg = []
+        reg, reg_start = [], []
         for k in range(n_r):
             for j in range(N):
                 dx = X[0, k] - Y[2 * j, k]
                 dy = X[1, k] - Y[2 * j + 1, k]
-                if lay.slack:
+                s_kj = S[j, k] if lay.slack else 0
+                if lay.swept:
+                    # a separating direction for the whole interval (module docstring);
+                    # inactive agents get act = 0: the rows read s >= 0
+                    c, sn = ca.cos(Th[j, k]), ca.sin(Th[j, k])
+                    reg.append(act[j, k] * (c * dx + sn * dy - R[k]) + s_kj)
+                    if k == 0:
+                        px, py = x0[0] - Y0[2 * j], x0[1] - Y0[2 * j + 1]
+                        a0, r0 = act[j, 0] * act0[j], cfg.eps
+                    else:
+                        px, py = X[0, k - 1] - Y[2 * j, k - 1], X[1, k - 1] - Y[2 * j + 1, k - 1]
+                        a0, r0 = act[j, k] * act[j, k - 1], R[k - 1]
+                    reg_start.append(a0 * (c * px + sn * py - r0) + s_kj)
+                elif lay.slack:
                     reg.append(ca.sqrt(dx**2 + dy**2 + ROOT_SMOOTHING) + S[j, k] - act[j, k] * R[k])
                 else:
                     # inactive agents get act = 0: the constraint reads 0 >= 0
@@ -255,9 +301,14 @@ class IpoptMPC:
         J = objective.mpc_cost(cfg, X[3, :], U, X[0:2, M - 1], g, sumsq=ca.sumsqr)
         f = J + cfg.rho * ca.sum1(ca.vec(S)) if lay.slack else J
         self._J = ca.Function("J", [U, X, g], [J])
-        w = ca.vertcat(ca.vec(U), ca.vec(X), *([ca.vec(S)] if lay.slack else []))
-        p = ca.vertcat(x0, g, R, ca.vec(act), ca.vec(Y))
-        nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*dyn, *reg, *goal)}
+        w = ca.vertcat(
+            ca.vec(U),
+            ca.vec(X),
+            *([ca.vec(S)] if lay.slack else []),
+            *([ca.vec(Th)] if lay.swept else []),
+        )
+        p = ca.vertcat(x0, g, R, ca.vec(act), ca.vec(Y), Y0, act0)
+        nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*dyn, *reg, *reg_start, *goal)}
         opts = {
             "print_time": False,
             "error_on_fail": False,
@@ -278,9 +329,10 @@ class IpoptMPC:
         hi_u = -lo_u
         lo_x = np.tile([cfg.box[0], cfg.box[2], -np.inf, cfg.v_min], M)
         hi_x = np.tile([cfg.box[1], cfg.box[3], np.inf, cfg.v_max], M)
-        self._lbw = np.concatenate([lo_u, lo_x, np.zeros(lay.n_s)])
-        self._ubw = np.concatenate([hi_u, hi_x, np.full(lay.n_s, np.inf)])
-        n_reg = n_r * N
+        free = np.full(lay.n_th, np.inf)
+        self._lbw = np.concatenate([lo_u, lo_x, np.zeros(lay.n_s), -free])
+        self._ubw = np.concatenate([hi_u, hi_x, np.full(lay.n_s, np.inf), free])
+        n_reg = n_r * N + lay.n_th
         self._lbg = np.concatenate(
             [np.zeros(4 * M), np.zeros(n_reg), np.full(lay.goal_rows, -np.inf)]
         )
@@ -289,7 +341,7 @@ class IpoptMPC:
         )
         self._last: IpoptDuals | None = None
 
-    def solve(self, x0, Y, present, C, goal, u_init, x_init, lam_init=None) -> IpoptResult:
+    def solve(self, x0, Y, present, C, goal, u_init, x_init, lam_init=None, Y0=None) -> IpoptResult:
         """Solve from an initial point.
 
         Args:
@@ -300,6 +352,8 @@ class IpoptMPC:
             start at max(0, r − ‖p − Ŷ‖) of x_init.
           lam_init: :class:`IpoptDuals` of this shape (e.g. :func:`shift_duals` of the
             previous step's), or None.
+          Y0: f[N, 2] the agents' observed positions now (NaN where unknown), where the
+            first interval starts under continuous safety; None: unknown.
         """
         start = time.perf_counter()
         cfg, lay = self.cfg, self.layout
@@ -316,11 +370,28 @@ class IpoptMPC:
                 False, "infinite_region", u_init, x_init, nan, 0, elapsed, Status.INFEASIBLE
             )
         radius = np.where(np.isfinite(radius), radius, 0.0)
+        N = self.N
+        Y0 = np.full((N, 2), np.nan) if Y0 is None else np.asarray(Y0, np.float64)
+        known0 = np.isfinite(Y0).all(axis=1)
         p = np.concatenate(
-            [x0, goal, radius, present.ravel(), Y.reshape(self.n_r, -1).ravel()]
+            [
+                x0,
+                goal,
+                radius,
+                present.ravel(),
+                Y.reshape(self.n_r, -1).ravel(),
+                np.where(known0[:, None], Y0, 0.0).ravel(),
+                known0.astype(np.float64),
+            ]
         )  # act and Y are (agent[, xy]) x stage, column-major: stage-major rows here
-        reg0, _ = violations(cfg, x_init, Y, present, radius, goal, False)
-        w0 = np.concatenate([u_init.ravel(), x_init[1:].ravel(), reg0.ravel()[: lay.n_s]])
+        reg0, _ = violations(cfg, x_init, Y, present, radius, goal, False, Y0)
+        th0 = np.zeros(lay.n_th)
+        if lay.swept:
+            _, _, Ds = swept_terms(
+                x_init[: self.n_r, :2], x_init[1 : self.n_r + 1, :2], Y, radius, cfg.eps, Y0
+            )
+            th0 = np.arctan2(Ds[..., 1], Ds[..., 0]).ravel()
+        w0 = np.concatenate([u_init.ravel(), x_init[1:].ravel(), reg0.ravel()[: lay.n_s], th0])
         args = dict(x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
         solver = self._solver
         if lam_init is not None:
@@ -333,11 +404,11 @@ class IpoptMPC:
         w = sol["x"].full().ravel()
         u = w[: 2 * self.M].reshape(self.M, 2)
         x = np.vstack([x0, w[2 * self.M : 6 * self.M].reshape(self.M, 4)])
-        s = w[6 * self.M :].reshape(self.n_r, self.N) if lay.slack else None
+        s = w[6 * self.M : 6 * self.M + lay.n_s].reshape(self.n_r, self.N) if lay.slack else None
         status = str(st.get("return_status"))
         outcome = ipopt_status(status)
         ok = outcome is Status.SOLVED
-        reg, _ = violations(cfg, x, Y, present, radius, goal, False)
+        reg, _ = violations(cfg, x, Y, present, radius, goal, False, Y0)
         duals = None
         if ok:
             duals = IpoptDuals(lay, sol["lam_x"].full().ravel(), sol["lam_g"].full().ravel())

@@ -14,9 +14,14 @@ import numpy as np
 
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.geometry import interval_ends, swept_terms
 from cpjax.planning.qp.layout import QPStructure
 
 INF = np.inf
+
+#: the smallest weight of a swept interval's two slack prices (ρ·max(s*, floor),
+#: ρ·max(1 − s*, floor)): a row whose end is not the closest point stays priced
+SLACK_PRICE_FLOOR = 0.05
 
 
 @dataclasses.dataclass
@@ -52,6 +57,7 @@ class QPInputs:
     goal: np.ndarray
     trust: float
     blocks: np.ndarray | None = None
+    Y0: np.ndarray | None = None  # f64[N, 2] agents' observed positions (NaN: unknown)
 
 
 @functools.lru_cache(maxsize=16)
@@ -62,6 +68,24 @@ def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
     normals = np.stack([np.cos(ang), np.sin(ang)], -1)
     normals.flags.writeable = False
     return normals, float(np.cos(np.pi / sides))
+
+
+def first_interval_normal(n: np.ndarray, D0: np.ndarray, r0: np.ndarray) -> np.ndarray:
+    """The normals f64[..., 2] of the first interval, whose start D0 f[..., 2] (robot −
+    agent now) is data: where the nominal's normal n leaves D0 short of r0 (nᵀD0 < r0),
+    it is rotated towards D0/‖D0‖ just far enough that nᵀD0 = r0, so the interval's
+    start row holds and its end row asks for a reachable half-plane; where ‖D0‖ < r0
+    (a collision now, no plan keeps out) it is D0/‖D0‖."""
+    d = np.linalg.norm(D0, axis=-1)
+    u0 = D0 / np.maximum(d, 1e-12)[..., None]
+    short = np.sum(n * D0, axis=-1) < r0
+    phi = np.arccos(np.clip(r0 / np.maximum(d, 1e-12), -1.0, 1.0))  # angle from u0
+    side = np.sign(u0[..., 0] * n[..., 1] - u0[..., 1] * n[..., 0])  # n's side of u0
+    side = np.where(side == 0, 1.0, side)
+    ang = np.arctan2(u0[..., 1], u0[..., 0]) + side * phi
+    rotated = np.stack([np.cos(ang), np.sin(ang)], -1)
+    out = np.where((short & (d > 1e-12))[..., None], rotated, n)
+    return out
 
 
 def assemble(
@@ -80,7 +104,9 @@ def assemble(
     trust: float,
     blocks: np.ndarray | None = None,
 ) -> QPData:
-    """The QP values around the nominal trajectory.
+    """The QP values around the nominal trajectory (no observed agent positions: with a
+    swept structure the first interval is kept at its end; pass :class:`QPInputs` with
+    ``Y0`` to :func:`assemble_batch` for the whole interval).
 
     Args:
       x0: f64[4] current state x_t. A, B, c: the linearisation along the nominal,
@@ -113,10 +139,27 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
     P, q = objective.qp_cost_terms(cfg, st, us, goal)
     # A values in the pattern's order
     p_nom = xs[:, 1 : n_r + 1, :2]  # [b, n_r, 2]
-    diff = p_nom[:, :, None, :] - Y  # [b, n_r, N, 2]
+    if st.swept:
+        # each interval [k-1, k] is kept by two rows sharing the normal n* of the
+        # nominal's closest point (geometry.swept_terms): nᵀ(p_k − Ŷ_k) >= r_k and
+        # nᵀ(p_{k-1} − Ŷ_{k-1}) >= r_{k-1}, p_0 = x0 moved to the bound
+        Y0 = np.stack(
+            [
+                np.full((N, 2), np.nan) if i.Y0 is None else np.asarray(i.Y0, np.float64)
+                for i in inputs
+            ]
+        )
+        s_star, _, diff = swept_terms(xs[:, :n_r, :2], p_nom, Y, radius, cfg.eps, Y0)
+        D0, D1, r0, r1, known = interval_ends(xs[:, :n_r, :2], p_nom, Y, radius, cfg.eps, Y0)
+        Yp = xs[:, :n_r, None, :2] - D0  # the predictions at the intervals' starts
+    else:
+        diff = p_nom[:, :, None, :] - Y  # [b, n_r, N, 2]
     dist = np.linalg.norm(diff, axis=-1)
     far = dist > 1e-9
     normal = np.where(far[..., None], diff / np.maximum(dist, 1e-9)[..., None], [1.0, 0.0])
+    if st.swept:
+        rot = first_interval_normal(normal[:, 0], D0[:, 0], r0[:, 0])
+        normal[:, 0] = np.where(known[:, 0, :, None], rot, normal[:, 0])
     normals, apothem = goal_polygon(cfg.goal_sides)
     vals = [
         np.ones((b, 4 * M)),
@@ -127,6 +170,20 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
     ]
     if st.slack:
         vals.append(np.ones((b, n_r * N)))
+    if st.swept:  # the intervals' starts: p_{k-1}, k >= 2, and their slacks
+        vals += [normal[:, 1:, :, 0].reshape(b, -1), normal[:, 1:, :, 1].reshape(b, -1)]
+        if st.slack:
+            vals.append(np.ones((b, n_r * N)))
+            # the two slacks of an interval are priced ρ·s* (end) and ρ·(1 − s*) (start):
+            # at the nominal both rows miss by the interval's violation −f(s*), so the
+            # price is ρ·(violation), and moving p_k (p_{k-1}) changes it at s* (1 − s*)
+            # times the rate, Danskin's gradient of min_s f; a floor keeps both rows hard
+            # in practice where one end is the closest point
+            w_end = np.maximum(s_star, SLACK_PRICE_FLOOR).reshape(b, -1)
+            w_start = np.maximum(1.0 - s_star, SLACK_PRICE_FLOOR).reshape(b, -1)
+            sl = st.n_x + st.n_u
+            q[:, sl : sl + n_r * N] = cfg.rho * w_end
+            q[:, sl + n_r * N : sl + 2 * n_r * N] = cfg.rho * w_start
     if st.goal_rows:
         vals += [np.broadcast_to(normals[:, 0], (b, st.goal_rows))]
         vals += [np.broadcast_to(normals[:, 1], (b, st.goal_rows))]
@@ -139,7 +196,15 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
     dyn[:, 0] += np.einsum("bij,bj->bi", A[:, 0], x0)
     lo[:, st.rows_dynamics] = hi[:, st.rows_dynamics] = dyn.reshape(b, -1)
     rhs = radius[:, :, None] + np.sum(normal * Y, axis=-1)  # [b, n_r, N]
-    lo[:, st.rows_regions] = np.where(present, rhs, -INF).reshape(b, -1)
+    if st.swept:
+        R = st.rows_regions.start + n_r * N
+        lo[:, st.rows_regions.start : R] = np.where(present, rhs, -INF).reshape(b, -1)
+        rhs_s = r0 + np.sum(normal * Yp, axis=-1)
+        # interval 1 starts at x0 (data): its row is nᵀ(x0 − Y0) >= r_0 − s (no variable)
+        rhs_s[:, 0] -= np.einsum("bjd,bd->bj", normal[:, 0], x0[:, :2])
+        lo[:, st.rows_region_starts] = np.where(present & known, rhs_s, -INF).reshape(b, -1)
+    else:
+        lo[:, st.rows_regions] = np.where(present, rhs, -INF).reshape(b, -1)
     if st.goal_rows:
         hi[:, st.rows_goal] = goal @ normals.T + cfg.r_goal * apothem
     scale = cfg.input_scale

@@ -13,7 +13,13 @@ constraints. With M = T − t steps and n_r = min(H, M) region steps:
 * regions, N·n_r rows: n_{kj}ᵀ p_k + s_{kj} ≥ ε + L·C_{t+k|t} + n_{kj}ᵀ Ŷ_{t+k|t,j}, the
   tangent half-plane of the disc at the current iterate (n = unit vector from Ŷ to the
   iterate's position): an inner approximation of the disc's outside, so a point feasible
-  for the QP lies outside every disc;
+  for the QP lies outside every disc. With ``swept`` (``MPCConfig.safety ==
+  "continuous"``) each (k, j) keeps the whole interval [k−1, k] with two rows sharing one
+  normal n: nᵀ p_k + s_{kj} ≥ r_k + nᵀ Ŷ_k (the "end" rows, in the block above) and
+  nᵀ p_{k−1} + s'_{kj} ≥ r_{k−1} + nᵀ Ŷ_{k−1} (the "start" rows, N·n_r more,
+  ``rows_region_starts``, with slacks s' of their own after s; p_0 is data). Both are
+  linear along the interval, so a QP point meeting them keeps the chord outside the
+  moving disc: again an inner approximation (:mod:`cpjax.planning.geometry`);
 * goal (terminal mode), G rows: the inscribed G-gon of the disc ‖p_M − g‖ ≤ r_goal;
 * bounds, one identity row per variable: speed and workspace box on states, steering and
   acceleration (intersected with the SQP trust region) on inputs, s ≥ 0.
@@ -48,6 +54,7 @@ class QPStructure:
     N: int  # agents
     slack: bool
     goal_rows: int  # 0 in "cost" goal mode
+    swept: bool = False  # region rows over whole intervals (entries on p_{k-1} too)
 
     @property
     def n_x(self) -> int:
@@ -59,15 +66,20 @@ class QPStructure:
 
     @property
     def n_s(self) -> int:
-        return self.n_r * self.N if self.slack else 0
+        """Slack variables: one per region row (end rows, then the swept start rows)."""
+        return self.n_region_rows if self.slack else 0
 
     @property
     def n(self) -> int:
         return self.n_x + self.n_u + self.n_s
 
     @property
+    def n_region_rows(self) -> int:
+        return self.N * self.n_r * (2 if self.swept else 1)
+
+    @property
     def m(self) -> int:
-        return 4 * self.M + self.N * self.n_r + self.goal_rows + self.n
+        return 4 * self.M + self.n_region_rows + self.goal_rows + self.n
 
     # The row blocks of A, in order (the one place the row offsets are computed).
     @property
@@ -77,9 +89,17 @@ class QPStructure:
 
     @property
     def rows_regions(self) -> slice:
-        """N·n_r tangent half-planes, row (k−1)·N + j for step k and agent j."""
+        """The region rows: N·n_r tangent half-planes, row (k−1)·N + j for step k and agent
+        j, then (``swept``) the N·n_r rows of the intervals' starts."""
         start = 4 * self.M
-        return slice(start, start + self.N * self.n_r)
+        return slice(start, start + self.n_region_rows)
+
+    @property
+    def rows_region_starts(self) -> slice:
+        """The swept structure's rows at the intervals' starts, (k−1)·N + j (empty
+        without ``swept``)."""
+        start = 4 * self.M + self.N * self.n_r
+        return slice(start, self.rows_regions.stop)
 
     @property
     def rows_goal(self) -> slice:
@@ -101,7 +121,12 @@ class QPStructure:
         return self.n_x + 2 * np.asarray(k) + e
 
     def si(self, k, j):
+        """Variable index of the slack of region row (k, j) (an interval's end)."""
         return self.n_x + self.n_u + (np.asarray(k) - 1) * self.N + j
+
+    def si_start(self, k, j):
+        """Variable index of the slack of a swept interval's start row (k, j)."""
+        return self.si(k, j) + self.n_r * self.N
 
     @cached_property
     def coo(self) -> tuple[np.ndarray, np.ndarray]:
@@ -136,6 +161,16 @@ class QPStructure:
         if self.slack:
             rows.append(row.ravel())
             cols.append(self.si(kr[:, None], j[None, :]).ravel())
+        if self.swept:  # the intervals' starts: p_{k-1} for k = 2..n_r (p_0 is data), slack
+            row_s = row + N * n_r
+            for dim in (0, 1):
+                rows.append(row_s[1:].ravel())
+                cols.append(
+                    np.broadcast_to(self.xi(kr[1:, None] - 1, dim), row_s[1:].shape).ravel()
+                )
+            if self.slack:
+                rows.append(row_s.ravel())
+                cols.append(self.si_start(kr[:, None], j[None, :]).ravel())
         # goal polygon on p_M
         G0 = self.rows_goal.start
         g = np.arange(self.goal_rows)
@@ -225,13 +260,20 @@ class QPStructure:
 
 
 @functools.lru_cache(maxsize=256)
-def qp_structure(M: int, n_r: int, N: int, slack: bool, goal_rows: int) -> QPStructure:
+def qp_structure(
+    M: int, n_r: int, N: int, slack: bool, goal_rows: int, swept: bool = False
+) -> QPStructure:
     """The cached structure of one shape (its patterns are built once)."""
-    return QPStructure(M=M, n_r=n_r, N=N, slack=slack, goal_rows=goal_rows)
+    return QPStructure(M=M, n_r=n_r, N=N, slack=slack, goal_rows=goal_rows, swept=swept)
 
 
 def structure_for(cfg: MPCConfig, M: int, H: int, N: int) -> QPStructure:
     """The structure of the problem with M steps, horizon H and N agents under ``cfg``."""
     return qp_structure(
-        M, min(H, M), N, cfg.slack, cfg.goal_sides if cfg.goal_mode == "terminal" else 0
+        M,
+        min(H, M),
+        N,
+        cfg.slack,
+        cfg.goal_sides if cfg.goal_mode == "terminal" else 0,
+        cfg.safety == "continuous",
     )

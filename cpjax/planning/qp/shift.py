@@ -15,7 +15,12 @@ def shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndar
 
     ``new`` is the problem one mission step later: its stage k is ``old``'s stage k + 1.
     """
-    if old.N != new.N or old.slack != new.slack or new.goal_rows not in (0, old.goal_rows):
+    if (
+        old.N != new.N
+        or old.slack != new.slack
+        or old.swept != new.swept
+        or new.goal_rows not in (0, old.goal_rows)
+    ):
         raise ValueError(f"cannot shift a QP of {old} onto {new}: different layout.")
     M, n_r, N = new.M, new.n_r, new.N
     zs = np.full(new.n, -1, np.int64)
@@ -32,6 +37,10 @@ def shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndar
         ok = kr + 1 <= old.n_r
         j = np.arange(N)
         zs[new.si(kr[ok][:, None], j).ravel()] = old.si(kr[ok][:, None] + 1, j).ravel()
+        if new.swept:
+            zs[new.si_start(kr[ok][:, None], j).ravel()] = old.si_start(
+                kr[ok][:, None] + 1, j
+            ).ravel()
     ys = np.full(new.m, -1, np.int64)
     kd = np.arange(M)
     ok = kd + 1 < old.M
@@ -43,6 +52,9 @@ def shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndar
     ok = kr + 1 <= old.n_r
     j = np.arange(N)
     ys[(R0n + (kr[ok][:, None] - 1) * N + j).ravel()] = (R0o + kr[ok][:, None] * N + j).ravel()
+    if new.swept:
+        S0n, S0o = new.rows_region_starts.start, old.rows_region_starts.start
+        ys[(S0n + (kr[ok][:, None] - 1) * N + j).ravel()] = (S0o + kr[ok][:, None] * N + j).ravel()
     g = np.arange(new.goal_rows)
     ys[new.rows_goal.start + g] = old.rows_goal.start + g
     has = zs >= 0

@@ -85,6 +85,7 @@ class _Prepared:
     goal: np.ndarray
     us: np.ndarray  # the first iterate f64[M, 2]
     radius: np.ndarray  # ε + L·C, finite (0 where no agent is present)
+    Y0: np.ndarray | None  # f64[N, 2] observed positions (NaN: unknown), or None
     M: int
     n_r: int
     N: int
@@ -123,7 +124,36 @@ def prepare(cfg: MPCConfig, p: MPCProblem) -> _Prepared | None:
     if np.any(~np.isfinite(radius) & present.any(axis=1)):
         return None
     radius = np.where(np.isfinite(radius), radius, 0.0)
-    return _Prepared(x0, Y, present, goal, us, radius, M, n_r, N)
+    Y0 = None
+    if p.Y0 is not None:
+        Y0 = np.asarray(p.Y0, np.float64)
+        if Y0.shape != (N, 2):
+            raise ValueError(
+                f"Y0 (the agents' observed positions) must be f[N, 2] = f[{N}, 2] for Y of "
+                f"shape {Y.shape}; got {Y0.shape}."
+            )
+        Y0 = np.where(np.isfinite(Y0).all(axis=1, keepdims=True), Y0, np.nan)
+    return _Prepared(x0, Y, present, goal, us, radius, Y0, M, n_r, N)
+
+
+def _slack_model_bias(
+    st, data, xs: np.ndarray, us: np.ndarray, dead: float, merit_regions: float
+) -> float:
+    """The QP model's region term at the current iterate (its slacks at the rows'
+    misses, at their prices) minus the merit's ``merit_regions``; 0 for the sample-time
+    rows, whose model is exact there (up to the merit's dead zone, which is kept)."""
+    if not st.swept:
+        return 0.0
+    M = st.M
+    z = np.zeros(st.n)
+    z[st.xi(np.arange(1, M + 1)[:, None], np.arange(4)).ravel()] = xs[1:].ravel()
+    z[st.n_x : st.n_x + st.n_u] = us.ravel()
+    r, c = st.coo
+    Az = np.bincount(r, weights=data.A_vals * z[c], minlength=st.m)
+    R = st.rows_regions
+    miss = np.maximum(data.l[R] - Az[R] - dead, 0.0)  # the merit's dead zone, as there
+    prices = data.q[st.n_x + st.n_u : st.n_x + st.n_u + st.n_s]
+    return float(prices @ miss) - merit_regions
 
 
 @functools.lru_cache(maxsize=64)
@@ -167,7 +197,7 @@ def sqp(
     if pr is None:
         inf = float("inf")
         return Solution(Status.INFEASIBLE, None, None, 0, 0, inf, inf, time.perf_counter() - start)
-    x0, Y, present, goal, radius = pr.x0, pr.Y, pr.present, pr.goal, pr.radius
+    x0, Y, present, goal, radius, Y0 = pr.x0, pr.Y, pr.present, pr.goal, pr.radius, pr.Y0
     M, n_r, N = pr.M, pr.n_r, pr.N
     us = pr.us
     # Elastic QP: the region rows always carry slack, priced at rho (the user's slack
@@ -180,13 +210,13 @@ def sqp(
         # p_T = p_{T-1} + Δ v cos θ is fixed by the current state: no input moves it, so
         # the terminal constraint is data, not a constraint (it is still reported by the
         # episode's goal_reached)
-        st = qp_structure(M, n_r, N, True, 0)
+        st = qp_structure(M, n_r, N, True, 0, st.swept)
     const = objective.cost_constant(cfg, goal)
     w_p = objective.prox_weights(cfg)
     stage_idx = st.stage_index
 
     def merit_of(xs, us):
-        reg, gv = violations(cfg, xs, Y, present, radius, goal, st.goal_rows > 0)
+        reg, gv = violations(cfg, xs, Y, present, radius, goal, st.goal_rows > 0, Y0)
         J = objective.plan_cost(cfg, xs, us, goal)
         # misses within half the tolerance are not penalised: the QP meets the goal polygon
         # and the region half-planes exactly in its linearised states, and the rollout then
@@ -197,6 +227,9 @@ def sqp(
         pen_r = float(np.maximum(reg - dead, 0.0).sum())
         pen_g = max(gv - dead, 0.0)
         return J, reg, gv, J + mu * pen_r + mu_goal[0] * pen_g
+
+    def merit_of_reg(reg):
+        return mu * float(np.maximum(reg - 0.5 * cfg.feas_tol, 0.0).sum())
 
     # the goal's penalty in the merit: mu, or with adaptive_penalty the classic exact-
     # penalty rule, twice the largest goal multiplier of the QPs so far plus one (kept
@@ -242,7 +275,7 @@ def sqp(
         A, B, c = lin
         use_blocks = blocks is not None and cfg.exact_hessian
         inputs = QPInputs(
-            x0, A, B, c, xs, us, Y, present, radius, goal, trust, blocks if use_blocks else None
+            x0, A, B, c, xs, us, Y, present, radius, goal, trust, blocks if use_blocks else None, Y0
         )
         trust_qp = trust
         res, data = yield SolveQP(backend, st, qcfg, inputs, warm_x, warm_y)
@@ -286,8 +319,17 @@ def sqp(
             quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
         model = quad + float(data.q @ z) + const + data.const
         model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
-        predicted = merit - model
-        if predicted <= cfg.tol_merit * max(1.0, abs(merit)):
+        # the model's own region penalty at the current point replaces the merit's: the
+        # swept rows price an interval's miss at both ends (MPCConfig.safety), which at
+        # the nominal can exceed the merit's ρ·(violation) (a price floor, a rotated
+        # first-interval normal), and a predicted decrease measured from the merit would
+        # then read as none (the SQP stopped early under forced slack, issue #25)
+        predicted = (
+            merit
+            + _slack_model_bias(st, data, xs, us, 0.5 * cfg.feas_tol, merit_of_reg(reg))
+            - model
+        )
+        if predicted <= cfg.tol_merit * max(1.0, abs(J)):
             if feasible(cfg, reg, gv):
                 converged = True  # the linearisation sees no more descent: stationary
                 break
@@ -363,11 +405,59 @@ def sqp(
 _RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
 
 
+def _rescue_guesses(cfg: MPCConfig, problem: MPCProblem, M: int) -> list[np.ndarray]:
+    """Initial inputs f64[M, 2] of the slack rescue: the straight cold guess, the cold
+    restarts' detours, and braking to a stop."""
+    x0, goal = np.asarray(problem.x0, np.float64), np.asarray(problem.goal, np.float64)
+    base = initial_inputs(cfg, x0, goal, M)
+    out = [base]
+    for phi in cfg.cold_restarts:
+        guess = base.copy()
+        guess[: M // 2, 0] = phi
+        guess[M // 2 :, 0] = -phi
+        out.append(guess)
+    brake = np.zeros((M, 2))
+    v = max(float(x0[3]), 0.0)
+    for k in range(M):
+        brake[k, 1] = -min(cfg.a_max, v / cfg.dt)
+        v += cfg.dt * brake[k, 1]
+    out.append(brake)
+    return out
+
+
+def _uses_slack(cfg: MPCConfig, s: Solution) -> bool:
+    return cfg.slack and s.status in USABLE and s.slack > cfg.feas_tol
+
+
 def sqp_with_restarts(cfg: MPCConfig, problem: MPCProblem, backend: Any) -> SQP:
     """:func:`sqp`, and for a cold solve that fails (INFEASIBLE, SOLVER_ERROR), the
     restarts of ``cfg.cold_restarts``; the best solution is returned (iterations and
-    times summed)."""
+    times summed).
+
+    With soft regions (``cfg.slack``) a usable plan that still needs region slack
+    (> feas_tol) gets a *slack rescue* (``cfg.slack_rescue``): the problem is solved
+    again, to convergence, from the straight cold guess, the cold restarts' detours and
+    braking, and the plan with the least slack (then the lowest J) is kept. Slack is
+    then applied only where none of these starts finds a plan without it: the SQP is a
+    local method, and a plan riding into a region from a warm start is often in the
+    wrong basin, not without a way out (issue #25; :mod:`cpjax.episodes.slack_check`
+    measures how often a slack-free plan still existed).
+    """
     best = yield from sqp(cfg, problem, backend)
+    its, qp_its, qp_time = best.iterations, best.qp_iterations, best.qp_time_s
+    if cfg.slack_rescue and _uses_slack(cfg, best) and best.u is not None:
+        for guess in _rescue_guesses(cfg, problem, len(best.u)):
+            s = yield from sqp(cfg, problem, backend, cold=True, u_init=guess)
+            its, qp_its, qp_time = (
+                its + s.iterations,
+                qp_its + s.qp_iterations,
+                qp_time + s.qp_time_s,
+            )
+            if s.status in USABLE and (s.slack, s.cost) < (best.slack, best.cost):
+                best = s
+            if not _uses_slack(cfg, best):
+                break
+        return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)
     if problem.continues or best.status in USABLE or not cfg.cold_restarts:
         return best  # a usable plan (MAX_ITER included) is kept: restarts cost time
     if best.u is None:  # an infinite region: no restart can help
@@ -375,7 +465,6 @@ def sqp_with_restarts(cfg: MPCConfig, problem: MPCProblem, backend: Any) -> SQP:
     M = len(best.u)
     x0, goal = np.asarray(problem.x0, np.float64), np.asarray(problem.goal, np.float64)
     base = initial_inputs(cfg, x0, goal, M)
-    its, qp_its, qp_time = best.iterations, best.qp_iterations, best.qp_time_s
     for phi in cfg.cold_restarts:
         guess = base.copy()
         guess[: M // 2, 0] = phi

@@ -225,8 +225,8 @@ def _seed_merit(cfg: MPCConfig, sol: Solution, p: MPCProblem) -> float:
     present = np.asarray(p.present, bool)
     Y = np.where(present[..., None], np.asarray(p.Y, np.float64), 0.0)
     radius = cfg.eps + cfg.L * np.asarray(p.C, np.float64)
-    short, _ = violations(cfg, sol.x, Y, present, radius, p.goal, goal_rows=False)
-    room, _ = violations(cfg, sol.x, Y, present, radius + SEED_CLEARANCE, p.goal, False)
+    short, _ = violations(cfg, sol.x, Y, present, radius, p.goal, False, p.Y0)
+    room, _ = violations(cfg, sol.x, Y, present, radius + SEED_CLEARANCE, p.goal, False, p.Y0)
     mu = cfg.rho if cfg.slack else cfg.mu_hard
     return sol.cost + mu * float(np.sum(short)) + SEED_CLEARANCE_PRICE * float(np.sum(room))
 
@@ -276,6 +276,7 @@ def solve_mpc(
     warm: QPWarmStart | None = None,
     steps: int | None = None,
     first: bool = False,
+    Y0: np.ndarray | None = None,
 ) -> Solution:
     """Solve the MPC at one step (the fields of :class:`MPCProblem`).
 
@@ -290,7 +291,8 @@ def solve_mpc(
         (shifted one stage when that solve had one more step) warm-starts the QP solver
         and gives the first QP its curvature and trust radius.
       first: ``u_init`` seeds a first solve (see :class:`MPCProblem`).
+      Y0: f64[N, 2] the agents' observed positions now (see :class:`MPCProblem`).
     """
     backend = backend or OSQPBackend()
-    problem = MPCProblem(x0, Y, present, C, goal, u_init, warm, steps, first)
+    problem = MPCProblem(x0, Y, present, C, goal, u_init, warm, steps, first, Y0)
     return solve_mpc_batch(cfg, [problem], [backend])[0]

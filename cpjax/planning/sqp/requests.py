@@ -43,6 +43,10 @@ class MPCProblem:
         previous step's plan, e.g. the agent-free plan every episode of a study shares
         (:func:`~cpjax.planning.sqp.drivers.seed_first_solves`): the cold iteration cap,
         no real-time-iteration stop, and the cold restarts when it fails.
+      Y0: f64[N, 2] the agents' observed positions at the current step (NaN where
+        unknown), where the first interval between samples starts under
+        ``MPCConfig.safety == "continuous"``; None: unknown, the first interval is then
+        kept at its end only.
     """
 
     x0: np.ndarray
@@ -54,6 +58,7 @@ class MPCProblem:
     warm: QPWarmStart | None = None
     steps: int | None = None
     first: bool = False
+    Y0: np.ndarray | None = None
 
     @property
     def continues(self) -> bool:
