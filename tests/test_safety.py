@@ -164,31 +164,115 @@ def test_verdict_held_only_when_every_premise_holds():
     v = _verdict()
     assert v.value is Verdict.HELD and v.reasons == ()
     assert all(n == 0 for n in v.premises.values())
+    assert v.certification["certified_rate_le_delta"]
+    assert _verdict(planner_safety="continuous").value is Verdict.HELD
 
 
 @pytest.mark.parametrize(
-    "change, premise, count",
+    "change, premise, count, value",
     [
-        (dict(fallback_episodes=np.arange(200) < 7), "no_fallback", 7),
-        (dict(slack_episodes=np.arange(200) < 44), "no_slack", 44),
-        (dict(regions_used=np.array([0.4, np.inf, np.inf])), "regions_finite", 200),
+        # the measurement stands, the theorem does not cover it: CERTIFIED
+        (dict(fallback_episodes=np.arange(200) < 7), "no_fallback", 7, Verdict.CERTIFIED),
+        (dict(slack_episodes=np.arange(200) < 44), "no_slack", 44, Verdict.CERTIFIED),
+        (dict(guaranteed=None), "guarantee_defined", 200, Verdict.CERTIFIED),
+        (dict(planner_eps=0.0), "planner_eps_matches", 200, Verdict.CERTIFIED),
+        (dict(L=0.5), "lipschitz", 200, Verdict.CERTIFIED),
+        (dict(planner_safety="samples"), "continuous_time", 200, Verdict.CERTIFIED),
+        # nothing is certified: NOT_ESTABLISHED
+        (
+            dict(regions_used=np.array([0.4, np.inf, np.inf])),
+            "regions_finite",
+            200,
+            Verdict.NOT_ESTABLISHED,
+        ),
         (
             dict(margin=np.where(np.arange(200)[:, None] < 3, np.nan, 0.3) * np.ones((200, 5))),
             "margins_finite",
             3,
+            Verdict.NOT_ESTABLISHED,
         ),
-        (dict(eps=0.0), "eps_positive", 200),
-        (dict(guaranteed=None), "guarantee_defined", 200),
-        (dict(planner_eps=0.0), "planner_eps_matches", 200),
-        (dict(L=0.5), "lipschitz", 200),
+        (dict(eps=0.0), "eps_positive", 200, Verdict.NOT_ESTABLISHED),
     ],
 )
-def test_a_broken_premise_gives_not_established_with_its_count(change, premise, count):
+def test_a_broken_premise_is_named_with_its_count(change, premise, count, value):
     v = _verdict(**change)
-    assert v.value is Verdict.NOT_ESTABLISHED
+    assert v.value is value
     assert v.premises[premise] == count
     assert sum(1 for n in v.premises.values() if n) == 1
-    assert len(v.reasons) == 1
+    # one reason for the certificate (what it rests on, or what it lacked), one for the
+    # premise, which names itself and its count
+    assert len(v.reasons) == 2
+    assert v.reasons[1].endswith(f"[premise {premise}: {count} of 200 episodes]")
+    if value is Verdict.CERTIFIED:
+        assert "certified by the measurement" in v.reasons[0]
+        assert "not by the theorem" in v.reasons[0]
+    assert v.value.value in v.line() and v.reasons[1] in v.line()
+
+
+def test_a_sample_time_planner_names_the_motion_between_samples():
+    v = _verdict(planner_safety="samples")
+    assert "only at the sample times" in v.reasons[1]
+    assert "not the motion between them" in v.reasons[1]
+    assert v.to_dict()["planner_safety"] == "samples"
+    assert _verdict(planner_safety=None).premises["continuous_time"] == 0
+    with pytest.raises(ValueError, match="planner_safety"):
+        _verdict(planner_safety="sometimes")
+
+
+def test_too_few_episodes_are_not_established_and_say_how_many_are_needed():
+    """10 clean episodes cannot certify rate ≤ 0.05 (59 are needed), whatever the
+    premises: NOT_ESTABLISHED, with the count and the one-sided upper bound."""
+    v = _verdict(B=10)
+    assert v.value is Verdict.NOT_ESTABLISHED
+    upper = 1 - 0.05 ** (1 / 10)  # (1 − p)^10 = 0.05
+    assert v.certification["upper_one_sided95"] == pytest.approx(upper)
+    assert v.reasons == (
+        "10 violation-free episodes of the 59 needed to certify rate ≤ δ = 0.05 "
+        f"(one-sided 95 % upper bound {upper:.3g} > δ)",
+    )
+    assert "0.259" in v.reasons[0]
+    # a broken premise does not lift it to CERTIFIED
+    assert _verdict(B=10, slack_episodes=np.arange(10) < 1).value is Verdict.NOT_ESTABLISHED
+
+
+@pytest.mark.parametrize(
+    "before, after, start, end",
+    [
+        # episode count: 10 clean episodes, then 100
+        (dict(B=10), dict(B=100), Verdict.NOT_ESTABLISHED, Verdict.HELD),
+        # a premise: one slack episode
+        (dict(), dict(slack_episodes=np.arange(200) < 1), Verdict.HELD, Verdict.CERTIFIED),
+        # a premise: a planner that keeps the regions at the sample times only
+        (dict(), dict(planner_safety="samples"), Verdict.HELD, Verdict.CERTIFIED),
+        # violations: 5 of 200 (within δ, not certified), then 30 of 200
+        (
+            dict(violated=np.arange(200) < 5),
+            dict(violated=np.arange(200) < 30),
+            Verdict.NOT_ESTABLISHED,
+            Verdict.VIOLATED,
+        ),
+        # violations refute a CERTIFIED run too
+        (
+            dict(slack_episodes=np.arange(200) < 1),
+            dict(slack_episodes=np.arange(200) < 1, violated=np.arange(200) < 30),
+            Verdict.CERTIFIED,
+            Verdict.VIOLATED,
+        ),
+        # coverage: the event in 170 of 200 episodes against its guarantee of 0.95
+        (dict(), dict(covered_event=np.arange(200) < 170), Verdict.HELD, Verdict.VIOLATED),
+        # ε = 0: violations not measurable
+        (dict(), dict(eps=0.0), Verdict.HELD, Verdict.NOT_ESTABLISHED),
+        (
+            dict(slack_episodes=np.arange(200) < 1),
+            dict(slack_episodes=np.arange(200) < 1, eps=0.0),
+            Verdict.CERTIFIED,
+            Verdict.NOT_ESTABLISHED,
+        ),
+    ],
+)
+def test_each_verdict_appears_and_disappears_with_one_input(before, after, start, end):
+    assert _verdict(**before).value is start
+    assert _verdict(**after).value is end
 
 
 def test_infinite_regions_are_counted_and_unmeasured_margins_never_certify():
@@ -215,18 +299,24 @@ def test_too_many_violations_give_violated():
     lo = binomtest(30, 200).proportion_ci(0.95, method="exact").low
     assert v.violations.ci95[0] == pytest.approx(lo, rel=1e-9) and lo > 0.05
     assert "violation rate" in v.reasons[0]
-    # within noise: 14/200 = 0.07 > δ, but its interval reaches δ -> consistent
-    assert _verdict(violated=np.arange(200) < 14).value is Verdict.HELD
+    # within noise: 14/200 = 0.07 > δ, but its interval reaches δ -> not refuted, and
+    # its one-sided upper bound (0.107) is above δ -> not certified either
+    v = _verdict(violated=np.arange(200) < 14)
+    assert v.value is Verdict.NOT_ESTABLISHED
+    assert "neither refuted" in v.reasons[0] and "nor certified" in v.reasons[0]
+    # 1 of 200 is within δ and certified (upper bound 0.0235): HELD
+    assert _verdict(violated=np.arange(200) < 1).value is Verdict.HELD
 
 
 def test_coverage_below_its_guarantee_gives_violated_without_any_collision():
     v = _verdict(covered_event=np.arange(200) < 170)  # 0.85, upper ≈ 0.90 < 0.95
     assert v.value is Verdict.VIOLATED and v.violations.count == 0
     assert "regions failed" in v.reasons[0]
-    # no guarantee, no judgement of the coverage figure
-    assert _verdict(covered_event=np.arange(200) < 170, guaranteed=None).value is (
-        Verdict.NOT_ESTABLISHED
-    )
+    # no guarantee, no judgement of the coverage figure: the certified rate stands, the
+    # broken premise says no theorem covers it
+    v = _verdict(covered_event=np.arange(200) < 170, guaranteed=None)
+    assert v.value is Verdict.CERTIFIED
+    assert "no theorem gives the coverage event a level" in v.reasons[1]
 
 
 def test_certification_count_and_bound():
@@ -264,9 +354,16 @@ class _Offset(Predictor):
         return ConstantVelocity().predict(params, pos, valid, t, horizon) + self.offset
 
 
-def _table(C):
-    """A Bonferroni table at δ = 0.1 from constant scores C (CV's exact calibration)."""
-    return table_from_scores(np.full((100, T, T), C), 0.1, T)  # K = 100 ≥ 79: finite
+def _table(C, delta=0.1):
+    """A Bonferroni table at δ (0.1) from constant scores C (CV's exact calibration): its
+    radii are C at every δ, so one run can be judged at two δ."""
+    return table_from_scores(np.full((100, T, T), C), delta, T)  # K = 100 ≥ 79: finite
+
+
+def _best(r) -> str:
+    """The verdict of a clean, certified run: HELD, or CERTIFIED where the planner keeps
+    the regions only at the sample times (a premise the theorem needs for the motion)."""
+    return "CERTIFIED" if getattr(r, "safety", None) == "samples" else "HELD"
 
 
 def _recording(agents: np.ndarray, B: int) -> Trajectories:
@@ -325,13 +422,21 @@ def test_wrong_regions_far_from_the_path_fail_on_coverage_alone():
 
 def test_correct_regions_on_the_same_scene_hold():
     """The control of the test above: the exact predictor on the same scene covers every
-    region, no collision happens, every premise holds: HELD."""
+    region, no collision happens, every premise holds. 15 clean episodes do not certify
+    rate ≤ δ = 0.1 (29 are needed): NOT_ESTABLISHED; judged at δ = 0.2 (14 needed, the
+    same radii) they do: HELD."""
     table = _table(0.05)
     far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
     r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode="closed")
     m = summarize(r, table)
     assert m["coverage_event"]["count"] == 15 and m["violations"]["count"] == 0
-    assert m["verdict"]["value"] == "HELD", m["verdict"]["reasons"]
+    v = m["verdict"]
+    assert v["value"] == "NOT_ESTABLISHED", v["reasons"]
+    assert v["reasons"][0].startswith("15 violation-free episodes of the 29 needed")
+    broken = {k for k, n in v["premises_broken_episodes"].items() if n}
+    assert broken == ({"continuous_time"} if _best(r) == "CERTIFIED" else set())
+    m = summarize(r, _table(0.05, delta=0.2))
+    assert m["verdict"]["value"] == _best(r), m["verdict"]["reasons"]
 
 
 def test_exact_regions_can_still_be_tunnelled_between_samples():
@@ -370,14 +475,15 @@ def test_a_run_with_fallbacks_is_not_established():
 def test_each_controller_is_judged_on_its_own_theorem_event():
     """Break one one-step region (t = 3) in every episode while every C_{τ|0} holds: the
     closed loop (Theorem 3) must be VIOLATED, the open loop (Theorem 2) not."""
-    table = _table(0.05)
+    table = _table(0.05, delta=0.2)  # 15 clean episodes certify rate ≤ 0.2
     far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
-    for mode, expected in (("closed", "VIOLATED"), ("open", "HELD")):
+    for mode in ("closed", "open"):
         r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode=mode)
-        assert summarize(r, table)["verdict"]["value"] == "HELD"
+        assert summarize(r, table)["verdict"]["value"] == _best(r)
         covered = r.covered.copy()
         covered[:, 3, 0] = False
         m = summarize(dataclasses.replace(r, covered=covered), table)
+        expected = "VIOLATED" if mode == "closed" else _best(r)
         assert m["verdict"]["value"] == expected, (mode, m["verdict"]["reasons"])
 
 

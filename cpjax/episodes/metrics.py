@@ -99,7 +99,9 @@ def verdict_of(
     result: BatchResult, table: RegionTable, slack_tol: float = SLACK_TOL
 ) -> SafetyVerdict:
     """The typed safety verdict of one controller's episodes (see
-    :func:`cpjax.episodes.safety.safety_verdict` for the rules)."""
+    :func:`cpjax.episodes.safety.safety_verdict` for the rules). What the planner keeps
+    between samples is the result's ``safety`` ("continuous" or "samples"), None for a
+    result that does not record it."""
     cells = event_cells(table, result.mode)
     policy = adaptive(result)
     return safety_verdict(
@@ -108,7 +110,7 @@ def verdict_of(
         eps=result.eps,
         violated=result.violated,
         covered_event=result.covered[:, cells].all(axis=1),
-        # a policy's radii (ACI, a constant) carry no theorem's level: not HELD
+        # a policy's radii (ACI, a constant) carry no theorem's level: at best CERTIFIED
         guaranteed=None if policy else table.event_level(cells),
         regions_used=radii_planned(result, table)
         if policy
@@ -120,6 +122,7 @@ def verdict_of(
         planner_eps=result.planner_eps,
         L=result.L,
         violated_at_samples=result.violated_at_samples,
+        planner_safety=getattr(result, "safety", None),
     )
 
 

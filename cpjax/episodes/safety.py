@@ -22,8 +22,12 @@ the agents' positions at mission step 0.
 
 The verdict
 -----------
-:func:`safety_verdict` gives one typed verdict per controller: ``HELD``, ``VIOLATED`` or
-``NOT_ESTABLISHED``, with its reasons and counts. See its docstring for the rules.
+:func:`safety_verdict` gives one typed verdict per controller, with its reasons and
+counts: ``HELD`` (proven: the rate is certified ≤ δ, the coverage event is consistent with
+its guarantee and every premise of the theorem held), ``CERTIFIED`` (measured: the same
+certificate, but a premise broke, so the claim is the measurement's, not the theorem's),
+``NOT_ESTABLISHED`` (neither refuted nor certified) or ``VIOLATED`` (refuted). See its
+docstring for the rules.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ __all__ = [
     "ROBOT_RADIUS",
     "SAFETY_DISTANCE",
     "SafetyVerdict",
+    "VERDICT_MEANING",
     "Verdict",
     "continuous_margin",
     "episodes_to_certify",
@@ -50,6 +55,7 @@ __all__ = [
     "safety_verdict",
     "sample_margin",
     "segment_min_distance",
+    "verdict_legend",
 ]
 
 
@@ -108,11 +114,32 @@ def continuous_margin(p: np.ndarray, Y: np.ndarray, present: np.ndarray, eps: fl
 
 
 class Verdict(str, enum.Enum):
-    """What a batch of episodes says about the theorem a controller relies on."""
+    """What a batch of episodes says about the theorem a controller relies on, from the
+    strongest claim to its refutation (:data:`VERDICT_MEANING`)."""
 
-    HELD = "HELD"  # consistent measurement, every premise of the theorem held
+    HELD = "HELD"  # rate certified ≤ δ, coverage consistent, every premise held: proven
+    CERTIFIED = "CERTIFIED"  # rate certified ≤ δ, coverage consistent, a premise broke
+    NOT_ESTABLISHED = "NOT_ESTABLISHED"  # neither refuted nor certified
     VIOLATED = "VIOLATED"  # the data refute the claim (violations or coverage)
-    NOT_ESTABLISHED = "NOT_ESTABLISHED"  # consistent, but a premise broke (or unmeasurable)
+
+
+#: each verdict in one phrase, for the tables' and the report's legends
+VERDICT_MEANING = {
+    Verdict.HELD: "every premise of the theorem held, the violation rate is certified ≤ δ "
+    "(one-sided 95 % upper bound) and the coverage event is consistent with its guarantee",
+    Verdict.CERTIFIED: "the rate is certified ≤ δ and the coverage event is consistent, but "
+    "a premise of the theorem broke (named with its count): the claim is the "
+    "measurement's, not the theorem's",
+    Verdict.NOT_ESTABLISHED: "neither refuted nor certified (too few episodes, margins not "
+    "measurable, infinite regions)",
+    Verdict.VIOLATED: "the data refute the claim (the violation rate's 95 % lower bound "
+    "exceeds δ, or the coverage event's upper bound lies below its guarantee)",
+}
+
+
+def verdict_legend() -> str:
+    """The four verdicts and what each means, in one line of text."""
+    return "; ".join(f"{v.value}: {text}" for v, text in VERDICT_MEANING.items()) + "."
 
 
 THEOREMS = {
@@ -159,7 +186,7 @@ class SafetyVerdict:
     """One controller's verdict.
 
     Attributes:
-      value: HELD, VIOLATED or NOT_ESTABLISHED.
+      value: HELD, CERTIFIED, NOT_ESTABLISHED or VIOLATED.
       reasons: why (every failed check and broken premise, in words).
       theorem: the theorem the controller relies on (``THEOREMS``).
       delta: the failure probability the claim is about.
@@ -172,6 +199,8 @@ class SafetyVerdict:
       certification: episodes needed to certify "rate ≤ δ" at 95 % with no violation,
         the violation-free episodes of this run, and whether the one-sided upper bound
         is ≤ δ.
+      planner_safety: what the planner keeps between samples ("continuous", "samples",
+        or None where unknown).
     """
 
     value: Verdict
@@ -184,6 +213,7 @@ class SafetyVerdict:
     premises: dict[str, int]
     certification: dict[str, Any]
     infinite_regions: int = 0
+    planner_safety: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -199,6 +229,7 @@ class SafetyVerdict:
             "premises_broken_episodes": dict(self.premises),
             "infinite_regions": self.infinite_regions,
             "certification": dict(self.certification),
+            "planner_safety": self.planner_safety,
         }
 
     def line(self) -> str:
@@ -228,6 +259,8 @@ PREMISE_TEXT = {
     "calibration data for δ/T)",
     "lipschitz": "L = {L:g} < 1 underestimates the Lipschitz constant of c = ‖p − Y‖ − ε (1): "
     "the constraint c ≥ L·C no longer implies safety",
+    "continuous_time": "the planner keeps the regions only at the sample times; the "
+    "theorem covers the samples, not the motion between them",
     "margins_finite": "{n} episodes have a non-finite margin (no agent measured, or NaN)",
     "no_fallback": "{n} episodes ran a fallback step (a failed solve)",
     "no_slack": "{n} episodes applied a plan that used region slack",
@@ -242,6 +275,11 @@ POLICY_PREMISE_TEXT = {
     "regions_finite": "{infinite} radii the {method} gave were infinite (an adaptive "
     "level α ≤ 0, or too little calibration data)",
 }
+#: premises without which nothing is certified: violations cannot be measured (ε = 0, a
+#: non-finite margin), or a region is infinite (its coverage holds by construction)
+MEASUREMENT_PREMISES = ("eps_positive", "margins_finite", "regions_finite")
+#: what a planner keeps between two samples (``planner_safety``)
+PLANNER_SAFETY = ("continuous", "samples")
 
 
 def safety_verdict(
@@ -260,6 +298,7 @@ def safety_verdict(
     planner_eps: float | None = None,
     L: float = 1.0,
     violated_at_samples: np.ndarray | None = None,
+    planner_safety: str | None = None,
 ) -> SafetyVerdict:
     """The verdict of one controller on B episodes.
 
@@ -280,28 +319,45 @@ def safety_verdict(
       L: the planner's Lipschitz constant in c ≥ L·C (the theorems need L ≥ 1 for this c).
       violated_at_samples: bool[B] episodes with a violation at a sample time (named in
         the reason beside the continuous count).
+      planner_safety: "continuous" (the planner keeps ε + L·C over each whole interval
+        between samples), "samples" (only at the sample times, the paper's planner: the
+        premise "continuous_time" breaks in every episode) or None (unknown, or not
+        applicable: no premise is judged).
 
-    Run-level premises (ε, the guarantee, the regions, L) count B or 0 episodes; the
-    number of infinite regions is in ``counts["infinite_regions"]``. Episodes with a
+    Run-level premises (ε, the guarantee, the regions, L, continuous time) count B or 0
+    episodes; the number of infinite regions is in ``infinite_regions``. Episodes with a
     non-finite margin are not counted as violation-free, and nothing is certified when
     violations were not measurable (ε = 0 or such an episode).
 
-    Rules:
+    Rules, in order:
       * VIOLATED when the violation rate's 95 % lower bound exceeds δ, or the coverage
         event's 95 % upper bound lies below its guarantee (the regions failed, whatever
-        the collisions did).
-      * Otherwise the measurement is consistent. It is HELD only when every premise
-        holds: ε > 0 (else violations cannot be measured) and the planner used the same
-        ε, a theorem gives the coverage
-        event a level, every region used is finite, every episode's margin is finite, no
-        episode ran a fallback step, no episode applied a plan that used region slack.
-      * A consistent measurement with a broken premise is NOT_ESTABLISHED, naming each
-        broken premise and how many episodes broke it.
+        the collisions did). Where no theorem gives the event a level (``guaranteed``
+        None: a min-over-t table, radii a region policy chose) coverage cannot refute.
+      * NOT_ESTABLISHED when the rate is not certified ≤ δ (its one-sided 95 % upper
+        bound exceeds δ: too few episodes, or some violations within noise; or the
+        violations were not measurable: ε = 0, a non-finite margin), or a region used is
+        infinite (its coverage holds by construction). A reason says what the
+        certificate lacked: the violation-free episodes of the
+        :func:`episodes_to_certify` needed and the upper bound.
+      * CERTIFIED when the rate is certified ≤ δ and the coverage is consistent, but a
+        premise of the theorem broke: the planner kept another ε, L < 1, no theorem gives
+        the event a level, the planner keeps the regions only at the sample times,
+        episodes ran a fallback step or applied a plan with region slack. The claim is
+        the measurement's, not the theorem's.
+      * HELD when the rate is certified ≤ δ, the coverage event is consistent with its
+        guarantee and every premise held.
+
+    Every verdict but HELD lists each broken premise with the episodes that broke it.
     """
     if mode not in THEOREMS:
         raise ValueError(f"mode must be one of {tuple(THEOREMS)}; got {mode!r}.")
     if not (np.isfinite(eps) and eps >= 0):
         raise ValueError(f"eps (the safety distance) must be finite and >= 0; got {eps}.")
+    if planner_safety is not None and planner_safety not in PLANNER_SAFETY:
+        raise ValueError(
+            f"planner_safety must be one of {PLANNER_SAFETY} or None; got {planner_safety!r}."
+        )
     violated = np.asarray(violated, bool)
     B = int(violated.size)
     if B == 0:
@@ -317,10 +373,26 @@ def safety_verdict(
         "lipschitz": B if L < 1 else 0,
         "guarantee_defined": B if guaranteed is None else 0,
         "regions_finite": B if infinite else 0,
+        "continuous_time": B if planner_safety == "samples" else 0,
         "margins_finite": int(unmeasured.sum()),
         "no_fallback": int(np.asarray(fallback_episodes, bool).sum()),
         "no_slack": int(np.asarray(slack_episodes, bool).sum()),
     }
+    measurable = eps > 0 and not unmeasured.any()
+    free = int((~violated & ~unmeasured).sum())
+    # an unmeasured episode counts against the rate: the bound assumes it violated
+    upper = one_sided_upper(B - free, B)
+    need = episodes_to_certify(delta)
+    certified = bool(measurable and upper <= delta)
+    certification = {
+        "violation_free_needed": need,
+        "violation_free_episodes": free,
+        "enough_episodes": bool(free >= need),
+        "upper_one_sided95": upper,
+        "certified_rate_le_delta": certified,
+        "measurable": bool(measurable),
+    }
+
     reasons: list[str] = []
     refuted = False
     if viol.ci95[0] > delta:
@@ -339,38 +411,49 @@ def safety_verdict(
             f"below the guarantee {guaranteed:.4f} (the regions failed)"
         )
     broken = [k for k, n in premises.items() if n]
+    blocked = any(k in MEASUREMENT_PREMISES for k in broken)
+    if refuted:
+        value = Verdict.VIOLATED
+    elif not certified or blocked:
+        value = Verdict.NOT_ESTABLISHED
+        if not measurable:
+            reasons.append(
+                f"rate ≤ δ = {delta:g} is not certified: violations were not measurable "
+                "in every episode"
+            )
+        elif viol.count == 0 and not certified:
+            reasons.append(
+                f"{free} violation-free episodes of the {need} needed to certify rate ≤ "
+                f"δ = {delta:g} (one-sided 95 % upper bound {upper:.3g} > δ)"
+            )
+        elif not certified:
+            reasons.append(
+                f"{viol.count} of {B} episodes violated: rate ≤ δ = {delta:g} is neither "
+                f"refuted (95 % lower bound {viol.ci95[0]:.3g} ≤ δ) nor certified "
+                f"(one-sided 95 % upper bound {upper:.3g} > δ)"
+            )
+        else:
+            reasons.append(
+                f"the rate is within δ = {delta:g} (one-sided 95 % upper bound {upper:.3g}), "
+                "but some regions are infinite and cover by construction: the coverage is "
+                "no test of the calibration"
+            )
+    elif broken:
+        value = Verdict.CERTIFIED
+        reasons.append(
+            f"rate ≤ δ = {delta:g} certified by the measurement ({free} violation-free of "
+            f"{B} episodes, one-sided 95 % upper bound {upper:.3g} ≤ δ), not by the "
+            "theorem: a premise broke"
+        )
+    else:
+        value = Verdict.HELD
     policy = method.endswith(" policy")  # radii from a region policy, not a table
     for k in broken:
         text = POLICY_PREMISE_TEXT.get(k, PREMISE_TEXT[k]) if policy else PREMISE_TEXT[k]
-        reasons.append(
-            text.format(
-                n=premises[k],
-                eps=eps,
-                method=method,
-                planner_eps=planner_eps,
-                L=L,
-                infinite=infinite,
-            )
+        text = text.format(
+            n=premises[k], eps=eps, method=method, planner_eps=planner_eps, L=L, infinite=infinite
         )
-    if refuted:
-        value = Verdict.VIOLATED
-    elif broken:
-        value = Verdict.NOT_ESTABLISHED
-    else:
-        value = Verdict.HELD
-    measurable = eps > 0 and not unmeasured.any()
-    free = int((~violated & ~unmeasured).sum())
-    # an unmeasured episode counts against the rate: the bound assumes it violated
-    upper = one_sided_upper(B - free, B)
-    need = episodes_to_certify(delta)
-    certification = {
-        "violation_free_needed": need,
-        "violation_free_episodes": free,
-        "enough_episodes": bool(free >= need),
-        "upper_one_sided95": upper,
-        "certified_rate_le_delta": bool(measurable and upper <= delta),
-        "measurable": bool(measurable),
-    }
+        reasons.append(f"{text} [premise {k}: {premises[k]} of {B} episodes]")
     return SafetyVerdict(
         value,
         tuple(reasons),
@@ -382,4 +465,5 @@ def safety_verdict(
         premises,
         certification,
         infinite,
+        planner_safety,
     )
