@@ -138,6 +138,37 @@ def test_report_is_one_self_contained_file(tiny, tmp_path):
     assert 'href="#cell-' in text  # the verdict table links to the cells' worst episodes
 
 
+def test_each_verdict_has_its_badge_and_colour_and_an_unknown_one_still_renders(tiny, tmp_path):
+    """A CERTIFIED cell gets its own badge and chart colour, the legend names the four
+    verdicts, and a verdict this version does not know renders grey instead of failing."""
+    from cpjax.episodes.safety import Verdict
+    from cpjax.provenance import write_json
+    from cpjax.report.charts import UNKNOWN_COLOUR, VERDICT_COLOURS
+
+    out = tmp_path / "study"
+    shutil.copytree(tiny["out"], out)
+    doc = json.loads((out / "metrics.json").read_text())
+    doc["metrics"]["open"]["verdict"]["value"] = "CERTIFIED"
+    doc["metrics"]["closed"]["verdict"]["value"] = "UNHEARD_OF"
+    write_json(out / "metrics.json", doc)
+    text = write_report(out, tmp_path / "r.html").read_text()
+    table = re.search(r'<table id="verdict-table">.*?</table>', text, re.S).group(0)
+    assert '<span class="v v-CERTIFIED">CERTIFIED</span>' in table
+    assert '<span class="v v-UNHEARD_OF">UNHEARD_OF</span>' in table
+    assert "HELD" not in table and "NOT_ESTABLISHED" not in table
+    assert set(VERDICT_COLOURS) == {v.value for v in Verdict}
+    for v in Verdict:
+        assert f".v-{v.value}{{" in text  # a style per verdict
+        assert f'<li><span class="v v-{v.value}">{v.value}</span> ' in text  # the legend
+    # the charts colour the CERTIFIED cell blue and the unknown one grey
+    assert VERDICT_COLOURS["CERTIFIED"] in text and UNKNOWN_COLOUR in text
+    # the header counts them, strongest first, the unknown one last
+    assert (
+        '2 cells: 1 <span class="v v-CERTIFIED">CERTIFIED</span>, '
+        '1 <span class="v v-UNHEARD_OF">UNHEARD_OF</span>'
+    ) in text
+
+
 def test_records_hold_every_episode_and_the_worst_by_margin(tiny):
     recs = record.read_records(tiny["out"])
     assert len(recs) == 2
@@ -235,8 +266,11 @@ def test_committed_reports_are_small_and_self_contained(name):
     if doc.exists():
         m = json.loads(doc.read_text())
         cells = m["cells"] if "cells" in m else list(m["metrics"].values())
+        # in the verdict table itself (the legend below it names every verdict)
+        table = re.search(r'<table id="verdict-table">.*?</table>', text, re.S).group(0)
         for c in cells:
-            assert (c.get("metrics", c))["verdict"]["value"] in text
+            value = (c.get("metrics", c))["verdict"]["value"]
+            assert f'<span class="v v-{value}">{value}</span>' in table
 
 
 def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_path):

@@ -17,7 +17,28 @@ import numpy as np
 
 from cpjax.stats import clopper_pearson
 
-VERDICT_COLOURS = {"HELD": "#1a7f37", "VIOLATED": "#cf222e", "NOT_ESTABLISHED": "#bf8700"}
+#: one colour per verdict, strongest first; older metrics.json files hold the first,
+#: third and fourth alone
+VERDICT_COLOURS = {
+    "HELD": "#1a7f37",
+    "CERTIFIED": "#0969da",
+    "NOT_ESTABLISHED": "#bf8700",
+    "VIOLATED": "#cf222e",
+}
+UNKNOWN_COLOUR = "#6e7781"  # a verdict this version does not know
+
+
+def verdict_colour(value: str) -> str:
+    """The colour of a verdict (grey for one this version does not know)."""
+    return VERDICT_COLOURS.get(value, UNKNOWN_COLOUR)
+
+
+def verdict_order(value: str) -> int:
+    """A verdict's rank, strongest first (unknown ones last)."""
+    order = list(VERDICT_COLOURS)
+    return order.index(value) if value in order else len(order)
+
+
 _ids = itertools.count()
 
 
@@ -64,9 +85,9 @@ def _forest(n: int, width: float = 9.0):
 def _verdict_handles(cells) -> list:
     from matplotlib.lines import Line2D
 
-    seen = sorted({c.verdict for c in cells}, key=list(VERDICT_COLOURS).index)
+    seen = sorted({c.verdict for c in cells}, key=lambda v: (verdict_order(v), v))
     return [
-        Line2D([], [], color=VERDICT_COLOURS[v], marker="o", ls="none", label=f"verdict {v}")
+        Line2D([], [], color=verdict_colour(v), marker="o", ls="none", label=f"verdict {v}")
         for v in seen
     ]
 
@@ -83,7 +104,7 @@ def violations(cells) -> str | None:
     for y, c in enumerate(shown):
         v, s = c.metrics["violations"], c.metrics["violations_at_samples"]
         lo, hi = v["ci95"]
-        colour = VERDICT_COLOURS[c.verdict]
+        colour = verdict_colour(c.verdict)
         ax.plot([lo, hi], [y, y], color=colour, lw=2)
         ax.plot(v["rate"], y, "o", color=colour, ms=6)
         ax.plot(s["rate"], y, "D", mfc="white", mec="0.3", ms=4)
@@ -108,7 +129,7 @@ def coverage_event(cells) -> str | None:
     for y, c in enumerate(cells):
         ev = c.metrics["coverage_event"]
         lo, hi = ev["ci95"]
-        colour = VERDICT_COLOURS[c.verdict]
+        colour = verdict_colour(c.verdict)
         ax.plot([lo, hi], [y, y], color=colour, lw=2)
         ax.plot(ev["rate"], y, "o", color=colour, ms=6)
         if ev["guaranteed"] is None:
@@ -202,7 +223,7 @@ def costs(cells) -> str:
 
     fig, ax = _forest(len(cells))
     for y, c in enumerate(cells):
-        colour = VERDICT_COLOURS[c.verdict]
+        colour = verdict_colour(c.verdict)
         if c.records is not None:
             J = c.records["cost"]
             ax.boxplot(

@@ -55,10 +55,12 @@ td.n{text-align:right;font-variant-numeric:tabular-nums;white-space:nowrap}
 ul.why{font-size:12.5px;max-width:1200px;padding-left:20px}
 ul.why li{margin:3px 0}
 .wide{overflow-x:auto;max-width:100%}
-.v{font-weight:700;white-space:nowrap;padding:1px 6px;border-radius:4px}
+.v{font-weight:700;white-space:nowrap;padding:1px 6px;border-radius:4px;background:#eaeef2;
+color:#57606a}
 .v-HELD{background:#dafbe1;color:#1a7f37}
-.v-VIOLATED{background:#ffebe9;color:#cf222e}
+.v-CERTIFIED{background:#ddf4ff;color:#0969da}
 .v-NOT_ESTABLISHED{background:#fff8c5;color:#9a6700}
+.v-VIOLATED{background:#ffebe9;color:#cf222e}
 .bad{color:#cf222e;font-weight:700}
 .ok{color:#1a7f37}
 .note{color:#57606a;font-size:12.5px;max-width:1100px}
@@ -378,6 +380,16 @@ def _figures(study: Study) -> str:
     )
 
 
+def _legend() -> str:
+    """What each verdict means, with its badge."""
+    from cpjax.episodes.safety import VERDICT_MEANING
+
+    items = "".join(
+        f"<li>{_badge(v.value)} {_e(text)}.</li>" for v, text in VERDICT_MEANING.items()
+    )
+    return f'<ul class="why">{items}</ul><p class="note">Verdict rules: docs/safety.md.</p>'
+
+
 def _dt(study: Study) -> float | None:
     cfg = (study.provenance or {}).get("config") or {}
     for d in (cfg.get("mpc"), (cfg.get("base") or {}).get("mpc")):
@@ -392,7 +404,10 @@ def render(study: Study) -> str:
     counts: dict[str, int] = {}
     for c in study.cells:
         counts[c.verdict] = counts.get(c.verdict, 0) + 1
-    verdicts = ", ".join(f"{n} {_badge(v)}" for v, n in sorted(counts.items()))
+    verdicts = ", ".join(
+        f"{counts[v]} {_badge(v)}"
+        for v in sorted(counts, key=lambda v: (charts.verdict_order(v), v))
+    )
     deltas = sorted({c.delta for c in study.cells})
     if len(deltas) == 1:
         verdicts += f"; δ = {deltas[0]:g}"
@@ -406,7 +421,7 @@ def render(study: Study) -> str:
             "coverage event's upper bound lies below its guarantee. Min margin: the smallest "
             "distance − ε over all episodes; closest: that distance. Certify: violation-free "
             "episodes needed to certify “rate ≤ δ” at 95 % and this cell's count (✓ when its "
-            "one-sided upper bound is ≤ δ). Verdict rules: docs/safety.md.</p>",
+            "one-sided upper bound is ≤ δ).</p>" + _legend(),
         ),
         (
             "violations",
