@@ -365,6 +365,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from cpjax.data import Trajectories
     from cpjax.episodes import run_episodes
     from cpjax.episodes.metrics import summarize, table_rows
+    from cpjax.episodes.safety import verdict_legend
     from cpjax.predictors import load_predictor
     from cpjax.provenance import provenance, write_json
     from cpjax.studies.config import EvaluateConfig
@@ -394,6 +395,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         metrics[mode] = summarize(r, table)
         print(f"{mode} loop: {metrics[mode]['verdict_line']}")
     print("\n".join(table_rows(metrics)))
+    print("verdicts: " + verdict_legend())
     if args.out:
         conf = {k: v for k, v in vars(args).items() if k != "func"}
         doc = {

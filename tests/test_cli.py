@@ -93,7 +93,12 @@ def test_evaluate_runs_episodes_and_writes_metrics(tmp_path, capsys):
     doc = json.loads(out.read_text())
     assert set(doc["metrics"]) == {"open", "closed"}
     assert doc["metrics"]["closed"]["episodes"] == 3
-    assert "guarantee" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "guarantee" in printed
+    for mode in ("open", "closed"):  # one line per controller, led by its verdict
+        v = doc["metrics"][mode]["verdict"]["value"]
+        assert f"{mode} loop: {v} at δ=0.9" in printed
+    assert "verdicts: HELD: " in printed and "CERTIFIED: " in printed
 
 
 def test_data_intersection_and_import(tmp_path, capsys):

@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from cpjax.episodes.safety import Verdict
 from cpjax.predictors import TrainConfig
 from cpjax.studies import (
     Calibration,
@@ -22,6 +23,8 @@ from cpjax.studies import (
     Study,
     StudyCache,
 )
+
+VERDICTS = {v.value for v in Verdict}
 
 
 def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
@@ -50,8 +53,9 @@ def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
     assert f"{c0['covered']}/{c0['total']}" in table
     for mode in ("open", "closed"):
         v = m[mode]["verdict"]
-        assert v["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
+        assert v["value"] in VERDICTS
         assert f"**{mode.capitalize()} loop: {v['value']}**" in table
+    assert "Verdicts: **HELD**" in table and "**CERTIFIED**" in table  # the legend
     assert doc["provenance"]["seed"] == 0 and "versions" in doc["provenance"]
     # the effective config, written beside the results, reruns the study (--config)
     from cpjax import configfile
@@ -112,7 +116,7 @@ def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
     for cell in json.loads((out / "metrics.json").read_text())["cells"]:
         m = cell["metrics"]
         assert m["eps"] == base.mpc.eps > 0
-        assert m["verdict"]["value"] in ("HELD", "VIOLATED", "NOT_ESTABLISHED")
+        assert m["verdict"]["value"] in VERDICTS
         if cell["controller"] == "closed_planner_eps0":
             assert m["planner_eps"] == 0 and m["verdict"]["value"] != "HELD"
     table = (out / "table.md").read_text()

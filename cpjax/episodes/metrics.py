@@ -325,6 +325,13 @@ def table_rows(metrics: dict[str, dict[str, Any]]) -> list[str]:
     return rows
 
 
+def legend_md() -> str:
+    """One markdown line: the four verdicts and what each means."""
+    from cpjax.episodes.safety import VERDICT_MEANING
+
+    return "Verdicts: " + "; ".join(f"**{v.value}**: {t}" for v, t in VERDICT_MEANING.items()) + "."
+
+
 def reason_line(label: str, m: dict[str, Any]) -> str:
     """One markdown bullet: a cell's verdict and its reasons."""
     v = m["verdict"]
@@ -362,6 +369,7 @@ __all__ = [
     "event_cells",
     "fmt_rate",
     "guarantee_text",
+    "legend_md",
     "reason_line",
     "regions_used",
     "summarize",

@@ -224,7 +224,7 @@ class AdaptiveStudy(Scenario1Study):
 
 
 def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, paired=()) -> str:
-    from cpjax.episodes.metrics import fmt_rate, reason_line
+    from cpjax.episodes.metrics import fmt_rate, legend_md, reason_line
 
     b = cfg.base
     lines = [
@@ -242,7 +242,7 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, pair
         "planned with. ACI: γ = "
         f"{cfg.gamma:g}, capped at {cfg.aci_max_radius:g} × the Bonferroni table's largest "
         "radius. Verdicts of radii that no theorem covers (ACI, constant) are at best "
-        f"NOT_ESTABLISHED. This run: {wall:.0f} s ({computed} of {len(cells)} cells "
+        f"CERTIFIED. This run: {wall:.0f} s ({computed} of {len(cells)} cells "
         "computed in it).",
         "",
         "| condition | planner | violations (95 % CI) | at samples | one-step miscoverage "
@@ -286,7 +286,7 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, pair
                 f"| {q['condition']} | {LABELS[q['planner']]} | {q['only_planner']} | "
                 f"{q['only_bonferroni']} | {q['p_value']:.3g} |"
             )
-    lines += ["", "Verdict reasons per cell:", ""]
+    lines += ["", legend_md(), "", "Verdict reasons per cell:", ""]
     for r in cells:
         lines.append(reason_line(f"{r['condition']}, {LABELS[r['planner']]}", r["metrics"]))
     return "\n".join(lines) + "\n"

@@ -218,7 +218,7 @@ class Scenario1Study(Study):
 
 
 def _table_md(cfg, m, pinfo, rows, wall) -> str:
-    from cpjax.episodes.metrics import fmt_rate, guarantee_text, verdict_md
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, verdict_md
 
     o, c = m["open"], m["closed"]
     cov = c["coverage"]["joint_t0"]
@@ -259,6 +259,8 @@ def _table_md(cfg, m, pinfo, rows, wall) -> str:
         "",
         *rows,
         "",
+        legend_md(),
+        "",
         *verdict_md("Open loop", o),
         "",
         *verdict_md("Closed loop", c),
@@ -269,7 +271,8 @@ def _table_md(cfg, m, pinfo, rows, wall) -> str:
         "(5, 0), 10 m in 2.5 s), the solver is SQP on sparse QPs instead of Ipopt, and the "
         "planner carries an L1 slack (penalty 1e4) on the regions for recursive "
         "feasibility; the episodes that applied a plan with slack are counted above and "
-        "keep the verdict from HELD, since the theorems assume none.",
+        "make the verdict CERTIFIED at best (the measurement's claim, not the theorems'), "
+        "since the theorems assume none.",
         "",
     ]
     return "\n".join(lines)

@@ -204,7 +204,7 @@ class Scenario2Study(Study):
 
 
 def _table_md(cfg, m, rows, wall) -> str:
-    from cpjax.episodes.metrics import verdict_md
+    from cpjax.episodes.metrics import legend_md, verdict_md
 
     p = m["one_step_pooled"]
     v = m["violations"]
@@ -231,6 +231,8 @@ def _table_md(cfg, m, rows, wall) -> str:
             f"{PAPER['one_step_bound']:.5f} | {p['bound']:.5f} |",
             "",
             *rows,
+            "",
+            legend_md(),
             "",
             *verdict_md("Closed loop", m),
             "",

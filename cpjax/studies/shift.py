@@ -181,7 +181,7 @@ LABELS = {
 
 
 def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) -> str:
-    from cpjax.episodes.metrics import fmt_rate, guarantee_text, reason_line
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
 
     b = cfg.base
     lines = [
@@ -264,7 +264,7 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
             f"| {row['level']} | {s['with_slack']['violations']}/{s['with_slack']['episodes']} | "
             f"{s['without_slack']['violations']}/{s['without_slack']['episodes']} |"
         )
-    lines += ["", "Verdict reasons:", ""]
+    lines += ["", legend_md(), "", "Verdict reasons:", ""]
     for row in cells:
         lines.append(reason_line(f"{row['level']}, {LABELS[row['controller']]}", row["metrics"]))
     return "\n".join(lines) + "\n"

@@ -99,7 +99,7 @@ class SweepStudy(Scenario1Study):
 
 
 def markdown(rows, cfg) -> str:
-    from cpjax.episodes.metrics import fmt_rate, guarantee_text, reason_line
+    from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
     from cpjax.episodes.safety import episodes_to_certify
 
     eps = cfg.mpc.eps
@@ -139,7 +139,7 @@ def markdown(rows, cfg) -> str:
             f"{'—' if cg is None else f'{cg:.1f}'} | {episodes_to_certify(r['delta'])} / "
             f"{cert['violation_free_episodes']} | {m['verdict']['value']} |"
         )
-    lines += ["", "Verdict reasons per cell:", ""]
+    lines += ["", legend_md(), "", "Verdict reasons per cell:", ""]
     for r in rows:
         lines.append(reason_line(f"{r['mode']}, δ = {r['delta']}, H = {r['H']}", r["metrics"]))
     return "\n".join(lines) + "\n"
