@@ -21,10 +21,10 @@ from cpjax.validate import check_choice, check_int, check_probability, check_rea
 #: on the region constraints (penalty ρ = 1e4). A re-prediction can put p_{t+1}, which
 #: u_t cannot move, inside a region, so hard regions lose recursive feasibility in the
 #: closed loop; solves that use slack are counted in the metrics and make a verdict
-#: CERTIFIED at best. It is the fast planner of issue #16 (MPCConfig.realtime: real-time iterations,
-#: the shared cold start, the exact-penalty rule for the goal, second-order corrections;
-#: docs/benchmarks.md measures it against the converged SQP and Ipopt). Each study
-#: changes what its scenario needs.
+#: CERTIFIED at best. It is the fast planner of issue #16 (MPCConfig.realtime: real-time
+#: iterations, the shared cold start, the exact-penalty rule for the goal, second-order
+#: corrections; docs/benchmarks.md measures it against the converged SQP and Ipopt). Each
+#: study changes what its scenario needs.
 SOFT_REGION_PLANNER = MPCConfig.realtime(eps=SAFETY_DISTANCE, slack=True, rho=1e4)
 
 
