@@ -509,6 +509,28 @@ def test_slack_and_unmeasured_margins_reach_the_verdict_from_a_real_run():
     assert m["certification"]["violation_free_episodes"] == 0
 
 
+def test_summarize_reads_what_the_planner_keeps_between_samples():
+    """``BatchResult.safety`` ("samples": the regions kept at the sample times only) breaks
+    the premise continuous_time in every episode; "continuous" and a result that does not
+    say break nothing."""
+    import copy
+
+    table = _table(0.05, delta=0.2)
+    far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
+    r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode="open")
+    values = {}
+    for safety in ("samples", "continuous"):
+        q = copy.copy(r)
+        q.safety = safety
+        m = summarize(q, table)
+        assert m["verdict"]["planner_safety"] == safety
+        values[safety] = m["verdict"]
+    assert values["samples"]["premises_broken_episodes"]["continuous_time"] == 15
+    assert values["samples"]["value"] == "CERTIFIED"
+    assert values["continuous"]["premises_broken_episodes"]["continuous_time"] == 0
+    assert values["continuous"]["value"] == "HELD", values["continuous"]["reasons"]
+
+
 def test_judged_at_shifts_both_margins_and_round_trips(tmp_path):
     from cpjax.episodes import BatchResult
 
