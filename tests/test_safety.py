@@ -281,11 +281,13 @@ def test_infinite_regions_are_counted_and_unmeasured_margins_never_certify():
     # ε = 0: nothing violates by construction, and nothing is certified
     v = _verdict(eps=0.0)
     assert v.violations.count == 0 and not v.certification["certified_rate_le_delta"]
+    assert v.reasons[0].endswith("violations were not measurable at ε = 0")
     # NaN margins are not violation-free episodes
     nan = np.where(np.arange(200)[:, None] < 3, np.nan, 0.3) * np.ones((200, 5))
     v = _verdict(margin=nan)
     assert v.certification["violation_free_episodes"] == 197
     assert not v.certification["certified_rate_le_delta"]
+    assert v.reasons[0].endswith("violations were not measurable in 3 episodes")
     with pytest.raises(ValueError, match="eps"):
         _verdict(eps=float("nan"))
     with pytest.raises(ValueError, match="B = 0"):

@@ -417,9 +417,9 @@ def safety_verdict(
     elif not certified or blocked:
         value = Verdict.NOT_ESTABLISHED
         if not measurable:
+            where = "at ε = 0" if not eps > 0 else f"in {int(unmeasured.sum())} episodes"
             reasons.append(
-                f"rate ≤ δ = {delta:g} is not certified: violations were not measurable "
-                "in every episode"
+                f"rate ≤ δ = {delta:g} is not certified: violations were not measurable {where}"
             )
         elif viol.count == 0 and not certified:
             reasons.append(
