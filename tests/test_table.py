@@ -193,3 +193,23 @@ def test_sweep_compiles_once():
     n = cv.compiles
     calibrate(cv, random_walkers(50, seed=6), 0.3, 5, 5)
     assert cv.compiles == n == 1
+
+
+def test_min_over_t_of_a_partly_defined_table_takes_defined_rows_only():
+    """A table whose later rows end before the horizon (t + κ > 5 undefined, column
+    κ = 4 never defined): each column's radius is the minimum over the rows that define
+    it (a plain loop), an undefined row is no radius 0, and a column no row defines stays
+    undefined (NaN)."""
+    rng = np.random.default_rng(3)
+    Tm, H = 4, 4
+    defined = np.arange(Tm)[:, None] + np.arange(1, H + 1)[None, :] <= 5
+    defined[:, 3] = False
+    t = table_from_scores(0.5 + rng.random((60, Tm, H)), 0.5, Tm, defined=defined)
+    assert np.isnan(t.C[~defined]).all() and not defined.all()
+    m = t.min_over_t()
+    for k in range(H):
+        rows = [t.C[i, k] for i in range(Tm) if defined[i, k]]
+        want = min(rows) if rows else np.nan
+        np.testing.assert_array_equal(m.C[:, k], np.full(Tm, want))
+    assert (m.C[:, :3] >= 0.5).all()  # every score is >= 0.5: no radius below it
+    assert np.isnan(m.C[:, 3]).all() and m.defined[:, :3].all()
