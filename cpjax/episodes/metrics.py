@@ -318,11 +318,17 @@ def table_rows(metrics: dict[str, dict[str, Any]]) -> list[str]:
         rows.append(
             f"| {name} | {eps:g} | {m['episodes']} | {viol} | {samples} | "
             f"{fmt_rate(ev)} ({guarantee_text(ev['guaranteed'])}) | "
-            f"{m['episodes_with_fallback']['count']} | {m['episodes_with_slack']['count']} | "
+            f"{m['episodes_with_fallback']['count']} | {_slack_cell(m)} | "
             f"{m['goal_reached']['count']}/{m['episodes']} | {_num(m['cost']['all']['mean'])} | "
             f"{_num(m['cost']['goal_reached']['mean'])} | {m['verdict']['value']} |"
         )
     return rows
+
+
+def _slack_cell(m: dict[str, Any]) -> str:
+    from cpjax.episodes.slack_check import slack_text
+
+    return slack_text(m)
 
 
 def legend_md() -> str:

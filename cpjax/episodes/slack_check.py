@@ -149,3 +149,41 @@ def check_slack(
                 break
         (free if found else none).append(b)
     return SlackCheck(tuple(eps_ids), tuple(free), tuple(none), steps, n_starts)
+
+
+def slack_split(
+    cfg: MPCConfig,
+    result: BatchResult,
+    episodes: Trajectories,
+    predictions: Predictions,
+    goal: np.ndarray,
+    limit: int | None = 100,
+) -> dict[str, Any]:
+    """:func:`check_slack`'s split as a metrics.json block, checking at most ``limit``
+    slack episodes (``checked`` says how many); without CasADi the block says so."""
+    n = int(result.slack_solves().any(axis=1).sum())
+    if n == 0:
+        return {"checked": True, "slack_episodes": 0, "with_slack_free_plan": 0, "without_plan": 0}
+    try:
+        import casadi  # noqa: F401
+    except ImportError:
+        return {"checked": False, "slack_episodes": n, "why": "CasADi is not installed"}
+    c = check_slack(cfg, result, episodes, predictions, goal, limit=limit)
+    return {
+        "checked": True,
+        **c.to_dict(),
+        "checked_episodes": len(c.episodes),
+        "slack_episodes": n,
+    }
+
+
+def slack_text(m: dict[str, Any]) -> str:
+    """The slack-episode count of a metrics dict with its split, for a table cell."""
+    n = m["episodes_with_slack"]["count"]
+    sc = m.get("slack_check")
+    if not n or not sc:
+        return str(n)
+    if not sc.get("checked"):
+        return f"{n} (not checked: {sc.get('why', '')})"
+    part = "" if sc["checked_episodes"] == n else f" of {sc['checked_episodes']} checked"
+    return f"{n} ({sc['with_slack_free_plan']} with a slack-free plan{part})"

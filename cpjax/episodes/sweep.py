@@ -45,6 +45,7 @@ from cpjax.episodes.runner import (
     concatenate,
     iter_chunks,
 )
+from cpjax.episodes.slack_check import slack_split
 from cpjax.io import (
     OutputLock,
     append_jsonl,
@@ -330,6 +331,8 @@ def _run_sweep(
             on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
         r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
         row = {**c, **(extra or {}), "metrics": summarize(r, table), "C_t0": table.C[0].tolist()}
+        # did its slack episodes have a slack-free plan? (Ipopt, at most 20 checked a cell)
+        row["metrics"]["slack_check"] = slack_split(cfg, r, test, preds, goal, limit=20)
         row["run"] = fields
         _append(out, row)
         # the row as it reads back from the file (strict JSON: NaN -> null, inf ->

@@ -70,10 +70,10 @@ class MPCConfig:
         kept (SOLVED over MAX_ITER over failures, then lower cost). From rest the
         straight guess can leave the SQP in a poor basin next to an agent.
       slack_rescue: with slack on, a usable plan that still needs region slack is solved
-        again to convergence from the straight guess, the cold restarts' detours and
-        braking, keeping the plan with the least slack (planning.sqp.core.
-        sqp_with_restarts): slack only where none of them finds a plan without it.
-        On in :meth:`realtime`.
+        again with hard regions, to convergence, from the straight guess, the cold
+        restarts' detours and braking, and the first slack-free plan replaces it
+        (planning.sqp.core.sqp_with_restarts): slack only where none of them finds a
+        plan without it. On in :meth:`realtime`.
       exact_hessian: add the dynamics' Lagrangian curvature (from the QP duals, per
         stage, PSD-projected) to the QP Hessian; needs a backend that returns duals
         (OSQP). Without it the SQP is Gauss-Newton-like and converges linearly.

@@ -10,9 +10,18 @@ coverage event then gives continuous-time safety. The first interval starts at t
 current step: Ŷ_0 is the agent's observed position and r_0 = ε (C_{t|t} = 0).
 
 The margin f(s) = ‖D(s)‖ − r(s) is convex in s; :func:`swept_closest` gives its
-minimiser in closed form. The SQP linearises min_s f by Danskin's theorem: the gradient
-is (1 − s*) n* on p_{k−1} and s* n* on p_k, n* = D(s*) / ‖D(s*)‖ (the tangent half-plane
-at the interpolated point; :mod:`cpjax.planning.qp.layout`).
+minimiser in closed form, and the exact violation of an interval is max(0, −f(s*)).
+
+The SQP keeps an interval with two linear rows that share the normal n* = D(s*)/‖D(s*)‖
+of the nominal's closest point: n*ᵀD_{k−1} ≥ r_{k−1} and n*ᵀD_k ≥ r_k
+(:mod:`cpjax.planning.qp.layout`). n*ᵀD(s) − r(s) is linear in s, so the two rows keep
+the whole chord outside (an inner approximation, as the sample-time tangent rows are);
+at the nominal they are exact (n*ᵀD(s) − r(s) equals f(s*) along the interval when s*
+is interior, and grows away from an end s* ∈ {0, 1}). Their two slacks are priced
+ρ·s* and ρ·(1 − s*): the model's violation at the nominal is then the interval's, and
+its rate along p_k (p_{k−1}) is s* (1 − s*) times, as Danskin's theorem gives for
+min_s f. The same separating-direction form, with the direction a variable, is the
+exact smooth NLP of the Ipopt reference (:mod:`cpjax.planning.reference_ipopt`).
 """
 
 from __future__ import annotations

@@ -31,6 +31,8 @@ CONTROLLERS = {
     "closed": "closed loop",
     "open_eps0": "open loop, ε = 0 (paper's cost)",
     "closed_eps0": "closed loop, ε = 0 (paper's cost)",
+    "open_samples": "ablation: open loop, sample-time planner (the paper's)",
+    "closed_samples": "ablation: closed loop, sample-time planner (the paper's)",
     "closed_planner_eps0": "ablation: closed loop, planner ε = 0",
     "closed_no_regions": "ablation: closed loop, no regions (C = 0)",
 }

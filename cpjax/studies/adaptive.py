@@ -41,6 +41,7 @@ LABELS = {
     "joint_lp": "fixed, joint (LP)",
     "aci": "ACI (ACP-MPC)",
     "constant": "constant inflation",
+    "bonferroni_samples": "ablation: fixed, Bonferroni, sample-time planner",
 }
 
 
@@ -118,7 +119,7 @@ class AdaptiveStudy(Scenario1Study):
         finite = table.C[np.isfinite(table.C)]
         out: dict[str, Any] = {}
         for p in cfg.planners:
-            if p == "bonferroni":
+            if p in ("bonferroni", "bonferroni_samples"):
                 out[p] = None
             elif p == "joint_lp":
                 R = np.asarray(calibration.scores, np.float64)
@@ -139,6 +140,7 @@ class AdaptiveStudy(Scenario1Study):
     def episodes(self, prep: Prepared, ctx: Context) -> AdaptiveCells:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
+        from cpjax.episodes.slack_check import slack_split
         from cpjax.io import append_jsonl, read_jsonl
         from cpjax.report.record import record_cell
         from cpjax.sim.reactive import ReactiveConfig
@@ -169,10 +171,13 @@ class AdaptiveStudy(Scenario1Study):
                 with ctx.lap(f"{cond.name}: {p}"):
                     # reactive agents are predicted step by step, in one process
                     run_cfg = dataclasses.replace(b, processes=1) if cond.reactive else b
+                    mpc = b.mpc
+                    if p.endswith("_samples"):  # the ablation: the paper's sample-time planner
+                        mpc = dataclasses.replace(b.mpc, safety="samples")
                     r = run_controller(
                         run_cfg,
                         "closed",
-                        b.mpc,
+                        mpc,
                         prep.predictor,
                         table,
                         test,
@@ -184,6 +189,10 @@ class AdaptiveStudy(Scenario1Study):
                     )
                     used_table = policy.table if p == "joint_lp" else table
                     m = summarize(r, used_table)
+                    if cond.reactive:  # their recordings and predictions are the run's own
+                        m["slack_check"] = {"checked": False, "why": "reactive agents"}
+                    else:
+                        m["slack_check"] = slack_split(mpc, r, test, preds, b.goal)
                     record_cell(ctx.out, {"condition": cond.name, "planner": p}, r, used_table)
                 row = {
                     "id": ids[cond.name, p],

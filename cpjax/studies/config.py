@@ -201,6 +201,10 @@ class SweepConfig:
     scenario: Scenario1Config = Scenario1Config()
     deltas: tuple[float, ...] = (0.01, 0.05, 0.1, 0.2)
     horizons: tuple[int, ...] = (5, 10, 20)
+    #: the horizons (of ``horizons``; others are ignored) at which every δ and mode is run
+    #: again with the paper's sample-time planner (the ablation of continuous-time
+    #: safety; empty: none)
+    ablation_horizons: tuple[int, ...] = (20,)
 
     def __post_init__(self):
         for d in self.deltas:
@@ -223,6 +227,7 @@ class SweepConfig:
             "scenario": self.scenario.to_dict(),
             "deltas": list(self.deltas),
             "horizons": list(self.horizons),
+            "ablation_horizons": list(self.ablation_horizons),
         }
 
 
@@ -251,6 +256,7 @@ LEVELS = (
     ShiftLevel("speed ×1.25", 1.25),
     ShiftLevel("speed ×1.5", 1.5),
     ShiftLevel("6 pedestrians", 1.0, 6),
+    ShiftLevel("12 pedestrians", 1.0, 12),
 )
 
 
@@ -346,7 +352,9 @@ CONDITIONS = (
     AdaptiveCondition("speed ×1.5", 1.5),
     AdaptiveCondition("reactive", 1.0, reactive=True),
 )
-PLANNERS = ("bonferroni", "joint_lp", "aci", "constant")
+#: the adaptive study's rows: region policies, and the Bonferroni table planned with the
+#: paper's sample-time planner (the ablation of continuous-time safety)
+PLANNERS = ("bonferroni", "joint_lp", "aci", "constant", "bonferroni_samples")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -147,11 +147,15 @@ class Scenario1Study(Study):
     def episodes(self, prep: Prepared, ctx: Context) -> Scenario1Runs:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
+        from cpjax.episodes.slack_check import slack_split
 
         cfg, table, test = self.config, prep.calibration.table, prep.data.test
         with ctx.lap("predictions"):
             preds = Predictions.of(prep.predictor, test, cfg.T, cfg.T)
         runs = [(mode, mode, cfg.mpc) for mode in ("open", "closed")]
+        if cfg.mpc.safety != "samples":  # the ablation: the paper's sample-time planner
+            samples = dataclasses.replace(cfg.mpc, safety="samples")
+            runs += [(f"{m}_samples", m, samples) for m in ("open", "closed")]
         if cfg.paper_eps0:  # the paper's ε = 0, for its cost comparison only
             eps0 = dataclasses.replace(cfg.mpc, eps=0.0)
             runs += [(f"{m}_eps0", m, eps0) for m in ("open", "closed")]
@@ -170,6 +174,9 @@ class Scenario1Study(Study):
                     executor=ctx.executor,
                 )
             results[key], metrics[key] = r, summarize(r, table)
+            if mpc.eps > 0:  # did the slack episodes have a slack-free plan? (Ipopt)
+                with ctx.lap(f"{key}_slack_check"):
+                    metrics[key]["slack_check"] = slack_split(mpc, r, test, preds, cfg.goal)
             ctx.log("%s loop: %s", key, metrics[key]["verdict_line"])
         return Scenario1Runs(preds, results, metrics)
 
@@ -217,6 +224,15 @@ class Scenario1Study(Study):
         return Report(doc, {"table.md": _table_md(cfg, m, pinfo, table_rows(m), wall_s)})
 
 
+def _safety_words(safety: str) -> str:
+    return (
+        "over each whole interval between samples (continuous-time safety, "
+        '`MPCConfig.safety = "continuous"`)'
+        if safety == "continuous"
+        else "at the sample times only (the paper's planner)"
+    )
+
+
 def _table_md(cfg, m, pinfo, rows, wall) -> str:
     from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, verdict_md
 
@@ -251,8 +267,13 @@ def _table_md(cfg, m, pinfo, rows, wall) -> str:
         f"{fmt_rate(c['violations'])} (bound δ = {cfg.delta}) |",
         f"| verdict, open / closed loop | — | {o['verdict']['value']} / {c['verdict']['value']} |",
         "",
-        "Violations count the continuous margin (the robot and the pedestrians moving "
-        "linearly between samples); “at samples” counts τ = 1..T only. Costs are the "
+        f"The planner keeps its regions {_safety_words(cfg.mpc.safety)}; the rows "
+        "`open_samples` and `closed_samples` are the ablation with the paper's sample-time "
+        "planner on the same episodes. Violations count the continuous margin (the robot "
+        "and the pedestrians moving linearly between samples); “at samples” counts τ = 1..T "
+        "only. A slack episode applied a plan that used region slack; the reference Ipopt, "
+        "with hard regions, re-solved each such step from several starts to tell whether a "
+        "slack-free plan existed (the planner's weakness) or not. Costs are the "
         "paper's J = Σ v² averaged over all episodes (the headline); the mean over the "
         "episodes that reached the goal is beside it. At ε = 0 the margin is a distance, "
         "so violations are not measurable there.",

@@ -35,7 +35,13 @@ from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fi
 
 __all__ = ["CONTROLLERS", "LEVELS", "ShiftConfig", "ShiftLevel", "ShiftStudy", "level_data"]
 
-CONTROLLERS = ("open", "closed", "closed_planner_eps0", "closed_no_regions")
+CONTROLLERS = (
+    "open",
+    "closed",
+    "closed_samples",
+    "closed_planner_eps0",
+    "closed_no_regions",
+)
 
 
 def level_data(cfg: ShiftConfig, level: ShiftLevel, cache: StudyCache, progress: bool = False):
@@ -87,11 +93,12 @@ class ShiftStudy(Scenario1Study):
         return self.config.base
 
     def controllers(self) -> tuple[str, ...]:
-        return CONTROLLERS if self.config.ablations else CONTROLLERS[:2]
+        return CONTROLLERS if self.config.ablations else CONTROLLERS[:3]
 
     def episodes(self, prep: Prepared, ctx: Context) -> ShiftCells:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
+        from cpjax.episodes.slack_check import slack_split
         from cpjax.io import append_jsonl, read_jsonl
         from cpjax.report.record import record_cell
         from cpjax.reproduce import figures as figs
@@ -102,6 +109,8 @@ class ShiftStudy(Scenario1Study):
         runs = {
             "open": ("open", b.mpc, table),
             "closed": ("closed", b.mpc, table),
+            # the ablation: the paper's sample-time planner on the same scenes
+            "closed_samples": ("closed", dataclasses.replace(b.mpc, safety="samples"), table),
             "closed_planner_eps0": ("closed", dataclasses.replace(b.mpc, eps=0.0), table),
             "closed_no_regions": (
                 "closed",
@@ -134,6 +143,7 @@ class ShiftStudy(Scenario1Study):
                     # every controller is judged at the study's safety distance
                     judged = r.judged_at(b.mpc.eps)
                     m = summarize(judged, tab)
+                    m["slack_check"] = slack_split(mpc, judged, test, preds, b.goal)
                     scene = figs.Scene(test, preds, tab, b.goal, b.mpc.r_goal)
                     label = {"level": level.name, "controller": c}
                     record_cell(ctx.out, label, judged, tab, scene, worst=2, gif=False)
@@ -175,6 +185,7 @@ class ShiftStudy(Scenario1Study):
 LABELS = {
     "open": "open loop",
     "closed": "closed loop",
+    "closed_samples": "ablation: closed loop, sample-time planner (the paper's)",
     "closed_planner_eps0": "ablation: closed loop, planner ε = 0",
     "closed_no_regions": "ablation: closed loop, no regions (C = 0)",
 }

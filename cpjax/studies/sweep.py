@@ -17,6 +17,8 @@ from cpjax.studies.config import Scenario1Config, SweepConfig
 from cpjax.studies.scenario1 import Scenario1Study
 
 JSONL = "scenario1_delta_H.jsonl"
+#: the cells of the sample-time planner (SweepConfig.ablation_horizons)
+ABLATION_JSONL = "scenario1_delta_H_samples.jsonl"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,6 +28,7 @@ class SweepCells:
 
     rows: list[dict[str, Any]]
     resumed: int
+    ablation: list[dict[str, Any]] = dataclasses.field(default_factory=list)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,7 +85,29 @@ class SweepStudy(Scenario1Study):
                 gif=False,
             ),
         )
-        return SweepCells(rows, resumed)
+        ablation = []
+        ab_h = tuple(h for h in self.config.ablation_horizons if h in self.config.horizons)
+        if ab_h and cfg.mpc.safety != "samples":
+            ablation = run_sweep(
+                dataclasses.replace(cfg.mpc, safety="samples"),
+                prep.predictor,
+                prep.data.cal,
+                prep.data.test,
+                np.array(cfg.x0),
+                np.array(cfg.goal),
+                T=cfg.T,
+                deltas=self.config.deltas,
+                horizons=ab_h,
+                modes=("closed", "open"),
+                out=ctx.out / ABLATION_JSONL,
+                solver=cfg.solver,
+                workers=cfg.workers,
+                processes=cfg.processes,
+                executor=ctx.executor,
+                progress=ctx.progress,
+                extra={"predictor": prep.predictor_info["name"], "planner": "samples"},
+            )
+        return SweepCells(rows, resumed, ablation)
 
     def figures(self, prep: Prepared, cells: SweepCells, ctx: Context) -> None:
         plot(cells.rows, ctx.out / "scenario1_delta_H.png")
@@ -95,10 +120,11 @@ class SweepStudy(Scenario1Study):
             # a resumed run's wall time covers only the cells it computed
             "cells_resumed_from_file": cells.resumed,
         }
-        return Report(doc, {"scenario1_delta_H.md": markdown(cells.rows, self.scenario)})
+        text = markdown(cells.rows, self.scenario, cells.ablation)
+        return Report(doc, {"scenario1_delta_H.md": text})
 
 
-def markdown(rows, cfg) -> str:
+def markdown(rows, cfg, ablation=()) -> str:
     from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
     from cpjax.episodes.safety import episodes_to_certify
 
@@ -142,7 +168,47 @@ def markdown(rows, cfg) -> str:
     lines += ["", legend_md(), "", "Verdict reasons per cell:", ""]
     for r in rows:
         lines.append(reason_line(f"{r['mode']}, δ = {r['delta']}, H = {r['H']}", r["metrics"]))
+    if ablation:
+        lines += ["", *_ablation_md(rows, ablation)]
     return "\n".join(lines) + "\n"
+
+
+def _ablation_md(rows, ablation) -> list[str]:
+    """The continuous-time planner beside the paper's sample-time planner, cell by cell
+    (the same episodes, tables and ε)."""
+    from cpjax.episodes.metrics import fmt_rate
+
+    main = {(r["mode"], r["delta"], r["H"]): r["metrics"] for r in rows}
+    out = [
+        "## Ablation: the paper's sample-time planner",
+        "",
+        'The same cells planned with `MPCConfig.safety = "samples"` (regions kept at the '
+        "sample times only) against this sweep's planner (kept over each whole interval "
+        "between samples). Between samples: violations by the continuous margin minus "
+        f"those at the samples. Cells: `{ABLATION_JSONL}`.",
+        "",
+        "| mode | δ | H | violations, continuous planner | between samples | "
+        "violations, sample-time planner | between samples | slack ep. (cont. / samples) | "
+        "cost J (cont. / samples) | verdict (cont. / samples) |",
+        "|" + "---|" * 10,
+    ]
+    for a in ablation:
+        m_s = a["metrics"]
+        m = main.get((a["mode"], a["delta"], a["H"]))
+        if m is None:
+            continue
+
+        def between(x):
+            return x["violations"]["count"] - x["violations_at_samples"]["count"]
+
+        out.append(
+            f"| {a['mode']} | {a['delta']} | {a['H']} | {fmt_rate(m['violations'])} | "
+            f"{between(m)} | {fmt_rate(m_s['violations'])} | {between(m_s)} | "
+            f"{m['episodes_with_slack']['count']} / {m_s['episodes_with_slack']['count']} | "
+            f"{m['cost']['all']['mean']:.1f} / {m_s['cost']['all']['mean']:.1f} | "
+            f"{m['verdict']['value']} / {m_s['verdict']['value']} |"
+        )
+    return out
 
 
 def plot(rows, path: Path) -> None:

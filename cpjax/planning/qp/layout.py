@@ -17,14 +17,16 @@ constraints. With M = T − t steps and n_r = min(H, M) region steps:
   "continuous"``) each (k, j) keeps the whole interval [k−1, k] with two rows sharing one
   normal n: nᵀ p_k + s_{kj} ≥ r_k + nᵀ Ŷ_k (the "end" rows, in the block above) and
   nᵀ p_{k−1} + s'_{kj} ≥ r_{k−1} + nᵀ Ŷ_{k−1} (the "start" rows, N·n_r more,
-  ``rows_region_starts``, with slacks s' of their own after s; p_0 is data). Both are
-  linear along the interval, so a QP point meeting them keeps the chord outside the
-  moving disc: again an inner approximation (:mod:`cpjax.planning.geometry`);
+  ``rows_region_starts``, with slacks s' of their own after s; p_0 is data), n the
+  normal of the nominal's closest point on the interval (for the first interval, whose
+  start is data, rotated where it leaves that start short). Both are linear along the
+  interval, so a QP point meeting them keeps the chord outside the moving disc: again an
+  inner approximation (:mod:`cpjax.planning.geometry`);
 * goal (terminal mode), G rows: the inscribed G-gon of the disc ‖p_M − g‖ ≤ r_goal;
 * bounds, one identity row per variable: speed and workspace box on states, steering and
   acceleration (intersected with the SQP trust region) on inputs, s ≥ 0.
 
-The sparsity pattern depends only on (M, n_r, N, slack, goal rows), so a solver
+The sparsity pattern depends only on (M, n_r, N, slack, goal rows, swept), so a solver
 workspace is set up once per pattern and updated with new values; :func:`qp_structure`
 caches one structure (and its patterns) per shape.
 """

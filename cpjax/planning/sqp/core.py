@@ -425,6 +425,13 @@ def _rescue_guesses(cfg: MPCConfig, problem: MPCProblem, M: int) -> list[np.ndar
     return out
 
 
+@functools.lru_cache(maxsize=64)
+def _hard(cfg: MPCConfig) -> MPCConfig:
+    """``cfg`` with hard regions (the slack rescue's view: elastic QPs priced at mu_hard,
+    INFEASIBLE unless the plan keeps every region)."""
+    return dataclasses.replace(cfg, slack=False)
+
+
 def _uses_slack(cfg: MPCConfig, s: Solution) -> bool:
     return cfg.slack and s.status in USABLE and s.slack > cfg.feas_tol
 
@@ -436,43 +443,47 @@ def sqp_with_restarts(cfg: MPCConfig, problem: MPCProblem, backend: Any) -> SQP:
 
     With soft regions (``cfg.slack``) a usable plan that still needs region slack
     (> feas_tol) gets a *slack rescue* (``cfg.slack_rescue``): the problem is solved
-    again, to convergence, from the straight cold guess, the cold restarts' detours and
-    braking, and the plan with the least slack (then the lowest J) is kept. Slack is
-    then applied only where none of these starts finds a plan without it: the SQP is a
-    local method, and a plan riding into a region from a warm start is often in the
-    wrong basin, not without a way out (issue #25; :mod:`cpjax.episodes.slack_check`
-    measures how often a slack-free plan still existed).
+    again with hard regions (elastic QPs priced at ``mu_hard``, a plan only if it keeps
+    every region), to convergence, from the straight cold guess, the cold restarts'
+    detours and braking; the first slack-free plan replaces the slack one. Slack is then
+    applied only where none of these starts finds a plan without it: the SQP is a local
+    method, and under the high slack price ρ it can settle on a plan that rides into a
+    region where the hard problem, priced lower, finds a way out (measured on scenario
+    1, issue #25; :mod:`cpjax.episodes.slack_check` asks Ipopt the same question).
     """
     best = yield from sqp(cfg, problem, backend)
     its, qp_its, qp_time = best.iterations, best.qp_iterations, best.qp_time_s
-    if cfg.slack_rescue and _uses_slack(cfg, best) and best.u is not None:
-        for guess in _rescue_guesses(cfg, problem, len(best.u)):
+    cold = not problem.continues and best.status not in USABLE and bool(cfg.cold_restarts)
+    if cold and best.u is not None:  # (no iterate: an infinite region, no restart helps)
+        M = len(best.u)
+        x0, goal = np.asarray(problem.x0, np.float64), np.asarray(problem.goal, np.float64)
+        base = initial_inputs(cfg, x0, goal, M)
+        for phi in cfg.cold_restarts:
+            guess = base.copy()
+            guess[: M // 2, 0] = phi
+            guess[M // 2 :, 0] = -phi
             s = yield from sqp(cfg, problem, backend, cold=True, u_init=guess)
             its, qp_its, qp_time = (
                 its + s.iterations,
                 qp_its + s.qp_iterations,
                 qp_time + s.qp_time_s,
             )
-            if s.status in USABLE and (s.slack, s.cost) < (best.slack, best.cost):
+            if (_RANK[s.status], s.cost) < (_RANK[best.status], best.cost):
                 best = s
-            if not _uses_slack(cfg, best):
+            if best.status in USABLE:
                 break
-        return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)
-    if problem.continues or best.status in USABLE or not cfg.cold_restarts:
-        return best  # a usable plan (MAX_ITER included) is kept: restarts cost time
-    if best.u is None:  # an infinite region: no restart can help
+    if cfg.slack_rescue and _uses_slack(cfg, best) and best.u is not None:
+        hard = _hard(cfg)
+        for guess in _rescue_guesses(cfg, problem, len(best.u)):
+            s = yield from sqp(hard, problem, backend, cold=True, u_init=guess)
+            its, qp_its, qp_time = (
+                its + s.iterations,
+                qp_its + s.qp_iterations,
+                qp_time + s.qp_time_s,
+            )
+            if s.status in USABLE and s.slack <= cfg.feas_tol:
+                best = s  # a plan that keeps every region: no slack needed
+                break
+    if its == best.iterations:
         return best
-    M = len(best.u)
-    x0, goal = np.asarray(problem.x0, np.float64), np.asarray(problem.goal, np.float64)
-    base = initial_inputs(cfg, x0, goal, M)
-    for phi in cfg.cold_restarts:
-        guess = base.copy()
-        guess[: M // 2, 0] = phi
-        guess[M // 2 :, 0] = -phi
-        s = yield from sqp(cfg, problem, backend, cold=True, u_init=guess)
-        its, qp_its, qp_time = its + s.iterations, qp_its + s.qp_iterations, qp_time + s.qp_time_s
-        if (_RANK[s.status], s.cost) < (_RANK[best.status], best.cost):
-            best = s
-        if best.status in USABLE:
-            break
     return dataclasses.replace(best, iterations=its, qp_iterations=qp_its, qp_time_s=qp_time)
