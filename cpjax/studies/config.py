@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any
+from typing import Any, Literal
 
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.planning.config import MPCConfig
@@ -26,6 +26,10 @@ from cpjax.validate import check_choice, check_int, check_probability, check_rea
 #: docs/benchmarks.md measures it against the converged SQP and Ipopt). Each study
 #: changes what its scenario needs.
 SOFT_REGION_PLANNER = MPCConfig.realtime(eps=SAFETY_DISTANCE, slack=True, rho=1e4)
+
+#: the QP backends and the studies' predictors (a config file's value must be one of them)
+Solver = Literal["piqp", "osqp"]
+PredictorName = Literal["social_lstm", "lstm", "cv"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -52,14 +56,14 @@ class Scenario1Config:
 
     recordings: int = 4500
     split: tuple[int, int, int] = (2000, 2000, 500)
-    predictor: str = "social_lstm"
+    predictor: PredictorName = "social_lstm"
     epochs: int = 30
     delta: float = 0.05
     T: int = 20
     x0: tuple[float, float, float, float] = (-5.0, 0.0, 0.0, 0.0)
     goal: tuple[float, float] = (5.0, 0.0)
     mpc: MPCConfig = dataclasses.replace(SOFT_REGION_PLANNER, max_iter=80, max_iter_warm=8)
-    solver: str = "piqp"
+    solver: Solver = "piqp"
     workers: int = 1
     processes: int = 2
     seed: int = 0
@@ -144,7 +148,7 @@ class Scenario2Config:
         rti=False,
         shared_cold_start=False,
     )
-    solver: str = "piqp"
+    solver: Solver = "piqp"
     processes: int = 2
     seed: int = 0
     figure_episode: int = 0
@@ -314,7 +318,7 @@ class EvaluateConfig:
     delta: float = 0.05
     mpc: MPCConfig = SOFT_REGION_PLANNER
     modes: tuple[str, ...] = ("open", "closed")
-    solver: str = "piqp"
+    solver: Solver = "piqp"
     processes: int = 1
 
 
