@@ -163,12 +163,22 @@ def _cmd_data_ethucy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_horizon(args: argparse.Namespace) -> None:
+    """--H beyond --T is refused (it used to be cut to T without a word)."""
+    if args.H is not None and args.H > args.T:
+        raise UsageError(
+            f"--H {args.H} exceeds --T {args.T}: the planner looks at most T steps ahead, so "
+            "a horizon beyond the mission is never used; pass --H <= --T."
+        )
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from cpjax.conformal import calibrate, evaluate_coverage
     from cpjax.data import Trajectories
     from cpjax.predictors import load_predictor
     from cpjax.provenance import provenance, write_json
 
+    _check_horizon(args)
     start = time.perf_counter()
     cal = Trajectories.load(args.data)
     predictor = load_predictor(args.predictor, cal.num_agents)
@@ -369,6 +379,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from cpjax.provenance import provenance, write_json
     from cpjax.studies.config import EvaluateConfig
 
+    _check_horizon(args)
     start = time.perf_counter()
     cal, test = Trajectories.load(args.cal), Trajectories.load(args.test)
     predictor = load_predictor(args.predictor, cal.num_agents)

@@ -316,12 +316,14 @@ class OutputLock:
         else:
             self.lock_path = self.target.parent / f".{self.target.name}{LOCK_NAME}"
         self._fd: int | None = None
+        self._made = False  # the lock made the folder: removed on release if still empty
 
     def acquire(self) -> OutputLock:
         import fcntl
 
         if self.kind == "dir":
             check_dir_target(self.target)
+            self._made = not self.target.exists()
             self.target.mkdir(parents=True, exist_ok=True)
         else:
             check_file_target(self.target)
@@ -354,7 +356,9 @@ class OutputLock:
         return self
 
     def release(self) -> None:
-        """Remove the lock file (while still holding the lock), then unlock."""
+        """Remove the lock file (while still holding the lock), then unlock; a folder the
+        lock made is removed too if the run left it empty (a refused input writes
+        nothing, not even an empty results folder)."""
         import fcntl
 
         if self._fd is not None:
@@ -364,6 +368,9 @@ class OutputLock:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = None
+            if self._made:
+                with contextlib.suppress(OSError):  # not empty: the run wrote there
+                    self.target.rmdir()
 
     def __enter__(self) -> OutputLock:
         return self.acquire()

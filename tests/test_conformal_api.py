@@ -86,9 +86,44 @@ def test_table_from_scores_needs_T():
     R = np.random.default_rng(0).random((500, 1, 12))  # t = 0 only, a 12-step mission
     with pytest.raises(TypeError):
         table_from_scores(R, 0.05)  # the missing T is the point
-    a = table_from_scores(R, 0.05, 12)
+    a = table_from_scores(R, 0.05, 12, prefix=True)  # the scores' T_s = 1 < T, said so
     assert a.delta_bar == pytest.approx(0.05 / 12)
     assert (a.C >= table_from_scores(R, 0.05, 1).C).all()
+
+
+@pytest.mark.parametrize(
+    "T, prefix, match",
+    [
+        (12, False, r"T=12 differs from the scores' mission steps T_s=3 .*prefix=True"),
+        (2, False, r"T=2 differs .*T_s=3.*union bound fails; .*scores\[:, :2\]"),
+        (2, True, r"union bound fails"),
+        (2.5, False, r"T must be a positive integer"),
+    ],
+)
+def test_table_from_scores_refuses_a_T_other_than_the_scores(T, prefix, match):
+    R = np.random.default_rng(0).random((100, 3, 3))
+    with pytest.raises(ValueError, match=match):
+        table_from_scores(R, 0.5, T, prefix=prefix)
+
+
+@pytest.mark.parametrize(
+    "scores", [np.full((20, 2, 2), "0.1"), np.full((20, 2, 2), None), np.ones((20, 2, 2), bool)]
+)
+def test_table_from_scores_refuses_non_numeric_scores(scores):
+    with pytest.raises(ValueError, match=r"calibration scores must be an array of real numbers"):
+        table_from_scores(scores, 0.5, 2)
+
+
+def test_calibrate_refuses_a_horizon_beyond_the_mission():
+    from cpjax.conformal import calibrate
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    cal = random_walkers(40, 0, WalkerConfig(num_steps=12, t0=4))
+    with pytest.raises(
+        ValueError, match=r"H must be an integer in 1\.\.T=4; got 6\. The planner looks"
+    ):
+        calibrate(ConstantVelocity(), cal, 0.5, 4, 6)
 
 
 @pytest.mark.parametrize(

@@ -55,7 +55,7 @@ def test_table_equals_naive_loop(score):
     tr = random_walkers(60, seed=1, config=cfg)
     valid = np.random.default_rng(0).random(tr.valid.shape) > 0.15  # agents come and go
     tr = Trajectories(tr.pos, valid, tr.dt, tr.t0)
-    T, H = 6, 8  # t0 + T + H > S: the late cells are undefined
+    T, H = 6, 6  # t0 + T + H > S: the late cells are undefined
     table = calibrate(ConstantVelocity(), tr, 0.3, T, H, score=score)
     ref = naive_table(np.asarray(tr.pos, np.float64), tr.valid, tr.t0, T, H, 0.3, score)
     np.testing.assert_array_equal(np.isnan(table.C), np.isnan(ref))
@@ -178,8 +178,8 @@ class _GenericCV(ConstantVelocity):
 
 def test_default_protocol_paths_equal_fast_path():
     tr = random_walkers(120, seed=4, config=WalkerConfig(num_steps=30, t0=5))
-    a = calibrate(ConstantVelocity(), tr, 0.2, 10, 12)
-    b = calibrate(_GenericCV(), tr, 0.2, 10, 12)
+    a = calibrate(ConstantVelocity(), tr, 0.2, 10, 10)
+    b = calibrate(_GenericCV(), tr, 0.2, 10, 10)
     np.testing.assert_array_equal(a.C, b.C)
     Ra, _ = calibration_scores(ConstantVelocity(), tr, 10, 12)
     Rb, _ = calibration_scores(_GenericCV(), tr, 10, 12)

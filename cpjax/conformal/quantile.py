@@ -104,6 +104,12 @@ def check_scores(
     exist; the others may hold anything. Returns the host array.
     """
     host = np.asarray(scores)
+    if host.dtype.kind not in "iuf":
+        raise ValueError(
+            f"{what} must be an array of real numbers (distances); got dtype {host.dtype}"
+            + (f", e.g. {host.flat[0]!r}" if host.size else "")
+            + ". Convert them with np.asarray(scores, float) after checking the source."
+        )
     checked = host if mask is None else np.where(mask, host, 0.0)
     if checked.size == 0:
         return host

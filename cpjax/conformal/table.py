@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import numbers
 import warnings
 from typing import Any
 
@@ -162,6 +163,7 @@ def table_from_scores(
     mask: np.ndarray | None = None,
     score: str = "max",
     on_infinite: str = "raise",
+    prefix: bool = False,
 ) -> RegionTable:
     """The Bonferroni table from precomputed scores, for any external predictor.
 
@@ -169,9 +171,12 @@ def table_from_scores(
       scores: f[K, T_s, H] calibration scores R^{(i)}_{t+κ|t}; must be finite and >= 0
         where they exist (NaN, inf or negative raise ``ValueError``).
       delta: overall failure probability δ; each cell uses δ̄ = δ / T.
-      T: the mission length that δ is split over. Required: scores for t = 0 only
-        (T_s = 1) of a T-step mission still need δ̄ = δ/T, and guessing T_s would make
-        every region too small.
+      T: the mission length that δ is split over; it must equal the scores' T_s.
+        Required: scores for t = 0 only (T_s = 1) of a T-step mission still need
+        δ̄ = δ/T, and guessing T_s would make every region too small; pass
+        ``prefix=True`` for such scores of the first T_s < T mission steps (the table
+        then holds those rows only). T < T_s is always refused (δ split over fewer
+        regions than the table holds: the union bound fails).
       defined: optional bool[T_s, H] of cells the data cover; others become NaN.
       mask: optional bool[K, T_s, H], False where recording k does not reach the cell
         (e.g. a pedestrian leaves before the horizon ends); those scores are ignored
@@ -194,6 +199,22 @@ def table_from_scores(
         raise ValueError(
             "T (the mission length δ is split over) is required: scores for t = 0 only "
             "would otherwise get δ̄ = δ and too small regions."
+        )
+    if isinstance(T, bool) or not isinstance(T, numbers.Integral) or T < 1:
+        raise ValueError(f"T must be a positive integer (the mission length); got {T!r}.")
+    T_s = scores.shape[1]
+    if T < T_s or (T > T_s and not prefix):
+        raise ValueError(
+            f"T={T} differs from the scores' mission steps T_s={T_s} (scores have shape "
+            f"{tuple(scores.shape)} = [K, T, H]): "
+            + (
+                f"δ would be split over {T} regions per horizon step while the table holds "
+                f"{T_s} rows, so the union bound fails; pass the scores of t < {T} only, "
+                f"scores[:, :{T}]."
+                if T < T_s
+                else f"pass prefix=True if the scores cover only the first {T_s} of {T} "
+                "mission steps (δ̄ = δ/T still), else T = scores.shape[1]."
+            )
         )
     if mask is not None:
         return _masked_table(scores, mask, delta, T, defined, score, on_infinite)
@@ -270,6 +291,24 @@ def _table(scores, axis, delta, T, defined, score, on_infinite, check_all=False)
     return _region_table(C, delta, dbar, K, T, score, defined)
 
 
+def check_horizon(H: int, T: int, what: str = "H") -> int:
+    """Refuse a horizon H outside 1..T: the planner looks at most T − t ≤ T steps ahead,
+    so a table's cells past T are never used, and an H > T would be cut to T without a
+    word (a sweep row labelled H = 30 holding the H = 20 results)."""
+    if isinstance(H, bool) or not isinstance(H, numbers.Integral) or not 1 <= H <= T:
+        beyond = not isinstance(H, bool) and isinstance(H, numbers.Real) and H > T
+        raise ValueError(
+            f"{what} must be an integer in 1..T={T}; got {H!r}."
+            + (
+                " The planner looks at most T steps ahead, so a horizon beyond the mission "
+                f"is never used (it used to be cut to T without a word): pass {what} <= {T}."
+                if beyond
+                else ""
+            )
+        )
+    return int(H)
+
+
 def calibration_scores(
     predictor: Predictor, traj: Trajectories, T: int, H: int, score: str = "max"
 ) -> tuple[jax.Array, np.ndarray]:
@@ -307,6 +346,7 @@ def calibrate(
     """
     H = T if H is None else H
     check_delta(delta)
+    check_horizon(H, T)
     R2, defined = score_sweep(predictor, cal, T, H, score, squared=True)
     table = _table(R2, -1, delta, T, defined, score, on_infinite, check_all=True)
     C = np.sqrt(table.C.astype(np.float32)).astype(np.float64)  # sqrt in f32, as the scores

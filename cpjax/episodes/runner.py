@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.table import RegionTable
+from cpjax.conformal.table import RegionTable, check_horizon
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
 from cpjax.episodes.interactive import ReplayedAgents
@@ -296,6 +296,7 @@ def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
             f"x0[{b}] has speed {speed[b]} outside [v_min, v_max] = [{cfg.v_min}, {cfg.v_max}]."
         )
     T = table.T
+    check_horizon(table.H, T, "the table's H")  # it used to be cut to T without a word
     H = table.H if H is None else int(H)
     if not 1 <= H <= table.H:
         raise ValueError(f"H={H} must be in 1..{table.H} (the table's horizon).")

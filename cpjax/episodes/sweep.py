@@ -33,7 +33,12 @@ from typing import Any
 import numpy as np
 
 from cpjax.conformal.quantile import InsufficientCalibrationData, min_calibration_size
-from cpjax.conformal.table import RegionTable, calibration_scores, table_from_scores
+from cpjax.conformal.table import (
+    RegionTable,
+    calibration_scores,
+    check_horizon,
+    table_from_scores,
+)
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
 from cpjax.episodes.metrics import summarize
@@ -244,12 +249,15 @@ def run_sweep(
       lock: hold a lock on ``out`` for the run: a second run into the same file stops at
         once (:class:`~cpjax.io.OutputLocked`).
     """
+    horizons = sorted(set(horizons))
+    for H in horizons:  # before any file: a row labelled H > T would hold H = T's results
+        check_horizon(H, T, "the sweep's H")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     with OutputLock(out, kind="file") if lock else contextlib.nullcontext():
         return _run_sweep(
             cfg, predictor, cal, test, x0, goal, T, list(dict.fromkeys(deltas)),
-            sorted(set(horizons)), list(dict.fromkeys(modes)), SweepFiles(out), solver,
+            horizons, list(dict.fromkeys(modes)), SweepFiles(out), solver,
             workers, processes, executor, chunk,
             progress, extra, on_cell,
         )  # fmt: skip

@@ -210,9 +210,13 @@ class SweepConfig:
         for d in self.deltas:
             if not 0 < d < 1:
                 raise ValueError(f"SweepConfig.deltas: every δ must be in (0, 1); got {d}.")
+        T = self.scenario.T
         for H in self.horizons:
-            if int(H) != H or H < 1:
-                raise ValueError(f"SweepConfig.horizons: every H must be >= 1; got {H}.")
+            if isinstance(H, bool) or int(H) != H or not 1 <= H <= T:
+                raise ValueError(
+                    f"SweepConfig.horizons: every H must be an integer in 1..T={T} (the "
+                    f"scenario's mission: the planner looks at most T steps ahead); got {H}."
+                )
         if not self.deltas or not self.horizons:
             raise ValueError("SweepConfig needs at least one δ and one H.")
 

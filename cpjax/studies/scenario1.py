@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.conformal import calibration_scores, min_calibration_size, table_from_scores
+from cpjax.conformal.quantile import bonferroni_delta, conformal_quantile
 from cpjax.predictors.config import TrainConfig
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
 from cpjax.studies.cache import PredictorSpec, cache_key
@@ -179,11 +180,16 @@ class Scenario1Study(Study):
 
         cfg, cal = self.config, prep.calibration
         test, table, out = prep.data.test, cal.table, ctx.out
-        # Fig. 2's lines: C for several T (only those the calibration set can make
-        # finite: K ≥ min_calibration_size(δ, T))
+        # Fig. 2's lines: the quantile at δ/T' of the same scores for several T' (only
+        # those the calibration set can make finite: K ≥ min_calibration_size(δ, T')):
+        # per-cell levels drawn for comparison, not tables of a T'-step mission
         K = cal.scores.shape[0]
         C_by_T = {
-            T_: table_from_scores(cal.scores, cfg.delta, T_, defined=cal.defined).C.tolist()
+            T_: np.where(
+                cal.defined,
+                np.asarray(conformal_quantile(cal.scores, bonferroni_delta(cfg.delta, T_))),
+                np.nan,
+            ).tolist()
             for T_ in (1, 5, 10, 20)
             if K >= min_calibration_size(cfg.delta, T_)
         }
