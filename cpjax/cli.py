@@ -256,6 +256,10 @@ def _parse_horizons(text: str) -> list[int]:
     return hs
 
 
+#: beside a checkpoint's files: the run that wrote it (its wall time, machine, commit)
+RUN_SIDECAR = "run.json"
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from cpjax.data import Trajectories
     from cpjax.predictors.checkpoint import save
@@ -267,7 +271,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         data = data.split(args.split, seed=args.split_seed)[0]
     pred, log = train(data, args.model, config=tcfg, progress=not args.quiet)
     extra = {
-        "train_log": log.to_dict(),
+        "train_log": log.to_dict(timings=False),  # the same training, the same bytes
         "train_config": tcfg.to_dict(),
         "data": str(args.data),
         "split": args.split,
@@ -275,6 +279,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "num_train_recordings": len(data),
     }
     save(pred, args.out, extra)
+    from cpjax.provenance import provenance, write_json
+
+    # timings live in a sidecar, not in the checkpoint (docs/reliability.md)
+    side = Path(args.out) / RUN_SIDECAR
+    conf = {k: v for k, v in vars(args).items() if k != "func"}
+    write_json(side, {"provenance": provenance(conf, args.seed, log.wall_time_s)})
     print(
         f"trained {args.model} on {len(data)} recordings: best validation loss "
         f"{log.best_val_loss:.4f} at epoch {log.best_epoch} ({log.wall_time_s:.0f} s); "
@@ -792,6 +802,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             raise
         _close_progress_bars()
+        executors = sys.modules.get("cpjax.episodes.executors")
+        if executors is not None:  # stop the workers now, not after their chunks
+            executors.shutdown_local_pools(kill=True)
         print(
             "cpjax: interrupted; files already written are complete (every write is "
             "atomic), the one in progress was discarded.",

@@ -35,15 +35,20 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
 import os
+import re
 import tempfile
+import time
 import zipfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 LOCK_NAME = ".cpjax.lock"
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest zip timestamp: fixed, so bytes repeat
@@ -109,22 +114,74 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+#: the temporary names of :func:`atomic_path`: ``.NAME.XXXXXXXX.tmp[.SUFFIX]``
+_TEMP_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[^./]*)?$")
+#: a temporary file unlocked for this long is a killed writer's (a live one holds a lock)
+STALE_TEMP_S = 60.0
+_SWEPT: set[str] = set()  # folders this process has cleaned of stale temporary files
+
+
+def remove_stale_temps(folder: str | Path, min_age_s: float = STALE_TEMP_S) -> list[Path]:
+    """Remove the temporary files a killed :func:`atomic_path` left in ``folder``.
+
+    A writer holds an ``flock`` on its temporary file until the rename, so a file of
+    that name pattern that nobody holds locked, and that is older than ``min_age_s``
+    (a writer takes the lock right after creating it), is a killed writer's. Returns
+    the paths removed."""
+    import fcntl
+
+    removed = []
+    now = time.time()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        if not _TEMP_NAME.match(e.name):
+            continue
+        try:
+            if not e.is_file(follow_symlinks=False) or now - e.stat().st_mtime < min_age_s:
+                continue
+            fd = os.open(e.path, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.unlink(e.path)
+            removed.append(Path(e.path))
+        except OSError:  # a live writer holds it, or it is gone already
+            pass
+        finally:
+            os.close(fd)
+    if removed:
+        log.info("removed %d stale temporary file(s) in %s", len(removed), folder)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a unique temporary path beside ``path``; move it over ``path`` on success.
 
     Write the file at the yielded path by any means (``savefig``, a writer that wants a
     file name); it is fsynced and renamed when the block exits normally, and removed
-    when it raises.
+    when it raises. The temporary file is ``flock``-ed for the length of the block, so
+    that the first write of a process into a folder can remove the ones killed writers
+    left there (:func:`remove_stale_temps`) without touching a live one.
     """
+    import fcntl
+
     path = check_file_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(path.parent)
+    if key not in _SWEPT:
+        _SWEPT.add(key)
+        remove_stale_temps(path.parent)
     fd, tmp_name = tempfile.mkstemp(
         prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
     )
-    os.close(fd)
     tmp = Path(tmp_name)
     try:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # held until the rename: this writer is alive
         os.chmod(tmp, _file_mode())
         yield tmp
         with open(tmp, "rb+") as f:
@@ -135,6 +192,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    finally:
+        os.close(fd)
     _fsync_dir(path.parent)
 
 

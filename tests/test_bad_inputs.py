@@ -9,6 +9,7 @@ faults, interruption, concurrency, output paths.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -1031,3 +1032,65 @@ def test_lock_held_by_another_process_is_named(tmp_path, capsys):
         proc.kill()
         proc.wait()
     assert main(["data", "synthetic", "--num", "5", "--out", str(out)]) == 0  # free again
+
+
+# --- issue #30: a quiet library -------------------------------------------------------
+def test_piqp_prints_nothing_for_rows_without_bounds(capfd):
+    """An absent agent's region row has both bounds infinite; PIQP printed three lines
+    ("... Consider removing the corresponding constraints ...") on every solve."""
+    from cpjax.planning import solve_mpc
+    from cpjax.planning.backends.piqp import PIQPBackend
+
+    cfg, x0, Y, present, goal = _mpc_problem()
+    present = present.copy()
+    present[3:, 0] = False  # the agent leaves: its later region rows are free
+    cfg = dataclasses.replace(cfg, slack=True)
+    r = solve_mpc(cfg, x0, Y, present, np.full(len(Y), 0.4), goal, backend=PIQPBackend())
+    assert r.status.value in ("solved", "max_iter"), r.status
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out, err)
+
+
+_POOL_SCRIPT = """
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def nap(s):
+    time.sleep(s)
+    return s
+
+
+if __name__ == "__main__":
+    from cpjax.episodes.executors import local_pool, shutdown_local_pools
+
+    pool = local_pool(3)
+    try:
+        futures = [pool.submit(nap, 300) for _ in range(2)]  # two busy workers, one idle
+        print("started", flush=True)
+        for f in futures:
+            f.result()
+    except KeyboardInterrupt:
+        shutdown_local_pools(kill=True)  # what cpjax.cli.main does on Ctrl-C
+        print("interrupted", file=sys.stderr, flush=True)
+        sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("wait_s", [0.3, 5.0])  # while the workers start; once they run
+def test_ctrl_c_stops_local_workers_quietly(tmp_path, wait_s):
+    """Ctrl-C reaches every process of the group: the workers used to print a
+    KeyboardInterrupt traceback each, and the driver waited for their chunks."""
+    script = tmp_path / "pool.py"
+    script.write_text(_POOL_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env(),
+                            start_new_session=True)  # fmt: skip
+    assert proc.stdout.readline().strip() == "started"
+    time.sleep(wait_s)
+    start = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)  # as the terminal does: the whole group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert err.strip() == "interrupted", err
+    assert time.monotonic() - start < 60  # not after the 300 s chunks

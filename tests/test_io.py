@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,3 +126,58 @@ def test_output_lock_is_exclusive_and_names_the_holder(tmp_path):
     with OutputLock(f, kind="file"):
         with pytest.raises(OutputLocked, match="d.npz"):
             OutputLock(f, kind="file").acquire()
+
+
+# --- issue #30: stale temporaries, byte-identical checkpoints --------------------------
+def test_a_killed_writers_temporary_is_removed_by_the_next_write(tmp_path):
+    import fcntl
+    import os
+    import subprocess
+    import sys
+    import time
+
+    # a writer killed between its temporary file and the rename (SIGKILL: no cleanup)
+    code = (
+        "import os, sys, time\nfrom cpjax.io import atomic_path\n"
+        "with atomic_path(sys.argv[1]) as tmp:\n"
+        "    tmp.write_bytes(b'half'); print(tmp, flush=True); time.sleep(60)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    proc = subprocess.Popen([sys.executable, "-c", code, str(tmp_path / "d.npz")],
+                            stdout=subprocess.PIPE, text=True, env=env)  # fmt: skip
+    stale = Path(proc.stdout.readline().strip())
+    proc.kill()
+    proc.wait()
+    assert stale.exists() and stale.name.startswith(".d.npz.") and stale.name.endswith(".tmp.npz")
+    old = time.time() - 3600
+    os.utime(stale, (old, old))
+    # a live writer's temporary (locked) and a fresh one (just made) are kept
+    live, fresh = tmp_path / ".e.npz.abcd1234.tmp.npz", tmp_path / ".f.npz.abcd1234.tmp.npz"
+    live.write_bytes(b"")
+    fresh.write_bytes(b"")
+    os.utime(live, (old, old))
+    fd = os.open(live, os.O_RDONLY)
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    try:
+        atomic_write_text(tmp_path / "other.txt", "x")  # the process's first write here
+    finally:
+        os.close(fd)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == [live.name, fresh.name, "other.txt"], names
+
+
+def test_two_identical_trainings_give_byte_identical_checkpoints(tmp_path):
+    from cpjax.cli import main
+    from cpjax.sim.synthetic import WalkerConfig, random_walkers
+
+    random_walkers(24, 0, WalkerConfig(num_steps=12, t0=4)).save(tmp_path / "d.npz")
+    for name in ("a", "b"):
+        argv = ["train", "--data", str(tmp_path / "d.npz"), "--epochs", "1", "--batch-size",
+                "8", "--quiet", "--out", str(tmp_path / name)]  # fmt: skip
+        assert main(argv) == 0
+    for f in ("params.msgpack", "predictor.json"):
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+    meta = json.loads((tmp_path / "a" / "predictor.json").read_text())
+    assert "wall_time_s" not in meta["extra"]["train_log"]
+    run = json.loads((tmp_path / "a" / "run.json").read_text())  # the timing, beside
+    assert run["provenance"]["wall_time_s"] > 0

@@ -37,6 +37,7 @@ import logging
 import math
 import os
 import shutil
+import signal
 import tempfile
 import threading
 import time
@@ -168,7 +169,17 @@ def _compile_cache(folder: str | None) -> tuple[str | None, str]:
 # --- the local pool ---------------------------------------------------------------------
 def _init_local_worker(parent: int, settings: WorkerSettings | None) -> None:
     """In a spawned worker: configure it, and exit as soon as the parent is gone (a
-    killed driver must not leave workers computing an orphaned chunk)."""
+    killed driver must not leave workers computing an orphaned chunk).
+
+    Ctrl-C sends SIGINT to every process of the terminal's group; a worker ignores it
+    and leaves the decision to the driver, which stops its workers
+    (:meth:`LocalPool.terminate`, as the CLI does on Ctrl-C) or lets them finish.
+    Otherwise every worker printed a KeyboardInterrupt traceback (or an "Exception
+    ignored in _xla_gc_callback" one) under the driver's one "interrupted" line."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # the driver spawned this process with SIGINT blocked (_sigint_blocked), so that a
+    # Ctrl-C while it started up was held; ignored now, a held one is discarded
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     configure_worker(settings)
 
     def watch():
@@ -178,6 +189,18 @@ def _init_local_worker(parent: int, settings: WorkerSettings | None) -> None:
                 os._exit(1)
 
     threading.Thread(target=watch, daemon=True).start()
+
+
+@contextlib.contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread for the block: a worker process spawned in it
+    inherits the mask through exec, so it holds a Ctrl-C that comes while it imports,
+    until its initializer ignores SIGINT (a handler cannot be set before Python runs)."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 class LocalPool(Executor):
@@ -204,9 +227,12 @@ class LocalPool(Executor):
         self._markers: str | None = None  # where started tasks leave a mark
         self._ids = itertools.count()
         self.rebuilds = 0  # how many times a broken pool was replaced
+        self._terminated = False
 
     def _current(self) -> ProcessPoolExecutor:
         with self._lock:
+            if self._terminated:
+                raise RuntimeError("this LocalPool was terminated; make a new one.")
             if self._pool is None:
                 import multiprocessing
 
@@ -244,7 +270,8 @@ class LocalPool(Executor):
             pool = self._current()
             gen = self.rebuilds  # this pool's generation
             try:
-                inner = pool.submit(_run_task, task, gen)
+                with _sigint_blocked():  # submit spawns the workers it needs
+                    inner = pool.submit(_run_task, task, gen)
             except BrokenProcessPool as e:  # broke between _current and submit
                 self._lost(outer, pool, task, charged, e, gen)
                 return
@@ -276,6 +303,9 @@ class LocalPool(Executor):
         e.g. a script without a main guard); a task queued behind one that killed its
         worker is not."""
         self._replace(pool)
+        if self._terminated:  # terminate() killed the workers: nothing is resubmitted
+            outer.cancel()
+            return
         started = task.started() or not task.pool_ran(gen)
         if started:
             charged += 1
@@ -294,6 +324,19 @@ class LocalPool(Executor):
                     "error: use smaller chunks."
                 )
             )
+
+    def terminate(self) -> None:
+        """Stop at once: kill the workers (SIGTERM; the tasks they run are lost), fail
+        every pending task, and refuse new ones. For an interrupted driver: a plain
+        shutdown, or the interpreter's exit, waits for the running tasks to finish."""
+        with self._lock:
+            self._terminated = True
+            pool = self._pool
+        if pool is not None:
+            for proc in list((getattr(pool, "_processes", None) or {}).values()):
+                with contextlib.suppress(Exception):
+                    proc.terminate()
+        self.shutdown(wait=True, cancel_futures=True)
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
         with self._lock:
@@ -345,11 +388,16 @@ def local_pool(n: int) -> LocalPool:
     return _LOCAL_POOLS[n]
 
 
-def shutdown_local_pools() -> None:
-    """End every kept local pool (their workers exit; the next call starts new ones)."""
+def shutdown_local_pools(kill: bool = False) -> None:
+    """End every kept local pool (their workers exit; the next call starts new ones).
+    ``kill``: terminate the workers at once instead of waiting for their running tasks
+    (what the CLI does on Ctrl-C)."""
     while _LOCAL_POOLS:
         _, pool = _LOCAL_POOLS.popitem()
-        pool.shutdown(wait=True, cancel_futures=True)
+        if kill:
+            pool.terminate()
+        else:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 atexit.register(shutdown_local_pools)

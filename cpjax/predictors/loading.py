@@ -61,5 +61,7 @@ def train_or_load(
     from cpjax.predictors.train import train
 
     pred, log = train(train_set, model, config=config, progress=progress)
-    save(pred, d, {"train_log": log.to_dict(), "train_config": config.to_dict()})
+    # no timings in the checkpoint: the same training gives the same bytes (the wall
+    # time goes to the study's metrics.json through info)
+    save(pred, d, {"train_log": log.to_dict(timings=False), "train_config": config.to_dict()})
     return pred, {"name": model, "train_log": log.to_dict(), "cached_checkpoint": False}

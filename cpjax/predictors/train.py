@@ -52,8 +52,13 @@ class TrainLog:
     wall_time_s: float = 0.0
     stopped_early: bool = False
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+    def to_dict(self, timings: bool = True) -> dict:
+        """The log as a dict; ``timings=False`` leaves out ``wall_time_s``, for files that
+        must repeat byte for byte (a checkpoint's predictor.json)."""
+        d = dataclasses.asdict(self)
+        if not timings:
+            del d["wall_time_s"]
+        return d
 
 
 def increment_scale(traj: Trajectories) -> float:

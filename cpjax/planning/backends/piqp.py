@@ -40,6 +40,21 @@ def row_split(st: QPStructure):
     return out
 
 
+PIQP_INF = 1e30  # PIQP's infinity: bounds beyond it are "no bound"
+
+
+def free_rows_off(G, h_l: np.ndarray, h_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of h_l ≤ G x ≤ h_u with both bounds infinite (an absent agent's region, an
+    infinite radius) turned off the way PIQP does it itself (the row of G zeroed in
+    place, bounds −1 ≤ 0 ≤ 1), before PIQP sees them: PIQP would do the same but print
+    three lines to stderr on every setup and update, from library code."""
+    free = (h_l <= -PIQP_INF) & (h_u >= PIQP_INF)
+    if not free.any():
+        return h_l, h_u
+    G.data[free[G.indices]] = 0.0
+    return np.where(free, -1.0, h_l), np.where(free, 1.0, h_u)
+
+
 class PIQPBackend:
     """PIQP with the interface and dual convention of :class:`OSQPBackend`.
 
@@ -95,14 +110,15 @@ class PIQPBackend:
         G.data[:] = vals[g_idx]
         P.data[:] = st.P_values(data)
         ineq = slice(st.rows_regions.start, st.rows_goal.stop)
+        h_l, h_u = free_rows_off(G, data.l[ineq], data.u[ineq])
         args = dict(
             P=P,
             c=data.q,
             A=Aeq,
             b=data.l[st.rows_dynamics],
             G=G,
-            h_l=data.l[ineq],
-            h_u=data.u[ineq],
+            h_l=h_l,
+            h_u=h_u,
             x_l=data.l[st.rows_bounds],
             x_u=data.u[st.rows_bounds],
         )
