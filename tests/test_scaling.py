@@ -319,3 +319,88 @@ def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsy
     )  # fmt: skip
     assert code == 0 and gif.stat().st_size > 1000
     assert "mode=open" in capsys.readouterr().out
+
+
+def _hold_machine_claims(cores) -> subprocess.Popen:
+    """Another cpjax run on this machine: a process holding every machine-wide core claim."""
+    code = (
+        "import sys, time\nfrom cpjax.episodes import executors\n"
+        "cores = tuple(int(c) for c in sys.argv[1:])\n"
+        "fds = [executors._try_lock(executors._machine_claims(), c) for c in cores]\n"
+        "print('held', flush=True)  # those not held already by other runs\n"
+        "time.sleep(120)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(HERE.parent)}
+    args = [sys.executable, "-c", code, *map(str, cores)]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
+
+
+def _free_machine_wide(executors, core: int) -> bool:
+    fd = executors._try_lock(executors._machine_claims(), core)
+    if fd is not None:
+        os.close(fd)
+    return fd is not None
+
+
+def test_core_claims_of_another_run_do_not_unpin_this_ones_workers(tmp_path):
+    """Issue #30: core claims were machine-wide, so a second study on the workstation
+    (or a test beside a running study) got unpinned workers. A run's claims folder keeps
+    its own workers disjoint; other runs' claims are only a preference."""
+    from cpjax.episodes import executors
+
+    cores = tuple(sorted(os.sched_getaffinity(0)))
+    if len(cores) < 2:
+        pytest.skip("needs two cores")
+    other = _hold_machine_claims(cores)
+    before = len(executors._SLOT_FDS)
+    try:
+        assert other.stdout.readline().strip() == "held"
+        a = executors._claim_cores(cores, 1, tmp_path / "run")
+        b = executors._claim_cores(cores, 1, tmp_path / "run")  # the run's second worker
+        assert len(a) == len(b) == 1 and not set(a) & set(b), (a, b)
+        # without a run folder the machine-wide claim binds: unpinned, as before
+        assert executors._claim_cores(cores, 1, None) == cores
+    finally:
+        other.kill()
+        other.wait()
+        while len(executors._SLOT_FDS) > before:
+            os.close(executors._SLOT_FDS.pop())
+    # with the other run gone, cores nobody claims are taken first (machine-wide too)
+    free = [c for c in cores if _free_machine_wide(executors, c)]
+    try:
+        c = executors._claim_cores(cores, 1, tmp_path / "run2")
+        if free:  # (other cpjax runs on this machine may hold every core)
+            assert c[0] in free and not _free_machine_wide(executors, c[0])
+    finally:
+        while len(executors._SLOT_FDS) > before:
+            os.close(executors._SLOT_FDS.pop())
+
+
+def _cores_of_this_worker(wait_s: float):
+    time.sleep(wait_s)  # keep this worker busy, so the next task goes to the other
+    return configure_worker(None)
+
+
+def test_a_local_pool_pins_its_workers_while_another_run_holds_cores():
+    from cpjax.episodes.executors import WorkerSettings
+
+    cores = tuple(sorted(os.sched_getaffinity(0)))
+    if len(cores) < 2:
+        pytest.skip("needs two cores")
+    other = _hold_machine_claims(cores)
+    pool = LocalPool(2, settings=None)
+    try:
+        assert other.stdout.readline().strip() == "held"
+        assert isinstance(pool.settings, WorkerSettings) and pool.settings.claims
+        infos = [f.result() for f in [pool.submit(_cores_of_this_worker, 2.0) for _ in range(2)]]
+        per = {i.pid: i.cores for i in infos}
+        assert all(len(c) == pool.settings.threads for c in per.values()), per
+        if len(per) == 2:
+            x, y = per.values()
+            assert not set(x) & set(y), per
+    finally:
+        other.kill()
+        other.wait()
+        claims = pool.settings.claims
+        pool.shutdown()
+    assert not Path(claims).exists()  # the run's claims folder goes with it

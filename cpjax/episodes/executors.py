@@ -19,9 +19,10 @@ process that writes files). Three kinds are supported:
   ``ThreadPoolExecutor`` (tests) or Ray through ``ObjectRef.future()`` (docs/scaling.md).
 
 Workers are configured by :func:`configure_worker`, run once per process before the
-first chunk: each claims ``threads`` cores of its machine (a lock file per slot, so N
-workers on one machine take disjoint cores) and pins itself to them, so that N workers
-do not oversubscribe the cores (XLA's CPU thread pool and PIQP then use those cores
+first chunk: each claims ``threads`` cores (a lock file per core in its run's claims
+folder, so the N workers of one executor take disjoint cores, preferring cores no other
+cpjax run on the machine claims; two independent runs never stop each other's workers
+from pinning) and pins itself to them, so that N workers do not oversubscribe the cores (XLA's CPU thread pool and PIQP then use those cores
 only; the XLA_FLAGS thread options are ignored by current jaxlib); and it turns on JAX's
 persistent compilation cache in ``compile_cache`` when that folder is writable, so a cold
 worker reads compiled programs instead of compiling them again.
@@ -61,17 +62,40 @@ class WorkerSettings:
     Attributes:
       threads: cores each worker pins itself to (None: leave the affinity alone).
       compile_cache: folder of JAX's persistent compilation cache ("" or None: off).
+      claims: the folder of this run's core claims (one lock file per core): the
+        workers of one executor take disjoint cores there, whatever other runs on the
+        machine hold; they prefer cores no other run claims (:func:`_claim_cores`).
+        None: the machine-wide folder only (claims of every run count, so a worker
+        whose cores another run holds runs unpinned).
     """
 
     threads: int | None = 1
     compile_cache: str | None = None
+    claims: str | None = None
 
     @classmethod
     def default(cls, workers: int) -> WorkerSettings:
-        """One core share per worker and the default compile cache."""
+        """One core share per worker, the default compile cache and a claims folder of
+        its own (remove it with :func:`release_claims` when the workers are done)."""
         cores = len(os.sched_getaffinity(0))
-        cache = os.environ.get("CPJAX_COMPILE_CACHE", str(DEFAULT_COMPILE_CACHE))
-        return cls(threads=max(1, cores // max(1, workers)), compile_cache=cache or None)
+        claims = tempfile.mkdtemp(prefix=f"cpjax-claims-{os.getpid()}-")
+        return cls(
+            threads=max(1, cores // max(1, workers)),
+            compile_cache=default_compile_cache(),
+            claims=claims,
+        )
+
+
+def default_compile_cache() -> str | None:
+    """CPJAX_COMPILE_CACHE, else :data:`DEFAULT_COMPILE_CACHE` (an empty value: off)."""
+    return os.environ.get("CPJAX_COMPILE_CACHE", str(DEFAULT_COMPILE_CACHE)) or None
+
+
+def release_claims(settings: WorkerSettings | None) -> None:
+    """Remove a run's claims folder (:meth:`WorkerSettings.default`); workers still
+    alive keep their cores until they exit."""
+    if settings is not None and settings.claims:
+        shutil.rmtree(settings.claims, ignore_errors=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,7 +125,7 @@ def configure_worker(settings: WorkerSettings | None) -> WorkerInfo:
     settings = settings or WorkerSettings(threads=None)
     cores = tuple(sorted(os.sched_getaffinity(0)))
     if settings.threads is not None and settings.threads < len(cores):
-        cores = _claim_cores(cores, settings.threads)
+        cores = _claim_cores(cores, settings.threads, settings.claims)
         for tid in os.listdir("/proc/self/task"):  # every thread, not just the calling one
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(int(tid), cores)
@@ -112,34 +136,83 @@ def configure_worker(settings: WorkerSettings | None) -> WorkerInfo:
     return info
 
 
-def _claim_cores(cores: tuple[int, ...], threads: int) -> tuple[int, ...]:
-    """``threads`` of ``cores`` that no other cpjax worker on this machine holds, each
-    claimed by a lock file per core until this process exits. When fewer are free (more
-    workers than cores, or another run's workers), the process keeps every core and says
-    so: it then shares them."""
-    import fcntl
-
+def _machine_claims() -> Path:
+    """The machine-wide folder of core claims (every cpjax run of this user)."""
     folder = Path(tempfile.gettempdir()) / f"cpjax-cores-{os.getuid()}"
     folder.mkdir(exist_ok=True)
-    got: list[tuple[int, int]] = []
+    return folder
+
+
+def _try_lock(folder: Path, core: int) -> int | None:
+    """An fd holding the lock file of ``core`` in ``folder``, or None if another holds it."""
+    import fcntl
+
+    fd = os.open(folder / f"core-{core}.lock", os.O_RDWR | os.O_CREAT, 0o600)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _claim_cores(
+    cores: tuple[int, ...], threads: int, claims: str | Path | None = None
+) -> tuple[int, ...]:
+    """``threads`` of ``cores`` claimed for this process until it exits.
+
+    With a run's ``claims`` folder the claim there is binding (the run's workers take
+    disjoint cores) and the machine-wide one a preference: cores no other run claims
+    first, then cores another run holds (the two runs then share those; each keeps
+    its own workers apart). Without, the machine-wide claim is binding. When fewer than
+    ``threads`` are free (more workers than cores) the process keeps every core and
+    says so: it then shares them."""
+    machine = _machine_claims()
+    run = Path(claims) if claims else machine
+    run.mkdir(parents=True, exist_ok=True)
+    got: list[int] = []  # held fds
+    picked: list[int] = []
+    second: list[int] = []  # free in this run, claimed by another
     for c in cores:
-        fd = os.open(folder / f"core-{c}.lock", os.O_RDWR | os.O_CREAT, 0o600)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
+        if len(picked) == threads:
+            break
+        fd = _try_lock(run, c)
+        if fd is None:
             continue
-        got.append((c, fd))
-        if len(got) == threads:
-            _SLOT_FDS.extend(fd for _, fd in got)
-            return tuple(c for c, _ in got)
-    for _, fd in got:  # not enough free cores: release the partial claim
+        if run == machine:
+            got.append(fd)
+            picked.append(c)
+            continue
+        glob = _try_lock(machine, c)
+        if glob is None:  # another run holds it: only if nothing better is left
+            os.close(fd)
+            second.append(c)
+            continue
+        got += [fd, glob]
+        picked.append(c)
+    for c in second:
+        if len(picked) == threads:
+            break
+        fd = _try_lock(run, c)
+        if fd is not None:
+            got.append(fd)
+            picked.append(c)
+    if len(picked) == threads:
+        _SLOT_FDS.extend(got)
+        if set(second) & set(picked):
+            log.info(
+                "worker %d: cores %s are shared with another cpjax run's workers",
+                os.getpid(),
+                sorted(set(second) & set(picked)),
+            )
+        return tuple(picked)
+    for fd in got:  # not enough free cores: release the partial claim
         os.close(fd)
     log.warning(
-        "worker %d: only %d of the %d cores it asked for are free of other cpjax workers; "
-        "it runs unpinned on all %d (the workers share them)",
+        "worker %d: only %d of the %d cores it asked for are free of other workers; it "
+        "runs unpinned on all %d (the workers share them)",
         os.getpid(),
-        len(got),
+        len(picked),
         threads,
         len(cores),
     )
@@ -221,6 +294,7 @@ class LocalPool(Executor):
         if int(n) != n or n < 1:
             raise ValueError(f"a LocalPool needs n >= 1 workers; got {n}.")
         self.n, self.retries = int(n), int(retries)
+        self._own_settings = settings is None  # its claims folder is removed on shutdown
         self.settings = settings if settings is not None else WorkerSettings.default(self.n)
         self._lock = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
@@ -346,6 +420,8 @@ class LocalPool(Executor):
             pool.shutdown(wait=wait, cancel_futures=cancel_futures)
         if markers is not None:
             shutil.rmtree(markers, ignore_errors=True)
+        if self._own_settings:  # a later pool's workers make the folder again
+            release_claims(self.settings)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -440,7 +516,7 @@ def dask_executor(
         from distributed import Client, LocalCluster
     except ImportError as e:
         raise ImportError("Dask distributed is not installed: pip install 'cpjax[dask]'.") from e
-    cluster = None
+    cluster, made = None, None  # made: settings made here, whose claims folder goes at the end
     if workers is not None:
         if int(workers) != workers or workers < 1:
             raise ValueError(f"workers must be a positive integer; got {workers}.")
@@ -481,10 +557,9 @@ def dask_executor(
             settings = (
                 WorkerSettings.default(int(workers))
                 if workers is not None
-                else WorkerSettings(
-                    threads=None, compile_cache=WorkerSettings.default(1).compile_cache
-                )
+                else WorkerSettings(threads=None, compile_cache=default_compile_cache())
             )
+            made = settings
         ex = client.get_executor(retries=int(retries), pure=False)
         ex.cpjax_width = int(width_)
         ex.cpjax_settings = settings
@@ -493,6 +568,7 @@ def dask_executor(
         client.close()
         if cluster is not None:
             cluster.close()
+        release_claims(made)
 
 
 def dask_client(executor: Executor):
