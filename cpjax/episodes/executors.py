@@ -22,10 +22,11 @@ Workers are configured by :func:`configure_worker`, run once per process before 
 first chunk: each claims ``threads`` cores (a lock file per core in its run's claims
 folder, so the N workers of one executor take disjoint cores, preferring cores no other
 cpjax run on the machine claims; two independent runs never stop each other's workers
-from pinning) and pins itself to them, so that N workers do not oversubscribe the cores (XLA's CPU thread pool and PIQP then use those cores
-only; the XLA_FLAGS thread options are ignored by current jaxlib); and it turns on JAX's
-persistent compilation cache in ``compile_cache`` when that folder is writable, so a cold
-worker reads compiled programs instead of compiling them again.
+from pinning) and pins itself to them, so that N workers do not oversubscribe the
+cores (XLA's CPU thread pool and PIQP then use those cores only; the XLA_FLAGS thread
+options are ignored by current jaxlib); and it turns on JAX's persistent compilation
+cache in ``compile_cache`` when that folder is writable, so a cold worker reads
+compiled programs instead of compiling them again.
 """
 
 from __future__ import annotations
