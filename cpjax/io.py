@@ -245,6 +245,69 @@ def atomic_save_npz(path: str | Path, compressed: bool = True, **arrays: Any) ->
     return atomic_write_bytes(path, npz_bytes(arrays, compressed))
 
 
+# --- checked readers -------------------------------------------------------------------
+#: the member of an .npz that holds the digest of the others (:func:`npz_digest`)
+DIGEST_KEY = "digest"
+
+
+def npz_digest(arrays: Mapping[str, Any]) -> str:
+    """The digest of an .npz's arrays: :func:`array_digest` of every member but
+    ``digest``, in name order, names included. The same arrays give the same digest
+    whatever the zip bytes; a row that holds it binds the file to the row."""
+    names = sorted(k for k in arrays if k != DIGEST_KEY)
+    return array_digest(*(np.asarray(arrays[k]) for k in names), extra="\n".join(names))
+
+
+def read_npz(
+    path: str | Path, required: tuple[str, ...] | list[str] = (), what: str = "a cpjax .npz file"
+) -> dict[str, np.ndarray]:
+    """Every array of an .npz file, read without pickle; errors name the file.
+
+    A missing file raises ``FileNotFoundError``; one that is not a readable zip of
+    arrays (truncated by a killed copy, another format, pickled objects) or that lacks a
+    ``required`` member raises ``ValueError`` naming the file and what is wrong."""
+    import zlib
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing (expected {what}).")
+    try:
+        z = np.load(path, allow_pickle=False)
+        if not hasattr(z, "files"):
+            raise ValueError("a single .npy array, not an .npz archive")
+        with z:
+            out = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, KeyError) as e:
+        raise ValueError(
+            f"{path} is not a readable .npz file ({type(e).__name__}: {e}); it may be "
+            f"truncated or damaged. Expected {what}: regenerate it or restore a copy."
+        ) from None
+    missing = [k for k in required if k not in out]
+    if missing:
+        raise ValueError(
+            f"{path} is not {what}: it lacks {', '.join(missing)} (it has "
+            f"{', '.join(sorted(out)) or 'no arrays'})."
+        )
+    return out
+
+
+def read_json(path: str | Path, what: str = "a cpjax JSON file") -> Any:
+    """A strict JSON file (:func:`loads_strict`); errors name the file and the line."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing (expected {what}).")
+    try:
+        return loads_strict(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e}); expected {what}.") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(
+            f"{path}:{e.lineno}: not valid JSON ({e.msg}, column {e.colno}); expected {what}."
+        ) from None
+    except ValueError as e:  # a NaN or Infinity token
+        raise ValueError(f"{path}: {e}; expected {what}.") from None
+
+
 # --- strict JSON -----------------------------------------------------------------------
 def _float(x: float) -> float | str | None:
     if math.isnan(x):

@@ -1094,3 +1094,178 @@ def test_ctrl_c_stops_local_workers_quietly(tmp_path, wait_s):
     assert proc.returncode == 130, err
     assert err.strip() == "interrupted", err
     assert time.monotonic() - start < 60  # not after the 300 s chunks
+
+
+# --- issue #30: per-episode files bound to their rows ---------------------------------
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory):
+    """A finished tiny sweep study (its results folder and its cache), made once."""
+    import scaling_case as case
+
+    from cpjax.studies.config import SweepConfig
+    from cpjax.studies.sweep import SweepStudy
+
+    d = tmp_path_factory.mktemp("sweep")
+    cfg = SweepConfig(scenario=case.tiny_scenario1(), deltas=(0.2,), horizons=(4,))
+    SweepStudy(cfg).run(d / "out", d / "cache", progress=False)
+    return d / "out", d / "cache"
+
+
+def _copy_results(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _rows(out: Path) -> list[dict]:
+    from cpjax.episodes.sweep import read_cells
+    from cpjax.studies.sweep import JSONL
+
+    return read_cells(out / JSONL)
+
+
+def _closed_cell_file(out: Path) -> Path:
+    from cpjax.episodes.sweep import SweepFiles
+    from cpjax.studies.sweep import JSONL
+
+    row = next(r for r in _rows(out) if r["mode"] == "closed")
+    return SweepFiles(out / JSONL).cell(row["cell_id"])
+
+
+def _tamper(path: Path, **change) -> None:
+    """Edit arrays of an .npz the way a user would (numpy), leaving the rest as it was."""
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for k, f in change.items():
+        arrays[k] = f(arrays[k])
+    np.savez(path, **arrays)
+
+
+def _replay(out: Path, cache: Path, tmp: Path) -> list[str]:
+    return ["replay", str(out), "--cell", "delta=0.2,H=4", "--episode", "0", "--cache",
+            str(cache), "--out", str(tmp / "e.png"), "--quiet"]  # fmt: skip
+
+
+def _moved_3m(x):
+    x = x.copy()
+    x[..., 0] += 3.0
+    return x
+
+
+def test_replay_and_report_refuse_a_tampered_episodes_file(tiny_sweep, tmp_path, capsys):
+    """Observed: an episodes file edited to move the robot 3 m and set its margins to 5 m
+    was drawn by cpjax replay and in the report as the truth, exit 0."""
+    src, cache = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    assert main(_replay(out, cache, tmp_path)) == 0  # untouched: drawn
+    capsys.readouterr()
+    (tmp_path / "e.png").unlink()
+    cell = _closed_cell_file(out)
+    _tamper(cell, x=_moved_3m, margin_cont=lambda m: np.full_like(m, 5.0))
+    assert main(_replay(out, cache, tmp_path)) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    want = (rf"{re.escape(str(cell))} does not match its row .*its digest \w+ is not the "
+            r"row's \w+; x0: episode 0 starts at .*min_margin\.continuous 5")  # fmt: skip
+    assert re.search(want, err), err
+    assert not (tmp_path / "e.png").exists()
+    # the report's record of that cell, edited the same way, is refused by name
+    from cpjax.report.record import RECORDS_DIR
+
+    rec = next(p for p in sorted((out / RECORDS_DIR).glob("*.npz")) if "closed" in p.name)
+    _tamper(rec, margin=lambda m: np.full_like(m, 5.0))
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    want = (rf"{re.escape(str(rec))} does not belong to the results beside it: its arrays "
+            r"no longer match the digest it carries .*; min_margin\.continuous 5")  # fmt: skip
+    assert re.search(want, err), err
+    assert not (out / "report.html").exists()
+
+
+def test_a_record_with_a_consistent_digest_but_other_numbers_is_refused(tiny_sweep, tmp_path):
+    """Digests recomputed by the tamperer still leave the numbers, which must recount
+    to the row's metrics; and a row's digest that another file's contents do not give."""
+    from cpjax.io import npz_digest
+    from cpjax.report.study import load
+
+    src, _ = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    from cpjax.report.record import RECORDS_DIR
+
+    rec = next(p for p in sorted((out / RECORDS_DIR).glob("*.npz")) if "closed" in p.name)
+    with np.load(rec, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["violated"] = ~arrays["violated"]
+    arrays["digest"] = np.array(npz_digest(arrays))
+    np.savez(rec, **arrays)
+    with pytest.raises(ValueError, match=r"its digest \w+ is not the \w+ that its row .*"
+                                         r"violations\.count"):  # fmt: skip
+        load(out)
+
+
+def test_older_results_without_digests_still_render(tiny_sweep, tmp_path, caplog):
+    """Results written before digests (the committed results/*): their rows and records
+    hold none; the report and replay check them against the metrics only, and warn."""
+    import logging
+
+    from cpjax.report.record import RECORDS_DIR
+    from cpjax.studies.sweep import JSONL
+
+    src, cache = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    rows = _rows(out)
+    for r in rows:
+        r.pop("episodes_digest")
+        r.pop("record")
+    (out / JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    for p in (out / RECORDS_DIR).glob("*.npz"):
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files if k != "digest"}
+        np.savez(p, **arrays)
+    with caplog.at_level(logging.WARNING, logger="cpjax"):
+        assert main(["report", str(out)]) == 0
+        assert main(_replay(out, cache, tmp_path)) == 0
+    text = caplog.text
+    assert "hold no digest" in text and "holds no digest" in text, text
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda p: p.write_bytes(p.read_bytes()[:200]), r"is not a readable \.npz file"),
+        (lambda p: _drop(p, "x"), r"is not an episodes file of cpjax .*it lacks x"),
+    ],
+    ids=["truncated", "missing-key"],
+)
+def test_a_damaged_episodes_file_is_named(tiny_sweep, tmp_path, capsys, damage, match):
+    """Observed: "internal error (BadZipFile)" / "(TypeError) ... missing 1 required
+    positional argument: 'x'", without the file's name."""
+    src, cache = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    cell = _closed_cell_file(out)
+    damage(cell)
+    assert main(_replay(out, cache, tmp_path)) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("cpjax: error: ") and "internal error" not in err, err
+    assert re.search(re.escape(str(cell)) + ".*" + match, err), err
+
+
+def _drop(path: Path, key: str) -> None:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != key}
+    np.savez(path, **arrays)
+
+
+@pytest.mark.parametrize(
+    "name, text, match",
+    [
+        ("metrics.json", '{"scenario": "scenario1", ', r"metrics\.json:1: not valid JSON"),
+        ("metrics.json", '{"scenario": NaN}', r"metrics\.json: non-standard JSON token NaN"),
+    ],
+)
+def test_the_reports_json_errors_name_the_file(tmp_path, capsys, name, text, match):
+    (tmp_path / name).write_text(text)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert re.search(re.escape(str(tmp_path)) + "/" + match, err), err
+    assert not (tmp_path / "report.html").exists()

@@ -210,9 +210,12 @@ class BatchResult:
 
     @classmethod
     def load_npz(cls, path) -> BatchResult:
+        from cpjax.io import read_npz  # errors name the file and the missing arrays
+
         names = {f.name for f in dataclasses.fields(cls)}
-        with np.load(path, allow_pickle=False) as z:
-            kw = {k: z[k] for k in z.files if k in names}
+        need = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
+        z = read_npz(path, need, "an episodes file of cpjax (BatchResult.save_npz)")
+        kw = {k: v for k, v in z.items() if k in names}
         kw["mode"] = str(kw["mode"])
         kw["wall_s"] = float(kw["wall_s"])
         kw["eps"] = float(kw["eps"])

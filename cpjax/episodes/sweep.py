@@ -12,6 +12,8 @@ executor (:mod:`cpjax.episodes.executors`); the driver is the only writer:
   episode ids; ``cpjax replay`` draws any episode of it) is written and the cell's row
   appended to the JSONL file; a rerun skips the cells already there (a torn last line
   from a kill is dropped and that cell redone);
+* each row carries ``episodes_digest``, :func:`cell_digest` of its cell's per-episode
+  file (timings aside), which ``cpjax replay`` checks before drawing from the file;
 * each row carries its ``cell_id``, a hash of (δ, H, mode) and of the digests of
   everything else that determines it (:func:`run_fields`); a rerun with another planner,
   predictor, data, start, goal, T, solver or version into the same file is refused with
@@ -56,7 +58,9 @@ from cpjax.io import (
     array_digest,
     dumps_strict,
     loads_strict,
+    npz_digest,
     read_jsonl,
+    read_npz,
 )
 from cpjax.planning.config import MPCConfig
 
@@ -194,13 +198,26 @@ def _table_arrays(table: RegionTable) -> dict[str, np.ndarray]:
     }
 
 
+#: a cell file's timings, left out of its digest: a recomputed cell gives the same one
+TIMING_ARRAYS = ("wall_s", "solve_time_s")
+
+
+def cell_digest(arrays: dict[str, Any]) -> str:
+    """The digest a row holds of its cell's per-episode file (``episodes_digest``):
+    :func:`cpjax.io.npz_digest` of its arrays, timings aside."""
+    return npz_digest({k: v for k, v in arrays.items() if k not in TIMING_ARRAYS})
+
+
 def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, RegionTable]:
     """A finished cell's per-episode file: (BatchResult, episode ids int[B], the
-    RegionTable it planned with)."""
+    RegionTable it planned with). Errors name the file (:func:`cpjax.io.read_npz`)."""
+    z = read_npz(path, ("episode", "C", "table"), "a sweep cell's episodes file")
     r = BatchResult.load_npz(path)
-    with np.load(path, allow_pickle=False) as z:
+    try:
         meta = json.loads(str(z["table"]))
         return r, z["episode"], RegionTable(C=z["C"], **meta)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{path}: its table is not a cpjax RegionTable ({e}).") from None
 
 
 def run_sweep(
@@ -241,7 +258,8 @@ def run_sweep(
     result, table, preds)``, if given, sees each cell computed in this run (its
     {δ, H, mode}, BatchResult, RegionTable and the shared Predictions) before its row is
     appended: e.g. to save per-episode records for the report
-    (:func:`cpjax.report.record.record_cell`).
+    (:func:`cpjax.report.record.record_cell`); a dict it returns is merged into the
+    row (the sweep study's ``record``: the digest of that record).
 
     Args:
       chunk: episodes per task (default: B / the executor's width; all B in-process).
@@ -334,10 +352,14 @@ def _run_sweep(
         if len(parts[cid]) < len(ranges):
             return
         r = concatenate([parts[cid][j] for j in range(len(ranges))])
+        more = None
         if on_cell is not None:
-            on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
+            more = on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
         r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
         row = {**c, **(extra or {}), "metrics": summarize(r, table), "C_t0": table.C[0].tolist()}
+        row.update(more if isinstance(more, dict) else {})
+        # binds the per-episode file to this row: cpjax replay refuses one that differs
+        row["episodes_digest"] = cell_digest(read_npz(files.cell(cid)))
         row["run"] = fields
         _append(out, row)
         # the row as it reads back from the file (strict JSON: NaN -> null, inf ->

@@ -44,7 +44,8 @@ def train_or_load(
     The caller names ``directory`` by everything that made the model (the studies key it
     by the training data's content too, so regenerated data retrain it). Returns
     ``(predictor, info)``; info (for the result files) holds the name, the training log
-    and whether the checkpoint was read from the cache.
+    (without timings, as the checkpoint holds it), the training's wall time when it ran
+    here, and whether the checkpoint was read from the cache.
     """
     if model not in MODELS:
         raise ValueError(f"predictor must be cv, lstm or social_lstm; got {model!r}.")
@@ -62,6 +63,12 @@ def train_or_load(
 
     pred, log = train(train_set, model, config=config, progress=progress)
     # no timings in the checkpoint: the same training gives the same bytes (the wall
-    # time goes to the study's metrics.json through info)
-    save(pred, d, {"train_log": log.to_dict(timings=False), "train_config": config.to_dict()})
-    return pred, {"name": model, "train_log": log.to_dict(), "cached_checkpoint": False}
+    # time goes to the study's metrics.json through info, beside the log)
+    log_dict = log.to_dict(timings=False)
+    save(pred, d, {"train_log": log_dict, "train_config": config.to_dict()})
+    return pred, {
+        "name": model,
+        "train_log": log_dict,
+        "train_wall_time_s": log.wall_time_s,
+        "cached_checkpoint": False,
+    }

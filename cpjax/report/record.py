@@ -12,6 +12,10 @@ results folder's ``episodes/``:
   ``slack``, ``goal_reached``, ``in_event`` (inside the coverage event its theorem rests
   on); for the ``worst`` episodes by margin their indices and whole margin timelines
   f32[n, T]; and ``figures``, a JSON list of the files drawn for them;
+* ``digest``: :func:`cpjax.io.npz_digest` of the other arrays; the study's metrics hold
+  it too (``records`` in metrics.json, ``record`` in a sweep row), and the report refuses
+  a record whose digest, or whose numbers (:func:`record_differences`), disagree with
+  them, naming the file;
 * when a :class:`~cpjax.reproduce.figures.Scene` is given, ``<slug>_e<k>.png`` for each of
   the worst episodes (the scene at its closest approach) and ``<slug>_e<k>.gif`` for the
   worst one.
@@ -33,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.io import atomic_save_npz
+from cpjax.io import DIGEST_KEY, atomic_save_npz, npz_digest, read_npz
 
 RECORDS_DIR = "episodes"
 WORST = 3  # episodes drawn per cell
@@ -125,8 +129,7 @@ def record_cell(
             figures.append({"episode": int(e), "png": png, "gif": anim})
     dt = float(scene.test.dt) if scene is not None else float("nan")
     path = folder / f"{slug}.npz"
-    atomic_save_npz(
-        path,
+    members = dict(
         label=np.array(label_json(label)),
         mode=np.array(result.mode),
         eps=np.float64(result.eps),
@@ -137,23 +140,142 @@ def record_cell(
         figures=np.array(json.dumps(figures)),
         **arrays,
     )
+    digest = npz_digest(members)
+    atomic_save_npz(path, **members, digest=np.array(digest))
+    _WRITTEN.setdefault(_key(out), {})[slug] = digest
     return path
+
+
+_WRITTEN: dict[str, dict[str, str]] = {}  # results folder -> {slug: digest} written here
+
+
+def _key(out: str | Path) -> str:
+    return str(Path(out).resolve())
+
+
+def written_records(out: str | Path) -> dict[str, str]:
+    """The records this process wrote under ``out`` since the last call, {slug: digest}:
+    what a study's metrics.json holds as ``records`` (:meth:`cpjax.studies.base.Study.run`)."""
+    return dict(sorted(_WRITTEN.pop(_key(out), {}).items()))
+
+
+def record_ref(out: str | Path, path: str | Path) -> dict[str, str]:
+    """{"file", "digest"} of a record under ``out``: what a sweep row holds as ``record``."""
+    rec = read_npz(path, (DIGEST_KEY,), "a cell record of cpjax.report.record")
+    return {
+        "file": Path(path).relative_to(Path(out)).as_posix(),
+        "digest": str(rec[DIGEST_KEY]),
+    }
+
+
+#: record arrays and the metrics they must reproduce: (metrics path, how to recount)
+def _count(name):
+    return lambda rec: int(np.asarray(rec[name]).sum())
+
+
+def _finite_min(name):
+    def f(rec):
+        v = np.asarray(rec[name], np.float64)
+        v = v[np.isfinite(v)]
+        return float(v.min()) if v.size else None
+
+    return f
+
+
+_RECOUNTS = [
+    (("episodes",), lambda rec: int(np.asarray(rec["cost"]).size)),
+    (("violations", "count"), _count("violated")),
+    (("violations_at_samples", "count"), _count("violated_at_samples")),
+    (("episodes_with_fallback", "count"), _count("fallback")),
+    (("episodes_with_slack", "count"), _count("slack")),
+    (("goal_reached", "count"), _count("goal_reached")),
+    (("min_margin", "continuous"), _finite_min("margin")),
+    (("min_margin", "at_samples"), _finite_min("margin_at_samples")),
+    (("cost", "all", "mean"), lambda rec: float(np.mean(np.asarray(rec["cost"], np.float64)))),
+]
+
+
+def record_differences(rec: Mapping[str, Any], metrics: Mapping[str, Any]) -> list[str]:
+    """What a cell's per-episode arrays (a record, or :func:`episode_arrays` of a
+    BatchResult) recount differently from the cell's metrics: episodes, violations (and
+    at samples), fallback, slack and goal episodes, the smallest margins and the mean
+    cost (to the records' f32 precision). Empty when they agree."""
+    out = []
+    for keys, recount in _RECOUNTS:
+        want: Any = metrics
+        for k in keys:
+            want = want.get(k) if isinstance(want, Mapping) else None
+        if want is None and keys[0] != "min_margin":
+            continue  # a metric this row does not hold (an older cpjax)
+        have = recount(rec)
+        name = ".".join(keys)
+        if isinstance(have, int) or have is None or want is None:
+            if have != want:
+                out.append(f"{name} {have} (the row's {want})")
+        elif not np.isclose(have, float(want), rtol=1e-5, atol=1e-5):
+            out.append(f"{name} {have:.6g} (the row's {float(want):.6g})")
+    return out
+
+
+#: ``expected`` of :func:`check_record` for a record the results list no digest for
+NOT_LISTED = ""
+
+
+def check_record(
+    rec: Mapping[str, Any], metrics: Mapping[str, Any], expected: str | None, where: str
+) -> None:
+    """Refuse a record that is not the one its cell's metrics were computed from.
+
+    ``rec`` is one of :func:`read_records`. Its own ``digest`` must match its arrays,
+    ``expected`` (the digest ``where``, the
+    study's metrics file, holds for it; None: the results predate digests, and only
+    the numbers are checked; :data:`NOT_LISTED`: the results list none for this cell,
+    though they list the records their run wrote) must match too, and
+    :func:`record_differences` must be empty. Raises ``ValueError`` naming the file
+    and what differs."""
+    problems = []
+    own, actual = rec.get("digest"), rec.get("digest_actual")
+    if own is not None and own != actual:
+        problems.append(f"its arrays no longer match the digest it carries ({own} → {actual})")
+    if expected == NOT_LISTED:
+        problems.append(f"{where} lists no record for this cell (the run did not write it)")
+    elif expected is not None and own != expected:
+        problems.append(f"its digest {own} is not the {expected} that {where} holds for it")
+    problems += record_differences(rec, metrics)
+    if problems:
+        raise ValueError(
+            f"{rec['path']} does not belong to the results beside it: {'; '.join(problems)}. It "
+            "was edited or left by another run; delete it (the report then draws that "
+            "cell without its episodes) or rerun the study."
+        )
 
 
 def read_records(results_dir: str | Path) -> dict[str, dict[str, Any]]:
     """Every record under ``results_dir/episodes/``, keyed by its label's text
-    (:func:`label_json`): the arrays, ``figures`` (a list of dicts), and ``folder``."""
+    (:func:`label_json`): the arrays, ``figures`` (a list of dicts), ``folder``, ``path``,
+    ``digest`` (the one it carries; None in records written before digests) and
+    ``digest_actual`` (of its arrays as read). Unreadable files, or ones lacking a
+    record's arrays, raise ``ValueError`` naming the file (:func:`cpjax.io.read_npz`)."""
     folder = Path(results_dir) / RECORDS_DIR
     out: dict[str, dict[str, Any]] = {}
     for path in sorted(folder.glob("*.npz")):
-        with np.load(path, allow_pickle=False) as z:
-            rec = {k: z[k] for k in z.files}
+        rec: dict[str, Any] = read_npz(path, REQUIRED, "a cell record of cpjax.report.record")
+        actual = npz_digest(rec)
         try:
             label = json.loads(str(rec.pop("label")))
             rec["figures"] = json.loads(str(rec["figures"]))
-        except (KeyError, ValueError) as e:
+        except ValueError as e:
             raise ValueError(f"{path}: not a cell record of cpjax.report.record ({e}).") from e
         rec["folder"] = folder
         rec["mode"] = str(rec["mode"])
+        rec["path"] = path
+        rec["digest"] = str(rec[DIGEST_KEY]) if DIGEST_KEY in rec else None  # None: older
+        rec["digest_actual"] = actual  # of the arrays as read
         out[label_json(label)] = rec
     return out
+
+
+#: the arrays a record must hold (:func:`record_cell`)
+REQUIRED = ("label", "mode", "figures", "worst", "worst_margin", "cost", "margin",
+            "margin_at_samples", "violated", "violated_at_samples", "fallback", "slack",
+            "goal_reached")  # fmt: skip

@@ -17,14 +17,17 @@ The folders it reads, as the studies write them:
 from __future__ import annotations
 
 import dataclasses
+import logging
 import subprocess
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cpjax.io import loads_strict, read_jsonl
-from cpjax.report.record import cell_slug, label_json, read_records
+from cpjax.io import read_json, read_jsonl
+from cpjax.report.record import NOT_LISTED, cell_slug, check_record, label_json, read_records
+
+log = logging.getLogger(__name__)
 
 CONTROLLERS = {
     "open": "open loop",
@@ -104,7 +107,7 @@ class Study:
 
 
 def _read_json(path: Path) -> Any:
-    return loads_strict(path.read_text(encoding="utf-8"))
+    return read_json(path, "a study's results file")
 
 
 def _table(d: dict[str, Any]) -> np.ndarray:
@@ -235,6 +238,10 @@ def _sweep(rows: list[dict[str, Any]]) -> tuple[list[Cell], list[RegionMap], lis
     return cells, regions, summary
 
 
+def _slug_of_row(r: dict[str, Any]) -> str:
+    return cell_slug({"mode": r["mode"], "delta": r["delta"], "H": r["H"]})
+
+
 def _figures(folder: Path) -> list[tuple[Path, str]]:
     """The folder's PNGs and GIFs: the known figures first, in FIGURES' order."""
     known = list(FIGURES)
@@ -264,6 +271,9 @@ def load(results_dir: str | Path) -> Study:
         prov = prov.get("provenance", prov)  # the sweep's metrics file, or (older) its provenance
         kind, title, paper = "sweep", "δ × H sweep", {}
         notes = jsonl.with_suffix(".md")
+        # each row holds the digest of its cell's record (sweeps since issue #30)
+        expected = {_slug_of_row(r): (r.get("record") or {}).get("digest") for r in rows}
+        digests_in = f"its row in {jsonl}"
     elif metrics.exists():
         doc = _read_json(metrics)
         paper = doc.get("paper") or {}
@@ -285,6 +295,9 @@ def load(results_dir: str | Path) -> Study:
             )
         prov = doc.get("provenance", {})
         notes = folder / "table.md"
+        # the digests of the records the run wrote (studies since issue #30)
+        expected = doc.get("records")
+        digests_in = str(metrics)
     else:
         raise ValueError(
             f"{folder} holds no study results (no metrics.json, no *_delta_H.jsonl); "
@@ -294,6 +307,15 @@ def load(results_dir: str | Path) -> Study:
     records = read_records(folder)
     for c in cells:
         c.records = records.get(label_json(c.label))
+        if c.records is not None:
+            want = None if expected is None else expected.get(c.slug, NOT_LISTED)
+            if want is None:
+                log.warning(
+                    "%s: the study's results hold no digest for it (written before cpjax "
+                    "recorded them); checked against the cell's metrics only",
+                    c.records["path"],
+                )
+            check_record(c.records, c.metrics, want, digests_in)
     config = folder / "config.toml"
     return Study(
         kind=kind,

@@ -215,8 +215,13 @@ class Study(abc.ABC):
                 self.figures(prep, results, ctx)
             wall = time.perf_counter() - start
             report = self.report(prep, results, wall)
+            from cpjax.report.record import written_records
+
             doc = {
                 **report.doc,
+                # {slug: digest} of the cell records written above: the report refuses a
+                # record under episodes/ that is not one of them (cpjax.report.record)
+                "records": written_records(out),
                 "timings_s": ctx.laps.timings,
                 "provenance": provenance(self.config.to_dict(), self.seed, wall),
             }

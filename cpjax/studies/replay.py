@@ -117,6 +117,7 @@ def replay(
     if recomputed:  # e.g. committed results, which leave the bulky per-episode files out
         _recompute_cell(study, row, data, predictor, path, progress)
     result, ids, table = load_cell(path)
+    check_cell(path, row, result, ids, table, sc, jsonl, recomputed)
     if not (int(episode) == episode and 0 <= episode < len(ids)):
         raise ValueError(f"--episode {episode} is outside 0..{len(ids) - 1} (the cell's episodes).")
     k = int(episode)
@@ -131,6 +132,73 @@ def replay(
     if gif:
         files.append(figs.episode_animation(scene, result, k, Path(gif)))
     return Replayed(row, k, files, recomputed)
+
+
+def check_cell(path: Path, row, result, ids, table, sc, jsonl: Path, recomputed: bool) -> None:
+    """Refuse a cell's per-episode file that is not the one its row was written from:
+    its digest (``episodes_digest``, rows since issue #30; the recomputed file of a
+    cell without one is ours and only logged), its episode count, x0 (every episode's
+    first state) and goal (the goal test recomputed from the final positions) against
+    the study's config, the regions C_{κ|0} and the metrics recounted from its episodes
+    (:func:`cpjax.report.record.record_differences`). Raises ``ValueError`` naming the
+    file and what differs."""
+    from cpjax.episodes.sweep import cell_digest
+    from cpjax.io import read_npz
+    from cpjax.report.record import episode_arrays, record_differences
+
+    problems = []
+    want = row.get("episodes_digest")
+    have = cell_digest(read_npz(path))
+    if want is None:
+        log.warning(
+            "%s: its row in %s holds no digest (a sweep of an older cpjax); checked against "
+            "the row's metrics only",
+            path,
+            jsonl,
+        )
+    elif have != want:
+        if recomputed:
+            log.warning("cell %s recomputed: its file's digest differs from the row's", path)
+        else:
+            problems.append(f"its digest {have} is not the row's {want}")
+    n = row.get("metrics", {}).get("episodes")
+    if n is not None and len(ids) != n:
+        problems.append(f"it holds {len(ids)} episodes, the row {n}")
+    x0 = np.asarray(sc.x0, np.float64)
+    start = np.asarray(result.x)[:, 0]
+    off = ~np.all(np.isclose(start, x0, rtol=0, atol=1e-9), axis=-1)
+    if off.any():
+        k = int(np.argmax(off))
+        problems.append(
+            f"x0: episode {k} starts at {tuple(np.round(start[k], 4).tolist())}, the row's "
+            f"run at {tuple(x0.tolist())}"
+        )
+    final = np.asarray(result.x)[:, -1, :2]
+    reached = np.linalg.norm(final - np.asarray(sc.goal), axis=-1) <= (
+        sc.mpc.r_goal + sc.mpc.feas_tol
+    )
+    if not np.array_equal(reached, np.asarray(result.goal_reached)):
+        k = int(np.argmax(reached != np.asarray(result.goal_reached)))
+        problems.append(
+            f"goal: episode {k} ends at {tuple(np.round(final[k], 4).tolist())}, which "
+            f"{'reaches' if reached[k] else 'misses'} the goal {tuple(sc.goal)}, but is "
+            f"marked {'reached' if result.goal_reached[k] else 'missed'}"
+        )
+    C0 = [None if c is None else float(c) for c in row.get("C_t0", [])]
+    ours = [None if np.isnan(c) else float(c) for c in table.C[0]]
+    if C0 and not (
+        len(C0) == len(ours)
+        and all(a == b or (a is not None and b is not None and np.isclose(a, b)) for a, b in
+                zip(C0, ours, strict=True))
+    ):  # fmt: skip
+        problems.append("its regions C_{κ|0} are not the row's")
+    problems += record_differences(episode_arrays(result, table), row.get("metrics", {}))
+    if problems:
+        raise ValueError(
+            f"{path} does not match its row (cell {row.get('cell_id')}) in {jsonl}: "
+            f"{'; '.join(problems)}. It was edited or left by another run: delete it "
+            "(cpjax replay then recomputes the cell) or rerun the sweep."
+        )
 
 
 def _recompute_cell(study, row, data, predictor, path: Path, progress: bool) -> None:

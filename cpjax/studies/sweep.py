@@ -48,7 +48,7 @@ class SweepStudy(Scenario1Study):
 
     def episodes(self, prep: Prepared, ctx: Context) -> SweepCells:
         from cpjax.episodes.sweep import read_cells, run_sweep
-        from cpjax.report.record import record_cell
+        from cpjax.report.record import record_cell, record_ref
         from cpjax.reproduce import figures as figs
 
         cfg = self.scenario
@@ -72,15 +72,21 @@ class SweepStudy(Scenario1Study):
             executor=ctx.executor,
             progress=ctx.progress,
             extra={"predictor": prep.predictor_info["name"]},
-            on_cell=lambda c, r, t, p: record_cell(
-                ctx.out,
-                {k: c[k] for k in ("mode", "delta", "H")},
-                r,
-                t,
-                figs.Scene(prep.data.test, p, t, cfg.goal, cfg.mpc.r_goal),
-                worst=2,
-                gif=False,
-            ),
+            # the row holds the record's digest ({"record": {"file", "digest"}})
+            on_cell=lambda c, r, t, p: {
+                "record": record_ref(
+                    ctx.out,
+                    record_cell(
+                        ctx.out,
+                        {k: c[k] for k in ("mode", "delta", "H")},
+                        r,
+                        t,
+                        figs.Scene(prep.data.test, p, t, cfg.goal, cfg.mpc.r_goal),
+                        worst=2,
+                        gif=False,
+                    ),
+                )
+            },
         )
         return SweepCells(rows, resumed)
 
