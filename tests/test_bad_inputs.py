@@ -320,6 +320,39 @@ def _aci_nan():
     aci(np.array([[0.1], [np.nan], [0.2]]), 0.1)
 
 
+def _config(tmp: Path, text: str, cmd: str = "reproduce") -> list[str]:
+    """A --config file of ``text`` for ``cpjax reproduce scenario1`` (or sweep)."""
+    path = _w(tmp / "c.toml", text)
+    head = ["reproduce", "scenario1"] if cmd == "reproduce" else ["sweep"]
+    return [*head, "--config", str(path), "--out", str(tmp / "res"), "--quiet"]
+
+
+def _table_other_T():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.random.default_rng(0).random((40, 3, 3)), 0.5, 12)
+
+
+def _table_of_strings():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.full((40, 3, 3), "0.2"), 0.5, 3)
+
+
+def _runner_H_beyond_T(f, tmp):
+    from cpjax.conformal import table_from_scores
+    from cpjax.data import Trajectories
+    from cpjax.episodes import run_episodes
+    from cpjax.planning import MPCConfig
+    from cpjax.predictors import ConstantVelocity
+
+    table = table_from_scores(np.full((50, 4, 4), 0.3), 0.5, 4)
+    wide = dataclasses.replace(table, C=np.full((4, 6), 0.3))  # H = 6 > T = 4
+    test = Trajectories.load(f / "small.npz")
+    run_episodes(MPCConfig(dt=test.dt), ConstantVelocity(), wide, test, np.array([-5.0, 0, 0, 0]),
+                 np.array([5.0, 0]), mode="closed", progress=False)  # fmt: skip
+
+
 def _interrupted_write(f, tmp):
     from cpjax.io import atomic_path
 
@@ -763,6 +796,116 @@ CASES = [
         exc=ValueError,
         match=r"ACI scores\[1, 0\] = nan",
     ),
+    # --- config files (issue #30: typed at the boundary) -----------------------------
+    Case(
+        "config-bool-as-string",
+        "parameters",
+        lambda f, t: _config(t, '[mpc]\nslack = "false"\n'),
+        code=2,
+        match=r'c\.toml: mpc\.slack = "false" is a string; MPCConfig\.slack must be true or '
+        r"false .*Write false, without quotes",
+    ),
+    Case(
+        "config-bool-as-yes",
+        "parameters",
+        lambda f, t: _config(t, '[mpc]\nslack = "yes"\n'),
+        code=2,
+        match=r'c\.toml: mpc\.slack = "yes" is a string',
+    ),
+    Case(
+        "config-number-as-word",
+        "parameters",
+        lambda f, t: _config(t, '[mpc]\nrho = "big"\n'),
+        code=2,
+        match=r'c\.toml: mpc\.rho = "big" is a string; MPCConfig\.rho must be a finite number',
+    ),
+    Case(
+        "config-fractional-processes",
+        "parameters",
+        lambda f, t: _config(t, "processes = 2.5\n"),
+        code=2,
+        match=r"c\.toml: processes = 2\.5 is a float; Scenario1Config\.processes must be an "
+        "integer",
+    ),
+    Case(
+        "config-nan-in-x0",
+        "parameters",
+        lambda f, t: _config(t, "x0 = [-5.0, nan, 0.0, 0.0]\n"),
+        code=2,
+        match=r"c\.toml: x0\[1\] = nan is not finite",
+    ),
+    Case(
+        "config-sweep-nested",
+        "parameters",
+        lambda f, t: _config(t, "[scenario.mpc]\nmax_iter = 1.5\n", "sweep"),
+        code=2,
+        match=r"c\.toml: scenario\.mpc\.max_iter = 1\.5 is a float",
+    ),
+    Case(
+        "config-sweep-H-beyond-T",
+        "parameters",
+        lambda f, t: _config(t, "horizons = [5, 30]\n", "sweep"),
+        code=2,
+        match=r"c\.toml: SweepConfig\.horizons: every H must be an integer in 1\.\.T=20 .*got 30",
+    ),
+    # --- horizons (issue #30: H > T was cut to T without a word) --------------------
+    Case(
+        "evaluate-H-beyond-T",
+        "parameters",
+        lambda f, t: [
+            "evaluate",
+            "--cal",
+            str(f / "cal.npz"),
+            "--test",
+            str(f / "small.npz"),
+            "--T",
+            "4",
+            "--H",
+            "6",
+            "--x0=-5,0,0,0",
+            "--goal",
+            "5,0",
+            "--out",
+            str(t / "m.json"),
+        ],  # fmt: skip
+        code=2,
+        match=r"--H 6 exceeds --T 4",
+    ),
+    Case(
+        "calibrate-H-beyond-T",
+        "parameters",
+        lambda f, t: _calibrate(f, f / "cal.npz", "--H", "5", "--out", str(t / "c.json")),
+        code=2,
+        match=r"--H 5 exceeds --T 4",
+    ),
+    Case(
+        "sweep-H-beyond-T",
+        "parameters",
+        lambda f, t: ["sweep", "--quick", "--horizons", "5,30", "--out", str(t / "sw")],
+        code=2,
+        match=r"SweepConfig\.horizons: every H must be an integer in 1\.\.T=20 .*got 30",
+    ),
+    Case(
+        "runner-table-H-beyond-T",
+        "parameters",
+        call=_runner_H_beyond_T,
+        exc=ValueError,
+        match=r"the table's H must be an integer in 1\.\.T=4; got 6\. The planner looks",
+    ),
+    Case(
+        "table-T-other-than-scores",
+        "parameters",
+        call=_lib(_table_other_T),
+        exc=ValueError,
+        match=r"T=12 differs from the scores' mission steps T_s=3",
+    ),
+    Case(
+        "table-scores-are-strings",
+        "parameters",
+        call=_lib(_table_of_strings),
+        exc=ValueError,
+        match=r"calibration scores must be an array of real numbers .*dtype <U3",
+    ),
     # --- checkpoints ----------------------------------------------------------------
     Case(
         "ckpt-missing",
@@ -941,6 +1084,21 @@ def test_bad_input(case: Case, files, tmp_path, capsys):
     # nothing half-written is left behind: no temporary or lock files
     leftovers = [p.name for p in tmp.rglob(".*") if ".tmp" in p.name or "lock" in p.name]
     assert not leftovers, leftovers
+
+
+_WRITES_NOTHING = [c for c in CASES if c.argv is not None and ("config-" in c.id or "-H-" in c.id)]
+
+
+@pytest.mark.parametrize("case", _WRITES_NOTHING, ids=[c.id for c in _WRITES_NOTHING])
+def test_a_refused_config_or_horizon_writes_nothing(case: Case, files, tmp_path, capsys):
+    """Exit 2 and no output at all: no results folder, no metrics, no config.toml (the
+    config.toml beside the results used to say slack = "false" of a run with slack on)."""
+    tmp = tmp_path / "w"
+    tmp.mkdir()
+    argv = case.argv(files, tmp)
+    before = {p.name for p in tmp.iterdir()}  # the case's own inputs (c.toml)
+    assert main(argv) == 2, capsys.readouterr().err
+    assert {p.name for p in tmp.iterdir()} == before
 
 
 def test_there_are_enough_cases_in_every_category():
