@@ -106,6 +106,13 @@ class Study:
         return any(c.records is not None for c in self.cells)
 
 
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e}).") from None
+
+
 def _read_json(path: Path) -> Any:
     return read_json(path, "a study's results file")
 
@@ -324,9 +331,9 @@ def load(results_dir: str | Path) -> Study:
         cells=cells,
         regions=regions,
         figures=_figures(folder),
-        config_text=config.read_text(encoding="utf-8") if config.exists() else None,
+        config_text=_read_text(config) if config.exists() else None,
         provenance=prov,
-        notes_md=notes.read_text(encoding="utf-8") if notes.exists() else None,
+        notes_md=_read_text(notes) if notes.exists() else None,
         summary=summary,
         paper=paper,
     )
