@@ -163,12 +163,22 @@ def _cmd_data_ethucy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_horizon(args: argparse.Namespace) -> None:
+    """--H beyond --T is refused (it used to be cut to T without a word)."""
+    if args.H is not None and args.H > args.T:
+        raise UsageError(
+            f"--H {args.H} exceeds --T {args.T}: the planner looks at most T steps ahead, so "
+            "a horizon beyond the mission is never used; pass --H <= --T."
+        )
+
+
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from cpjax.conformal import calibrate, evaluate_coverage
     from cpjax.data import Trajectories
     from cpjax.predictors import load_predictor
     from cpjax.provenance import provenance, write_json
 
+    _check_horizon(args)
     start = time.perf_counter()
     cal = Trajectories.load(args.data)
     predictor = load_predictor(args.predictor, cal.num_agents)
@@ -246,6 +256,10 @@ def _parse_horizons(text: str) -> list[int]:
     return hs
 
 
+#: beside a checkpoint's files: the run that wrote it (its wall time, machine, commit)
+RUN_SIDECAR = "run.json"
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from cpjax.data import Trajectories
     from cpjax.predictors.checkpoint import save
@@ -257,7 +271,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         data = data.split(args.split, seed=args.split_seed)[0]
     pred, log = train(data, args.model, config=tcfg, progress=not args.quiet)
     extra = {
-        "train_log": log.to_dict(),
+        "train_log": log.to_dict(timings=False),  # the same training, the same bytes
         "train_config": tcfg.to_dict(),
         "data": str(args.data),
         "split": args.split,
@@ -265,6 +279,12 @@ def _cmd_train(args: argparse.Namespace) -> int:
         "num_train_recordings": len(data),
     }
     save(pred, args.out, extra)
+    from cpjax.provenance import provenance, write_json
+
+    # timings live in a sidecar, not in the checkpoint (docs/reliability.md)
+    side = Path(args.out) / RUN_SIDECAR
+    conf = {k: v for k, v in vars(args).items() if k != "func"}
+    write_json(side, {"provenance": provenance(conf, args.seed, log.wall_time_s)})
     print(
         f"trained {args.model} on {len(data)} recordings: best validation loss "
         f"{log.best_val_loss:.4f} at epoch {log.best_epoch} ({log.wall_time_s:.0f} s); "
@@ -370,6 +390,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from cpjax.provenance import provenance, write_json
     from cpjax.studies.config import EvaluateConfig
 
+    _check_horizon(args)
     start = time.perf_counter()
     cal, test = Trajectories.load(args.cal), Trajectories.load(args.test)
     predictor = load_predictor(args.predictor, cal.num_agents)
@@ -783,6 +804,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             raise
         _close_progress_bars()
+        executors = sys.modules.get("cpjax.episodes.executors")
+        if executors is not None:  # stop the workers now, not after their chunks
+            executors.shutdown_local_pools(kill=True)
         print(
             "cpjax: interrupted; files already written are complete (every write is "
             "atomic), the one in progress was discarded.",

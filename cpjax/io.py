@@ -35,15 +35,20 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import logging
 import math
 import os
+import re
 import tempfile
+import time
 import zipfile
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+log = logging.getLogger(__name__)
 
 LOCK_NAME = ".cpjax.lock"
 _ZIP_EPOCH = (1980, 1, 1, 0, 0, 0)  # the earliest zip timestamp: fixed, so bytes repeat
@@ -109,22 +114,74 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+#: the temporary names of :func:`atomic_path`: ``.NAME.XXXXXXXX.tmp[.SUFFIX]``
+_TEMP_NAME = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[^./]*)?$")
+#: a temporary file unlocked for this long is a killed writer's (a live one holds a lock)
+STALE_TEMP_S = 60.0
+_SWEPT: set[str] = set()  # folders this process has cleaned of stale temporary files
+
+
+def remove_stale_temps(folder: str | Path, min_age_s: float = STALE_TEMP_S) -> list[Path]:
+    """Remove the temporary files a killed :func:`atomic_path` left in ``folder``.
+
+    A writer holds an ``flock`` on its temporary file until the rename, so a file of
+    that name pattern that nobody holds locked, and that is older than ``min_age_s``
+    (a writer takes the lock right after creating it), is a killed writer's. Returns
+    the paths removed."""
+    import fcntl
+
+    removed = []
+    now = time.time()
+    try:
+        entries = list(os.scandir(folder))
+    except OSError:
+        return removed
+    for e in entries:
+        if not _TEMP_NAME.match(e.name):
+            continue
+        try:
+            if not e.is_file(follow_symlinks=False) or now - e.stat().st_mtime < min_age_s:
+                continue
+            fd = os.open(e.path, os.O_RDONLY)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            os.unlink(e.path)
+            removed.append(Path(e.path))
+        except OSError:  # a live writer holds it, or it is gone already
+            pass
+        finally:
+            os.close(fd)
+    if removed:
+        log.info("removed %d stale temporary file(s) in %s", len(removed), folder)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """Yield a unique temporary path beside ``path``; move it over ``path`` on success.
 
     Write the file at the yielded path by any means (``savefig``, a writer that wants a
     file name); it is fsynced and renamed when the block exits normally, and removed
-    when it raises.
+    when it raises. The temporary file is ``flock``-ed for the length of the block, so
+    that the first write of a process into a folder can remove the ones killed writers
+    left there (:func:`remove_stale_temps`) without touching a live one.
     """
+    import fcntl
+
     path = check_file_target(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    key = os.path.realpath(path.parent)
+    if key not in _SWEPT:
+        _SWEPT.add(key)
+        remove_stale_temps(path.parent)
     fd, tmp_name = tempfile.mkstemp(
         prefix=f".{path.name}.", suffix=f".tmp{path.suffix}", dir=path.parent
     )
-    os.close(fd)
     tmp = Path(tmp_name)
     try:
+        fcntl.flock(fd, fcntl.LOCK_EX)  # held until the rename: this writer is alive
         os.chmod(tmp, _file_mode())
         yield tmp
         with open(tmp, "rb+") as f:
@@ -135,6 +192,8 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+    finally:
+        os.close(fd)
     _fsync_dir(path.parent)
 
 
@@ -184,6 +243,69 @@ def npz_bytes(arrays: Mapping[str, Any], compressed: bool = True) -> bytes:
 def atomic_save_npz(path: str | Path, compressed: bool = True, **arrays: Any) -> Path:
     """``numpy.savez_compressed`` (or ``savez``), atomic and byte-reproducible."""
     return atomic_write_bytes(path, npz_bytes(arrays, compressed))
+
+
+# --- checked readers -------------------------------------------------------------------
+#: the member of an .npz that holds the digest of the others (:func:`npz_digest`)
+DIGEST_KEY = "digest"
+
+
+def npz_digest(arrays: Mapping[str, Any]) -> str:
+    """The digest of an .npz's arrays: :func:`array_digest` of every member but
+    ``digest``, in name order, names included. The same arrays give the same digest
+    whatever the zip bytes; a row that holds it binds the file to the row."""
+    names = sorted(k for k in arrays if k != DIGEST_KEY)
+    return array_digest(*(np.asarray(arrays[k]) for k in names), extra="\n".join(names))
+
+
+def read_npz(
+    path: str | Path, required: tuple[str, ...] | list[str] = (), what: str = "a cpjax .npz file"
+) -> dict[str, np.ndarray]:
+    """Every array of an .npz file, read without pickle; errors name the file.
+
+    A missing file raises ``FileNotFoundError``; one that is not a readable zip of
+    arrays (truncated by a killed copy, another format, pickled objects) or that lacks a
+    ``required`` member raises ``ValueError`` naming the file and what is wrong."""
+    import zlib
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing (expected {what}).")
+    try:
+        z = np.load(path, allow_pickle=False)
+        if not hasattr(z, "files"):
+            raise ValueError("a single .npy array, not an .npz archive")
+        with z:
+            out = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, zlib.error, EOFError, ValueError, KeyError) as e:
+        raise ValueError(
+            f"{path} is not a readable .npz file ({type(e).__name__}: {e}); it may be "
+            f"truncated or damaged. Expected {what}: regenerate it or restore a copy."
+        ) from None
+    missing = [k for k in required if k not in out]
+    if missing:
+        raise ValueError(
+            f"{path} is not {what}: it lacks {', '.join(missing)} (it has "
+            f"{', '.join(sorted(out)) or 'no arrays'})."
+        )
+    return out
+
+
+def read_json(path: str | Path, what: str = "a cpjax JSON file") -> Any:
+    """A strict JSON file (:func:`loads_strict`); errors name the file and the line."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} is missing (expected {what}).")
+    try:
+        return loads_strict(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as e:
+        raise ValueError(f"{path}: not UTF-8 text ({e}); expected {what}.") from None
+    except json.JSONDecodeError as e:
+        raise ValueError(
+            f"{path}:{e.lineno}: not valid JSON ({e.msg}, column {e.colno}); expected {what}."
+        ) from None
+    except ValueError as e:  # a NaN or Infinity token
+        raise ValueError(f"{path}: {e}; expected {what}.") from None
 
 
 # --- strict JSON -----------------------------------------------------------------------
@@ -316,12 +438,14 @@ class OutputLock:
         else:
             self.lock_path = self.target.parent / f".{self.target.name}{LOCK_NAME}"
         self._fd: int | None = None
+        self._made = False  # the lock made the folder: removed on release if still empty
 
     def acquire(self) -> OutputLock:
         import fcntl
 
         if self.kind == "dir":
             check_dir_target(self.target)
+            self._made = not self.target.exists()
             self.target.mkdir(parents=True, exist_ok=True)
         else:
             check_file_target(self.target)
@@ -354,7 +478,9 @@ class OutputLock:
         return self
 
     def release(self) -> None:
-        """Remove the lock file (while still holding the lock), then unlock."""
+        """Remove the lock file (while still holding the lock), then unlock; a folder the
+        lock made is removed too if the run left it empty (a refused input writes
+        nothing, not even an empty results folder)."""
         import fcntl
 
         if self._fd is not None:
@@ -364,6 +490,9 @@ class OutputLock:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = None
+            if self._made:
+                with contextlib.suppress(OSError):  # not empty: the run wrote there
+                    self.target.rmdir()
 
     def __enter__(self) -> OutputLock:
         return self.acquire()

@@ -9,6 +9,7 @@ faults, interruption, concurrency, output paths.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -317,6 +318,39 @@ def _aci_nan():
     from cpjax.conformal import aci
 
     aci(np.array([[0.1], [np.nan], [0.2]]), 0.1)
+
+
+def _config(tmp: Path, text: str, cmd: str = "reproduce") -> list[str]:
+    """A --config file of ``text`` for ``cpjax reproduce scenario1`` (or sweep)."""
+    path = _w(tmp / "c.toml", text)
+    head = ["reproduce", "scenario1"] if cmd == "reproduce" else ["sweep"]
+    return [*head, "--config", str(path), "--out", str(tmp / "res"), "--quiet"]
+
+
+def _table_other_T():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.random.default_rng(0).random((40, 3, 3)), 0.5, 12)
+
+
+def _table_of_strings():
+    from cpjax.conformal import table_from_scores
+
+    table_from_scores(np.full((40, 3, 3), "0.2"), 0.5, 3)
+
+
+def _runner_H_beyond_T(f, tmp):
+    from cpjax.conformal import table_from_scores
+    from cpjax.data import Trajectories
+    from cpjax.episodes import run_episodes
+    from cpjax.planning import MPCConfig
+    from cpjax.predictors import ConstantVelocity
+
+    table = table_from_scores(np.full((50, 4, 4), 0.3), 0.5, 4)
+    wide = dataclasses.replace(table, C=np.full((4, 6), 0.3))  # H = 6 > T = 4
+    test = Trajectories.load(f / "small.npz")
+    run_episodes(MPCConfig(dt=test.dt), ConstantVelocity(), wide, test, np.array([-5.0, 0, 0, 0]),
+                 np.array([5.0, 0]), mode="closed", progress=False)  # fmt: skip
 
 
 def _interrupted_write(f, tmp):
@@ -762,6 +796,116 @@ CASES = [
         exc=ValueError,
         match=r"ACI scores\[1, 0\] = nan",
     ),
+    # --- config files (issue #30: typed at the boundary) -----------------------------
+    Case(
+        "config-bool-as-string",
+        "parameters",
+        lambda f, t: _config(t, '[mpc]\nslack = "false"\n'),
+        code=2,
+        match=r'c\.toml: mpc\.slack = "false" is a string; MPCConfig\.slack must be true or '
+        r"false .*Write false, without quotes",
+    ),
+    Case(
+        "config-bool-as-yes",
+        "parameters",
+        lambda f, t: _config(t, '[mpc]\nslack = "yes"\n'),
+        code=2,
+        match=r'c\.toml: mpc\.slack = "yes" is a string',
+    ),
+    Case(
+        "config-number-as-word",
+        "parameters",
+        lambda f, t: _config(t, '[mpc]\nrho = "big"\n'),
+        code=2,
+        match=r'c\.toml: mpc\.rho = "big" is a string; MPCConfig\.rho must be a finite number',
+    ),
+    Case(
+        "config-fractional-processes",
+        "parameters",
+        lambda f, t: _config(t, "processes = 2.5\n"),
+        code=2,
+        match=r"c\.toml: processes = 2\.5 is a float; Scenario1Config\.processes must be an "
+        "integer",
+    ),
+    Case(
+        "config-nan-in-x0",
+        "parameters",
+        lambda f, t: _config(t, "x0 = [-5.0, nan, 0.0, 0.0]\n"),
+        code=2,
+        match=r"c\.toml: x0\[1\] = nan is not finite",
+    ),
+    Case(
+        "config-sweep-nested",
+        "parameters",
+        lambda f, t: _config(t, "[scenario.mpc]\nmax_iter = 1.5\n", "sweep"),
+        code=2,
+        match=r"c\.toml: scenario\.mpc\.max_iter = 1\.5 is a float",
+    ),
+    Case(
+        "config-sweep-H-beyond-T",
+        "parameters",
+        lambda f, t: _config(t, "horizons = [5, 30]\n", "sweep"),
+        code=2,
+        match=r"c\.toml: SweepConfig\.horizons: every H must be an integer in 1\.\.T=20 .*got 30",
+    ),
+    # --- horizons (issue #30: H > T was cut to T without a word) --------------------
+    Case(
+        "evaluate-H-beyond-T",
+        "parameters",
+        lambda f, t: [
+            "evaluate",
+            "--cal",
+            str(f / "cal.npz"),
+            "--test",
+            str(f / "small.npz"),
+            "--T",
+            "4",
+            "--H",
+            "6",
+            "--x0=-5,0,0,0",
+            "--goal",
+            "5,0",
+            "--out",
+            str(t / "m.json"),
+        ],  # fmt: skip
+        code=2,
+        match=r"--H 6 exceeds --T 4",
+    ),
+    Case(
+        "calibrate-H-beyond-T",
+        "parameters",
+        lambda f, t: _calibrate(f, f / "cal.npz", "--H", "5", "--out", str(t / "c.json")),
+        code=2,
+        match=r"--H 5 exceeds --T 4",
+    ),
+    Case(
+        "sweep-H-beyond-T",
+        "parameters",
+        lambda f, t: ["sweep", "--quick", "--horizons", "5,30", "--out", str(t / "sw")],
+        code=2,
+        match=r"SweepConfig\.horizons: every H must be an integer in 1\.\.T=20 .*got 30",
+    ),
+    Case(
+        "runner-table-H-beyond-T",
+        "parameters",
+        call=_runner_H_beyond_T,
+        exc=ValueError,
+        match=r"the table's H must be an integer in 1\.\.T=4; got 6\. The planner looks",
+    ),
+    Case(
+        "table-T-other-than-scores",
+        "parameters",
+        call=_lib(_table_other_T),
+        exc=ValueError,
+        match=r"T=12 differs from the scores' mission steps T_s=3",
+    ),
+    Case(
+        "table-scores-are-strings",
+        "parameters",
+        call=_lib(_table_of_strings),
+        exc=ValueError,
+        match=r"calibration scores must be an array of real numbers .*dtype <U3",
+    ),
     # --- checkpoints ----------------------------------------------------------------
     Case(
         "ckpt-missing",
@@ -942,6 +1086,21 @@ def test_bad_input(case: Case, files, tmp_path, capsys):
     assert not leftovers, leftovers
 
 
+_WRITES_NOTHING = [c for c in CASES if c.argv is not None and ("config-" in c.id or "-H-" in c.id)]
+
+
+@pytest.mark.parametrize("case", _WRITES_NOTHING, ids=[c.id for c in _WRITES_NOTHING])
+def test_a_refused_config_or_horizon_writes_nothing(case: Case, files, tmp_path, capsys):
+    """Exit 2 and no output at all: no results folder, no metrics, no config.toml (the
+    config.toml beside the results used to say slack = "false" of a run with slack on)."""
+    tmp = tmp_path / "w"
+    tmp.mkdir()
+    argv = case.argv(files, tmp)
+    before = {p.name for p in tmp.iterdir()}  # the case's own inputs (c.toml)
+    assert main(argv) == 2, capsys.readouterr().err
+    assert {p.name for p in tmp.iterdir()} == before
+
+
 def test_there_are_enough_cases_in_every_category():
     cats = {c.category for c in CASES}
     assert cats == {"data", "parameters", "checkpoints", "solver", "interruption",
@@ -1031,3 +1190,240 @@ def test_lock_held_by_another_process_is_named(tmp_path, capsys):
         proc.kill()
         proc.wait()
     assert main(["data", "synthetic", "--num", "5", "--out", str(out)]) == 0  # free again
+
+
+# --- issue #30: a quiet library -------------------------------------------------------
+def test_piqp_prints_nothing_for_rows_without_bounds(capfd):
+    """An absent agent's region row has both bounds infinite; PIQP printed three lines
+    ("... Consider removing the corresponding constraints ...") on every solve."""
+    from cpjax.planning import solve_mpc
+    from cpjax.planning.backends.piqp import PIQPBackend
+
+    cfg, x0, Y, present, goal = _mpc_problem()
+    present = present.copy()
+    present[3:, 0] = False  # the agent leaves: its later region rows are free
+    cfg = dataclasses.replace(cfg, slack=True)
+    r = solve_mpc(cfg, x0, Y, present, np.full(len(Y), 0.4), goal, backend=PIQPBackend())
+    assert r.status.value in ("solved", "max_iter"), r.status
+    out, err = capfd.readouterr()
+    assert out == "" and err == "", (out, err)
+
+
+_POOL_SCRIPT = """
+import signal, sys, time
+signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def nap(s):
+    time.sleep(s)
+    return s
+
+
+if __name__ == "__main__":
+    from cpjax.episodes.executors import local_pool, shutdown_local_pools
+
+    pool = local_pool(3)
+    try:
+        futures = [pool.submit(nap, 300) for _ in range(2)]  # two busy workers, one idle
+        print("started", flush=True)
+        for f in futures:
+            f.result()
+    except KeyboardInterrupt:
+        shutdown_local_pools(kill=True)  # what cpjax.cli.main does on Ctrl-C
+        print("interrupted", file=sys.stderr, flush=True)
+        sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("wait_s", [0.3, 5.0])  # while the workers start; once they run
+def test_ctrl_c_stops_local_workers_quietly(tmp_path, wait_s):
+    """Ctrl-C reaches every process of the group: the workers used to print a
+    KeyboardInterrupt traceback each, and the driver waited for their chunks."""
+    script = tmp_path / "pool.py"
+    script.write_text(_POOL_SCRIPT)
+    proc = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env=_env(),
+                            start_new_session=True)  # fmt: skip
+    assert proc.stdout.readline().strip() == "started"
+    time.sleep(wait_s)
+    start = time.monotonic()
+    os.killpg(proc.pid, signal.SIGINT)  # as the terminal does: the whole group
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    assert err.strip() == "interrupted", err
+    assert time.monotonic() - start < 60  # not after the 300 s chunks
+
+
+# --- issue #30: per-episode files bound to their rows ---------------------------------
+@pytest.fixture(scope="module")
+def tiny_sweep(tmp_path_factory):
+    """A finished tiny sweep study (its results folder and its cache), made once."""
+    import scaling_case as case
+
+    from cpjax.studies.config import SweepConfig
+    from cpjax.studies.sweep import SweepStudy
+
+    d = tmp_path_factory.mktemp("sweep")
+    cfg = SweepConfig(scenario=case.tiny_scenario1(), deltas=(0.2,), horizons=(4,))
+    SweepStudy(cfg).run(d / "out", d / "cache", progress=False)
+    return d / "out", d / "cache"
+
+
+def _copy_results(src: Path, dst: Path) -> Path:
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _rows(out: Path) -> list[dict]:
+    from cpjax.episodes.sweep import read_cells
+    from cpjax.studies.sweep import JSONL
+
+    return read_cells(out / JSONL)
+
+
+def _closed_cell_file(out: Path) -> Path:
+    from cpjax.episodes.sweep import SweepFiles
+    from cpjax.studies.sweep import JSONL
+
+    row = next(r for r in _rows(out) if r["mode"] == "closed")
+    return SweepFiles(out / JSONL).cell(row["cell_id"])
+
+
+def _tamper(path: Path, **change) -> None:
+    """Edit arrays of an .npz the way a user would (numpy), leaving the rest as it was."""
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    for k, f in change.items():
+        arrays[k] = f(arrays[k])
+    np.savez(path, **arrays)
+
+
+def _replay(out: Path, cache: Path, tmp: Path) -> list[str]:
+    return ["replay", str(out), "--cell", "delta=0.2,H=4", "--episode", "0", "--cache",
+            str(cache), "--out", str(tmp / "e.png"), "--quiet"]  # fmt: skip
+
+
+def _moved_3m(x):
+    x = x.copy()
+    x[..., 0] += 3.0
+    return x
+
+
+def test_replay_and_report_refuse_a_tampered_episodes_file(tiny_sweep, tmp_path, capsys):
+    """Observed: an episodes file edited to move the robot 3 m and set its margins to 5 m
+    was drawn by cpjax replay and in the report as the truth, exit 0."""
+    src, cache = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    assert main(_replay(out, cache, tmp_path)) == 0  # untouched: drawn
+    capsys.readouterr()
+    (tmp_path / "e.png").unlink()
+    cell = _closed_cell_file(out)
+    _tamper(cell, x=_moved_3m, margin_cont=lambda m: np.full_like(m, 5.0))
+    assert main(_replay(out, cache, tmp_path)) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    want = (rf"{re.escape(str(cell))} does not match its row .*its digest \w+ is not the "
+            r"row's \w+; x0: episode 0 starts at .*min_margin\.continuous 5")  # fmt: skip
+    assert re.search(want, err), err
+    assert not (tmp_path / "e.png").exists()
+    # the report's record of that cell, edited the same way, is refused by name
+    from cpjax.report.record import RECORDS_DIR
+
+    rec = next(p for p in sorted((out / RECORDS_DIR).glob("*.npz")) if "closed" in p.name)
+    _tamper(rec, margin=lambda m: np.full_like(m, 5.0))
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    want = (rf"{re.escape(str(rec))} does not belong to the results beside it: its arrays "
+            r"no longer match the digest it carries .*; min_margin\.continuous 5")  # fmt: skip
+    assert re.search(want, err), err
+    assert not (out / "report.html").exists()
+
+
+def test_a_record_with_a_consistent_digest_but_other_numbers_is_refused(tiny_sweep, tmp_path):
+    """Digests recomputed by the tamperer still leave the numbers, which must recount
+    to the row's metrics; and a row's digest that another file's contents do not give."""
+    from cpjax.io import npz_digest
+    from cpjax.report.study import load
+
+    src, _ = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    from cpjax.report.record import RECORDS_DIR
+
+    rec = next(p for p in sorted((out / RECORDS_DIR).glob("*.npz")) if "closed" in p.name)
+    with np.load(rec, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays["violated"] = ~arrays["violated"]
+    arrays["digest"] = np.array(npz_digest(arrays))
+    np.savez(rec, **arrays)
+    with pytest.raises(ValueError, match=r"its digest \w+ is not the \w+ that its row .*"
+                                         r"violations\.count"):  # fmt: skip
+        load(out)
+
+
+def test_older_results_without_digests_still_render(tiny_sweep, tmp_path, caplog):
+    """Results written before digests (the committed results/*): their rows and records
+    hold none; the report and replay check them against the metrics only, and warn."""
+    import logging
+
+    from cpjax.report.record import RECORDS_DIR
+    from cpjax.studies.sweep import JSONL
+
+    src, cache = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    rows = _rows(out)
+    for r in rows:
+        r.pop("episodes_digest")
+        r.pop("record")
+    (out / JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    for p in (out / RECORDS_DIR).glob("*.npz"):
+        with np.load(p, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files if k != "digest"}
+        np.savez(p, **arrays)
+    with caplog.at_level(logging.WARNING, logger="cpjax"):
+        assert main(["report", str(out)]) == 0
+        assert main(_replay(out, cache, tmp_path)) == 0
+    text = caplog.text
+    assert "hold no digest" in text and "holds no digest" in text, text
+
+
+@pytest.mark.parametrize(
+    "damage, match",
+    [
+        (lambda p: p.write_bytes(p.read_bytes()[:200]), r"is not a readable \.npz file"),
+        (lambda p: _drop(p, "x"), r"is not an episodes file of cpjax .*it lacks x"),
+    ],
+    ids=["truncated", "missing-key"],
+)
+def test_a_damaged_episodes_file_is_named(tiny_sweep, tmp_path, capsys, damage, match):
+    """Observed: "internal error (BadZipFile)" / "(TypeError) ... missing 1 required
+    positional argument: 'x'", without the file's name."""
+    src, cache = tiny_sweep
+    out = _copy_results(src, tmp_path / "out")
+    cell = _closed_cell_file(out)
+    damage(cell)
+    assert main(_replay(out, cache, tmp_path)) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("cpjax: error: ") and "internal error" not in err, err
+    assert re.search(re.escape(str(cell)) + ".*" + match, err), err
+
+
+def _drop(path: Path, key: str) -> None:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files if k != key}
+    np.savez(path, **arrays)
+
+
+@pytest.mark.parametrize(
+    "name, text, match",
+    [
+        ("metrics.json", '{"scenario": "scenario1", ', r"metrics\.json:1: not valid JSON"),
+        ("metrics.json", '{"scenario": NaN}', r"metrics\.json: non-standard JSON token NaN"),
+    ],
+)
+def test_the_reports_json_errors_name_the_file(tmp_path, capsys, name, text, match):
+    (tmp_path / name).write_text(text)
+    assert main(["report", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert re.search(re.escape(str(tmp_path)) + "/" + match, err), err
+    assert not (tmp_path / "report.html").exists()

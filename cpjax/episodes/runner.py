@@ -37,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.table import RegionTable
+from cpjax.conformal.table import RegionTable, check_horizon
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
 from cpjax.episodes.interactive import ReplayedAgents
@@ -215,9 +215,12 @@ class BatchResult:
 
     @classmethod
     def load_npz(cls, path) -> BatchResult:
+        from cpjax.io import read_npz  # errors name the file and the missing arrays
+
         names = {f.name for f in dataclasses.fields(cls)}
-        with np.load(path, allow_pickle=False) as z:
-            kw = {k: z[k] for k in z.files if k in names}
+        need = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
+        z = read_npz(path, need, "an episodes file of cpjax (BatchResult.save_npz)")
+        kw = {k: v for k, v in z.items() if k in names}
         kw["mode"] = str(kw["mode"])
         kw["wall_s"] = float(kw["wall_s"])
         kw["eps"] = float(kw["eps"])
@@ -302,6 +305,7 @@ def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
             f"x0[{b}] has speed {speed[b]} outside [v_min, v_max] = [{cfg.v_min}, {cfg.v_max}]."
         )
     T = table.T
+    check_horizon(table.H, T, "the table's H")  # it used to be cut to T without a word
     H = table.H if H is None else int(H)
     if not 1 <= H <= table.H:
         raise ValueError(f"H={H} must be in 1..{table.H} (the table's horizon).")
