@@ -61,17 +61,19 @@ def _table():
 def test_fixed_table_is_the_default_and_reproduces_the_runner_before_policies():
     """policy=None and FixedTable(table) give the same result bit for bit, and both the
     costs the runner gave before region policies existed (computed at the parent commit
-    on this machine: pinned like tests/test_pinned_results.py)."""
+    on this machine: pinned like tests/test_pinned_results.py; that runner kept the
+    regions at the sample times, so the pins are the sample-time planner's)."""
     ep, table = _crossing(), _table()
+    cfg = dataclasses.replace(CFG, safety="samples")
     pinned = {
         "closed": [78.99663250388573, 78.79476002527849, 78.93207989263665, 79.19764112264585],
         "open": [78.7292261279265, 78.73242436193016, 86.26081030404131, 80.59361852805546],
     }
     for mode in ("closed", "open"):
         kw = dict(mode=mode, solver="piqp")
-        a = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, **kw)
+        a = run_episodes(cfg, ConstantVelocity(), table, ep, X0, GOAL, **kw)
         b = run_episodes(
-            CFG, ConstantVelocity(), table, ep, X0, GOAL, **kw, policy=FixedTable(table)
+            cfg, ConstantVelocity(), table, ep, X0, GOAL, **kw, policy=FixedTable(table)
         )
         for f in dataclasses.fields(BatchResult):
             va, vb = getattr(a, f.name), getattr(b, f.name)

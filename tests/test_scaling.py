@@ -281,7 +281,8 @@ def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
     Scenario1Study(cfg).run(tmp_path / "a", cache, progress=False)
     with Counting(1) as ex:
         Scenario1Study(cfg).run(tmp_path / "b", cache, progress=False, executor=ex)
-    assert Counting.submits == 2  # the open and the closed loop, one chunk each
+    # the open and the closed loop and their sample-time ablations, one chunk each
+    assert Counting.submits == 4
 
     def metrics(d):
         return without_timings(json.loads((tmp_path / d / "metrics.json").read_text())["metrics"])

@@ -110,7 +110,9 @@ def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
     cfg = ShiftConfig(base=base, levels=levels, test_episodes=3)
     out = tmp_path / "shift"
     doc = ShiftStudy(cfg).run(out, tmp_path / "cache", progress=False)
-    assert len(doc["cells"]) == 2 * 4 and doc["cells_computed_this_run"] == 8
+    n = len(doc["controllers"])  # open, closed, the sample-time ablation and two more
+    assert n == 5 and "closed_samples" in doc["controllers"]
+    assert len(doc["cells"]) == 2 * n and doc["cells_computed_this_run"] == 2 * n
     for f in ("table.md", "metrics.json", "shift.png", "cells.jsonl"):
         assert (out / f).stat().st_size > 0, f
     for cell in json.loads((out / "metrics.json").read_text())["cells"]:
@@ -253,13 +255,16 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
     cfg = AdaptiveConfig(base=base, test_episodes=3)
     out = tmp_path / "adaptive"
     doc = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
-    assert len(doc["cells"]) == 4 * 4 and doc["cells_computed_this_run"] == 16
+    n = len(PLANNERS)  # four region policies and the sample-time planner's ablation
+    assert n == 5 and "bonferroni_samples" in PLANNERS
+    assert len(doc["cells"]) == 4 * n and doc["cells_computed_this_run"] == 4 * n
     for f in ("table.md", "metrics.json", "adaptive.png", "cells.jsonl", "config.toml"):
         assert (out / f).stat().st_size > 0, f
     by = {(c["condition"], c["planner"]): c["metrics"] for c in doc["cells"]}
     for (_cond, planner), m in by.items():
         assert m["episodes"] == 3 and m["mode"] == "closed"
-        assert m["policy"] == {"bonferroni": "fixed", "joint_lp": "fixed"}.get(planner, planner)
+        fixed = {"bonferroni": "fixed", "joint_lp": "fixed", "bonferroni_samples": "fixed"}
+        assert m["policy"] == fixed.get(planner, planner)
         if planner in ("aci", "constant"):  # no theorem covers these radii
             assert m["verdict"]["value"] != "HELD"
             assert m["verdict"]["premises_broken_episodes"]["guarantee_defined"] == 3
@@ -279,12 +284,12 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
 
     assert configfile.load(AdaptiveConfig, out / "config.toml") == cfg
     study = load(out)
-    assert study.kind == "adaptive" and len(study.cells) == 16
+    assert study.kind == "adaptive" and len(study.cells) == 4 * n
     assert all(c.records is not None for c in study.cells)
     assert set(PLANNERS) == {c.label["planner"] for c in study.cells}
     # each planner paired with the Bonferroni row on the same scenes, from the records
     paired = doc["paired_violations_vs_bonferroni"]
-    assert len(paired) == 4 * 3
+    assert len(paired) == 4 * (n - 1)
     recs = {(c.label["condition"], c.label["planner"]): c.records for c in study.cells}
     for q in paired:
         a = recs[q["condition"], q["planner"]]["violated"]
