@@ -26,9 +26,9 @@ import numpy as np
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.interactive import observed_at
 from cpjax.episodes.plant import PLANTS
-from cpjax.episodes.runner import SLACK_TOL, BatchResult, Predictions, braking
+from cpjax.episodes.runner import SLACK_TOL, BatchResult, Predictions
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.sqp import initial_inputs
+from cpjax.planning.sqp.core import rescue_guesses
 from cpjax.types import Status
 
 
@@ -69,19 +69,6 @@ class SlackCheck:
             f"{len(self.episodes)} slack episodes: {len(self.slack_free)} had a slack-free "
             f"plan (Ipopt, hard regions), {len(self.no_plan)} had none Ipopt could find"
         )
-
-
-def _starts(cfg: MPCConfig, x: np.ndarray, goal: np.ndarray, M: int) -> list[np.ndarray]:
-    """Initial inputs f64[M, 2]: straight, the cold restarts' detours, braking."""
-    base = initial_inputs(cfg, x, goal, M)
-    out = [base]
-    for phi in cfg.cold_restarts:
-        g = base.copy()
-        g[: M // 2, 0] = phi
-        g[M // 2 :, 0] = -phi
-        out.append(g)
-    out.append(braking(cfg, M, x[3]))
-    return out
 
 
 def check_slack(
@@ -136,7 +123,7 @@ def check_slack(
             present = np.broadcast_to(valid[b, t0 + t], (n_r, N))
             C = np.asarray(C_used[b, t, :n_r], np.float64)
             Y0 = observed_at(episodes.pos, valid, t0 + t)[b]
-            starts = _starts(cfg, x, goal[b], M)
+            starts = rescue_guesses(cfg, x, goal[b], M)
             n_starts = len(starts)
             steps += 1
             for u in starts:

@@ -141,12 +141,10 @@ class Scenario2Config:
         r_goal=2.0,
         max_iter=80,
         max_iter_warm=8,
-        # scenario 2 keeps the converged planner from rest: with the goal in the cost
-        # (60 steps, no goal polygon for the corrections to hold) the real-time
-        # iterations and the shared cold start raised the mean cost 364.1 → 420.9 and the
-        # slack episodes 33 → 97 of 100; the shared cold start alone 364.1 → 409.7
-        rti=False,
-        shared_cold_start=False,
+        # the fast planner of issue #16, as scenario 1 (issue #25): with continuous-time
+        # safety its per-episode cost is the converged planner's (median ratio 1.0003 on
+        # the 100 test episodes, mean 1.064, experiments/scenario2_planners.py); before,
+        # with the sample-time rows, it raised the mean cost 364.1 → 420.9
     )
     solver: Solver = "piqp"
     processes: int = 2

@@ -57,23 +57,32 @@ class SweepStudy(Scenario1Study):
         cfg = self.scenario
         jsonl = ctx.out / JSONL
         resumed = len(read_cells(jsonl))  # cells a previous run left in the file (not redone)
-        rows = run_sweep(
+
+        def sweep(mpc, horizons, out, **kw):
+            return run_sweep(
+                mpc,
+                prep.predictor,
+                prep.data.cal,
+                prep.data.test,
+                np.array(cfg.x0),
+                np.array(cfg.goal),
+                T=cfg.T,
+                deltas=self.config.deltas,
+                horizons=horizons,
+                modes=("closed", "open"),
+                out=out,
+                solver=cfg.solver,
+                workers=cfg.workers,
+                processes=cfg.processes,
+                executor=ctx.executor,
+                progress=ctx.progress,
+                **kw,
+            )
+
+        rows = sweep(
             cfg.mpc,
-            prep.predictor,
-            prep.data.cal,
-            prep.data.test,
-            np.array(cfg.x0),
-            np.array(cfg.goal),
-            T=cfg.T,
-            deltas=self.config.deltas,
-            horizons=self.config.horizons,
-            modes=("closed", "open"),
-            out=jsonl,
-            solver=cfg.solver,
-            workers=cfg.workers,
-            processes=cfg.processes,
-            executor=ctx.executor,
-            progress=ctx.progress,
+            self.config.horizons,
+            jsonl,
             extra={"predictor": prep.predictor_info["name"]},
             # the row holds the record's digest ({"record": {"file", "digest"}})
             on_cell=lambda c, r, t, p: {
@@ -93,24 +102,11 @@ class SweepStudy(Scenario1Study):
         )
         ablation = []
         ab_h = tuple(h for h in self.config.ablation_horizons if h in self.config.horizons)
-        if ab_h and cfg.mpc.safety != "samples":
-            ablation = run_sweep(
+        if ab_h and cfg.mpc.safety != "samples":  # the paper's sample-time planner
+            ablation = sweep(
                 dataclasses.replace(cfg.mpc, safety="samples"),
-                prep.predictor,
-                prep.data.cal,
-                prep.data.test,
-                np.array(cfg.x0),
-                np.array(cfg.goal),
-                T=cfg.T,
-                deltas=self.config.deltas,
-                horizons=ab_h,
-                modes=("closed", "open"),
-                out=ctx.out / ABLATION_JSONL,
-                solver=cfg.solver,
-                workers=cfg.workers,
-                processes=cfg.processes,
-                executor=ctx.executor,
-                progress=ctx.progress,
+                ab_h,
+                ctx.out / ABLATION_JSONL,
                 extra={"predictor": prep.predictor_info["name"], "planner": "samples"},
             )
         return SweepCells(rows, resumed, ablation)

@@ -405,10 +405,10 @@ def sqp(
 _RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
 
 
-def _rescue_guesses(cfg: MPCConfig, problem: MPCProblem, M: int) -> list[np.ndarray]:
-    """Initial inputs f64[M, 2] of the slack rescue: the straight cold guess, the cold
-    restarts' detours, and braking to a stop."""
-    x0, goal = np.asarray(problem.x0, np.float64), np.asarray(problem.goal, np.float64)
+def rescue_guesses(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> list[np.ndarray]:
+    """Initial inputs f64[M, 2] of the slack rescue from state x0 f[4] to goal f[2]: the
+    straight cold guess, the cold restarts' detours, and braking to a stop."""
+    x0, goal = np.asarray(x0, np.float64), np.asarray(goal, np.float64)
     base = initial_inputs(cfg, x0, goal, M)
     out = [base]
     for phi in cfg.cold_restarts:
@@ -474,7 +474,7 @@ def sqp_with_restarts(cfg: MPCConfig, problem: MPCProblem, backend: Any) -> SQP:
                 break
     if cfg.slack_rescue and _uses_slack(cfg, best) and best.u is not None:
         hard = _hard(cfg)
-        for guess in _rescue_guesses(cfg, problem, len(best.u)):
+        for guess in rescue_guesses(cfg, problem.x0, problem.goal, len(best.u)):
             s = yield from sqp(hard, problem, backend, cold=True, u_init=guess)
             its, qp_its, qp_time = (
                 its + s.iterations,
