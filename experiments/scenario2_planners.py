@@ -22,8 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> int:
     from cpjax.episodes import Predictions, run_episodes
     from cpjax.episodes.metrics import summarize
-    from cpjax.io import write_json
-    from cpjax.provenance import provenance
+    from cpjax.provenance import provenance, write_json
     from cpjax.studies import Scenario2Study
     from cpjax.studies.base import Context, Laps
     from cpjax.studies.cache import StudyCache

@@ -262,7 +262,6 @@ LEVELS = (
     ShiftLevel("speed ×1.25", 1.25),
     ShiftLevel("speed ×1.5", 1.5),
     ShiftLevel("6 pedestrians", 1.0, 6),
-    ShiftLevel("12 pedestrians", 1.0, 12),
 )
 
 

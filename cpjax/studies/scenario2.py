@@ -91,6 +91,7 @@ class Scenario2Run:
     preds: Any  # cpjax.episodes.Predictions
     result: Any  # cpjax.episodes.BatchResult
     metrics: dict
+    ablation: dict | None = None  # the sample-time planner's metrics on the same episodes
 
 
 def _pooled_rate(inside: np.ndarray) -> dict[str, Any]:
@@ -124,14 +125,16 @@ class Scenario2Study(Study):
     def episodes(self, prep: Prepared, ctx: Context) -> Scenario2Run:
         from cpjax.episodes import Predictions, run_episodes
         from cpjax.episodes.metrics import summarize
+        from cpjax.episodes.slack_check import slack_split
 
         cfg, table, test = self.config, prep.calibration.table, prep.data.test
         kappa, mission = mission_table(cfg, table)
         with ctx.lap("predictions"):
             preds = Predictions.of(prep.predictor, test, cfg.mission_steps, cfg.H)
-        with ctx.lap("closed_loop"):
-            r = run_episodes(
-                cfg.mpc,
+
+        def closed_loop(mpc):
+            return run_episodes(
+                mpc,
                 prep.predictor,
                 mission,
                 test,
@@ -146,7 +149,17 @@ class Scenario2Study(Study):
                 solver=cfg.solver,
                 progress=ctx.progress,
             )
+
+        with ctx.lap("closed_loop"):
+            r = closed_loop(cfg.mpc)
+        ablation = None
+        if cfg.mpc.safety != "samples":  # the paper's sample-time planner, same episodes
+            samples = dataclasses.replace(cfg.mpc, safety="samples")
+            with ctx.lap("closed_loop_samples"):
+                ablation = summarize(closed_loop(samples), mission)
         m = summarize(r, mission)
+        with ctx.lap("slack_check"):
+            m["slack_check"] = slack_split(cfg.mpc, r, test, preds, cfg.goal)
         # one-step coverage pooled over (episode, t) cells: the paper's 99.985 %
         ok = preds.defined[:, 0]
         first = ok & (np.arange(len(ok)) < cfg.T_cal)
@@ -160,7 +173,7 @@ class Scenario2Study(Study):
             "bound": 1 - table.delta_bar,
         }
         ctx.log("%s", m["verdict_line"])
-        return Scenario2Run(kappa, mission, preds, r, m)
+        return Scenario2Run(kappa, mission, preds, r, m, ablation)
 
     def figures(self, prep: Prepared, run: Scenario2Run, ctx: Context) -> None:
         """Fig. 5: snapshots of the closed loop."""
@@ -199,8 +212,12 @@ class Scenario2Study(Study):
             "table": prep.calibration.table.to_dict(),
             "kappa_regions": run.kappa.C[0].tolist(),
             "metrics": m,
+            "ablation_samples": run.ablation,
         }
-        return Report(doc, {"table.md": _table_md(cfg, m, table_rows({"closed": m}), wall_s)})
+        rows = {"closed": m}
+        if run.ablation is not None:
+            rows["closed_samples"] = run.ablation
+        return Report(doc, {"table.md": _table_md(cfg, m, table_rows(rows), wall_s)})
 
 
 def _table_md(cfg, m, rows, wall) -> str:
@@ -240,7 +257,11 @@ def _table_md(cfg, m, rows, wall) -> str:
             "between random points on sidewalks and crosswalks at 0.8-1.6 m/s), not CARLA; "
             "the car's start, goal, ε and cost weights are ours (the paper gives none). "
             "Regions beyond the calibration's T = 30 reuse min_t C[t, κ], as the paper does "
-            "for its 60-step mission; the guarantee is stated for T = 30.",
+            "for its 60-step mission; the guarantee is stated for T = 30. The planner keeps "
+            "its regions over each whole interval between samples (continuous-time safety); "
+            "the row `closed_samples` is the ablation with the paper's sample-time planner "
+            "on the same episodes. Slack episodes: in brackets, how many had a slack-free plan "
+            "by the reference Ipopt with hard regions.",
             "",
         ]
     )
