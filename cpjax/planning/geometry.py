@@ -119,7 +119,14 @@ def swept_terms(
     """(s* f64[..., n_r, N], f(s*) f64[..., n_r, N], D(s*) f64[..., n_r, N, 2]) of every
     interval and agent (the arguments of :func:`interval_ends`); an interval whose start
     is unknown is judged at its end (s* = 1, f = ‖D1‖ − r1)."""
-    D0, D1, r0, r1, known = interval_ends(p_prev, p, Y, radius, eps, Y0)
+    return closest_of_ends(*interval_ends(p_prev, p, Y, radius, eps, Y0))
+
+
+def closest_of_ends(
+    D0: np.ndarray, D1: np.ndarray, r0: np.ndarray, r1: np.ndarray, known: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`swept_terms` from :func:`interval_ends`' output (callers that need the ends
+    too compute them once)."""
     s, f, Ds = swept_closest(D0, D1, r0, r1)
     end = np.sqrt(np.sum(D1 * D1, axis=-1)) - r1
     s = np.where(known, s, 1.0)

@@ -14,7 +14,7 @@ import numpy as np
 
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.geometry import interval_ends, swept_terms
+from cpjax.planning.geometry import closest_of_ends, interval_ends
 from cpjax.planning.qp.layout import QPStructure
 
 INF = np.inf
@@ -141,7 +141,7 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
     p_nom = xs[:, 1 : n_r + 1, :2]  # [b, n_r, 2]
     if st.swept:
         # each interval [k-1, k] is kept by two rows sharing the normal n* of the
-        # nominal's closest point (geometry.swept_terms): nᵀ(p_k − Ŷ_k) >= r_k and
+        # nominal's closest point (geometry.closest_of_ends): nᵀ(p_k − Ŷ_k) >= r_k and
         # nᵀ(p_{k-1} − Ŷ_{k-1}) >= r_{k-1}, p_0 = x0 moved to the bound
         Y0 = np.stack(
             [
@@ -149,8 +149,8 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
                 for i in inputs
             ]
         )
-        s_star, _, diff = swept_terms(xs[:, :n_r, :2], p_nom, Y, radius, cfg.eps, Y0)
         D0, D1, r0, r1, known = interval_ends(xs[:, :n_r, :2], p_nom, Y, radius, cfg.eps, Y0)
+        s_star, _, diff = closest_of_ends(D0, D1, r0, r1, known)
         Yp = xs[:, :n_r, None, :2] - D0  # the predictions at the intervals' starts
     else:
         diff = p_nom[:, :, None, :] - Y  # [b, n_r, N, 2]
