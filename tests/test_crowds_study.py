@@ -259,7 +259,15 @@ def test_the_config_refuses_unknown_policies_and_scenes_and_round_trips(tmp_path
     from cpjax import configfile
 
     with pytest.raises(ValueError, match="policies"):
-        CrowdsConfig(policies=("egocentric",))
+        CrowdsConfig(policies=("ecp",))
+    with pytest.raises(ValueError, match="online_delta"):
+        CrowdsConfig(online_delta=1.5)
+    with pytest.raises(ValueError, match="online_window"):
+        CrowdsConfig(online_window=0)
+    with pytest.raises(ValueError, match="plan_steps"):
+        CrowdsConfig(plan_steps=0)
+    with pytest.raises(ValueError, match="controller_eta"):
+        CrowdsConfig(controller_eta=0.0)
     with pytest.raises(ValueError, match="scenes"):
         CrowdsConfig(scenes=("univ",))
     with pytest.raises(ValueError, match="episodes"):
@@ -322,11 +330,9 @@ def test_the_study_runs_the_protocol_and_at_scale_and_resumes(tmp_path):
     doc = CrowdsStudy(cfg).run(out, tmp_path / "cache", progress=False)
     rows = read_jsonl(out / "cells.jsonl")
     assert [(r["part"], r["policy"]) for r in rows] == [
-        ("protocol", "bonferroni"),
-        ("protocol", "aci"),
-        ("scale", "bonferroni"),
-        ("scale", "aci"),
+        (part, name) for part in ("protocol", "scale") for name in cfg.policies
     ]
+    assert cfg.policies == ("bonferroni", "joint", "aci", "egocentric", "controller")
     assert doc["calibration"]["zara1"].keys() == {"eth", "hotel"}  # never the test scene
     proto = rows[0]["protocol_runs"]
     assert [r["frame"] for r in proto] == [100 + P.warmup, 200 + P.warmup]
@@ -335,9 +341,48 @@ def test_the_study_runs_the_protocol_and_at_scale_and_resumes(tmp_path):
         assert m["episodes"] == r["runs"] and m["verdict"]["value"]
         assert r["peers"]["goal_reached"] == sum(r["per_run"]["reached"])
         assert m["violations"]["count"] == sum(r["per_run"]["violated"])
-    assert "scale/zara1/aci" in doc["paired"]
+    assert {f"scale/zara1/{n}" for n in cfg.policies[1:]} <= doc["paired"].keys()
     text = (out / "table.md").read_text()
-    assert text.count("| zara1 | 100 |") == 2 and "At scale" in text
+    assert text.count("| zara1 | 100 |") == len(cfg.policies) and "At scale" in text
     again = CrowdsStudy(cfg).run(out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0
     assert write_report(out).exists()
+
+
+def test_the_studys_region_policies_are_the_named_ones_at_the_tables_level():
+    from cpjax.conformal import table_from_scores
+    from cpjax.episodes.crowd_policies import ConformalController, EgocentricACI
+    from cpjax.episodes.policies import AdaptiveACI, FixedTable, check_policy
+    from cpjax.studies.crowds import CrowdCalibration, joint_regions
+
+    rng = np.random.default_rng(3)
+    R = rng.gamma(2.0, 0.3, (400, 10, 3)) * np.arange(1, 4)
+    table = table_from_scores(R, 0.2, 10)
+    cal = CrowdCalibration(
+        table, tables={"zara1": table}, cal_scores={"zara1": R},
+        joint={"zara1": joint_regions(R, 0.2, 0)},
+    )  # fmt: skip
+    short = dataclasses.replace(P, steps=25, horizon=3)
+    study = CrowdsStudy(CrowdsConfig(protocol=short))
+    kinds = {
+        "bonferroni": FixedTable,
+        "joint": FixedTable,
+        "aci": AdaptiveACI,
+        "egocentric": EgocentricACI,
+        "controller": ConformalController,
+    }
+    pols = {n: study._policy(n, "zara1", cal) for n in kinds}
+    for n, pol in pols.items():
+        assert isinstance(pol, kinds[n]) and check_policy(pol, table) is pol
+    assert pols["joint"].table.joint and pols["joint"].table.delta == 0.2
+    assert np.isfinite(pols["joint"].table.C).all()
+    assert getattr(pols["egocentric"], "needs_plans", False)
+    assert not getattr(pols["aci"], "needs_plans", False)
+    # at the table's level the online policies start at its radii at t = 0
+    for n in ("aci", "egocentric", "controller"):
+        C0, _ = pols[n].radii(pols[n].init(2), 0)
+        np.testing.assert_allclose(C0, np.broadcast_to(table.C[0], (2, 3)), rtol=1e-12)
+    # another level moves them: a per-region 0.2 is far below the table's δ/T radii
+    other = CrowdsStudy(CrowdsConfig(protocol=short, online_delta=0.2, online_window=100))
+    C0, _ = other._policy("aci", "zara1", cal).radii(other._policy("aci", "zara1", cal).init(1), 0)
+    assert (C0[0] < table.C[0]).all()

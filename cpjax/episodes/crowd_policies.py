@@ -46,7 +46,8 @@ def egocentric_revealed(
 
     Args:
       t: the mission step just taken (agents now known at t + 1).
-      plans: f[B, T, H, 2] the robot's planned positions, plans[b, t', κ−1] = x_{t'+κ|t'}.
+      plans: f[B, T, H, 2] the robot's planned positions, plans[b, t', κ−1] = x_{t'+κ|t'}
+        (NaN where the plan made at t' did not reach t' + κ: that cell is not revealed).
       pred: f[T, H, N, 2, B] the predictions (the runner's layout), pred[t', κ−1] =
         Ŷ_{t'+κ|t'}.
       pos: f[B, S, N, 2], valid bool[B, S, N]: the recordings; mission step t is
@@ -66,13 +67,15 @@ def egocentric_revealed(
     s = np.maximum(src, 0)
     k = np.arange(H)
     x = plans[:, s, k]  # [B, H, 2]
+    rev = ok[None] & np.isfinite(x).all(axis=-1)  # a plan shorter than κ: not scored
+    x = np.where(rev[..., None], x, 0.0)
     p = np.moveaxis(np.asarray(pred)[s, k], -1, 0)  # [B, H, N, 2]
     y = np.asarray(pos, np.float64)[:, t0 + t + 1]  # [B, N, 2]
     v = np.asarray(valid, bool)
     both = v[:, t0 + s] & v[:, t0 + t + 1][:, None]  # [B, H, N]
     y = np.broadcast_to(y[:, None], p.shape)
-    R = egocentric_scores(x, p, y, both & ok[None, :, None])
-    return np.where(ok[None], R, 0.0), np.broadcast_to(ok, (B, H)).copy()
+    R = egocentric_scores(x, p, y, both & rev[..., None])
+    return np.where(rev, R, 0.0), rev
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -93,6 +96,9 @@ class EgocentricACI:
     horizons: int | None = None
     max_radius: float = math.inf
     name: str = "egocentric"
+    #: the closed loop passes it the egocentric scores of the robot's plans
+    #: (:func:`cpjax.episodes.runner.plan_positions`), not the position scores
+    needs_plans = True
 
     def __post_init__(self):
         n = type(self).__name__

@@ -155,7 +155,9 @@ def peer_metrics(
     * infeasible_fraction f64[B]: steps whose solve failed (a fallback ran) or whose
       applied plan needed region slack (the regions could not be kept);
     * miscoverage f64[B]: the mission's scored cells (t + κ ≤ T) whose score exceeds
-      the radius it was planned with.
+      the radius it was planned with: the position scores, or the scores the policy
+      learned from where it scores the robot's plans (``result.policy_scores``: the
+      egocentric scores at the planned positions).
     """
     if result.mode != "closed":
         raise ValueError(f"peer_metrics needs a closed-loop result; got {result.mode!r}.")
@@ -172,13 +174,15 @@ def peer_metrics(
     g = goal_steps(robot, episodes.goal, protocol.goal_tolerance)
     hit = collision_fraction(robot, peds, present, g, protocol.collision_distance)
     infeasible = result.fallback | result.slack_solves()
+    own = result.policy_scores  # a plan-scored policy's scores (egocentric), else None
+    scores = result.scores if own is None else np.where(np.isfinite(own), own, 0.0)
     cells = np.broadcast_to(result.mission_cells(), result.scores.shape)
     C = result.C_used
-    counted = cells & np.isfinite(C)
+    counted = cells & np.isfinite(C) & (True if own is None else np.isfinite(own))
     return {
         "collision_fraction": hit,
         "goal_step": g + int(offset),
         "reached": g < T,
         "infeasible_fraction": infeasible_fraction(infeasible, g),
-        "miscoverage": miscoverage(result.scores, np.where(counted, C, 0.0), counted),
+        "miscoverage": miscoverage(scores, np.where(counted, C, 0.0), counted),
     }

@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from cpjax.data.trajectories import Trajectories
+from cpjax.episodes.crowd_policies import egocentric_revealed
 from cpjax.episodes.policies import revealed_cells
 from cpjax.predictors.metrics import episode_scores
 from cpjax.sim.reactive import ReactiveConfig, Scenes, scenes_at_start, sim_config_of, step_scenes
@@ -87,6 +88,12 @@ class ReplayedAgents:
 
     def revealed(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         return diagonal(self._scores, t)
+
+    def egocentric_revealed(self, t: int, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The egocentric scores of the cells revealed after step t at the robot's plans
+        f[B, T, H, 2] (:func:`~cpjax.episodes.crowd_policies.egocentric_revealed`)."""
+        ep = self.episodes
+        return egocentric_revealed(t, plans, self.predictions.pred, ep.pos, self._valid, ep.t0)
 
 
 def step_predictions(predictor, pos: np.ndarray, valid: np.ndarray, t: int, H: int) -> np.ndarray:
@@ -201,6 +208,11 @@ class ReactiveAgents:
 
     def revealed(self, t: int) -> tuple[np.ndarray, np.ndarray]:
         return diagonal(self.scores(), t)
+
+    def egocentric_revealed(self, t: int, plans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The egocentric scores of the cells revealed after step t at the robot's plans
+        f[B, T, H, 2] (:func:`~cpjax.episodes.crowd_policies.egocentric_revealed`)."""
+        return egocentric_revealed(t, plans, self.pred, self.pos, self.valid, self.t0)
 
     def finish(self):
         """(the recordings the agents produced, as Trajectories with mission steps

@@ -51,7 +51,7 @@ from cpjax.episodes.planners.base import (  # noqa: F401 (braking, SLACK_TOL: re
 )
 from cpjax.episodes.planners.registry import as_planner
 from cpjax.episodes.plant import PLANTS
-from cpjax.episodes.policies import FixedTable, RegionPolicy, check_policy
+from cpjax.episodes.policies import FixedTable, RegionPolicy, check_policy, revealed_cells
 from cpjax.episodes.safety import continuous_margin, sample_margin
 from cpjax.planning import objective
 from cpjax.planning.backends import OSQPSettings
@@ -100,6 +100,11 @@ class BatchResult:
         (over each interval between samples) or "samples" (at the sample times only);
         None where unknown (files written before the option, planners that do not say).
       planner: the planner's name (:mod:`cpjax.episodes.planners`).
+      policy_scores: f64[B, T, H] the scores a region policy that learns from the robot's
+        plans (``needs_plans``: ECP-MPC's egocentric policy) was shown, cell (t, κ) the
+        score of the prediction made at t for t + κ at the robot's planned position
+        x_{t+κ|t} (NaN where not revealed in the mission); None for policies that learn
+        from the position scores ``scores``.
 
     A solve's ``slack`` is NaN where the planner cannot say whether its plan used
     slack (:meth:`slack_unknown`): the verdict's premise ``slack_known`` then breaks.
@@ -130,6 +135,7 @@ class BatchResult:
     agent_pos: np.ndarray | None = None  # f32[B, T+1, N, 2] reactive agents only
     safety: str | None = None  # "continuous" | "samples" (MPCConfig.safety); None: unknown
     planner: str = "sqp"  # the planner's name (not saved: files hold the SQP's runs)
+    policy_scores: np.ndarray | None = None  # f64[B, T, H] a plan-scored policy's scores
 
     @property
     def B(self) -> int:
@@ -373,6 +379,7 @@ class Trace:
     fallback: np.ndarray
     solves: Solves
     C_used: np.ndarray
+    policy_scores: np.ndarray | None = None
 
     @classmethod
     def empty(cls, B: int, T: int, H: int, n_solves: int, x0: np.ndarray) -> Trace:
@@ -452,6 +459,10 @@ def closed_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_tabl
     plant = PLANTS.get(planner.cfg)  # the true nonlinear plant, batched
     pstate = policy.init(B)
     state = planner.init(B, x0, goal, T, spec)
+    planned = plan_positions(planner, policy)
+    if planned is not None:
+        plans = np.full((B, T, H_table, 2), np.nan)  # x_{t+κ|t}: the policy's scores need them
+        tr.policy_scores = np.full((B, T, H_table), np.nan)
     try:
         for t in range(T):
             M = T - t
@@ -464,13 +475,42 @@ def closed_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_tabl
             tr.fallback[:, t] = report.fallback
             tr.u[:, t] = u[:, 0]
             tr.x[:, t + 1] = plant.rollout(tr.x[:, t], tr.u[:, t, None])[:, 1]
+            if planned is not None:
+                P = np.asarray(planned(state), np.float64)
+                n = min(H_table, P.shape[1])
+                plans[:, t, :n] = P[:, :n]
+                plans[:, t, 0] = tr.x[:, t + 1, :2]  # the step applied (a fallback's too)
             # the agents move to t + 1: the predictions whose target that is get scored
             agents.advance(t, tr.x[:, t], tr.x[:, t + 1])
-            pstate = policy.update(pstate, t, *agents.revealed(t))
+            if planned is None:
+                pstate = policy.update(pstate, t, *agents.revealed(t))
+            else:
+                R, rev = agents.egocentric_revealed(t, plans)
+                src, _ = revealed_cells(t, H_table)
+                k = np.flatnonzero(rev.any(axis=0))
+                tr.policy_scores[:, src[k], k] = np.where(rev[:, k], R[:, k], np.nan)
+                pstate = policy.update(pstate, t, R, rev)
             bar.update(1)
     finally:
         _close(planner, state)
     return tr
+
+
+def plan_positions(planner, policy):
+    """The planner's ``planned(state)`` (f64[B, n, 2]: x_{t+1..t+n|t}, the positions its
+    last plan reaches) when the region policy learns from the robot's plans
+    (``policy.needs_plans``), else None. A planner without it is refused by name."""
+    if not getattr(policy, "needs_plans", False):
+        return None
+    fn = getattr(planner, "planned", None)
+    if not callable(fn):
+        name = getattr(planner, "name", type(planner).__name__)
+        raise ValueError(
+            f"the {policy.name!r} region policy scores the robot's planned positions, and "
+            f"planner {name!r} has no planned(state) method giving them; use the SQP "
+            "planner, or add planned(state) -> f64[B, n, 2] to yours."
+        )
+    return fn
 
 
 def _close(planner, state) -> None:
@@ -596,6 +636,7 @@ def run_episodes(
     result.policy = policy.name
     result.agent_pos = agent_pos
     result.planner = planner.name
+    result.policy_scores = trace.policy_scores
     return result
 
 

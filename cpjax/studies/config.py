@@ -526,7 +526,7 @@ class PlannersConfig:
 
 
 #: the crowds study's region policies (:mod:`cpjax.studies.crowds`)
-CROWD_POLICIES = ("bonferroni", "aci")
+CROWD_POLICIES = ("bonferroni", "joint", "aci", "egocentric", "controller")
 #: the scenes of the peers' protocol (cpjax.data.crowds.SCENE_TASKS)
 CROWD_SCENES = ("eth", "hotel", "zara1")
 
@@ -546,12 +546,26 @@ class CrowdsConfig:
         the 15-step warm-up, the goal tolerance, the start times).
       delta: the failure probability of Theorem 1's table over the T = steps − warmup
         mission steps (δ̄ = δ/T per region).
-      policies: region policies run ("bonferroni": the fixed table; "aci": ACP-MPC's
-        adaptive conformal inference per horizon and run, warmed up on the calibration
-        scores at t = 0, with the table's δ̄).
-      aci_gamma: ACI's step size γ. aci_max_radius: ACI's largest radius (m; None: the
-        table's largest finite radius), so a level α ≤ 0 does not make every solve
-        infeasible.
+      policies: region policies run, the first the reference of the paired tests:
+        "bonferroni" (Theorem 1's fixed table at δ̄ = δ/T); "joint" (the joint table
+        over every (t, κ) cell at δ with LP-optimised normalisers, fitted on a seeded
+        half of the calibration runs and calibrated on the other half,
+        :func:`~cpjax.conformal.joint.joint_table`); "aci" (ACP-MPC: adaptive conformal
+        inference per horizon and run); "egocentric" (ECP-MPC: ACI on the egocentric
+        scores at the robot's planned positions); "controller" (conformal decision
+        theory: one λ per run scales the radii at t = 0 and follows the miscoverage of
+        the revealed predictions). The online three are warmed up on the calibration
+        scores at t = 0 (egocentric too: the position scores bound the egocentric ones,
+        so it starts on the safe side) and target ``online_delta`` per region.
+      online_delta: the per-region target miscoverage of the online policies (None: the
+        table's δ̄ = δ/T, the level at which they start at the table's C[0]).
+      online_window: the scores each online quantile is taken over (ACI's window, the
+        warm-up first; None: all K calibration scores at t = 0). At δ̄ = δ/T it must
+        hold ⌈(W+1)(1 − δ̄)⌉ ≤ W scores for a finite radius (W ≥ 1699 at 0.05/85).
+      aci_gamma: the step size γ of ACI and egocentric ACI. aci_max_radius: the online
+        policies' largest radius (m; None: the table's largest finite radius), so a
+        level α ≤ 0 does not make every solve infeasible.
+      controller_eta: the conformal controller's step size η (λ per unit of loss).
       episodes: the at-scale runs per scene (:func:`~cpjax.data.crowds.random_tasks`;
         0: the protocol runs only). scale_scenes: the scenes run at scale (empty: all of
         ``scenes``). min_distance: their smallest start–goal distance (m);
@@ -563,9 +577,13 @@ class CrowdsConfig:
       cal_stride: every cal_stride-th start time of a calibration scene is a run.
       mpc: the SQP's settings; :func:`~cpjax.episodes.crowd_runs.crowd_mpc` sets the
         robot (Δ, speed, steering, acceleration, ε, the scene's box) from ``protocol``.
-        The studies' soft-region planner without the slack rescue: among crowds most
-        steps need slack, and the rescue's hard re-solves from five starts to
-        convergence at every such step made the nine runs take many minutes.
+        The studies' soft-region planner without the slack rescue (among crowds the
+        rescue's hard re-solves from five starts to convergence at every step that
+        needs slack made the nine runs take many minutes), with the goal as a cost
+        w_goal ‖p_M − g‖² on the plan's last position, as the peers' MPC has it.
+      plan_steps: the SQP's receding horizon (the peers plan 12 steps; None: every plan
+        reaches the mission's end, the paper's shrinking horizon, with the goal cost on
+        the mission's last position).
       solver: the QP backend ("condensed": the batched SQP of issue #26).
       processes: worker processes a chunk's runs are split over.
       box_margin: the workspace box around the scene's tracks and the tasks (m).
@@ -577,8 +595,11 @@ class CrowdsConfig:
     protocol: CrowdProtocol = CrowdProtocol()
     delta: float = 0.05
     policies: tuple[str, ...] = CROWD_POLICIES
+    online_delta: float | None = None
+    online_window: int | None = None
     aci_gamma: float = 0.005
     aci_max_radius: float | None = None
+    controller_eta: float = 0.1
     episodes: int = 2000
     scale_scenes: tuple[str, ...] = ()
     min_distance: float = 5.0
@@ -587,8 +608,14 @@ class CrowdsConfig:
     chunk: int = 100
     cal_stride: int = 1
     mpc: MPCConfig = dataclasses.replace(
-        SOFT_REGION_PLANNER, max_iter=80, max_iter_warm=8, slack_rescue=False
+        SOFT_REGION_PLANNER,
+        max_iter=80,
+        max_iter_warm=8,
+        slack_rescue=False,
+        goal_mode="cost",
+        w_goal=10.0,
     )
+    plan_steps: int | None = 12
     solver: Solver = "condensed"
     processes: int = 2
     box_margin: float = 2.0
@@ -610,6 +637,11 @@ class CrowdsConfig:
             check_choice("policies", p, CROWD_POLICIES)
         check_probability("delta", self.delta)
         check_real("aci_gamma", self.aci_gamma, 0.0)
+        if self.online_delta is not None:
+            check_probability("online_delta", self.online_delta)
+        if self.online_window is not None:
+            check_int("online_window (or None: every calibration score)", self.online_window, 1)
+        check_real("controller_eta", self.controller_eta, 0.0, lo_open=True)
         if self.aci_max_radius is not None:
             check_real("aci_max_radius", self.aci_max_radius, 0.0, lo_open=True)
         check_int("episodes", self.episodes, 0)
@@ -620,6 +652,8 @@ class CrowdsConfig:
         check_int("cal_stride", self.cal_stride, 1)
         check_int("processes", self.processes, 1)
         check_real("box_margin", self.box_margin, 0.0)
+        if self.plan_steps is not None:
+            check_int("plan_steps (or None: to the mission's end)", self.plan_steps, 1)
 
     @property
     def T(self) -> int:

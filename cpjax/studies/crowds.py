@@ -65,11 +65,13 @@ class CrowdData:
 @dataclasses.dataclass(frozen=True)
 class CrowdCalibration(Calibration):
     """Per test scene its table (leave one scene out) and the calibration scores it was
-    made from, f32[K, T, H] (ACI's warm-up), and which scenes they came from."""
+    made from, f32[K, T, H] (ACI's warm-up), and which scenes they came from; and its
+    joint table (when a policy needs it)."""
 
     tables: dict[str, Any] = dataclasses.field(default_factory=dict)
     cal_scores: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
     sources: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
+    joint: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,6 +80,17 @@ class CrowdCells:
 
     cells: list[dict[str, Any]]
     computed: int
+
+
+def joint_regions(R: np.ndarray, delta: float, seed: int):
+    """The joint table over every (t, κ) cell at ``delta`` of the calibration scores
+    R f[K, T, H]: LP-optimised normalisers fitted on a seeded half of the runs, the
+    quantile of the normalised maxima on the other half (:func:`joint_table`)."""
+    from cpjax.conformal.joint import joint_table
+
+    idx = np.random.default_rng(seed).permutation(len(R))
+    half = len(R) // 2
+    return joint_table(R[idx[:half]], R[idx[half:]], delta, cells="all", normaliser="lp").table
 
 
 def paired_runs(ref: dict[str, list], other: dict[str, list]) -> dict[str, Any]:
@@ -150,7 +163,7 @@ class CrowdsStudy(Study):
             tr = data.tracks[s]
             tasks = calibration_tasks(tr, tr.num_steps, T, H, stride=cfg.cal_stride)
             scores[s] = scene_scores(data.forecasts[s], tr, tasks, T, H, cfg.chunk)
-        tables, cal, sources = {}, {}, {}
+        tables, cal, sources, joint = {}, {}, {}, {}
         for s in cfg.scenes:
             others = [c for c in cfg.calibration_scenes if c != s]
             if not others:
@@ -161,20 +174,41 @@ class CrowdsStudy(Study):
             tables[s] = table_from_scores(R, cfg.delta, T)
             cal[s] = R
             sources[s] = {c: len(scores[c]) for c in others}
+            if "joint" in cfg.policies:
+                joint[s] = joint_regions(R, cfg.delta, scene_seed(cfg.seed, s))
         first = tables[cfg.scenes[0]]
-        return CrowdCalibration(first, tables=tables, cal_scores=cal, sources=sources)
+        return CrowdCalibration(first, tables=tables, cal_scores=cal, sources=sources, joint=joint)
 
     # -- the episodes -------------------------------------------------------------------
 
-    def _policy(self, name: str, table, R: np.ndarray):
+    def _policy(self, name: str, scene: str, cal: CrowdCalibration):
+        """The region policy ``name`` of ``scene``'s runs (see CrowdsConfig.policies)."""
+        from cpjax.conformal import conformal_quantile
+        from cpjax.episodes.crowd_policies import ConformalController, EgocentricACI
         from cpjax.episodes.policies import AdaptiveACI, FixedTable
 
         cfg = self.config
+        table, R = cal.tables[scene], cal.cal_scores[scene]
         if name == "bonferroni":
             return FixedTable(table)
+        if name == "joint":
+            return FixedTable(cal.joint[scene])
         C = table.C[np.isfinite(table.C)]
         top = float(C.max()) if cfg.aci_max_radius is None else cfg.aci_max_radius
-        return AdaptiveACI.matching(table, R, cfg.aci_gamma, max_radius=top)
+        if name == "aci" and cfg.online_delta is None and cfg.online_window is None:
+            return AdaptiveACI.matching(table, R, cfg.aci_gamma, max_radius=top)
+        level = table.delta_bar if cfg.online_delta is None else cfg.online_delta
+        warm = np.asarray(R[:, 0, : table.H], np.float64)  # the calibration scores at t = 0
+        W = len(warm) if cfg.online_window is None else cfg.online_window
+        if name == "aci":
+            return AdaptiveACI(level, cfg.aci_gamma, W, warm, max_radius=top)
+        if name == "egocentric":
+            return EgocentricACI(level, cfg.aci_gamma, W, warm, max_radius=top)
+        profile = np.minimum(np.asarray(conformal_quantile(warm, level, on_infinite="warn")), top)
+        profile = np.maximum(profile, 1e-3)  # a radius profile must be > 0
+        return ConformalController(
+            level, cfg.controller_eta, profile, lam_max=max(1.0, top / float(profile.max()))
+        )
 
     def _tasks(self, part: str, scene: str, data: CrowdData):
         import dataclasses as dc
@@ -199,16 +233,18 @@ class CrowdsStudy(Study):
         BatchResult (chunks concatenated), its peers' metrics and its wall time."""
         from cpjax.data.crowds import crowd_episodes
         from cpjax.episodes.crowd_runs import crowd_mpc, pad_agents, peer_metrics, scene_box, width
+        from cpjax.episodes.planners import SQPPlanner
         from cpjax.episodes.runner import Predictions, concatenate, run_episodes
         from cpjax.episodes.unicycle import pose_state
         from cpjax.predictors.external import ExternalForecasts
 
         cfg, p = self.config, self.config.protocol
         tracks, fc = data.tracks[scene], data.forecasts[scene]
-        table, R = cal.tables[scene], cal.cal_scores[scene]
+        table = cal.tables[scene]
         tasks = self._tasks(part, scene, data)
         pts = np.array([t.start[:2] for t in tasks] + [t.goal for t in tasks])
         mpc = crowd_mpc(cfg.mpc, p, scene_box(tracks, pts, cfg.box_margin))
+        planner = SQPPlanner(mpc, solver=cfg.solver, horizon=cfg.plan_steps)
         offset = p.warmup if part == "protocol" else 0
         parts = {name: [] for name in cfg.policies}
         peers = {name: [] for name in cfg.policies}
@@ -224,10 +260,10 @@ class CrowdsStudy(Study):
             for name in cfg.policies:
                 start = time.perf_counter()
                 r = run_episodes(
-                    mpc, None, table, ep.agents, pose_state(ep.start), ep.goal,
+                    planner, None, table, ep.agents, pose_state(ep.start), ep.goal,
                     mode="closed", predictions=preds, solver=cfg.solver,
                     processes=cfg.processes, executor=ctx.executor,
-                    policy=self._policy(name, table, R),
+                    policy=self._policy(name, scene, cal),
                 )  # fmt: skip
                 walls[name] += time.perf_counter() - start + share
                 parts[name].append(r)
@@ -263,7 +299,8 @@ class CrowdsStudy(Study):
                 with ctx.lap(f"{part}: {s}"):
                     runs = self.run_cell(part, s, data, cal, ctx)
                 for name, (r, pm, mpc, tasks) in runs.items():
-                    row = cell_row(part, s, name, r, pm, cal.tables[s], tasks)
+                    table = cal.joint[s] if name == "joint" else cal.tables[s]
+                    row = cell_row(part, s, name, r, pm, table, tasks)
                     row["id"] = ids[part, s, name]
                     row["calibration"] = cal.sources[s]
                     row["mpc"] = {k: getattr(mpc, k) for k in ROBOT_FIELDS}

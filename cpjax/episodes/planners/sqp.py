@@ -21,10 +21,13 @@ from typing import Any
 import numpy as np
 
 from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
+from cpjax.episodes.plant import PLANTS
 from cpjax.planning.backends import OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.qp.shift import shift_qp
 from cpjax.planning.sqp import MPCProblem, QPWarmStart, seed_first_solves, solve_mpc_batch
 from cpjax.types import STATUS_DTYPE, USABLE
+from cpjax.validate import check_int
 
 
 @functools.lru_cache(maxsize=16)
@@ -37,13 +40,17 @@ def converged(cfg: MPCConfig) -> MPCConfig:
 class SQPState:
     """The SQP's per-episode memory: plans (the last plan of each episode, f64[M, 2]),
     qps (its QP solution, the next warm start), backends (QP workspaces), pool (QP
-    threads, None: serial), open_loop (the run's mode is "open": one converged plan)."""
+    threads, None: serial), open_loop (the run's mode is "open": one converged plan);
+    x and last: the last step's states and plans, as :meth:`SQPPlanner.planned` reads
+    them."""
 
     plans: list[np.ndarray | None]
     qps: list[QPWarmStart | None]
     backends: list
     pool: ThreadPoolExecutor | None
     open_loop: bool = False
+    x: np.ndarray | None = None  # f64[B, 4] the states the last plans start from
+    last: np.ndarray | None = None  # f64[B, M, 2] the last plans (fallbacks included)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,13 +62,26 @@ class SQPPlanner:
         settings ``osqp``), "piqp" (sparse interior point) or "condensed" (the condensed
         QPs in DAQP and the batched SQP, issue #26). workers: threads for the QPs
         (1: serial).
+      horizon: None (the paper's planner): every closed-loop plan reaches the mission's
+        end, M = T − t steps (a shrinking horizon; the goal is a terminal constraint).
+        An int h: a receding horizon of min(h, T − t) steps, as the conformal-MPC peers
+        plan among crowds (h = 12); the goal should then be a cost
+        (``MPCConfig.goal_mode = "cost"``), since a far goal cannot be reached in h
+        steps. Each step's plan starts from the previous one shifted one step and
+        extended by a coasting input (no steering, no acceleration), and its QP warm
+        start is shifted the same way. The open loop always plans the whole mission.
     """
 
     cfg: MPCConfig
     solver: str = "osqp"
     osqp: OSQPSettings | None = None
     workers: int = 1
+    horizon: int | None = None
     name: str = "sqp"
+
+    def __post_init__(self):
+        if self.horizon is not None:
+            check_int("SQPPlanner.horizon (or None: plan to the mission's end)", self.horizon, 1)
 
     @property
     def safety(self) -> str:
@@ -86,9 +106,16 @@ class SQPPlanner:
         cfg, B, n_r = self.cfg, step.B, step.n_r
         N = step.present.shape[1]
         open_loop = state.open_loop
+        M = step.M if open_loop or self.horizon is None else min(step.M, self.horizon)
         problems = []
         for b in range(B):
             prev = state.plans[b]
+            u_init, warm = None, state.qps[b]
+            if prev is not None:
+                u_init = prev[1 : M + 1]
+                if len(u_init) < M:  # a receding horizon: coast one step further
+                    u_init = np.concatenate([u_init, np.zeros((M - len(u_init), 2))])
+                    warm = _shifted(warm)
             problems.append(
                 MPCProblem(
                     x0=step.x[b],
@@ -96,9 +123,9 @@ class SQPPlanner:
                     present=np.broadcast_to(step.present[b], (n_r, N)),
                     C=step.C[b],
                     goal=step.goal[b],
-                    u_init=None if prev is None else prev[1:],
-                    warm=state.qps[b],
-                    steps=None if open_loop else step.M,  # cold: to the mission's end
+                    u_init=u_init,
+                    warm=warm,
+                    steps=None if open_loop else M,  # cold: to the mission's end (or h)
                     Y0=step.observed[b],
                 )
             )
@@ -109,7 +136,7 @@ class SQPPlanner:
         status = np.zeros(B, STATUS_DTYPE)
         iters, qp_iters = np.zeros(B, np.int64), np.zeros(B, np.int64)
         slack, secs, fallback = np.zeros(B), np.zeros(B), np.zeros(B, bool)
-        plans = np.zeros((B, step.M, 2))
+        plans = np.zeros((B, M, 2))
         for b, s in enumerate(sols):
             status[b], iters[b], qp_iters[b] = s.status.value, s.iterations, s.qp_iterations
             slack[b], secs[b] = s.slack, s.time_s
@@ -119,15 +146,32 @@ class SQPPlanner:
             else:
                 state.qps[b] = None
                 fallback[b] = True
-                state.plans[b] = (
-                    shifted if shifted is not None else braking(cfg, step.M, step.x[b, 3])
-                )
-            plans[b] = state.plans[b][: step.M]
+                state.plans[b] = shifted if shifted is not None else braking(cfg, M, step.x[b, 3])
+            plans[b] = state.plans[b][:M]
         report = PlanReport(status, slack, fallback, iters, qp_iters, secs)
+        state.x, state.last = np.array(step.x, np.float64), plans
         u = plans if open_loop else plans[:, 0]
         return u, state, report
 
+    def planned(self, state: SQPState) -> np.ndarray:
+        """f64[B, M, 2]: the positions x_{t+1..t+M|t} the last step's plans reach (their
+        rollout on the bicycle the SQP plans with; a fallback's plan where the solve
+        failed)."""
+        if state.last is None:
+            raise ValueError("SQPPlanner.planned: no step has been planned yet.")
+        return PLANTS.get(self.cfg).rollout(state.x, state.last)[:, 1:, :2]
+
+
+def _shifted(warm: QPWarmStart | None) -> QPWarmStart | None:
+    """A receding horizon's warm start: the last QP solution shifted one stage onto the
+    same shape (the SQP shifts a warm start only when the shape changes; for a shape it
+    keeps, it takes the warm start as a re-solve's)."""
+    if warm is None:
+        return None
+    x, y = shift_qp(warm.structure, warm.x, warm.y, warm.structure)
+    return QPWarmStart(warm.structure, x, y, warm.trust)
+
 
 def sqp_planner(cfg: MPCConfig, **kw: Any) -> SQPPlanner:
-    """The SQP planner of ``cfg`` (keywords: solver, osqp, workers)."""
+    """The SQP planner of ``cfg`` (keywords: solver, osqp, workers, horizon)."""
     return SQPPlanner(cfg, **kw)
