@@ -1,4 +1,5 @@
-"""The layering the code promises: data flow one way, no private name crosses a module.
+"""The layering the code promises: data flow one way, no import circle, no private name
+crosses a module.
 
 Parsed from the source (ast), so it costs nothing to run and fails on the import line
 that breaks a rule.
@@ -46,6 +47,78 @@ def _imports(path):
 
 
 MODULES = list(_modules())
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """module → the cpjax modules it imports anywhere in its file (at the top or inside a
+    function: a deferred import hides a circle, it does not remove it). ``from pkg import
+    name`` counts as an import of the module pkg.name where that is a module, else pkg."""
+    names = {m for m, _ in MODULES}
+
+    def owner(mod: str) -> str | None:
+        while mod and mod not in names:
+            mod = mod.rpartition(".")[0]
+        return mod or None
+
+    graph = {}
+    for name, path in MODULES:
+        edges = set()
+        for mod, imported, _ in _imports(path):
+            if not mod.startswith("cpjax"):
+                continue
+            for target in [f"{mod}.{n}" if f"{mod}.{n}" in names else mod for n in imported] or [
+                mod
+            ]:
+                o = owner(target)
+                if o is not None and o != name:
+                    edges.add(o)
+        graph[name] = edges
+    return graph
+
+
+def _circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index, low, stack, on, out = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_import_circle_in_cpjax():
+    circles = _circles(_import_graph())
+    assert not circles, "import circles (each a set of modules that import one another): " + (
+        "; ".join(" <-> ".join(c) for c in circles)
+    )
+
+
+def test_the_circle_finder_finds_a_circle_and_passes_a_chain():
+    assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert _circles({"a": {"b"}, "b": {"c"}, "c": set()}) == []
+    g = _import_graph()  # a deferred import is an edge: policies reads the table module
+    assert "cpjax.conformal.table" in g["cpjax.episodes.policies"]
 
 
 @pytest.mark.parametrize("name, path", MODULES, ids=[m for m, _ in MODULES])

@@ -351,3 +351,22 @@ def calibrate(
     table = _table(R2, -1, delta, T, defined, score, on_infinite, check_all=True)
     C = np.sqrt(table.C.astype(np.float32)).astype(np.float64)  # sqrt in f32, as the scores
     return dataclasses.replace(table, C=C)
+
+
+def regions_used(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
+    """The radii a controller plans with: C_{τ|0}, τ = 1..T (open loop), or every
+    C_{t+κ|t} with κ ≤ min(H, T − t) (closed loop; H defaults to the table's)."""
+    return table.C[planned_cells(table, mode, H)]
+
+
+def planned_cells(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
+    """bool[T, H]: the cells whose radii a controller plans with (the mask behind
+    :func:`regions_used`)."""
+    T = min(table.T, table.C.shape[0])
+    cells = np.zeros(table.C.shape, bool)
+    if mode == "open":
+        cells[0, :T] = True
+        return cells
+    H = table.H if not H else min(int(H), table.H)
+    t, k = np.meshgrid(np.arange(table.C.shape[0]), np.arange(table.H), indexing="ij")
+    return k < np.minimum(H, T - t)

@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 
 from cpjax.conformal.coverage import coverage_from_scores
-from cpjax.conformal.table import RegionTable
-from cpjax.episodes.runner import SLACK_TOL, BatchResult
+from cpjax.conformal.table import RegionTable, planned_cells, regions_used  # noqa: F401
+from cpjax.episodes.result import SLACK_TOL, BatchResult
 from cpjax.episodes.safety import RateCheck, SafetyVerdict, Verdict, safety_verdict
 
 COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
@@ -47,25 +47,6 @@ def _cost(c: np.ndarray) -> dict[str, Any]:
 def _finite_min(a: np.ndarray) -> float | None:
     m = float(np.min(a, initial=np.inf))
     return m if np.isfinite(m) else None
-
-
-def regions_used(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
-    """The radii a controller plans with: C_{τ|0}, τ = 1..T (open loop), or every
-    C_{t+κ|t} with κ ≤ min(H, T − t) (closed loop; H defaults to the table's)."""
-    return table.C[planned_cells(table, mode, H)]
-
-
-def planned_cells(table: RegionTable, mode: str, H: int | None = None) -> np.ndarray:
-    """bool[T, H]: the cells whose radii a controller plans with (the mask behind
-    :func:`regions_used`)."""
-    T = min(table.T, table.C.shape[0])
-    cells = np.zeros(table.C.shape, bool)
-    if mode == "open":
-        cells[0, :T] = True
-        return cells
-    H = table.H if not H else min(int(H), table.H)
-    t, k = np.meshgrid(np.arange(table.C.shape[0]), np.arange(table.H), indexing="ij")
-    return k < np.minimum(H, T - t)
 
 
 def radii_planned(result: BatchResult, table: RegionTable) -> np.ndarray:

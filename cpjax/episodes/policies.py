@@ -38,7 +38,7 @@ import numpy as np
 
 from cpjax.conformal.aci import ACIState, aci_init, aci_regions, aci_update
 from cpjax.conformal.quantile import check_delta, check_scores
-from cpjax.conformal.table import RegionTable
+from cpjax.conformal.table import RegionTable, regions_used
 from cpjax.validate import check_int, check_real
 
 
@@ -145,8 +145,6 @@ class ConstantInflation:
         horizon ``H`` (default the table's) plans with: every finite, defined C_{t+κ|t}
         with κ ≤ min(H, T − t) (:func:`cpjax.episodes.metrics.regions_used`), each cell
         counted once."""
-        from cpjax.episodes.metrics import regions_used  # metrics imports the runner
-
         H = table.H if H is None else _check_positive_int("H", H)
         if H > table.H:
             raise ValueError(f"H={H} exceeds the table's horizon {table.H}.")

@@ -26,7 +26,7 @@ import numpy as np
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.interactive import observed_at
 from cpjax.episodes.plant import PLANTS
-from cpjax.episodes.runner import SLACK_TOL, BatchResult, Predictions
+from cpjax.episodes.result import SLACK_TOL, BatchResult, Predictions
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.sqp.core import rescue_guesses
 from cpjax.types import Status
