@@ -26,6 +26,38 @@ class Status(enum.Enum):
     INVALID = "invalid"  # the planner's inputs were unusable (not finite, out of bounds)
 
 
+class Mode(str, enum.Enum):
+    """How a run plans (the paper's two controllers): OPEN, Theorem 2's open loop (one
+    plan at t = 0, applied whole), or CLOSED, Algorithm 1's closed loop (a new plan at
+    every step, its first input applied). A ``str`` enum: ``Mode.OPEN == "open"``, and it
+    writes itself as its value in JSON, TOML and f-strings, so files keep "open" and
+    "closed". Compare with the members, never with the strings."""
+
+    OPEN = "open"
+    CLOSED = "closed"
+
+    def __str__(self) -> str:
+        return self.value
+
+    def __format__(self, spec: str) -> str:
+        return format(self.value, spec)
+
+    @classmethod
+    def of(cls, value) -> Mode:
+        """``value`` ("open" | "closed" or a Mode) as a Mode; anything else is refused by
+        name."""
+        try:
+            return cls(value)
+        except ValueError:
+            raise ValueError(
+                f"mode must be one of {[m.value for m in cls]}; got {value!r}."
+            ) from None
+
+
+#: the modes' values, in the order results list them
+MODES = tuple(m.value for m in Mode)
+
+
 #: statuses whose plan meets the constraints and may be applied
 USABLE = (Status.SOLVED, Status.MAX_ITER, Status.RTI)
 #: statuses after which an episode runs a fallback step

@@ -155,3 +155,44 @@ def test_the_command_line_reads_its_defaults_without_the_heavy_layers():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]", out.stdout
+
+
+MODE_WORDS = {"open", "closed"}
+
+
+def _mode_string_compares(tree) -> list[int]:
+    """Lines comparing with the literal "open" or "closed" (==, !=, in a literal tuple)."""
+    lines = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.Compare):
+            continue
+        for side in [node.left, *node.comparators]:
+            elts = side.elts if isinstance(side, ast.Tuple | ast.List | ast.Set) else [side]
+            if any(isinstance(e, ast.Constant) and e.value in MODE_WORDS for e in elts):
+                lines.append(node.lineno)
+    return lines
+
+
+@pytest.mark.parametrize("name, path", MODULES, ids=[m for m, _ in MODULES])
+def test_no_mode_is_compared_as_a_string(name, path):
+    bad = _mode_string_compares(ast.parse(path.read_text()))
+    assert not bad, f"{path.name}:{bad} compare a mode with a string: use cpjax.types.Mode"
+
+
+def test_the_mode_check_finds_a_string_comparison_and_passes_the_enum():
+    assert _mode_string_compares(ast.parse('if mode == "open": pass')) == [1]
+    assert _mode_string_compares(ast.parse('x = m in ("closed", "open")')) == [1]
+    assert _mode_string_compares(ast.parse("if mode == Mode.OPEN: pass")) == []
+
+
+def test_a_mode_is_its_value_in_files_and_refuses_a_wrong_one():
+    import json
+
+    from cpjax.types import Mode
+
+    assert Mode.of("open") is Mode.OPEN and Mode.of(Mode.CLOSED) is Mode.CLOSED
+    assert json.dumps({"mode": Mode.OPEN}) == '{"mode": "open"}'
+    assert f"{Mode.CLOSED}_samples" == "closed_samples" and str(Mode.OPEN) == "open"
+    assert {"open": 1}[Mode.OPEN] == 1  # a key in files' dicts
+    with pytest.raises(ValueError, match=r"mode must be one of \['open', 'closed'\]; got 'opn'"):
+        Mode.of("opn")

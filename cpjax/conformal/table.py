@@ -27,6 +27,7 @@ from cpjax.conformal.scores import check_score
 from cpjax.data.trajectories import Trajectories
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.sweep import score_sweep
+from cpjax.types import Mode
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -364,7 +365,7 @@ def planned_cells(table: RegionTable, mode: str, H: int | None = None) -> np.nda
     :func:`regions_used`)."""
     T = min(table.T, table.C.shape[0])
     cells = np.zeros(table.C.shape, bool)
-    if mode == "open":
+    if mode == Mode.OPEN:
         cells[0, :T] = True
         return cells
     H = table.H if not H else min(int(H), table.H)

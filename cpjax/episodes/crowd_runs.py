@@ -37,6 +37,7 @@ from cpjax.episodes.crowd_metrics import (
     miscoverage,
 )
 from cpjax.planning.config import MPCConfig
+from cpjax.types import Mode
 from cpjax.validate import check_int, check_real
 
 
@@ -159,7 +160,7 @@ def peer_metrics(
       learned from where it scores the robot's plans (``result.policy_scores``: the
       egocentric scores at the planned positions).
     """
-    if result.mode != "closed":
+    if result.mode != Mode.CLOSED:
         raise ValueError(f"peer_metrics needs a closed-loop result; got {result.mode!r}.")
     ag = episodes.agents
     B, T = result.x.shape[0], result.x.shape[1] - 1

@@ -12,6 +12,7 @@ from cpjax.conformal.coverage import coverage_from_scores
 from cpjax.conformal.table import RegionTable, planned_cells, regions_used  # noqa: F401
 from cpjax.episodes.result import SLACK_TOL, BatchResult
 from cpjax.episodes.safety import RateCheck, SafetyVerdict, Verdict, safety_verdict
+from cpjax.types import Mode
 
 COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
 
@@ -69,7 +70,7 @@ def event_cells(table: RegionTable, mode: str) -> np.ndarray:
     row 0, τ = 1..T (Theorem 2, open loop) or column 0, the one-step regions (Theorem 3,
     closed loop)."""
     cells = np.zeros(table.C.shape, bool)
-    if mode == "open":
+    if mode == Mode.OPEN:
         cells[0, : table.T] = True
     else:
         cells[:, 0] = True

@@ -17,9 +17,7 @@ import numpy as np
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.planners.base import SLACK_TOL
 from cpjax.predictors import prediction_sweep
-from cpjax.types import FAILED_VALUES, STATUS_DTYPE
-
-MODES = ("open", "closed")
+from cpjax.types import FAILED_VALUES, MODES, STATUS_DTYPE, Mode  # noqa: F401 (MODES)
 
 
 @dataclasses.dataclass
@@ -70,7 +68,7 @@ class BatchResult:
     slack (:meth:`slack_unknown`): the verdict's premise ``slack_known`` then breaks.
     """
 
-    mode: str
+    mode: Mode
     x: np.ndarray
     u: np.ndarray
     status: np.ndarray
@@ -96,6 +94,9 @@ class BatchResult:
     safety: str | None = None  # "continuous" | "samples" (MPCConfig.safety); None: unknown
     planner: str = "sqp"  # the planner's name (not saved: files hold the SQP's runs)
     policy_scores: np.ndarray | None = None  # f64[B, T, H] a plan-scored policy's scores
+
+    def __post_init__(self):
+        self.mode = Mode.of(self.mode)  # files and old callers pass "open" | "closed"
 
     @property
     def B(self) -> int:
@@ -184,7 +185,7 @@ class BatchResult:
 
         atomic_save_npz(
             path,
-            mode=np.array(self.mode),
+            mode=np.array(self.mode.value),
             wall_s=self.wall_s,
             eps=self.eps,
             planner_eps=np.nan if self.planner_eps is None else self.planner_eps,

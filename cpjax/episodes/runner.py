@@ -63,13 +63,12 @@ from cpjax.episodes.safety import continuous_margin, sample_margin
 from cpjax.planning import objective
 from cpjax.planning.backends import OSQPSettings
 from cpjax.planning.config import MPCConfig
+from cpjax.types import Mode
 
 
 def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
     """The run's inputs checked against the robot ``cfg`` (bad input raises at once):
     (x0 f64[B, 4], goal f64[B, 2], T, H)."""
-    if mode not in MODES:
-        raise ValueError(f"mode must be one of {MODES}; got {mode!r}.")
     B = episodes.num_recordings
     if B < 1:
         raise ValueError("no episodes to run (the test recordings are empty).")
@@ -98,7 +97,7 @@ def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
     H = table.H if H is None else int(H)
     if not 1 <= H <= table.H:
         raise ValueError(f"H={H} must be in 1..{table.H} (the table's horizon).")
-    if mode == "open" and table.H < T:
+    if mode == Mode.OPEN and table.H < T:
         raise ValueError(
             f"open loop applies C_{{τ|0}} for τ = 1..T={T}; the table's horizon is only "
             f"H={table.H}. Calibrate with H = T."
@@ -113,7 +112,7 @@ def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
 
 def _check_agents(mode, policy, reactive, predictions, executor, processes) -> None:
     """The region policy and the agents fit the mode and the execution."""
-    if mode == "open" and not isinstance(policy, FixedTable):
+    if mode == Mode.OPEN and not isinstance(policy, FixedTable):
         raise ValueError(
             f"the open loop solves once at t = 0 and never observes an error, so a "
             f"{type(policy).__name__} policy has nothing to adapt to; pass policy=None or "
@@ -121,7 +120,7 @@ def _check_agents(mode, policy, reactive, predictions, executor, processes) -> N
         )
     if reactive is None:
         return
-    if mode != "closed":
+    if mode != Mode.CLOSED:
         raise ValueError(
             "reactive agents need the closed loop (mode='closed'): the open loop's one "
             "plan at t = 0 never sees how they react."
@@ -308,7 +307,7 @@ def run_episodes(
     x0: np.ndarray,
     goal: np.ndarray,
     *,
-    mode: str = "closed",
+    mode: Mode | str = Mode.CLOSED,
     H: int | None = None,
     workers: int = 2,
     predictions: Predictions | None = None,
@@ -360,6 +359,7 @@ def run_episodes(
     """
     start = time.perf_counter()
     planner = as_planner(planner, solver=solver, osqp=osqp, workers=workers)
+    mode = Mode.of(mode)
     x0, goal, T, H = _check_inputs(planner.cfg, table, episodes, x0, goal, mode, H)
     B, N = episodes.num_recordings, episodes.num_agents
     policy = check_policy(policy, table)
@@ -387,8 +387,8 @@ def run_episodes(
 
         agents = ReactiveAgents(predictor, episodes, T, table.H, reactive)
     spec = PlanSpec(mode, T, H, N, float(planner.cfg.dt))
-    drive = open_loop_driver if mode == "open" else closed_loop_driver
-    bar = _bar(progress, 1 if mode == "open" else T, mode)
+    drive = open_loop_driver if mode == Mode.OPEN else closed_loop_driver
+    bar = _bar(progress, 1 if mode == Mode.OPEN else T, mode)
     try:
         trace = drive(planner, agents, policy, x0, goal, spec, table.H, bar)
     finally:

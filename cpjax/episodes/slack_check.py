@@ -29,7 +29,7 @@ from cpjax.episodes.plant import PLANTS
 from cpjax.episodes.result import SLACK_TOL, BatchResult, Predictions
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.sqp.core import rescue_guesses
-from cpjax.types import Status
+from cpjax.types import Mode, Status
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,9 +112,9 @@ def check_slack(
     for b in eps_ids:
         found = False
         for j in np.nonzero(used[b])[0]:
-            t = 0 if result.mode == "open" else int(j)
+            t = 0 if result.mode == Mode.OPEN else int(j)
             M = T - t
-            n_r = M if result.mode == "open" else min(H, M)
+            n_r = M if result.mode == Mode.OPEN else min(H, M)
             key = (M, n_r)
             if key not in mpcs:
                 mpcs[key] = IpoptMPC(hard, M, n_r, N, max_iter=300)

@@ -64,6 +64,7 @@ from cpjax.io import (
     read_npz,
 )
 from cpjax.planning.config import MPCConfig
+from cpjax.types import Mode
 
 log = logging.getLogger(__name__)
 
@@ -296,7 +297,7 @@ def _run_sweep(
     cells = []
     for mode in modes:
         for d in deltas:
-            for H in [T] if mode == "open" else horizons:
+            for H in [T] if mode == Mode.OPEN else horizons:
                 cells.append({"delta": d, "H": H, "mode": mode})
     todo = [c for c in cells if cell_key(c) not in done]
     K = cal.num_recordings

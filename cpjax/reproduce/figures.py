@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.io import atomic_path, save_figure
+from cpjax.types import Mode
 
 ROBOT, PLAN, AGENT, PRED, REGION, GOAL, CLOSEST = (
     "tab:blue",
@@ -207,7 +208,7 @@ def _predicted(scene: Scene, ep: _Episode, t: int, e: int):
     (open loop)."""
     T = ep.x.shape[0] - 1
     t = min(t, T - 1)
-    if ep.mode == "closed":
+    if ep.mode == Mode.CLOSED:
         n = max(min(T - t, ep.H, scene.table.H), 1)
         return scene.preds.pred[t, :n, :, :, e], scene.table.C[t, :n]
     return scene.preds.pred[0, t:T, :, :, e], scene.table.C[0, t:T]
@@ -282,9 +283,9 @@ def _legend_handles(modes, road) -> list:
 
     plan = (
         "robot's plan (open loop: applied whole)"
-        if modes == ("open",)
+        if tuple(modes) == (Mode.OPEN,)
         else "robot's later path (closed loop: driven)"
-        if modes == ("closed",)
+        if tuple(modes) == (Mode.CLOSED,)
         else "robot's plan (open) / later path (closed)"
     )
     h = [
@@ -339,7 +340,7 @@ def snapshots(
     path,
     times=(4, 8, 15),
     box=(-6, 6, -5, 5),
-    modes=("closed", "open"),
+    modes=(Mode.CLOSED, Mode.OPEN),
     road="auto",
 ):
     """Episode e at the given times, one row per controller: closed loop (Ŷ_{τ|t},

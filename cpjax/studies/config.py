@@ -16,6 +16,7 @@ from typing import Any, Literal
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.data.crowds import CrowdProtocol
 from cpjax.planning.config import MPCConfig
+from cpjax.types import MODES
 from cpjax.types import PLANNERS as PLANNER_NAMES
 from cpjax.validate import check_choice, check_int, check_probability, check_real, check_seed
 
@@ -509,7 +510,7 @@ class PlannersConfig:
         for p in self.planners:
             PlannerConfig(p)  # checks the name
         for m in self.modes:
-            check_choice("modes", m, ("closed", "open"))
+            check_choice("modes", m, MODES)
         check_int("test_episodes", self.test_episodes, 1)
 
     @classmethod

@@ -31,6 +31,7 @@ from cpjax.predictors.config import TrainConfig
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
 from cpjax.studies.cache import PredictorSpec, cache_key
 from cpjax.studies.config import Scenario1Config
+from cpjax.types import MODES, Mode
 
 PAPER = {
     "coverage_t0": "498/500",
@@ -154,13 +155,13 @@ class Scenario1Study(Study):
         cfg, table, test = self.config, prep.calibration.table, prep.data.test
         with ctx.lap("predictions"):
             preds = Predictions.of(prep.predictor, test, cfg.T, cfg.T)
-        runs = [(mode, mode, cfg.mpc) for mode in ("open", "closed")]
+        runs = [(mode, mode, cfg.mpc) for mode in Mode]
         if cfg.mpc.safety != "samples":  # the ablation: the paper's sample-time planner
             samples = dataclasses.replace(cfg.mpc, safety="samples")
-            runs += [(f"{m}_samples", m, samples) for m in ("open", "closed")]
+            runs += [(f"{m}_samples", m, samples) for m in Mode]
         if cfg.paper_eps0:  # the paper's ε = 0, for its cost comparison only
             eps0 = dataclasses.replace(cfg.mpc, eps=0.0)
-            runs += [(f"{m}_eps0", m, eps0) for m in ("open", "closed")]
+            runs += [(f"{m}_eps0", m, eps0) for m in Mode]
         results, metrics = {}, {}
         for key, mode, mpc in runs:
             with ctx.lap(f"{key}_loop"):
@@ -206,7 +207,7 @@ class Scenario1Study(Study):
         figs.score_histograms(cal.scores, C_by_T, out / "fig2_scores.png", ft, taus, cfg.mpc.dt)
         e = cfg.figure_episode
         g = (cfg.T, cfg.goal, cfg.mpc.r_goal)
-        shown = {m: runs.results[m] for m in ("open", "closed")}
+        shown = {m: runs.results[m] for m in MODES}
         figs.snapshots(*g, test, runs.preds, table, shown, e, out / "fig3_snapshots.png")
         figs.animation(*g, test, runs.preds, table, runs.results["closed"], e, out / "episode.gif")
         # per-episode records for the report: its worst episodes by margin, drawn
@@ -214,7 +215,7 @@ class Scenario1Study(Study):
 
         scene = figs.Scene(test, runs.preds, table, cfg.goal, cfg.mpc.r_goal)
         for key, r in runs.results.items():
-            drawn = scene if key in ("open", "closed") else None
+            drawn = scene if key in MODES else None
             record_cell(out, {"controller": key}, r, table, drawn)
 
     def report(self, prep: Prepared, runs: Scenario1Runs, wall_s: float) -> Report:
@@ -247,7 +248,7 @@ def _table_md(cfg, m, pinfo, rows, wall) -> str:
     cov = c["coverage"]["joint_t0"]
     one = c["coverage"]["one_step"]
     eps = cfg.mpc.eps
-    paper_cost = {k: m.get(f"{k}_eps0", m[k])["cost"]["all"]["mean"] for k in ("open", "closed")}
+    paper_cost = {k: m.get(f"{k}_eps0", m[k])["cost"]["all"]["mean"] for k in MODES}
     cost_note = "ε = 0, as the paper" if cfg.paper_eps0 else f"ε = {eps:g}"
     lines = [
         "# Scenario 1: ours beside the paper",

@@ -33,6 +33,7 @@ from cpjax.studies.cache import StudyCache, cache_key
 from cpjax.studies.config import LEVELS, PlannerConfig, Scenario1Config, ShiftConfig, ShiftLevel
 from cpjax.studies.planners import paired
 from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
+from cpjax.types import MODES, Mode
 
 __all__ = ["CONTROLLERS", "LEVELS", "ShiftConfig", "ShiftLevel", "ShiftStudy", "level_data"]
 
@@ -298,7 +299,7 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
         "",
     ]
     for row in cells:
-        if row["controller"] not in ("open", "closed"):
+        if row["controller"] not in MODES:
             continue
         m = row["metrics"]
         ev = m["coverage_event"]
@@ -321,7 +322,7 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
         "|---|---|---|",
     ]
     for row in cells:
-        if row["controller"] != "closed":
+        if row["controller"] != Mode.CLOSED:
             continue
         s = row["metrics"]["violations_by_slack"]
         lines.append(

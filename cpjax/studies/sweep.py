@@ -15,6 +15,7 @@ from cpjax.io import save_figure
 from cpjax.studies.base import Context, Prepared, Report
 from cpjax.studies.config import Scenario1Config, SweepConfig
 from cpjax.studies.scenario1 import Scenario1Study
+from cpjax.types import Mode
 
 JSONL = "scenario1_delta_H.jsonl"
 #: the cells of the sample-time planner (SweepConfig.ablation_horizons)
@@ -69,7 +70,7 @@ class SweepStudy(Scenario1Study):
                 T=cfg.T,
                 deltas=self.config.deltas,
                 horizons=horizons,
-                modes=("closed", "open"),
+                modes=(Mode.CLOSED.value, Mode.OPEN.value),
                 out=out,
                 solver=cfg.solver,
                 workers=cfg.workers,
@@ -231,8 +232,8 @@ def plot(rows, path: Path) -> None:
         rate = np.array([x["rate"] for x in v])
         lo = np.array([x["ci95"][0] for x in v])
         hi = np.array([x["ci95"][1] for x in v])
-        label = f"open loop (H = {H})" if mode == "open" else f"closed loop, H = {H}"
-        (line,) = ax.plot(d, rate, ("--" if mode == "open" else "-") + "o", label=label)
+        label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
+        (line,) = ax.plot(d, rate, ("--" if mode == Mode.OPEN else "-") + "o", label=label)
         ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
     ds = sorted({r["delta"] for r in rows})
     ax.plot(ds, ds, "k:", label="y = δ (the bound)")
@@ -243,12 +244,12 @@ def plot(rows, path: Path) -> None:
     ax = axes[1]
     for (mode, H), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["delta"])
-        key = "joint_t0" if mode == "open" else "one_step"
+        key = "joint_t0" if mode == Mode.OPEN else "one_step"
         c = [r["metrics"]["coverage"][key] for r in rs]
         d = [r["delta"] for r in rs]
-        label = "open loop, t = 0 event" if mode == "open" else f"closed loop H = {H}, one-step"
+        label = "open loop, t = 0 event" if mode == Mode.OPEN else f"closed loop H = {H}, one-step"
         (line,) = ax.plot(
-            d, [x["rate"] for x in c], ("--" if mode == "open" else "-") + "o", label=label
+            d, [x["rate"] for x in c], ("--" if mode == Mode.OPEN else "-") + "o", label=label
         )
         ax.fill_between(
             d,
@@ -265,11 +266,11 @@ def plot(rows, path: Path) -> None:
     ax = axes[2]
     for (mode, H), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["delta"])
-        label = f"open loop (H = {H})" if mode == "open" else f"closed loop, H = {H}"
+        label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
         ax.plot(
             [r["delta"] for r in rs],
             [r["metrics"]["cost"]["all"]["mean"] for r in rs],
-            ("--" if mode == "open" else "-") + "o",
+            ("--" if mode == Mode.OPEN else "-") + "o",
             label=label,
         )
     ax.set_xlabel("δ")

@@ -40,7 +40,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 import numpy as np
 
 from cpjax.planning.config import MPCConfig
-from cpjax.types import FAILED_VALUES, STATUS_DTYPE, Status
+from cpjax.types import FAILED_VALUES, STATUS_DTYPE, Mode, Status
 
 SLACK_TOL = 1e-3  # m: a plan "used slack" above this region violation
 #: the tolerance on the input bounds of an applied plan (rad, m/s²)
@@ -207,8 +207,8 @@ def checked_plan(planner, state, step: Step, spec: PlanSpec):
     u = np.asarray(u, np.float64)
     u = u.reshape(B, 2) if u.shape == (B, 1, 2) else u
     whole = (B, spec.T, 2)
-    if u.shape != (B, 2) and not (spec.mode == "open" and step.t == 0 and u.shape == whole):
-        also = f" or {whole} (the open loop's whole plan)" if spec.mode == "open" else ""
+    if u.shape != (B, 2) and not (spec.mode == Mode.OPEN and step.t == 0 and u.shape == whole):
+        also = f" or {whole} (the open loop's whole plan)" if spec.mode == Mode.OPEN else ""
         raise ValueError(
             f"{where} returned u of shape {u.shape}; expected {(B, 2)} (B, 2 inputs){also}."
         )

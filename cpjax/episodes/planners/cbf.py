@@ -34,7 +34,7 @@ import numpy as np
 from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
 from cpjax.episodes.planners.sampling import bicycle_rollout
 from cpjax.planning.config import MPCConfig
-from cpjax.types import STATUS_DTYPE, Status
+from cpjax.types import STATUS_DTYPE, Mode, Status
 
 #: the slack (m) the barrier rows are relaxed by, tried in order until the QP is feasible
 SLACK_LEVELS = (0.0, 1e-3, 1e-2, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, np.inf)
@@ -198,7 +198,7 @@ class CBFPlanner:
 
     def plan(self, state, step: Step):
         cfg, B = self.cfg, step.B
-        if state == "open":  # the filter forward on the model, on the predictions at t = 0
+        if state == Mode.OPEN:  # the filter forward on the model, on the predictions at t = 0
             x, us, slack, ok = step.x.copy(), [], np.zeros(B), np.ones(B, bool)
             for k in range(step.M):
                 Y0 = step.observed if k == 0 else step.Y[:, k - 1]

@@ -26,7 +26,7 @@ from cpjax.episodes.planners.base import SLACK_TOL, PlanReport, PlanSpec, Step, 
 from cpjax.episodes.plant import PLANTS
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.sqp import initial_inputs
-from cpjax.types import STATUS_DTYPE, Status
+from cpjax.types import STATUS_DTYPE, Mode, Status
 
 
 class IpoptSolvers:
@@ -115,7 +115,9 @@ class IpoptPlanner:
         plant = PLANTS.get(self.cfg)
         guess_u = np.stack([initial_inputs(self.cfg, x0[b], goal[b], T) for b in range(B)])
         guess_x = list(plant.rollout(x0, guess_u))
-        return IpoptState(list(guess_u), guess_x, [None] * B, [None] * B, [], spec.mode == "open")
+        return IpoptState(
+            list(guess_u), guess_x, [None] * B, [None] * B, [], spec.mode == Mode.OPEN
+        )
 
     def plan(self, state: IpoptState, step: Step) -> tuple[np.ndarray, IpoptState, PlanReport]:
         from cpjax.planning.reference_ipopt import shift_duals

@@ -31,7 +31,7 @@ from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.geometry import swept_terms
 from cpjax.planning.objective import mpc_cost
-from cpjax.types import STATUS_DTYPE, Status
+from cpjax.types import STATUS_DTYPE, Mode, Status
 
 
 def bicycle_rollout(cfg: MPCConfig, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -128,7 +128,7 @@ class SamplingPlanner:
         return len(self.offsets) * len(self.fractions) * len(self.accels)
 
     def init(self, B: int, x0, goal, T: int, spec: PlanSpec) -> SamplingState:
-        return SamplingState(None, spec.mode == "open")
+        return SamplingState(None, spec.mode == Mode.OPEN)
 
     def lattice(self, x: np.ndarray, goal: np.ndarray, M: int) -> np.ndarray:
         """Inputs f64[B, K, M, 2] of the lattice's candidates from states x f64[B, 4]."""

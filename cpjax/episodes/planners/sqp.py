@@ -26,7 +26,7 @@ from cpjax.planning.backends import OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.qp.shift import shift_qp
 from cpjax.planning.sqp import MPCProblem, QPWarmStart, seed_first_solves, solve_mpc_batch
-from cpjax.types import STATUS_DTYPE, USABLE
+from cpjax.types import STATUS_DTYPE, USABLE, Mode
 from cpjax.validate import check_int
 
 
@@ -96,7 +96,7 @@ class SQPPlanner:
         else:  # OSQP keeps each episode's warm-started workspace; threads need their own
             backends = [make_backend(self.solver, self.osqp) for _ in range(B)]
         pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
-        return SQPState([None] * B, [None] * B, backends, pool, spec.mode == "open")
+        return SQPState([None] * B, [None] * B, backends, pool, spec.mode == Mode.OPEN)
 
     def close(self, state: SQPState) -> None:
         if state.pool is not None:
