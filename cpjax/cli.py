@@ -346,14 +346,24 @@ def _reproduce_crowds(args: argparse.Namespace) -> int:
     from cpjax.studies.config import CrowdsConfig
     from cpjax.studies.crowds import CrowdsStudy
 
-    for flag in ("planner", "predictor", "test_episodes", "recordings"):
+    for flag in ("planner", "test_episodes", "recordings"):
         if getattr(args, flag):
             raise UsageError(f"--{flag.replace('_', '-')} is not an option of the crowds study.")
+    if args.predictor not in (None, "cv"):
+        raise UsageError(
+            f"--predictor {args.predictor}: the crowds study runs the cached Trajectron++ "
+            "forecasts (the default) or --predictor cv (constant velocity)."
+        )
     if args.config:
         cfg = _config_file(CrowdsConfig, args)
     else:
         cfg = CrowdsConfig.quick() if args.quick else CrowdsConfig()
-    over = {"forecasts": args.data, "solver": args.solver, "episodes": args.episodes}
+    over = {
+        "forecasts": args.data,
+        "solver": args.solver,
+        "episodes": args.episodes,
+        "predictor": args.predictor,
+    }
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
     if not cfg.forecasts:
         raise UsageError(

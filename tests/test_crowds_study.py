@@ -386,3 +386,46 @@ def test_the_studys_region_policies_are_the_named_ones_at_the_tables_level():
     other = CrowdsStudy(CrowdsConfig(protocol=short, online_delta=0.2, online_window=100))
     C0, _ = other._policy("aci", "zara1", cal).radii(other._policy("aci", "zara1", cal).init(1), 0)
     assert (C0[0] < table.C[0]).all()
+
+
+def test_the_crowd_predictor_is_named_and_a_wrong_one_refused():
+    from cpjax.episodes.crowd_runs import crowd_predictor
+    from cpjax.predictors import ConstantVelocity
+
+    assert isinstance(crowd_predictor("cv", None, None, None), ConstantVelocity)
+    with pytest.raises(ValueError, match=r"predictor must be one of \('trajectron\+\+', 'cv'\)"):
+        crowd_predictor("lstm", None, None, None)
+    with pytest.raises(ValueError, match="predictor"):
+        CrowdsConfig(predictor="lstm")
+    # the default predictor leaves the cells' ids as they were before the option
+    from cpjax.studies.crowds import cell_fields
+
+    assert "predictor" not in cell_fields(CrowdsConfig(), "protocol")
+    assert cell_fields(CrowdsConfig(predictor="cv"), "protocol")["predictor"] == "cv"
+
+
+@needs_data
+def test_constant_velocity_scores_of_crowd_runs_are_a_python_loops():
+    from cpjax.data.crowds import calibration_tasks, crowd_episodes, load_forecasts, scene_tracks
+    from cpjax.episodes.crowd_runs import scene_scores
+
+    fc = load_forecasts(ROOT, "zara1")
+    tracks = scene_tracks(fc)
+    Tm, Hm = 4, 3
+    tasks = calibration_tasks(tracks, 300, Tm, Hm, stride=41)[:4]
+    R = scene_scores(fc, tracks, tasks, Tm, Hm, chunk=3, predictor="cv")
+    ep = crowd_episodes(tracks, tasks, Tm, Hm)
+    pos, valid, t0 = np.asarray(ep.agents.pos, np.float64), ep.agents.valid, ep.agents.t0
+    for k in range(len(tasks)):
+        for t in range(Tm):
+            s = t0 + t
+            for kap in range(1, Hm + 1):
+                worst = 0.0
+                for j in range(pos.shape[2]):
+                    if not (valid[k, s, j] and valid[k, s + kap, j]):
+                        continue
+                    v = pos[k, s, j] - pos[k, s - 1, j] if valid[k, s - 1, j] else 0.0
+                    guess = pos[k, s, j] + kap * v
+                    worst = max(worst, float(np.linalg.norm(pos[k, s + kap, j] - guess)))
+                assert R[k, t, kap - 1] == pytest.approx(worst, abs=2e-5)
+    assert R.max() > 0.05  # pedestrians turn: CV is not exact

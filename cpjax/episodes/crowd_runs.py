@@ -106,6 +106,25 @@ def width(n: int, multiple: int = 16) -> int:
     return int(math.ceil(max(n, 1) / multiple) * multiple)
 
 
+#: the predictors a crowd run can use: the cached Trajectron++ forecasts, or cpjax's
+#: constant velocity on the replayed tracks (no training, no forecasts file needed)
+CROWD_PREDICTORS = ("trajectron++", "cv")
+
+
+def crowd_predictor(name: str, fc: Forecasts, episodes: CrowdEpisodes, tracks: SceneTracks):
+    """The predictor ``name`` (:data:`CROWD_PREDICTORS`) for the runs ``episodes`` of a
+    scene: the cached forecasts aligned with them, or constant velocity."""
+    if name == "trajectron++":
+        from cpjax.predictors.external import ExternalForecasts
+
+        return ExternalForecasts.for_episodes(fc, episodes, tracks)
+    if name == "cv":
+        from cpjax.predictors import ConstantVelocity
+
+        return ConstantVelocity()
+    raise ValueError(f"predictor must be one of {CROWD_PREDICTORS}; got {name!r}.")
+
+
 def scene_scores(
     fc: Forecasts,
     tracks: SceneTracks,
@@ -113,20 +132,21 @@ def scene_scores(
     T: int,
     H: int,
     chunk: int = 128,
+    predictor: str = "trajectron++",
 ) -> np.ndarray:
     """f32[K, T, H]: the position scores R_{t+κ|t} (the largest error over the present
-    pedestrians) of the cached forecasts ``fc`` on the runs ``tasks`` of ``tracks``,
-    ``chunk`` runs at a time."""
+    pedestrians) of ``predictor`` (the cached forecasts ``fc`` by default,
+    :func:`crowd_predictor`) on the runs ``tasks`` of ``tracks``, ``chunk`` runs at a
+    time."""
     from cpjax.conformal import calibration_scores
     from cpjax.data.crowds import crowd_episodes
-    from cpjax.predictors.external import ExternalForecasts
 
     chunk = check_int("chunk", chunk, 1)
     out = []
     for i in range(0, len(tasks), chunk):
         ep = crowd_episodes(tracks, list(tasks[i : i + chunk]), T, H)
         ep = pad_agents(ep, width(ep.agents.num_agents))
-        pred = ExternalForecasts.for_episodes(fc, ep, tracks)
+        pred = crowd_predictor(predictor, fc, ep, tracks)
         R, defined = calibration_scores(pred, ep.agents, T, H)
         if not np.all(defined):
             raise ValueError("a calibration run's forecast cells reach past its recording.")

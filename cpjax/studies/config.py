@@ -540,6 +540,9 @@ class CrowdsConfig:
       forecasts: the folder of the cached Trajectron++ forecasts
         (``trajectronpp_forecasts/``, one ``SCENE.npz`` per scene). Required: cpjax never
         assumes where the data live (``--data`` on the command line).
+      predictor: "trajectron++" (the cached forecasts) or "cv" (cpjax's constant
+        velocity on the same replayed tracks: the tracks still come from the forecasts
+        files), for the calibration scores and the runs alike.
       scenes: the scenes run (the protocol's nine runs are three per scene).
       calibration_scenes: a scene's table is calibrated on the runs of these scenes
         other than itself (leave one scene out: no test step is ever a calibration step).
@@ -591,6 +594,7 @@ class CrowdsConfig:
     """
 
     forecasts: str = ""
+    predictor: Literal["trajectron++", "cv"] = "trajectron++"
     scenes: tuple[str, ...] = CROWD_SCENES
     calibration_scenes: tuple[str, ...] = CROWD_SCENES
     protocol: CrowdProtocol = CrowdProtocol()
@@ -624,6 +628,7 @@ class CrowdsConfig:
     def __post_init__(self):
         if not self.scenes:
             raise ValueError("scenes must name at least one scene.")
+        check_choice("predictor", self.predictor, ("trajectron++", "cv"))
         for name in ("scenes", "calibration_scenes", "scale_scenes"):
             for s in getattr(self, name):
                 check_choice(name, s, CROWD_SCENES)

@@ -144,6 +144,8 @@ class CrowdsStudy(Study):
         raise NotImplementedError("the crowds study serves cached forecasts")
 
     def predictor(self, data: CrowdData, ctx: Context):
+        if self.config.predictor == "cv":
+            return None, {"name": "constant velocity (on the replayed tracks)"}
         info = {
             "name": "trajectron++ (cached forecasts)",
             "source": self.config.forecasts,
@@ -162,7 +164,9 @@ class CrowdsStudy(Study):
         for s in cfg.calibration_scenes:
             tr = data.tracks[s]
             tasks = calibration_tasks(tr, tr.num_steps, T, H, stride=cfg.cal_stride)
-            scores[s] = scene_scores(data.forecasts[s], tr, tasks, T, H, cfg.chunk)
+            scores[s] = scene_scores(
+                data.forecasts[s], tr, tasks, T, H, cfg.chunk, predictor=cfg.predictor
+            )
         tables, cal, sources, joint = {}, {}, {}, {}
         for s in cfg.scenes:
             others = [c for c in cfg.calibration_scenes if c != s]
@@ -232,11 +236,17 @@ class CrowdsStudy(Study):
         """Every policy of the config on the runs of (part, scene): per policy its
         BatchResult (chunks concatenated), its peers' metrics and its wall time."""
         from cpjax.data.crowds import crowd_episodes
-        from cpjax.episodes.crowd_runs import crowd_mpc, pad_agents, peer_metrics, scene_box, width
+        from cpjax.episodes.crowd_runs import (
+            crowd_mpc,
+            crowd_predictor,
+            pad_agents,
+            peer_metrics,
+            scene_box,
+            width,
+        )
         from cpjax.episodes.planners import SQPPlanner
         from cpjax.episodes.runner import Predictions, concatenate, run_episodes
         from cpjax.episodes.unicycle import pose_state
-        from cpjax.predictors.external import ExternalForecasts
 
         cfg, p = self.config, self.config.protocol
         tracks, fc = data.tracks[scene], data.forecasts[scene]
@@ -254,7 +264,7 @@ class CrowdsStudy(Study):
             ep = pad_agents(ep, width(ep.agents.num_agents))
             start = time.perf_counter()
             preds = Predictions.of(
-                ExternalForecasts.for_episodes(fc, ep, tracks), ep.agents, cfg.T, cfg.H
+                crowd_predictor(cfg.predictor, fc, ep, tracks), ep.agents, cfg.T, cfg.H
             )
             share = (time.perf_counter() - start) / len(cfg.policies)
             for name in cfg.policies:
@@ -341,6 +351,8 @@ def cell_fields(cfg: CrowdsConfig, part: str) -> dict[str, Any]:
     number of at-scale runs keeps them."""
     d = cfg.to_dict()
     d.pop("scale_scenes")  # which scenes run at scale does not change a scene's cells
+    if d["predictor"] == "trajectron++":
+        del d["predictor"]  # the default: cells from before the option keep their ids
     if part == "protocol":
         for k in SCALE_FIELDS:
             d.pop(k)
