@@ -178,6 +178,7 @@ class _Episode:
     verdict: str
     episodes: int
     H: int
+    C: np.ndarray  # f[T, H] the radii it planned with (a region policy's, else the table's)
 
 
 def _episode(scene: Scene, result, e: int) -> _Episode:
@@ -199,6 +200,7 @@ def _episode(scene: Scene, result, e: int) -> _Episode:
         verdict_of(result, scene.table).value.value,
         result.B,
         int(result.H or scene.table.H),
+        np.asarray(scene.table.C if result.C_used is None else result.C_used[e], np.float64),
     )
 
 
@@ -210,8 +212,8 @@ def _predicted(scene: Scene, ep: _Episode, t: int, e: int):
     t = min(t, T - 1)
     if ep.mode == Mode.CLOSED:
         n = max(min(T - t, ep.H, scene.table.H), 1)
-        return scene.preds.pred[t, :n, :, :, e], scene.table.C[t, :n]
-    return scene.preds.pred[0, t:T, :, :, e], scene.table.C[0, t:T]
+        return scene.preds.pred[t, :n, :, :, e], ep.C[t, :n]
+    return scene.preds.pred[0, t:T, :, :, e], ep.C[0, t:T]
 
 
 def _draw_road(ax, road, box) -> None:

@@ -279,13 +279,32 @@ class CrowdsStudy(Study):
                 parts[name].append(r)
                 peers[name].append(peer_metrics(r, ep, p, offset))
             ctx.log("%s/%s: %d of %d runs", part, scene, min(i + cfg.chunk, len(tasks)), len(tasks))
+        drawn = (ep, preds) if len(tasks) <= cfg.chunk else None  # one chunk: drawable
         out = {}
         for name in cfg.policies:
             r = concatenate(parts[name])
             r.wall_s = walls[name]
             pm = {k: np.concatenate([d[k] for d in peers[name]]) for k in peers[name][0]}
-            out[name] = (r, pm, mpc, tasks)
+            out[name] = (r, pm, mpc, tasks, drawn)
         return out
+
+    def record(self, part, scene, name, r, table, mpc, drawn, ctx) -> None:
+        """The cell's per-episode records for the report (:func:`record_cell`): the
+        numbers of every run and, where its runs were one chunk (the protocol's), the
+        scene at the closest approach of its worst runs, animated for the first policy's
+        worst run."""
+        from cpjax.report.record import record_cell
+
+        scene_obj = None
+        if drawn is not None and len({tuple(g) for g in drawn[0].goal}) == 1:
+            from cpjax.reproduce.figures import Scene
+
+            ep, preds = drawn
+            goal = tuple(float(g) for g in ep.goal[0])
+            tol = self.config.protocol.goal_tolerance
+            scene_obj = Scene(ep.agents, preds, table, goal, tol, tuple(mpc.box), None)
+        label = {"part": part, "scene": scene, "policy": name}
+        record_cell(ctx.out, label, r, table, scene_obj, gif=name == self.config.policies[0])
 
     def episodes(self, prep: Prepared, ctx: Context) -> CrowdCells:
         from cpjax.io import append_jsonl, read_jsonl
@@ -308,7 +327,7 @@ class CrowdsStudy(Study):
                     continue
                 with ctx.lap(f"{part}: {s}"):
                     runs = self.run_cell(part, s, data, cal, ctx)
-                for name, (r, pm, mpc, tasks) in runs.items():
+                for name, (r, pm, mpc, tasks, drawn) in runs.items():
                     table = cal.joint[s] if name == "joint" else cal.tables[s]
                     row = cell_row(part, s, name, r, pm, table, tasks)
                     row["id"] = ids[part, s, name]
@@ -316,13 +335,14 @@ class CrowdsStudy(Study):
                     row["mpc"] = {k: getattr(mpc, k) for k in ROBOT_FIELDS}
                     append_jsonl(jsonl, row)
                     done[row["id"]] = row
+                    self.record(part, s, name, r, table, mpc, drawn, ctx)
                     computed += 1
                     ctx.log("%s/%s/%s: %s", part, s, name, row["summary"]["verdict_line"])
         cells = [done[ids[k]] for k in ids]
         return CrowdCells(cells, computed)
 
     def figures(self, prep: Prepared, results: CrowdCells, ctx: Context) -> None:
-        pass  # the table is the result; the scene GIFs remain (docs/crowds.md)
+        pass  # the table is the result; each cell's runs are drawn by record()
 
     def report(self, prep: Prepared, results: CrowdCells, wall_s: float) -> Report:
         cfg, cal = self.config, prep.calibration
