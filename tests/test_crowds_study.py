@@ -346,7 +346,7 @@ def test_the_study_runs_the_protocol_and_at_scale_and_resumes(tmp_path):
     assert text.count("| zara1 | 100 |") == len(cfg.policies) and "At scale" in text
     npz = sorted((out / "episodes").glob("*.npz"))
     assert len(npz) == len(rows) and len(doc["records"]) == len(rows)
-    assert len(list((out / "episodes").glob("part-protocol*.png"))) == 2 * len(cfg.policies)
+    assert len(list((out / "episodes").glob("part-protocol*.png"))) == 2  # the reference's
     assert len(list((out / "episodes").glob("*.gif"))) == 1  # the first policy's worst run
     again = CrowdsStudy(cfg).run(out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0

@@ -98,6 +98,7 @@ def record_cell(
     scene=None,
     worst: int = WORST,
     gif: bool = True,
+    gif_dpi: int = 64,
 ) -> Path:
     """Save one cell's per-episode numbers (and, with a ``scene``, the figures of its
     ``worst`` episodes by margin) under ``out/episodes/``; returns the npz's path.
@@ -109,7 +110,7 @@ def record_cell(
       scene: a :class:`cpjax.reproduce.figures.Scene` of the same episodes (its ``table``
         the same), or None for numbers only.
       worst: how many of the worst episodes to keep timelines (and figures) of.
-      gif: also animate the worst episode.
+      gif: also animate the worst episode; gif_dpi: its resolution.
     """
     folder = Path(out) / RECORDS_DIR
     folder.mkdir(parents=True, exist_ok=True)
@@ -125,7 +126,7 @@ def record_cell(
             figs.episode_snapshot(scene, result, int(e), folder / png)
             anim = f"{slug}_e{int(e)}.gif" if gif and rank == 0 else ""
             if anim:
-                figs.episode_animation(scene, result, int(e), folder / anim)
+                figs.episode_animation(scene, result, int(e), folder / anim, dpi=gif_dpi)
             figures.append({"episode": int(e), "png": png, "gif": anim})
     dt = float(scene.test.dt) if scene is not None else float("nan")
     path = folder / f"{slug}.npz"

@@ -290,13 +290,15 @@ class CrowdsStudy(Study):
 
     def record(self, part, scene, name, r, table, mpc, drawn, ctx) -> None:
         """The cell's per-episode records for the report (:func:`record_cell`): the
-        numbers of every run and, where its runs were one chunk (the protocol's), the
-        scene at the closest approach of its worst runs, animated for the first policy's
-        worst run."""
+        numbers of every run and, for the first policy where its runs were one chunk (the
+        protocol's), the scene at the closest approach of its two worst runs and an
+        animation of the worst (the drawings are kept to the reference policy: each
+        crowd GIF is about 0.4 MB, and the report embeds them)."""
         from cpjax.report.record import record_cell
 
+        first = name == self.config.policies[0]
         scene_obj = None
-        if drawn is not None and len({tuple(g) for g in drawn[0].goal}) == 1:
+        if first and drawn is not None and len({tuple(g) for g in drawn[0].goal}) == 1:
             from cpjax.reproduce.figures import Scene
 
             ep, preds = drawn
@@ -304,7 +306,7 @@ class CrowdsStudy(Study):
             tol = self.config.protocol.goal_tolerance
             scene_obj = Scene(ep.agents, preds, table, goal, tol, tuple(mpc.box), None)
         label = {"part": part, "scene": scene, "policy": name}
-        record_cell(ctx.out, label, r, table, scene_obj, gif=name == self.config.policies[0])
+        record_cell(ctx.out, label, r, table, scene_obj, worst=2, gif=first, gif_dpi=48)
 
     def episodes(self, prep: Prepared, ctx: Context) -> CrowdCells:
         from cpjax.io import append_jsonl, read_jsonl
