@@ -12,9 +12,9 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "cpjax"
 
-# a layer may not import the layers that consume it (studies/ and reproduce/ are the top
-# layer, below only the command line)
-TOP = ("cpjax.studies", "cpjax.reproduce", "cpjax.cli")
+# a layer may not import the layers that consume it (studies/ are the top layer, below
+# only the command line; plots/ draws for the studies and the report)
+TOP = ("cpjax.studies", "cpjax.cli")
 FORBIDDEN = {
     "cpjax.planning": ("cpjax.episodes", *TOP, "cpjax.predictors"),
     "cpjax.conformal": ("cpjax.episodes", "cpjax.planning", *TOP),
@@ -23,6 +23,7 @@ FORBIDDEN = {
     "cpjax.data": ("cpjax.episodes", "cpjax.planning", *TOP),
     "cpjax.sim": ("cpjax.episodes", "cpjax.planning", *TOP),
     "cpjax.studies": ("cpjax.cli",),
+    "cpjax.plots": (*TOP, "cpjax.report"),
 }
 
 
@@ -112,6 +113,13 @@ def test_no_import_circle_in_cpjax():
     assert not circles, "import circles (each a set of modules that import one another): " + (
         "; ".join(" <-> ".join(c) for c in circles)
     )
+
+
+def test_plots_have_one_home():
+    assert not (PKG / "reproduce").exists(), "cpjax/reproduce/ is gone: figures live in plots/"
+    for name, path in MODULES:  # no study draws its own figure
+        if name.startswith("cpjax.studies"):
+            assert "matplotlib" not in path.read_text(), f"{path.name} draws: move it to plots/"
 
 
 def test_the_circle_finder_finds_a_circle_and_passes_a_chain():

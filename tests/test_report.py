@@ -32,9 +32,9 @@ def tiny(tmp_path_factory):
     from cpjax.episodes import Predictions, run_episodes
     from cpjax.episodes.metrics import summarize
     from cpjax.planning.config import MPCConfig
+    from cpjax.plots import figures as figs
     from cpjax.predictors import ConstantVelocity
     from cpjax.provenance import provenance, write_json
-    from cpjax.reproduce import figures as figs
     from cpjax.sim.synthetic import WalkerConfig, random_walkers
 
     out = tmp_path_factory.mktemp("tiny") / "scenario1_tiny"
@@ -142,8 +142,8 @@ def test_each_verdict_has_its_badge_and_colour_and_an_unknown_one_still_renders(
     """A CERTIFIED cell gets its own badge and chart colour, the legend names the four
     verdicts, and a verdict this version does not know renders grey instead of failing."""
     from cpjax.episodes.safety import Verdict
+    from cpjax.plots.charts import UNKNOWN_COLOUR, VERDICT_COLOURS
     from cpjax.provenance import write_json
-    from cpjax.report.charts import UNKNOWN_COLOUR, VERDICT_COLOURS
 
     out = tmp_path / "study"
     shutil.copytree(tiny["out"], out)
@@ -208,7 +208,7 @@ def test_cell_slugs_are_file_names_and_distinct():
 
 def test_closest_approach_is_where_the_continuous_margin_is_smallest(rng):
     from cpjax.episodes.safety import continuous_margin
-    from cpjax.reproduce.figures import DENSE, closest_approach
+    from cpjax.plots.figures import DENSE, closest_approach
 
     for _ in range(20):
         x = np.cumsum(rng.normal(0, 0.4, (T + 1, 4)), axis=0)
@@ -276,8 +276,8 @@ def test_committed_reports_are_small_and_self_contained(name):
 def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_path):
     from cpjax.episodes.sweep import run_sweep
     from cpjax.planning.config import MPCConfig
+    from cpjax.plots.figures import Scene
     from cpjax.predictors import ConstantVelocity
-    from cpjax.reproduce.figures import Scene
     from cpjax.sim.synthetic import WalkerConfig, random_walkers
 
     walkers = WalkerConfig(num_agents=2, num_steps=10 + T + 1, t0=10, arena=4.0)

@@ -29,7 +29,7 @@ import numpy as np
 
 from cpjax._version import __version__
 from cpjax.io import atomic_write_text
-from cpjax.report import charts
+from cpjax.plots import charts
 from cpjax.report.study import Cell, Study, last_commit, load
 
 REPORT_NAME = "report.html"

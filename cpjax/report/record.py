@@ -16,7 +16,7 @@ results folder's ``episodes/``:
   it too (``records`` in metrics.json, ``record`` in a sweep row), and the report refuses
   a record whose digest, or whose numbers (:func:`record_differences`), disagree with
   them, naming the file;
-* when a :class:`~cpjax.reproduce.figures.Scene` is given, ``<slug>_e<k>.png`` for each of
+* when a :class:`~cpjax.plots.figures.Scene` is given, ``<slug>_e<k>.png`` for each of
   the worst episodes (the scene at its closest approach) and ``<slug>_e<k>.gif`` for the
   worst one.
 
@@ -107,7 +107,7 @@ def record_cell(
       out: the study's results folder.
       label: the cell's label, as the report reads it (module docstring).
       result: the cell's BatchResult; table: the RegionTable it planned with.
-      scene: a :class:`cpjax.reproduce.figures.Scene` of the same episodes (its ``table``
+      scene: a :class:`cpjax.plots.figures.Scene` of the same episodes (its ``table``
         the same), or None for numbers only.
       worst: how many of the worst episodes to keep timelines (and figures) of.
       gif: also animate the worst episode; gif_dpi: its resolution.
@@ -119,7 +119,7 @@ def record_cell(
     picked = worst_episodes(arrays["margin"], worst)
     figures = []
     if scene is not None:
-        from cpjax.reproduce import figures as figs
+        from cpjax.plots import figures as figs
 
         for rank, e in enumerate(picked):
             png = f"{slug}_e{int(e)}.png"

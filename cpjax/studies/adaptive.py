@@ -212,7 +212,14 @@ class AdaptiveStudy(Scenario1Study):
         return AdaptiveCells(cells, computed, described, paired_violations(cfg, ctx.out))
 
     def figures(self, prep: Prepared, cells: AdaptiveCells, ctx: Context) -> None:
-        plot(self.config, cells.cells, ctx.out / "adaptive.png")
+        from cpjax.plots.studies import adaptive_bars
+
+        cfg = self.config
+        conditions = [c.name for c in cfg.conditions]
+        adaptive_bars(
+            conditions, cfg.planners, LABELS, cfg.base.delta, cfg.base.T, cells.cells,
+            ctx.out / "adaptive.png",
+        )  # fmt: skip
 
     def report(self, prep: Prepared, cells: AdaptiveCells, wall_s: float) -> Report:
         cfg = self.config
@@ -299,46 +306,3 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, pair
     for r in cells:
         lines.append(reason_line(f"{r['condition']}, {LABELS[r['planner']]}", r["metrics"]))
     return "\n".join(lines) + "\n"
-
-
-def plot(cfg: AdaptiveConfig, cells, path: Path) -> None:
-    """Violation rate, one-step miscoverage and cost per planner across conditions."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cpjax.io import save_figure
-
-    conds = [c.name for c in cfg.conditions]
-    x = np.arange(len(conds))
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    width = 0.8 / len(cfg.planners)
-    for i, p in enumerate(cfg.planners):
-        rows = {r["condition"]: r for r in cells if r["planner"] == p}
-        ms = [rows[c]["metrics"] for c in conds]
-        off = x - 0.4 + width * (i + 0.5)
-        for ax, get in (
-            (axes[0], lambda m: m["violations"]),
-            (axes[1], lambda m: m["miscoverage_used"]["one_step"]),
-        ):
-            rate = np.array([get(m)["rate"] for m in ms])
-            lo = np.array([get(m)["ci95"][0] for m in ms])
-            hi = np.array([get(m)["ci95"][1] for m in ms])
-            ax.bar(off, rate, width, label=LABELS[p], yerr=[rate - lo, hi - rate], capsize=2)
-        axes[2].bar(off, [m["cost"]["all"]["mean"] for m in ms], width, label=LABELS[p])
-    axes[0].axhline(cfg.base.delta, color="k", ls=":", label="δ (the bound)")
-    axes[0].set_title("violation rate (continuous margin, 95 % CI)")
-    axes[1].axhline(cfg.base.delta / cfg.base.T, color="k", ls=":", label="target δ/T")
-    axes[1].set_title("one-step miscoverage of the radii used")
-    axes[1].set_yscale("symlog", linthresh=1e-3)
-    axes[2].set_title("mean cost J = Σ v²")
-    lo = min(m["metrics"]["cost"]["all"]["mean"] for m in cells)
-    axes[2].set_ylim(0.95 * lo, None)
-    for ax in axes:
-        ax.set_xticks(x, conds, fontsize=8)
-    axes[0].legend(fontsize=7)
-    axes[1].legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)

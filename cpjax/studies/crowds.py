@@ -299,7 +299,7 @@ class CrowdsStudy(Study):
         first = name == self.config.policies[0]
         scene_obj = None
         if first and drawn is not None and len({tuple(g) for g in drawn[0].goal}) == 1:
-            from cpjax.reproduce.figures import Scene
+            from cpjax.plots.figures import Scene
 
             ep, preds = drawn
             goal = tuple(float(g) for g in ep.goal[0])

@@ -78,7 +78,7 @@ def replay(
     from cpjax import configfile
     from cpjax.episodes.runner import Predictions
     from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells
-    from cpjax.reproduce import figures as figs
+    from cpjax.plots import figures as figs
     from cpjax.studies.base import Context, Laps, Prepared
     from cpjax.studies.cache import StudyCache
     from cpjax.studies.config import SweepConfig

@@ -185,7 +185,7 @@ class Scenario1Study(Study):
 
     def figures(self, prep: Prepared, runs: Scenario1Runs, ctx: Context) -> None:
         """Fig. 2 (score histograms with C lines), Fig. 3 (snapshots) and the GIF."""
-        from cpjax.reproduce import figures as figs
+        from cpjax.plots import figures as figs
 
         cfg, cal = self.config, prep.calibration
         test, table, out = prep.data.test, cal.table, ctx.out

@@ -177,7 +177,7 @@ class Scenario2Study(Study):
 
     def figures(self, prep: Prepared, run: Scenario2Run, ctx: Context) -> None:
         """Fig. 5: snapshots of the closed loop."""
-        from cpjax.reproduce import figures as figs
+        from cpjax.plots import figures as figs
 
         cfg = self.config
         figs.snapshots(

@@ -139,8 +139,8 @@ class ShiftStudy(Scenario1Study):
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
         from cpjax.io import append_jsonl, read_jsonl
+        from cpjax.plots import figures as figs
         from cpjax.report.record import record_cell
-        from cpjax.reproduce import figures as figs
 
         cfg, b, table = self.config, self.config.base, prep.calibration.table
         jsonl = ctx.out / "cells.jsonl"
@@ -219,7 +219,14 @@ class ShiftStudy(Scenario1Study):
         return ShiftCells(cells, computed)
 
     def figures(self, prep: Prepared, cells: ShiftCells, ctx: Context) -> None:
-        plot(self.config, cells.cells, ctx.out / "shift.png")
+        from cpjax.plots.studies import shift_panels
+
+        cfg = self.config
+        levels = [lv.name for lv in cfg.levels]
+        shift_panels(
+            levels, CONTROLLERS, label_of, cfg.base.delta, cfg.base.mpc.eps, cells.cells,
+            ctx.out / "shift.png",
+        )  # fmt: skip
 
     def report(self, prep: Prepared, cells: ShiftCells, wall_s: float) -> Report:
         cfg, pinfo = self.config, prep.predictor_info
@@ -356,47 +363,3 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
     for row in cells:
         lines.append(reason_line(f"{row['level']}, {label_of(row['controller'])}", row["metrics"]))
     return "\n".join(lines) + "\n"
-
-
-def plot(cfg: ShiftConfig, cells, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cpjax.io import save_figure
-
-    names = [lv.name for lv in cfg.levels]
-    x = np.arange(len(names))
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
-    order = list(CONTROLLERS) + sorted({r["controller"] for r in cells} - set(CONTROLLERS))
-    ctrls = sorted({r["controller"] for r in cells}, key=order.index)
-    width = 0.8 / len(ctrls)
-    for panel, key in ((0, "coverage_event"), (1, "violations")):
-        ax = axes[panel]
-        for i, c in enumerate(ctrls):
-            rows = [
-                next(r for r in cells if r["level"] == n and r["controller"] == c) for n in names
-            ]
-            est = [r["metrics"][key] for r in rows]
-            rate = np.array([e["rate"] for e in est])
-            lo = np.array([e["ci95"][0] for e in est])
-            hi = np.array([e["ci95"][1] for e in est])
-            xs = x + (i - (len(ctrls) - 1) / 2) * width
-            ax.errorbar(
-                xs, rate, yerr=[rate - lo, hi - rate], fmt="o", capsize=3, label=label_of(c)
-            )
-        if key == "coverage_event":
-            ax.axhline(1 - cfg.base.delta, color="k", ls=":", label="guarantee 1 − δ")
-            ax.set_ylabel("episodes inside the theorem's coverage event")
-            ax.set_title("coverage of the controller's event (95 % CI)")
-        else:
-            ax.axhline(cfg.base.delta, color="k", ls=":", label="δ")
-            ax.set_ylabel(f"violation rate at ε = {cfg.base.mpc.eps:g} m")
-            ax.set_title("violations, continuous margin (95 % CI)")
-        ax.set_xticks(x, names, fontsize=8)
-        ax.set_xlabel("test distribution")
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)

@@ -6,12 +6,10 @@ The markdown table and the plot are written from all cells at the end."""
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cpjax.io import save_figure
 from cpjax.studies.base import Context, Prepared, Report
 from cpjax.studies.config import Scenario1Config, SweepConfig
 from cpjax.studies.scenario1 import Scenario1Study
@@ -52,8 +50,8 @@ class SweepStudy(Scenario1Study):
 
     def episodes(self, prep: Prepared, ctx: Context) -> SweepCells:
         from cpjax.episodes.sweep import read_cells, run_sweep
+        from cpjax.plots import figures as figs
         from cpjax.report.record import record_cell, record_ref
-        from cpjax.reproduce import figures as figs
 
         cfg = self.scenario
         jsonl = ctx.out / JSONL
@@ -113,7 +111,9 @@ class SweepStudy(Scenario1Study):
         return SweepCells(rows, resumed, ablation)
 
     def figures(self, prep: Prepared, cells: SweepCells, ctx: Context) -> None:
-        plot(cells.rows, ctx.out / "scenario1_delta_H.png")
+        from cpjax.plots.studies import sweep_panels
+
+        sweep_panels(cells.rows, ctx.out / "scenario1_delta_H.png")
 
     def report(self, prep: Prepared, cells: SweepCells, wall_s: float) -> Report:
         doc = {
@@ -212,70 +212,3 @@ def _ablation_md(rows, ablation) -> list[str]:
             f"{m['verdict']['value']} / {m_s['verdict']['value']} |"
         )
     return out
-
-
-def plot(rows, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 3, figsize=(14, 4.0))
-    groups: dict[tuple, list] = {}
-    for r in rows:
-        groups.setdefault((r["mode"], r["H"]), []).append(r)
-    ax = axes[0]
-    for (mode, H), rs in sorted(groups.items()):
-        rs = sorted(rs, key=lambda r: r["delta"])
-        d = np.array([r["delta"] for r in rs])
-        v = [r["metrics"]["violations"] for r in rs]
-        rate = np.array([x["rate"] for x in v])
-        lo = np.array([x["ci95"][0] for x in v])
-        hi = np.array([x["ci95"][1] for x in v])
-        label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
-        (line,) = ax.plot(d, rate, ("--" if mode == Mode.OPEN else "-") + "o", label=label)
-        ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
-    ds = sorted({r["delta"] for r in rows})
-    ax.plot(ds, ds, "k:", label="y = δ (the bound)")
-    ax.set_xlabel("δ")
-    ax.set_ylabel("violation rate (95 % CI band)")
-    ax.set_title("violations (continuous margin)")
-    ax.legend(fontsize=7)
-    ax = axes[1]
-    for (mode, H), rs in sorted(groups.items()):
-        rs = sorted(rs, key=lambda r: r["delta"])
-        key = "joint_t0" if mode == Mode.OPEN else "one_step"
-        c = [r["metrics"]["coverage"][key] for r in rs]
-        d = [r["delta"] for r in rs]
-        label = "open loop, t = 0 event" if mode == Mode.OPEN else f"closed loop H = {H}, one-step"
-        (line,) = ax.plot(
-            d, [x["rate"] for x in c], ("--" if mode == Mode.OPEN else "-") + "o", label=label
-        )
-        ax.fill_between(
-            d,
-            [x["ci95"][0] for x in c],
-            [x["ci95"][1] for x in c],
-            color=line.get_color(),
-            alpha=0.15,
-        )
-    ax.plot(ds, [1 - x for x in ds], "k:", label="guarantee 1 − δ")
-    ax.set_xlabel("δ")
-    ax.set_ylabel("coverage of the theorem's event")
-    ax.set_title("coverage event (95 % CI band)")
-    ax.legend(fontsize=7)
-    ax = axes[2]
-    for (mode, H), rs in sorted(groups.items()):
-        rs = sorted(rs, key=lambda r: r["delta"])
-        label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
-        ax.plot(
-            [r["delta"] for r in rs],
-            [r["metrics"]["cost"]["all"]["mean"] for r in rs],
-            ("--" if mode == Mode.OPEN else "-") + "o",
-            label=label,
-        )
-    ax.set_xlabel("δ")
-    ax.set_ylabel("mean J = Σ v² (all episodes)")
-    ax.set_title("cost")
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)

@@ -36,7 +36,7 @@ ROBOT, PLAN, AGENT, PRED, REGION, GOAL, CLOSEST = (
 # scenario 2's intersection: road, sidewalks, crosswalks (face, edge)
 SURFACES = {"road": ("#d9d9d9", "none"), "sidewalk": ("#eadfc4", "#c9b88f")}
 CROSSWALK = ("white", "#9a9a9a")
-# the intersection simulator's name for its recordings (cpjax.reproduce.scenario2)
+# the intersection simulator's name for its recordings (cpjax.studies.scenario2)
 INTERSECTION_SOURCE = "intersection simulator"
 DENSE = 201  # points per interval where the closest approach is located
 

@@ -1,0 +1,190 @@
+"""The study-level panels (:mod:`cpjax.plots`): each draws the cells' metrics as the
+study wrote them, with the labels and levels passed in, and saves a PNG."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from cpjax.types import Mode
+
+
+def sweep_panels(rows, path: Path) -> None:
+    """The δ × H sweep's three panels against δ, one line per (mode, H): the violation
+    rate, the coverage of the theorem's event and the mean cost, with 95 % bands (rows:
+    the sweep's cells, each with mode, H, delta and metrics)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.0))
+    groups: dict[tuple, list] = {}
+    for r in rows:
+        groups.setdefault((r["mode"], r["H"]), []).append(r)
+    ax = axes[0]
+    for (mode, H), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["delta"])
+        d = np.array([r["delta"] for r in rs])
+        v = [r["metrics"]["violations"] for r in rs]
+        rate = np.array([x["rate"] for x in v])
+        lo = np.array([x["ci95"][0] for x in v])
+        hi = np.array([x["ci95"][1] for x in v])
+        label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
+        (line,) = ax.plot(d, rate, ("--" if mode == Mode.OPEN else "-") + "o", label=label)
+        ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
+    ds = sorted({r["delta"] for r in rows})
+    ax.plot(ds, ds, "k:", label="y = δ (the bound)")
+    ax.set_xlabel("δ")
+    ax.set_ylabel("violation rate (95 % CI band)")
+    ax.set_title("violations (continuous margin)")
+    ax.legend(fontsize=7)
+    ax = axes[1]
+    for (mode, H), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["delta"])
+        key = "joint_t0" if mode == Mode.OPEN else "one_step"
+        c = [r["metrics"]["coverage"][key] for r in rs]
+        d = [r["delta"] for r in rs]
+        label = "open loop, t = 0 event" if mode == Mode.OPEN else f"closed loop H = {H}, one-step"
+        (line,) = ax.plot(
+            d, [x["rate"] for x in c], ("--" if mode == Mode.OPEN else "-") + "o", label=label
+        )
+        ax.fill_between(
+            d,
+            [x["ci95"][0] for x in c],
+            [x["ci95"][1] for x in c],
+            color=line.get_color(),
+            alpha=0.15,
+        )
+    ax.plot(ds, [1 - x for x in ds], "k:", label="guarantee 1 − δ")
+    ax.set_xlabel("δ")
+    ax.set_ylabel("coverage of the theorem's event")
+    ax.set_title("coverage event (95 % CI band)")
+    ax.legend(fontsize=7)
+    ax = axes[2]
+    for (mode, H), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["delta"])
+        label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
+        ax.plot(
+            [r["delta"] for r in rs],
+            [r["metrics"]["cost"]["all"]["mean"] for r in rs],
+            ("--" if mode == Mode.OPEN else "-") + "o",
+            label=label,
+        )
+    ax.set_xlabel("δ")
+    ax.set_ylabel("mean J = Σ v² (all episodes)")
+    ax.set_title("cost")
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def shift_panels(
+    levels: Sequence[str],
+    controllers: Sequence[str],
+    label_of: Callable[[str], str],
+    delta: float,
+    eps: float,
+    cells,
+    path: Path,
+) -> None:
+    """The shift study's two panels per test distribution (``levels``, in order): the
+    coverage of each controller's event and its violation rate at ``eps``, with 95 %
+    intervals; ``controllers`` gives the order of the known ones (others follow, sorted)
+    and ``label_of`` their names."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    names = list(levels)
+    x = np.arange(len(names))
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.2))
+    order = list(controllers) + sorted({r["controller"] for r in cells} - set(controllers))
+    ctrls = sorted({r["controller"] for r in cells}, key=order.index)
+    width = 0.8 / len(ctrls)
+    for panel, key in ((0, "coverage_event"), (1, "violations")):
+        ax = axes[panel]
+        for i, c in enumerate(ctrls):
+            rows = [
+                next(r for r in cells if r["level"] == n and r["controller"] == c) for n in names
+            ]
+            est = [r["metrics"][key] for r in rows]
+            rate = np.array([e["rate"] for e in est])
+            lo = np.array([e["ci95"][0] for e in est])
+            hi = np.array([e["ci95"][1] for e in est])
+            xs = x + (i - (len(ctrls) - 1) / 2) * width
+            ax.errorbar(
+                xs, rate, yerr=[rate - lo, hi - rate], fmt="o", capsize=3, label=label_of(c)
+            )
+        if key == "coverage_event":
+            ax.axhline(1 - delta, color="k", ls=":", label="guarantee 1 − δ")
+            ax.set_ylabel("episodes inside the theorem's coverage event")
+            ax.set_title("coverage of the controller's event (95 % CI)")
+        else:
+            ax.axhline(delta, color="k", ls=":", label="δ")
+            ax.set_ylabel(f"violation rate at ε = {eps:g} m")
+            ax.set_title("violations, continuous margin (95 % CI)")
+        ax.set_xticks(x, names, fontsize=8)
+        ax.set_xlabel("test distribution")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def adaptive_bars(
+    conditions: Sequence[str],
+    policies: Sequence[str],
+    labels: Mapping[str, str],
+    delta: float,
+    T: int,
+    cells,
+    path: Path,
+) -> None:
+    """Violation rate, one-step miscoverage and cost per planner across conditions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    conds = list(conditions)
+    x = np.arange(len(conds))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    width = 0.8 / len(policies)
+    for i, p in enumerate(policies):
+        rows = {r["condition"]: r for r in cells if r["planner"] == p}
+        ms = [rows[c]["metrics"] for c in conds]
+        off = x - 0.4 + width * (i + 0.5)
+        for ax, get in (
+            (axes[0], lambda m: m["violations"]),
+            (axes[1], lambda m: m["miscoverage_used"]["one_step"]),
+        ):
+            rate = np.array([get(m)["rate"] for m in ms])
+            lo = np.array([get(m)["ci95"][0] for m in ms])
+            hi = np.array([get(m)["ci95"][1] for m in ms])
+            ax.bar(off, rate, width, label=labels[p], yerr=[rate - lo, hi - rate], capsize=2)
+        axes[2].bar(off, [m["cost"]["all"]["mean"] for m in ms], width, label=labels[p])
+    axes[0].axhline(delta, color="k", ls=":", label="δ (the bound)")
+    axes[0].set_title("violation rate (continuous margin, 95 % CI)")
+    axes[1].axhline(delta / T, color="k", ls=":", label="target δ/T")
+    axes[1].set_title("one-step miscoverage of the radii used")
+    axes[1].set_yscale("symlog", linthresh=1e-3)
+    axes[2].set_title("mean cost J = Σ v²")
+    lo = min(m["metrics"]["cost"]["all"]["mean"] for m in cells)
+    axes[2].set_ylim(0.95 * lo, None)
+    for ax in axes:
+        ax.set_xticks(x, conds, fontsize=8)
+    axes[0].legend(fontsize=7)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
