@@ -553,11 +553,8 @@ def _add_executor_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    # the defaults come from the config dataclasses (cheap modules: no training, no solver)
-    from cpjax.predictors.config import TrainConfig
-    from cpjax.studies.config import EvaluateConfig, SweepConfig
-
-    train_defaults, ev_defaults, sweep_defaults = TrainConfig(), EvaluateConfig(), SweepConfig()
+    """The ``cpjax`` command line: one ``add_<command>_parser`` per command (their defaults
+    come from the config dataclasses: cheap modules, no training, no solver)."""
     p = _Parser(
         prog="cpjax",
         description="Safe planning among moving agents with conformal prediction (JAX).",
@@ -566,6 +563,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
+    add_data_parser(sub)
+    add_calibrate_parser(sub)
+    add_train_parser(sub)
+    add_reproduce_parser(sub)
+    add_sweep_parser(sub)
+    add_replay_parser(sub)
+    add_report_parser(sub)
+    add_evaluate_parser(sub)
+    return p
+
+
+def add_data_parser(sub) -> None:
+    """The ``data`` command's arguments."""
     data = sub.add_parser("data", help="generate or convert trajectory data")
     dsub = data.add_subparsers(dest="source", metavar="SOURCE", required=True)
     syn = dsub.add_parser("synthetic", help="random walkers (no interaction), for testing")
@@ -621,6 +631,9 @@ def build_parser() -> argparse.ArgumentParser:
     eth.add_argument("--out", required=True, help="output .npz path")
     eth.set_defaults(func=_cmd_data_ethucy)
 
+
+def add_calibrate_parser(sub) -> None:
+    """The ``calibrate`` command's arguments."""
     cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
     cal.add_argument("--data", required=True, help="calibration recordings (.npz)")
     cal.add_argument("--test", help="optional test recordings (.npz) to report coverage")
@@ -634,6 +647,12 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--out", help="write the table (and coverage) as JSON")
     cal.set_defaults(func=_cmd_calibrate)
 
+
+def add_train_parser(sub) -> None:
+    """The ``train`` command's arguments."""
+    from cpjax.predictors.config import TrainConfig
+
+    train_defaults = TrainConfig()
     tr = sub.add_parser("train", help="train an LSTM or social LSTM predictor")
     tr.add_argument("--data", required=True, help="recordings (.npz)")
     tr.add_argument("--model", choices=["lstm", "social_lstm"], default="lstm")
@@ -654,6 +673,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
+
+def add_reproduce_parser(sub) -> None:
+    """The ``reproduce`` command's arguments."""
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
     rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds"])
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
@@ -689,6 +711,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 
+
+def add_sweep_parser(sub) -> None:
+    """The ``sweep`` command's arguments."""
+    from cpjax.studies.config import SweepConfig
+
+    sweep_defaults = SweepConfig()
     sw = sub.add_parser("sweep", help="scenario-1 sweep over δ and H (resumable JSONL)")
     sw.add_argument("--quick", action="store_true", help="the reduced data of --quick")
     sw.add_argument(
@@ -719,6 +747,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
 
+
+def add_replay_parser(sub) -> None:
+    """The ``replay`` command's arguments."""
     rl = sub.add_parser("replay", help="draw or animate one episode of a sweep cell")
     rl.add_argument("results_dir", help="the results folder of cpjax sweep")
     rl.add_argument(
@@ -733,6 +764,9 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--quiet", action="store_true")
     rl.set_defaults(func=_cmd_replay)
 
+
+def add_report_parser(sub) -> None:
+    """The ``report`` command's arguments."""
     rp = sub.add_parser("report", help="one self-contained HTML page of a study's results")
     rp.add_argument("results_dir", help="a results folder of reproduce, sweep or the shift study")
     rp.add_argument(
@@ -745,6 +779,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--height", type=_positive_int, default=1000, help="screenshot height (px)")
     rp.set_defaults(func=_cmd_report)
 
+
+def add_evaluate_parser(sub) -> None:
+    """The ``evaluate`` command's arguments."""
+    from cpjax.studies.config import EvaluateConfig
+
+    ev_defaults = EvaluateConfig()
     ev = sub.add_parser("evaluate", help="calibrate, then run MPC episodes on test recordings")
     ev.add_argument("--cal", required=True, help="calibration recordings (.npz)")
     ev.add_argument("--test", required=True, help="test recordings (.npz), one episode each")
@@ -782,7 +822,6 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default=None, help="metrics JSON to write")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
-    return p
 
 
 def _default_out(args: argparse.Namespace) -> str:
