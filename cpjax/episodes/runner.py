@@ -361,7 +361,7 @@ def run_episodes(
     planner = as_planner(planner, solver=solver, osqp=osqp, workers=workers)
     mode = Mode.of(mode)
     x0, goal, T, H = _check_inputs(planner.cfg, table, episodes, x0, goal, mode, H)
-    B, N = episodes.num_recordings, episodes.num_agents
+    B = episodes.num_recordings
     policy = check_policy(policy, table)
     _check_agents(mode, policy, reactive, predictions, executor, processes)
     if reactive is None and predictions is None:
@@ -375,6 +375,19 @@ def run_episodes(
         )
         merged.wall_s = time.perf_counter() - start
         return merged
+    return run_in_process(
+        planner, predictor, table, episodes, x0, goal, mode, T, H, predictions, policy,
+        reactive, progress, start,
+    )  # fmt: skip
+
+
+def run_in_process(
+    planner, predictor, table, episodes, x0, goal, mode, T, H, predictions, policy, reactive,
+    progress, start,
+) -> BatchResult:  # fmt: skip
+    """:func:`run_episodes` in this process, on checked inputs: the agents (replayed or
+    reactive), the open- or closed-loop driver, then the :class:`BatchResult`."""
+    B, N = episodes.num_recordings, episodes.num_agents
     if reactive is None:
         pred = predictions.pred
         if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
