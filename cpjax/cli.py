@@ -306,6 +306,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     if args.scenario == "crowds":
         return _reproduce_crowds(args)
+    if args.scenario in BASED_STUDIES:
+        return _reproduce_based(args)
     if args.data or args.episodes is not None:
         raise UsageError("--data and --episodes are for the crowds study.")
     if args.scenario == "scenario2":
@@ -331,6 +333,49 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     # main() holds the lock on the results folder already
     with _executor(args) as executor:
         doc = study(cfg).run(
+            out, args.cache, progress=not args.quiet, lock=False, executor=executor
+        )
+    print((Path(out) / "table.md").read_text())
+    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
+    return 0
+
+
+#: the studies on scenario 1's episodes that ``cpjax reproduce`` runs beside the two
+#: scenarios and the crowds: their config's ``base`` is a Scenario1Config and they take
+#: ``test_episodes``; whether ``cpjax report`` reads their folders
+BASED_STUDIES = {
+    "shift": ("ShiftConfig", "ShiftStudy", True),
+    "adaptive": ("AdaptiveConfig", "AdaptiveStudy", True),
+    "planners": ("PlannersConfig", "PlannersStudy", False),
+}
+
+
+def _reproduce_based(args: argparse.Namespace) -> int:
+    """``cpjax reproduce shift|adaptive|planners``: the study on scenario 1's episodes
+    (:data:`BASED_STUDIES`), its config from ``--config`` or the full / ``--quick`` one,
+    with ``--predictor`` (its base's) and ``--test-episodes``."""
+    import dataclasses
+
+    from cpjax import studies
+
+    for flag in ("planner", "data", "recordings", "solver"):
+        if getattr(args, flag):
+            raise UsageError(f"--{flag} is not an option of the {args.scenario} study.")
+    if args.episodes is not None:
+        raise UsageError("--episodes is for the crowds study (use --test-episodes).")
+    cfg_name, study_name, _ = BASED_STUDIES[args.scenario]
+    config_cls, study_cls = getattr(studies, cfg_name), getattr(studies, study_name)
+    if args.config:
+        cfg = _config_file(config_cls, args)
+    else:
+        cfg = config_cls.quick() if args.quick else config_cls()
+    if args.predictor:
+        cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
+    if args.test_episodes:
+        cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
+    out = _default_out(args)
+    with _executor(args) as executor:
+        doc = study_cls(cfg).run(
             out, args.cache, progress=not args.quiet, lock=False, executor=executor
         )
     print((Path(out) / "table.md").read_text())
@@ -533,9 +578,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _report_after_run(args: argparse.Namespace) -> None:
-    """``reproduce`` / ``sweep``: the report of the results just written."""
+    """``reproduce`` / ``sweep``: the report of the results just written (not for a
+    study ``cpjax report`` does not read: the planner comparison)."""
     from cpjax.report.html import write_report
 
+    if getattr(args, "scenario", None) in BASED_STUDIES and not BASED_STUDIES[args.scenario][2]:
+        print(f"(no report page for the {args.scenario} study: see its table.md)")
+        return
     print(f"wrote {write_report(_default_out(args))}")
 
 
@@ -677,13 +726,18 @@ def add_train_parser(sub) -> None:
 def add_reproduce_parser(sub) -> None:
     """The ``reproduce`` command's arguments."""
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
-    rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds"])
+    rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES])
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
     rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
     rep.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     rep.add_argument("--solver", choices=["piqp", "osqp", "condensed"], default=None)
-    rep.add_argument("--test-episodes", type=_positive_int, default=None, help="scenario1 only")
+    rep.add_argument(
+        "--test-episodes",
+        type=_positive_int,
+        default=None,
+        help="scenario1: test episodes; shift, adaptive, planners: episodes per cell",
+    )
     rep.add_argument("--planner", default=None, help=PLANNER_HELP)
     rep.add_argument(
         "--data",

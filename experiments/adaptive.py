@@ -10,15 +10,9 @@ adaptive.png, cells.jsonl (one line per finished cell; a rerun resumes), episode
 report's per-episode records) and report.html. Data are cached in cache/.
 """
 
-from __future__ import annotations
-
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import study_script  # noqa: E402
+from cpjax.cli import main
 
-from cpjax.studies import AdaptiveConfig, AdaptiveStudy  # noqa: E402
-
-if __name__ == "__main__":
-    sys.exit(study_script(__doc__, AdaptiveConfig, AdaptiveStudy, "adaptive", report=True))
+if __name__ == "__main__":  # the same as `cpjax reproduce adaptive [--quick ...]`
+    sys.exit(main(["reproduce", "adaptive", *sys.argv[1:]]))

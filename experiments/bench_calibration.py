@@ -17,13 +17,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import time_interleaved  # noqa: E402
-
-from cpjax.conformal import calibrate, quantile_index  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.sim import WalkerConfig, random_walkers  # noqa: E402
+from cpjax.bench import time_interleaved
+from cpjax.conformal import calibrate, quantile_index
+from cpjax.predictors import ConstantVelocity
+from cpjax.provenance import provenance, write_json
+from cpjax.sim import WalkerConfig, random_walkers
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -44,18 +44,19 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT, cached_orca  # noqa: E402
+from cpjax.conformal import calibrate
+from cpjax.episodes import Predictions, closed_loop, run_episodes
+from cpjax.episodes.metrics import summarize
+from cpjax.episodes.planners.ipopt import IpoptPlanner
+from cpjax.planning import MPCConfig
+from cpjax.planning.sqp.model import MODELS
+from cpjax.planning.timing import STEP_TIMES
+from cpjax.predictors import ConstantVelocity
+from cpjax.provenance import provenance, write_json
+from cpjax.studies.cache import StudyCache
 
-from cpjax.conformal import calibrate  # noqa: E402
-from cpjax.episodes import Predictions, closed_loop, run_episodes  # noqa: E402
-from cpjax.episodes.metrics import summarize  # noqa: E402
-from cpjax.episodes.planners.ipopt import IpoptPlanner  # noqa: E402
-from cpjax.planning import MPCConfig  # noqa: E402
-from cpjax.planning.sqp.model import MODELS  # noqa: E402
-from cpjax.planning.timing import STEP_TIMES  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 DELTA, T = 0.05, 20
 X0, GOAL = np.array([-5.0, 0.0, 0.0, 0.0]), np.array([5.0, 0.0])
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     P = args.processes
     start = time.perf_counter()
-    data, _ = cached_orca(4500, 0)
+    data, _ = StudyCache(CACHE).orca(4500, 0)
     pool, cal, _ = data.split([2000, 2000, 500], seed=0)
     predictor = ConstantVelocity()
     table = calibrate(predictor, cal, DELTA, T)

@@ -21,16 +21,15 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT  # noqa: E402
+from cpjax.planning import MPCConfig, OSQPBackend, Status, solve_mpc
+from cpjax.planning.backends import PIQPBackend
+from cpjax.planning.dynamics import Bicycle
+from cpjax.planning.feasibility import violations
+from cpjax.planning.reference_ipopt import IpoptMPC
+from cpjax.planning.sqp import initial_inputs
+from cpjax.provenance import provenance, write_json
 
-from cpjax.planning import MPCConfig, OSQPBackend, Status, solve_mpc  # noqa: E402
-from cpjax.planning.backends import PIQPBackend  # noqa: E402
-from cpjax.planning.dynamics import Bicycle  # noqa: E402
-from cpjax.planning.feasibility import violations  # noqa: E402
-from cpjax.planning.reference_ipopt import IpoptMPC  # noqa: E402
-from cpjax.planning.sqp import initial_inputs  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def instance(rng, T, cfg):

@@ -18,16 +18,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT  # noqa: E402
-
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.sim.circle_crossing import (  # noqa: E402
+from cpjax.provenance import provenance, write_json
+from cpjax.sim.circle_crossing import (
     CircleCrossingConfig,
     episode_simulator,
     generate_circle_crossing,
     sample_scene,
 )
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:

@@ -33,17 +33,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import CACHE, ROOT, cached_orca, time_interleaved  # noqa: E402
+from cpjax.bench import time_interleaved
+from cpjax.conformal import calibrate, quantile_index
+from cpjax.conformal.scores import episode_scores
+from cpjax.predictors import ConstantVelocity, displacement, metrics
+from cpjax.predictors import checkpoint as ckpt
+from cpjax.predictors.lstm import branch_schedule
+from cpjax.predictors.train import TrainConfig, train
+from cpjax.provenance import provenance, write_json
+from cpjax.sim import WalkerConfig, random_walkers
+from cpjax.studies.cache import StudyCache
 
-from cpjax.conformal import calibrate, quantile_index  # noqa: E402
-from cpjax.conformal.scores import episode_scores  # noqa: E402
-from cpjax.predictors import ConstantVelocity, displacement, metrics  # noqa: E402
-from cpjax.predictors import checkpoint as ckpt  # noqa: E402
-from cpjax.predictors.lstm import branch_schedule  # noqa: E402
-from cpjax.predictors.train import TrainConfig, train  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.sim import WalkerConfig, random_walkers  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 
 def ade_fde(predictor, test, t: int, H: int, per_recording: bool = False):
@@ -186,7 +188,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "results/bench/predictors.json"))
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
-    data, gen = cached_orca(4500, args.seed)
+    data, gen = StudyCache(CACHE).orca(4500, args.seed)
     train_set, cal, test = data.split([2000, 2000, 500], seed=args.seed)
     delta, T, H = 0.05, 20, 20
 

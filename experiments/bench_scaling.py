@@ -41,24 +41,25 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT, cached_orca  # noqa: E402
-
-from cpjax.conformal.table import calibration_scores, table_from_scores  # noqa: E402
-from cpjax.episodes import Predictions, run_episodes  # noqa: E402
-from cpjax.episodes.executors import (  # noqa: E402
+from cpjax.conformal.table import calibration_scores, table_from_scores
+from cpjax.episodes import Predictions, run_episodes
+from cpjax.episodes.executors import (
     WorkerSettings,
     chunks,
     configure_worker,
     dask_executor,
 )
-from cpjax.episodes.planners.ipopt import IpoptPlanner  # noqa: E402
-from cpjax.episodes.runner import ChunkSpec, SharedEpisodes, iter_chunks  # noqa: E402
-from cpjax.episodes.sweep import SweepFiles, load_cell, run_sweep  # noqa: E402
-from cpjax.io import append_jsonl  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.studies.config import SOFT_REGION_PLANNER  # noqa: E402
+from cpjax.episodes.planners.ipopt import IpoptPlanner
+from cpjax.episodes.runner import ChunkSpec, SharedEpisodes, iter_chunks
+from cpjax.episodes.sweep import SweepFiles, load_cell, run_sweep
+from cpjax.io import append_jsonl
+from cpjax.predictors import ConstantVelocity
+from cpjax.provenance import provenance, write_json
+from cpjax.studies.cache import StudyCache
+from cpjax.studies.config import SOFT_REGION_PLANNER
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 DELTA, T = 0.05, 20
 X0, GOAL = np.array([-5.0, 0.0, 0.0, 0.0]), np.array([5.0, 0.0])
@@ -74,7 +75,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(ROOT / "results/bench/scaling.json"))
     args = ap.parse_args(argv)
     start = time.perf_counter()
-    data, _ = cached_orca(4500, 0)
+    data, _ = StudyCache(CACHE).orca(4500, 0)
     pool, cal, _ = data.split([2000, 2000, 500], seed=0)
     test = pool.subset(np.arange(args.episodes))
     predictor = ConstantVelocity()

@@ -28,25 +28,25 @@ import jax.numpy as jnp
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import CACHE, ROOT  # noqa: E402
-
-from cpjax.conformal import (  # noqa: E402
+from cpjax.conformal import (
     calibration_scores,
     coverage_from_scores,
     min_calibration_size,
     table_from_scores,
 )
-from cpjax.data import split_indices  # noqa: E402
-from cpjax.data.ethucy import BENCHMARKS, load_benchmark  # noqa: E402
-from cpjax.io import atomic_write_text, save_figure  # noqa: E402
-from cpjax.predictors import ConstantVelocity, ade_fde, displacement  # noqa: E402
-from cpjax.predictors import checkpoint as ckpt  # noqa: E402
-from cpjax.predictors.train import TrainConfig, train  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
+from cpjax.data import split_indices
+from cpjax.data.ethucy import BENCHMARKS, load_benchmark
+from cpjax.io import atomic_write_text, save_figure
+from cpjax.predictors import ConstantVelocity, ade_fde, displacement
+from cpjax.predictors import checkpoint as ckpt
+from cpjax.predictors.train import TrainConfig, train
+from cpjax.provenance import provenance, write_json
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 OBS, PRED = 8, 12
 

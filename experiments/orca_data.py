@@ -17,15 +17,16 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT, cached_orca  # noqa: E402
+from cpjax.io import save_figure
+from cpjax.provenance import provenance, write_json
+from cpjax.sim.circle_crossing import CircleCrossingConfig
+from cpjax.studies.cache import StudyCache
 
-from cpjax.io import save_figure  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 
 def describe(x: np.ndarray) -> dict:
@@ -49,7 +50,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     start = time.perf_counter()
     cfg = CircleCrossingConfig()
-    traj, report = cached_orca(args.num, args.seed, cfg)
+    traj, report = StudyCache(CACHE).orca(args.num, args.seed, cfg)
     goal_time, min_dist = report.pop("goal_time"), report.pop("min_dist")
 
     pos = traj.pos  # [K, S, N, 2]

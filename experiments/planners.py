@@ -10,15 +10,9 @@ config.toml and episodes/ (per-episode records). Data and checkpoints are cached
 cache/.
 """
 
-from __future__ import annotations
-
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import study_script  # noqa: E402
+from cpjax.cli import main
 
-from cpjax.studies import PlannersConfig, PlannersStudy  # noqa: E402
-
-if __name__ == "__main__":
-    sys.exit(study_script(__doc__, PlannersConfig, PlannersStudy, "planners"))
+if __name__ == "__main__":  # the same as `cpjax reproduce planners [--quick ...]`
+    sys.exit(main(["reproduce", "planners", *sys.argv[1:]]))

@@ -19,14 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT, cached_orca  # noqa: E402
+from cpjax.conformal import calibrate, evaluate_coverage, min_calibration_size
+from cpjax.io import atomic_write_text
+from cpjax.predictors import ConstantVelocity
+from cpjax.provenance import provenance, write_json
+from cpjax.sim.circle_crossing import CircleCrossingConfig
+from cpjax.studies.cache import StudyCache
 
-from cpjax.conformal import calibrate, evaluate_coverage, min_calibration_size  # noqa: E402
-from cpjax.io import atomic_write_text  # noqa: E402
-from cpjax.predictors import ConstantVelocity  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 
 def main(argv=None) -> int:
@@ -43,7 +44,7 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     out = Path(args.out)
 
-    data, gen = cached_orca(args.num, args.seed, CircleCrossingConfig(T=args.T))
+    data, gen = StudyCache(CACHE).orca(args.num, args.seed, CircleCrossingConfig(T=args.T))
     cv = ConstantVelocity()
     rows = []
     for rep in range(args.reps):

@@ -24,25 +24,26 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import ROOT, cached_orca  # noqa: E402
-
-from cpjax.conformal import (  # noqa: E402
+from cpjax.conformal import (
     aci,
     calibration_scores,
     coverage_from_scores,
     joint_table,
     table_from_scores,
 )
-from cpjax.data import split_indices  # noqa: E402
-from cpjax.io import atomic_write_text, save_figure  # noqa: E402
-from cpjax.predictors import load_predictor  # noqa: E402
-from cpjax.provenance import provenance, write_json  # noqa: E402
-from cpjax.sim.circle_crossing import CircleCrossingConfig  # noqa: E402
-from cpjax.sim.orca import OrcaParams  # noqa: E402
+from cpjax.data import split_indices
+from cpjax.io import atomic_write_text, save_figure
+from cpjax.predictors import load_predictor
+from cpjax.provenance import provenance, write_json
+from cpjax.sim.circle_crossing import CircleCrossingConfig
+from cpjax.sim.orca import OrcaParams
+from cpjax.studies.cache import StudyCache
+
+ROOT = Path(__file__).resolve().parents[1]
+CACHE = ROOT / "cache"
 
 
 def ethucy_shift(root, pred, delta, gamma=0.005, window=500):
@@ -110,7 +111,7 @@ def main(argv=None) -> int:
     delta, T = args.delta, args.T
     pred = load_predictor(args.predictor)
 
-    data, _ = cached_orca(4500, args.seed)
+    data, _ = StudyCache(CACHE).orca(4500, args.seed)
     _, cal, test = data.split([2000, 2000, 500], seed=args.seed)
     R_cal, defined = calibration_scores(pred, cal, T, T)
     R_test, _ = calibration_scores(pred, test, T, T)
@@ -162,7 +163,7 @@ def main(argv=None) -> int:
 
     # --- ACI under shift: pedestrians 1.5x faster than in the calibration data ----------
     shift_cfg = CircleCrossingConfig(pref_speed=1.5, orca=OrcaParams(max_speed=1.5))
-    shifted, _ = cached_orca(600, args.seed + 7, shift_cfg)
+    shifted, _ = StudyCache(CACHE).orca(600, args.seed + 7, shift_cfg)
     R_shift, _ = calibration_scores(pred, shifted, T, T)
     R_shift = np.asarray(R_shift, np.float64)[:, 0, :]  # τ-step scores at t = 0: [M, T]
     fixed_mis = (R_shift > bonf.C[0][None]).mean(axis=0)

@@ -10,15 +10,9 @@ Writes results/shift/ (or results/shift_quick/): table.md, metrics.json, shift.p
 cells.jsonl (one line per finished cell; a rerun resumes). Data are cached in cache/.
 """
 
-from __future__ import annotations
-
 import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _common import study_script  # noqa: E402
+from cpjax.cli import main
 
-from cpjax.studies import ShiftConfig, ShiftStudy  # noqa: E402
-
-if __name__ == "__main__":
-    sys.exit(study_script(__doc__, ShiftConfig, ShiftStudy, "shift", report=False))
+if __name__ == "__main__":  # the same as `cpjax reproduce shift [--quick ...]`
+    sys.exit(main(["reproduce", "shift", *sys.argv[1:]]))

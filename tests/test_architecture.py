@@ -204,3 +204,22 @@ def test_a_mode_is_its_value_in_files_and_refuses_a_wrong_one():
     assert {"open": 1}[Mode.OPEN] == 1  # a key in files' dicts
     with pytest.raises(ValueError, match=r"mode must be one of \['open', 'closed'\]; got 'opn'"):
         Mode.of("opn")
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def test_experiments_import_cpjax_as_installed():
+    """No script edits sys.path (the package is installed; a helper lives in cpjax)."""
+    for path in sorted(EXPERIMENTS.glob("*.py")):
+        text = path.read_text()
+        assert "sys.path" not in text, f"{path.name} edits sys.path"
+        assert "noqa: E402" not in text, f"{path.name} imports below code"
+
+
+def test_the_study_scripts_are_the_command_line():
+    from cpjax.cli import BASED_STUDIES
+
+    for name in BASED_STUDIES:
+        text = (EXPERIMENTS / f"{name}.py").read_text()
+        assert f'main(["reproduce", "{name}", *sys.argv[1:]])' in text

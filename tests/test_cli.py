@@ -186,3 +186,15 @@ def test_workers_and_scheduler_are_one_choice(tmp_path, capsys):
     code = main(["replay", str(tmp_path / "none"), "--cell", "x", "--episode", "0"])
     assert code == 2
     assert "not a results folder" in capsys.readouterr().err
+
+
+def test_reproduce_runs_the_studies_on_scenario_1_and_refuses_their_wrong_options(tmp_path, capsys):
+    from cpjax.cli import BASED_STUDIES, main
+
+    assert set(BASED_STUDIES) == {"shift", "adaptive", "planners"}
+    for name in BASED_STUDIES:
+        out = str(tmp_path / name)
+        assert main(["reproduce", name, "--data", "x", "--out", out]) == 2
+        assert f"not an option of the {name} study" in capsys.readouterr().err
+        assert main(["reproduce", name, "--episodes", "3", "--out", out]) == 2
+        assert "--test-episodes" in capsys.readouterr().err

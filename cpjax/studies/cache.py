@@ -58,6 +58,36 @@ class StudyCache:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
 
+    def orca(self, num: int, seed: int, cfg=None, progress: bool = True):
+        """Scenario-1 recordings (:func:`~cpjax.sim.circle_crossing.generate_circle_crossing`),
+        simulated once and kept as ``orca_<num>_<seed>_<config hash>.npz``.
+
+        Returns ``(traj, report)``: the generator's report dict, plus ``goal_time``
+        f32[num, N] and ``min_dist`` f32[num] of each kept scene's whole walk (kept in a
+        sidecar npz). The benchmarks of experiments/ read their data through it.
+        """
+        import numpy as np
+
+        from cpjax.io import atomic_save_npz
+        from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
+
+        cfg = cfg or CircleCrossingConfig()
+        path = self.root / f"orca_{num}_{seed}_{cache_key(cfg.to_dict())}.npz"
+        walk = path.with_name(path.stem + "_walk.npz")
+        if path.exists() and walk.exists():
+            traj = Trajectories.load(path)
+            with np.load(walk, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in ("goal_time", "min_dist")}
+            return traj, {**traj.meta["report"], **arrays}
+        traj, report = generate_circle_crossing(num, seed, cfg, progress=progress)
+        traj.save(path)
+        atomic_save_npz(walk, goal_time=report.goal_time, min_dist=report.min_dist)
+        return traj, {
+            **report.to_dict(),
+            "goal_time": report.goal_time,
+            "min_dist": report.min_dist,
+        }
+
     def trajectories(self, name: str, make: Callable[[], Trajectories]) -> Trajectories:
         """The recordings cached as ``<name>.npz``, or ``make()``'s, saved there."""
         path = self.root / f"{name}.npz"
