@@ -306,6 +306,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     if args.scenario == "crowds":
         return _reproduce_crowds(args)
+    if args.scenario in BASED_STUDIES:
+        return _reproduce_based(args)
     if args.data or args.episodes is not None:
         raise UsageError("--data and --episodes are for the crowds study.")
     if args.scenario == "scenario2":
@@ -331,6 +333,49 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     # main() holds the lock on the results folder already
     with _executor(args) as executor:
         doc = study(cfg).run(
+            out, args.cache, progress=not args.quiet, lock=False, executor=executor
+        )
+    print((Path(out) / "table.md").read_text())
+    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
+    return 0
+
+
+#: the studies on scenario 1's episodes that ``cpjax reproduce`` runs beside the two
+#: scenarios and the crowds: their config's ``base`` is a Scenario1Config and they take
+#: ``test_episodes``; whether ``cpjax report`` reads their folders
+BASED_STUDIES = {
+    "shift": ("ShiftConfig", "ShiftStudy", True),
+    "adaptive": ("AdaptiveConfig", "AdaptiveStudy", True),
+    "planners": ("PlannersConfig", "PlannersStudy", False),
+}
+
+
+def _reproduce_based(args: argparse.Namespace) -> int:
+    """``cpjax reproduce shift|adaptive|planners``: the study on scenario 1's episodes
+    (:data:`BASED_STUDIES`), its config from ``--config`` or the full / ``--quick`` one,
+    with ``--predictor`` (its base's) and ``--test-episodes``."""
+    import dataclasses
+
+    from cpjax import studies
+
+    for flag in ("planner", "data", "recordings", "solver"):
+        if getattr(args, flag):
+            raise UsageError(f"--{flag} is not an option of the {args.scenario} study.")
+    if args.episodes is not None:
+        raise UsageError("--episodes is for the crowds study (use --test-episodes).")
+    cfg_name, study_name, _ = BASED_STUDIES[args.scenario]
+    config_cls, study_cls = getattr(studies, cfg_name), getattr(studies, study_name)
+    if args.config:
+        cfg = _config_file(config_cls, args)
+    else:
+        cfg = config_cls.quick() if args.quick else config_cls()
+    if args.predictor:
+        cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
+    if args.test_episodes:
+        cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
+    out = _default_out(args)
+    with _executor(args) as executor:
+        doc = study_cls(cfg).run(
             out, args.cache, progress=not args.quiet, lock=False, executor=executor
         )
     print((Path(out) / "table.md").read_text())
@@ -533,9 +578,13 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _report_after_run(args: argparse.Namespace) -> None:
-    """``reproduce`` / ``sweep``: the report of the results just written."""
+    """``reproduce`` / ``sweep``: the report of the results just written (not for a
+    study ``cpjax report`` does not read: the planner comparison)."""
     from cpjax.report.html import write_report
 
+    if getattr(args, "scenario", None) in BASED_STUDIES and not BASED_STUDIES[args.scenario][2]:
+        print(f"(no report page for the {args.scenario} study: see its table.md)")
+        return
     print(f"wrote {write_report(_default_out(args))}")
 
 
@@ -553,11 +602,8 @@ def _add_executor_args(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    # the defaults come from the config dataclasses (cheap modules: no training, no solver)
-    from cpjax.predictors.config import TrainConfig
-    from cpjax.studies.config import EvaluateConfig, SweepConfig
-
-    train_defaults, ev_defaults, sweep_defaults = TrainConfig(), EvaluateConfig(), SweepConfig()
+    """The ``cpjax`` command line: one ``add_<command>_parser`` per command (their defaults
+    come from the config dataclasses: cheap modules, no training, no solver)."""
     p = _Parser(
         prog="cpjax",
         description="Safe planning among moving agents with conformal prediction (JAX).",
@@ -566,6 +612,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show the Python traceback of an error")
     sub = p.add_subparsers(dest="command", metavar="COMMAND")
 
+    add_data_parser(sub)
+    add_calibrate_parser(sub)
+    add_train_parser(sub)
+    add_reproduce_parser(sub)
+    add_sweep_parser(sub)
+    add_replay_parser(sub)
+    add_report_parser(sub)
+    add_evaluate_parser(sub)
+    return p
+
+
+def add_data_parser(sub) -> None:
+    """The ``data`` command's arguments."""
     data = sub.add_parser("data", help="generate or convert trajectory data")
     dsub = data.add_subparsers(dest="source", metavar="SOURCE", required=True)
     syn = dsub.add_parser("synthetic", help="random walkers (no interaction), for testing")
@@ -621,6 +680,9 @@ def build_parser() -> argparse.ArgumentParser:
     eth.add_argument("--out", required=True, help="output .npz path")
     eth.set_defaults(func=_cmd_data_ethucy)
 
+
+def add_calibrate_parser(sub) -> None:
+    """The ``calibrate`` command's arguments."""
     cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
     cal.add_argument("--data", required=True, help="calibration recordings (.npz)")
     cal.add_argument("--test", help="optional test recordings (.npz) to report coverage")
@@ -634,6 +696,12 @@ def build_parser() -> argparse.ArgumentParser:
     cal.add_argument("--out", help="write the table (and coverage) as JSON")
     cal.set_defaults(func=_cmd_calibrate)
 
+
+def add_train_parser(sub) -> None:
+    """The ``train`` command's arguments."""
+    from cpjax.predictors.config import TrainConfig
+
+    train_defaults = TrainConfig()
     tr = sub.add_parser("train", help="train an LSTM or social LSTM predictor")
     tr.add_argument("--data", required=True, help="recordings (.npz)")
     tr.add_argument("--model", choices=["lstm", "social_lstm"], default="lstm")
@@ -654,14 +722,22 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(func=_cmd_train)
 
+
+def add_reproduce_parser(sub) -> None:
+    """The ``reproduce`` command's arguments."""
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
-    rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds"])
+    rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES])
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
     rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
     rep.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
     rep.add_argument("--solver", choices=["piqp", "osqp", "condensed"], default=None)
-    rep.add_argument("--test-episodes", type=_positive_int, default=None, help="scenario1 only")
+    rep.add_argument(
+        "--test-episodes",
+        type=_positive_int,
+        default=None,
+        help="scenario1: test episodes; shift, adaptive, planners: episodes per cell",
+    )
     rep.add_argument("--planner", default=None, help=PLANNER_HELP)
     rep.add_argument(
         "--data",
@@ -689,6 +765,12 @@ def build_parser() -> argparse.ArgumentParser:
     rep.add_argument("--quiet", action="store_true")
     rep.set_defaults(func=_cmd_reproduce)
 
+
+def add_sweep_parser(sub) -> None:
+    """The ``sweep`` command's arguments."""
+    from cpjax.studies.config import SweepConfig
+
+    sweep_defaults = SweepConfig()
     sw = sub.add_parser("sweep", help="scenario-1 sweep over δ and H (resumable JSONL)")
     sw.add_argument("--quick", action="store_true", help="the reduced data of --quick")
     sw.add_argument(
@@ -719,6 +801,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--quiet", action="store_true")
     sw.set_defaults(func=_cmd_sweep)
 
+
+def add_replay_parser(sub) -> None:
+    """The ``replay`` command's arguments."""
     rl = sub.add_parser("replay", help="draw or animate one episode of a sweep cell")
     rl.add_argument("results_dir", help="the results folder of cpjax sweep")
     rl.add_argument(
@@ -733,6 +818,9 @@ def build_parser() -> argparse.ArgumentParser:
     rl.add_argument("--quiet", action="store_true")
     rl.set_defaults(func=_cmd_replay)
 
+
+def add_report_parser(sub) -> None:
+    """The ``report`` command's arguments."""
     rp = sub.add_parser("report", help="one self-contained HTML page of a study's results")
     rp.add_argument("results_dir", help="a results folder of reproduce, sweep or the shift study")
     rp.add_argument(
@@ -745,6 +833,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--height", type=_positive_int, default=1000, help="screenshot height (px)")
     rp.set_defaults(func=_cmd_report)
 
+
+def add_evaluate_parser(sub) -> None:
+    """The ``evaluate`` command's arguments."""
+    from cpjax.studies.config import EvaluateConfig
+
+    ev_defaults = EvaluateConfig()
     ev = sub.add_parser("evaluate", help="calibrate, then run MPC episodes on test recordings")
     ev.add_argument("--cal", required=True, help="calibration recordings (.npz)")
     ev.add_argument("--test", required=True, help="test recordings (.npz), one episode each")
@@ -782,7 +876,6 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default=None, help="metrics JSON to write")
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=_cmd_evaluate)
-    return p
 
 
 def _default_out(args: argparse.Namespace) -> str:

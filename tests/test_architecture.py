@@ -12,9 +12,9 @@ import pytest
 
 PKG = Path(__file__).resolve().parents[1] / "cpjax"
 
-# a layer may not import the layers that consume it (studies/ and reproduce/ are the top
-# layer, below only the command line)
-TOP = ("cpjax.studies", "cpjax.reproduce", "cpjax.cli")
+# a layer may not import the layers that consume it (studies/ are the top layer, below
+# only the command line; plots/ draws for the studies and the report)
+TOP = ("cpjax.studies", "cpjax.cli")
 FORBIDDEN = {
     "cpjax.planning": ("cpjax.episodes", *TOP, "cpjax.predictors"),
     "cpjax.conformal": ("cpjax.episodes", "cpjax.planning", *TOP),
@@ -23,6 +23,7 @@ FORBIDDEN = {
     "cpjax.data": ("cpjax.episodes", "cpjax.planning", *TOP),
     "cpjax.sim": ("cpjax.episodes", "cpjax.planning", *TOP),
     "cpjax.studies": ("cpjax.cli",),
+    "cpjax.plots": (*TOP, "cpjax.report"),
 }
 
 
@@ -114,6 +115,13 @@ def test_no_import_circle_in_cpjax():
     )
 
 
+def test_plots_have_one_home():
+    assert not (PKG / "reproduce").exists(), "cpjax/reproduce/ is gone: figures live in plots/"
+    for name, path in MODULES:  # no study draws its own figure
+        if name.startswith("cpjax.studies"):
+            assert "matplotlib" not in path.read_text(), f"{path.name} draws: move it to plots/"
+
+
 def test_the_circle_finder_finds_a_circle_and_passes_a_chain():
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _circles({"a": {"b"}, "b": {"c"}, "c": set()}) == []
@@ -196,3 +204,22 @@ def test_a_mode_is_its_value_in_files_and_refuses_a_wrong_one():
     assert {"open": 1}[Mode.OPEN] == 1  # a key in files' dicts
     with pytest.raises(ValueError, match=r"mode must be one of \['open', 'closed'\]; got 'opn'"):
         Mode.of("opn")
+
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "experiments"
+
+
+def test_experiments_import_cpjax_as_installed():
+    """No script edits sys.path (the package is installed; a helper lives in cpjax)."""
+    for path in sorted(EXPERIMENTS.glob("*.py")):
+        text = path.read_text()
+        assert "sys.path" not in text, f"{path.name} edits sys.path"
+        assert "noqa: E402" not in text, f"{path.name} imports below code"
+
+
+def test_the_study_scripts_are_the_command_line():
+    from cpjax.cli import BASED_STUDIES
+
+    for name in BASED_STUDIES:
+        text = (EXPERIMENTS / f"{name}.py").read_text()
+        assert f'main(["reproduce", "{name}", *sys.argv[1:]])' in text
