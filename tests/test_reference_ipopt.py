@@ -17,7 +17,8 @@ from cpjax.data import Trajectories  # noqa: E402
 from cpjax.episodes import run_episodes  # noqa: E402
 from cpjax.episodes.planners.ipopt import SOLVERS, IpoptPlanner  # noqa: E402
 from cpjax.episodes.runner import Predictions  # noqa: E402
-from cpjax.planning import MPCConfig, Status, solve_mpc  # noqa: E402
+from cpjax.planning import MPCConfig, OSQPBackend, Status, solve_mpc  # noqa: E402
+from cpjax.planning.backends import OSQPSettings  # noqa: E402
 from cpjax.planning.dynamics import Bicycle  # noqa: E402
 from cpjax.planning.feasibility import violations  # noqa: E402
 from cpjax.planning.reference_ipopt import (  # noqa: E402
@@ -68,7 +69,12 @@ def test_soft_regions_agree_with_the_sqp_on_cost_and_clearance(safety):
         cfg = dataclasses.replace(cfg, adaptive_penalty=True, soc_steps=3)
     x0, goal, Y, C = _crossing(T, cfg)
     present = np.ones((T, 3), bool)
-    s = solve_mpc(cfg, x0, Y, present, C, goal)
+    # on a fresh install (jax 0.10.2, numpy 2.4.6, osqp 1.1.3; 2026-12-21) one QP of the
+    # continuous solve needs more than the default 20 000 OSQP iterations: with them the
+    # SQP ends SOLVER_ERROR, with 100 000 it is SOLVED within 6 % of Ipopt's J (PIQP and
+    # the condensed backend end INFEASIBLE on it: docs/mpc.md, known fragilities)
+    backend = OSQPBackend(OSQPSettings(max_iter=100_000))
+    s = solve_mpc(cfg, x0, Y, present, C, goal, backend=backend)
     u0 = initial_inputs(cfg, x0, goal, T)
     r = IpoptMPC(cfg, T, T, 3).solve(x0, Y, present, C, goal, u0, _rollout(cfg, x0, u0))
     assert s.status is Status.SOLVED and r.outcome is Status.SOLVED and r.success
