@@ -299,6 +299,17 @@ PLANNER_HELP = (
 )
 
 
+def _run_study(study, args: argparse.Namespace) -> int:
+    """Run ``study`` into the command's results folder (main() holds its lock already)
+    on the command's executor, and print its table."""
+    out = _default_out(args)
+    with _executor(args) as executor:
+        doc = study.run(out, args.cache, progress=not args.quiet, lock=False, executor=executor)
+    print((Path(out) / "table.md").read_text())
+    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
+    return 0
+
+
 def _cmd_reproduce(args: argparse.Namespace) -> int:
     import dataclasses
 
@@ -329,15 +340,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
             cfg = Scenario1Config.make(args.quick, args.test_episodes)
         over = {"predictor": args.predictor, "solver": args.solver, "planner": _planner(args)}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v})
-    out = _default_out(args)
-    # main() holds the lock on the results folder already
-    with _executor(args) as executor:
-        doc = study(cfg).run(
-            out, args.cache, progress=not args.quiet, lock=False, executor=executor
-        )
-    print((Path(out) / "table.md").read_text())
-    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
-    return 0
+    return _run_study(study(cfg), args)
 
 
 #: the studies on scenario 1's episodes that ``cpjax reproduce`` runs beside the two
@@ -373,14 +376,7 @@ def _reproduce_based(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
     if args.test_episodes:
         cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
-    out = _default_out(args)
-    with _executor(args) as executor:
-        doc = study_cls(cfg).run(
-            out, args.cache, progress=not args.quiet, lock=False, executor=executor
-        )
-    print((Path(out) / "table.md").read_text())
-    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
-    return 0
+    return _run_study(study_cls(cfg), args)
 
 
 def _reproduce_crowds(args: argparse.Namespace) -> int:
@@ -415,14 +411,7 @@ def _reproduce_crowds(args: argparse.Namespace) -> int:
             "the crowds study reads the cached Trajectron++ forecasts: pass --data "
             "PATH/trajectronpp_forecasts (the folder of eth.npz, hotel.npz, zara1.npz)."
         )
-    out = _default_out(args)
-    with _executor(args) as executor:
-        doc = CrowdsStudy(cfg).run(
-            out, args.cache, progress=not args.quiet, lock=False, executor=executor
-        )
-    print((Path(out) / "table.md").read_text())
-    print(f"wrote {out}/ in {doc['provenance']['wall_time_s']:.0f} s")
-    return 0
+    return _run_study(CrowdsStudy(cfg), args)
 
 
 def _planner(args: argparse.Namespace):
