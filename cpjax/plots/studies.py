@@ -29,14 +29,8 @@ def sweep_panels(rows, path: Path) -> None:
     ax = axes[0]
     for (mode, H), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["delta"])
-        d = np.array([r["delta"] for r in rs])
-        v = [r["metrics"]["violations"] for r in rs]
-        rate = np.array([x["rate"] for x in v])
-        lo = np.array([x["ci95"][0] for x in v])
-        hi = np.array([x["ci95"][1] for x in v])
         label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
-        (line,) = ax.plot(d, rate, ("--" if mode == Mode.OPEN else "-") + "o", label=label)
-        ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
+        _band(ax, rs, [r["metrics"]["violations"] for r in rs], mode, label)
     ds = sorted({r["delta"] for r in rows})
     ax.plot(ds, ds, "k:", label="y = δ (the bound)")
     ax.set_xlabel("δ")
@@ -47,19 +41,8 @@ def sweep_panels(rows, path: Path) -> None:
     for (mode, H), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["delta"])
         key = "joint_t0" if mode == Mode.OPEN else "one_step"
-        c = [r["metrics"]["coverage"][key] for r in rs]
-        d = [r["delta"] for r in rs]
         label = "open loop, t = 0 event" if mode == Mode.OPEN else f"closed loop H = {H}, one-step"
-        (line,) = ax.plot(
-            d, [x["rate"] for x in c], ("--" if mode == Mode.OPEN else "-") + "o", label=label
-        )
-        ax.fill_between(
-            d,
-            [x["ci95"][0] for x in c],
-            [x["ci95"][1] for x in c],
-            color=line.get_color(),
-            alpha=0.15,
-        )
+        _band(ax, rs, [r["metrics"]["coverage"][key] for r in rs], mode, label)
     ax.plot(ds, [1 - x for x in ds], "k:", label="guarantee 1 − δ")
     ax.set_xlabel("δ")
     ax.set_ylabel("coverage of the theorem's event")
@@ -81,6 +64,17 @@ def sweep_panels(rows, path: Path) -> None:
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
+
+
+def _band(ax, rows, estimates, mode, label) -> None:
+    """One line of rates against δ (``rows`` sorted by δ, ``estimates`` their
+    {rate, ci95} dicts) with its 95 % band; dashed for the open loop."""
+    d = np.array([r["delta"] for r in rows])
+    rate = np.array([e["rate"] for e in estimates])
+    lo = np.array([e["ci95"][0] for e in estimates])
+    hi = np.array([e["ci95"][1] for e in estimates])
+    (line,) = ax.plot(d, rate, ("--" if mode == Mode.OPEN else "-") + "o", label=label)
+    ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
 
 
 def shift_panels(
