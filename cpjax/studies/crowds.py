@@ -73,6 +73,11 @@ class CrowdCalibration(Calibration):
     sources: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
     joint: dict[str, Any] = dataclasses.field(default_factory=dict)
 
+    def table_for(self, scene: str, policy: str):
+        """The table a policy's cell of ``scene`` plans from and is judged against: the
+        joint table for "joint", else the Bonferroni table."""
+        return self.joint[scene] if policy == "joint" else self.tables[scene]
+
 
 @dataclasses.dataclass(frozen=True)
 class CrowdCells:
@@ -193,10 +198,8 @@ class CrowdsStudy(Study):
 
         cfg = self.config
         table, R = cal.tables[scene], cal.cal_scores[scene]
-        if name == "bonferroni":
-            return FixedTable(table)
-        if name == "joint":
-            return FixedTable(cal.joint[scene])
+        if name in ("bonferroni", "joint"):
+            return FixedTable(cal.table_for(scene, name))
         C = table.C[np.isfinite(table.C)]
         top = float(C.max()) if cfg.aci_max_radius is None else cfg.aci_max_radius
         if name == "aci" and cfg.online_delta is None and cfg.online_window is None:
@@ -259,6 +262,7 @@ class CrowdsStudy(Study):
         parts = {name: [] for name in cfg.policies}
         peers = {name: [] for name in cfg.policies}
         walls = dict.fromkeys(cfg.policies, 0.0)
+        policies = {name: self._policy(name, scene, cal) for name in cfg.policies}
         for i in range(0, len(tasks), cfg.chunk):
             ep = crowd_episodes(tracks, tasks[i : i + cfg.chunk], cfg.T, cfg.H)
             ep = pad_agents(ep, width(ep.agents.num_agents))
@@ -273,7 +277,7 @@ class CrowdsStudy(Study):
                     planner, None, table, ep.agents, pose_state(ep.start), ep.goal,
                     mode="closed", predictions=preds, solver=cfg.solver,
                     processes=cfg.processes, executor=ctx.executor,
-                    policy=self._policy(name, scene, cal),
+                    policy=policies[name],
                 )  # fmt: skip
                 walls[name] += time.perf_counter() - start + share
                 parts[name].append(r)
@@ -330,7 +334,7 @@ class CrowdsStudy(Study):
                 with ctx.lap(f"{part}: {s}"):
                     runs = self.run_cell(part, s, data, cal, ctx)
                 for name, (r, pm, mpc, tasks, drawn) in runs.items():
-                    table = cal.joint[s] if name == "joint" else cal.tables[s]
+                    table = cal.table_for(s, name)
                     row = cell_row(part, s, name, r, pm, table, tasks)
                     row["id"] = ids[part, s, name]
                     row["calibration"] = cal.sources[s]
