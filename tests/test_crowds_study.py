@@ -167,6 +167,21 @@ def test_miscoverage_counts_the_mission_cells_outside_their_radius():
     np.testing.assert_allclose(m["miscoverage"], [0.0, 0.0])
 
 
+def test_a_plan_scored_policys_miscoverage_counts_its_own_revealed_scores():
+    x = _path(arrive=6)
+    scores = np.full((B, T, H), 9.0, np.float32)  # position scores far outside: ignored
+    C = np.full((B, T, H), 0.5)
+    own = np.full((B, T, H), np.nan)  # the egocentric scores, NaN where not revealed
+    own[:, :4, 0] = 0.1
+    own[0, 1, 0] = 0.7  # outside its radius 0.5: a miss
+    r = _result(x, scores=scores, C=C)
+    r.policy_scores = own
+    m = peer_metrics(r, _episodes(*_far()), P)
+    np.testing.assert_allclose(m["miscoverage"], [1 / 4, 0.0])  # of the 4 revealed cells
+    own[0, 1, 0] = 0.5  # on the boundary: covered
+    np.testing.assert_allclose(peer_metrics(r, _episodes(*_far()), P)["miscoverage"], [0, 0])
+
+
 def test_peer_metrics_refuses_an_open_loop_and_other_episodes():
     x = _path(arrive=6)
     with pytest.raises(ValueError, match="closed-loop"):
