@@ -45,6 +45,9 @@ from cpjax.types import FAILED_VALUES, STATUS_DTYPE, Mode, Status
 SLACK_TOL = 1e-3  # m: a plan "used slack" above this region violation
 #: the tolerance on the input bounds of an applied plan (rad, m/s²)
 BOUND_TOL = 1e-6
+#: the tolerance on the speed bounds [v_min, v_max] of an applied plan (m/s; QP solvers
+#: meet the speed rows to about 1e-4 at their default tolerances)
+SPEED_TOL = 1e-3
 SAFETY_MODES = ("continuous", "samples")
 
 
@@ -170,11 +173,12 @@ def is_planner(obj: Any) -> bool:
 
 
 def braking(cfg: MPCConfig, M: int, v0: float) -> np.ndarray:
-    """Inputs f64[M, 2] that brake from speed v0 to a stop (never reversing)."""
+    """Inputs f64[M, 2] that brake from speed v0 to a stop (never reversing: from a
+    negative speed, the robot driving backwards, they brake towards 0 too)."""
     u = np.zeros((M, 2))
-    v = max(float(v0), 0.0)
+    v = float(v0)
     for k in range(M):
-        a = -min(cfg.a_max, v / cfg.dt)
+        a = float(np.clip(-v / cfg.dt, -cfg.a_max, cfg.a_max))
         u[k, 1] = a
         v += cfg.dt * a
     return u
@@ -189,7 +193,9 @@ def checked_plan(planner, state, step: Step, spec: PlanSpec):
     Returns (u f64[B, M_u, 2], state, report, invalid bool[B]) with M_u = 1, or T where
     the open loop's planner returned its whole plan at t = 0. Episodes whose inputs are
     not finite or leave the input bounds (by more than :data:`BOUND_TOL`) get braking
-    instead, status ``invalid``, a fallback step, slack NaN; a failed status is always a
+    instead, status ``invalid``, a fallback step, slack NaN; so do episodes whose inputs
+    drive the speed beyond [v_min, v_max] (by more than :data:`SPEED_TOL`; a speed
+    already beyond them may only return towards them). A failed status is always a
     fallback step.
     A planner that raises, returns the wrong shapes or unknown statuses is an error
     naming it and the step (a batch cannot be told apart by episode).
@@ -233,7 +239,13 @@ def checked_plan(planner, state, step: Step, spec: PlanSpec):
         out_of_bounds = (np.abs(u3[..., 0]) > cfg.phi_max + BOUND_TOL) | (
             np.abs(u3[..., 1]) > cfg.a_max + BOUND_TOL
         )
-    invalid = bad | out_of_bounds.any(axis=1)
+        v_was = np.asarray(step.x, np.float64)[:, 3:4]
+        v = v_was + cfg.dt * np.cumsum(u3[..., 1], axis=1)  # the speeds the inputs reach
+        v_was = np.concatenate([v_was, v[:, :-1]], axis=1)
+        too_fast = ((v > cfg.v_max + SPEED_TOL) & (v > v_was)) | (
+            (v < cfg.v_min - SPEED_TOL) & (v < v_was)
+        )
+    invalid = bad | out_of_bounds.any(axis=1) | too_fast.any(axis=1)
     slack = np.asarray(report.slack, np.float64).copy()
     fallback = np.asarray(report.fallback, bool) | np.isin(status, FAILED_VALUES)
     if invalid.any():

@@ -72,14 +72,31 @@ def terminal_sensitivity(A: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 def initial_inputs(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> np.ndarray:
     """A cold-start guess f64[M, 2]: no steering, the constant acceleration that would
-    cover the distance to the goal in M steps. At rest the bicycle's linearisation has
-    no steering authority (∂θ'/∂φ ∝ v), so a guess with v > 0 matters."""
+    cover the distance to the goal in M steps, held only while the speed stays within
+    [v_min, v_max] (then the acceleration that meets the bound). At rest the bicycle's
+    linearisation has no steering authority (∂θ'/∂φ ∝ v), so a guess with v > 0 matters.
+
+    The guess must keep the speed bounds: the SQP's merit prices regions and the goal,
+    not the state bounds (its QPs keep those exactly), so a first iterate beyond them
+    whose QP predicts no descent was returned as the plan (issue #28: the peers' robot,
+    0.8 m/s, was driven at up to 6 m/s among the crowds)."""
     d = float(np.linalg.norm(np.asarray(goal) - x0[:2]))
     Tm = M * cfg.dt
-    a = 2 * (d - x0[3] * Tm) / Tm**2
+    a = float(np.clip(2 * (d - x0[3] * Tm) / Tm**2, -cfg.a_max, cfg.a_max))
     u = np.zeros((M, 2))
-    u[:, 1] = np.clip(a, -cfg.a_max, cfg.a_max)
+    v = float(x0[3])
+    for k in range(M):
+        a_k = a
+        if not cfg.v_min - GUESS_SPEED_TOL <= v + cfg.dt * a <= cfg.v_max + GUESS_SPEED_TOL:
+            a_k = float(np.clip(a, (cfg.v_min - v) / cfg.dt, (cfg.v_max - v) / cfg.dt))
+        u[k, 1] = np.clip(a_k, -cfg.a_max, cfg.a_max)
+        v += cfg.dt * u[k, 1]
     return u
+
+
+#: m/s: a cold guess's speed may pass a bound by this much (rounding) before its
+#: acceleration is cut to meet the bound
+GUESS_SPEED_TOL = 1e-9
 
 
 @dataclasses.dataclass(frozen=True)
