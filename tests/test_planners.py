@@ -186,6 +186,38 @@ def test_inputs_outside_the_bounds_are_not_applied():
     assert np.abs(r.u[..., 1]).max() <= CFG.a_max
 
 
+def test_inputs_that_drive_the_speed_past_its_bounds_are_not_applied_and_at_the_bound_are():
+    cfg = dataclasses.replace(CFG, v_max=1.0, a_max=2.0)
+
+    def flat_out(step):  # +0.5 m/s per step: 0.5, 1.0 (the bound: kept), then 1.5
+        return np.tile([0.0, 2.0], (step.B, 1)), PlanReport.make(step.B, slack=0.0)
+
+    r, _ = _run(FunctionPlanner(flat_out, cfg))
+    assert (r.status[:, :2] == Status.SOLVED.value).all()
+    assert (r.status[:, 2] == Status.INVALID.value).all() and r.fallback[:, 2].all()
+    assert r.x[..., 3].max() <= cfg.v_max + 1e-9
+
+
+def test_braking_brakes_from_either_direction_and_never_reverses():
+    for v0 in (3.0, -0.7):
+        u = braking(CFG, 6, v0)
+        v = v0 + CFG.dt * np.cumsum(u[:, 1])
+        assert np.abs(u[:, 1]).max() <= CFG.a_max and v[-1] == 0.0
+        assert np.all(np.sign(v) * np.sign(v0) >= 0)  # never past 0
+
+
+def test_the_cold_guess_keeps_the_speed_bounds_and_is_the_constant_acceleration_within():
+    from cpjax.planning.sqp import initial_inputs
+
+    x0 = np.array([0.0, 0.0, 0.0, 0.0])
+    u = initial_inputs(CFG, x0, np.array([3.0, 0.0]), 8)  # a = 2·3/2² = 1.5: v ≤ 3 < 8
+    np.testing.assert_array_equal(u[:, 1], np.full(8, 1.5))
+    slow = dataclasses.replace(CFG, v_min=-0.8, v_max=0.8)
+    u = initial_inputs(slow, x0, np.array([20.0, 0.0]), 8)
+    v = np.cumsum(u[:, 1]) * slow.dt
+    assert v.max() == pytest.approx(0.8) and v.max() <= 0.8 + 1e-12 and u[0, 1] > 0
+
+
 @pytest.mark.parametrize(
     "fn, error, words",
     [
