@@ -588,6 +588,11 @@ class CrowdsConfig:
       plan_steps: the SQP's receding horizon (the peers plan 12 steps; None: every plan
         reaches the mission's end, the paper's shrinking horizon, with the goal cost on
         the mission's last position).
+      screen_agents: plan each step among only the pedestrians a plan of the robot can
+        reach within the region radii (``SQPPlanner(screen=True)``,
+        :mod:`cpjax.planning.screen`: the same problem, the far pedestrians' constraints
+        cannot bind; every QP shrinks with them). False: every pedestrian of the run in
+        every QP, as the results before the option were run.
       solver: the QP backend ("condensed": the batched SQP of issue #26).
       processes: worker processes a chunk's runs are split over.
       box_margin: the workspace box around the scene's tracks and the tasks (m).
@@ -621,11 +626,15 @@ class CrowdsConfig:
         w_goal=10.0,
     )
     plan_steps: int | None = 12
+    screen_agents: bool = True
     solver: Solver = "condensed"
     processes: int = 2
     box_margin: float = 2.0
 
     def __post_init__(self):
+        for name in ("scenes", "calibration_scenes", "scale_scenes", "policies"):
+            if isinstance(getattr(self, name), list):  # a list from Python: the frozen tuple
+                object.__setattr__(self, name, tuple(getattr(self, name)))
         if not self.scenes:
             raise ValueError("scenes must name at least one scene.")
         check_choice("predictor", self.predictor, ("trajectron++", "cv"))

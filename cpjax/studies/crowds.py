@@ -257,7 +257,9 @@ class CrowdsStudy(Study):
         tasks = self._tasks(part, scene, data)
         pts = np.array([t.start[:2] for t in tasks] + [t.goal for t in tasks])
         mpc = crowd_mpc(cfg.mpc, p, scene_box(tracks, pts, cfg.box_margin))
-        planner = SQPPlanner(mpc, solver=cfg.solver, horizon=cfg.plan_steps)
+        planner = SQPPlanner(
+            mpc, solver=cfg.solver, horizon=cfg.plan_steps, screen=cfg.screen_agents
+        )
         offset = p.warmup if part == "protocol" else 0
         parts = {name: [] for name in cfg.policies}
         peers = {name: [] for name in cfg.policies}
@@ -379,6 +381,8 @@ def cell_fields(cfg: CrowdsConfig, part: str) -> dict[str, Any]:
     d.pop("scale_scenes")  # which scenes run at scale does not change a scene's cells
     if d["predictor"] == "trajectron++":
         del d["predictor"]  # the default: cells from before the option keep their ids
+    if not d["screen_agents"]:
+        del d["screen_agents"]  # the runs before the option planned among every pedestrian
     if part == "protocol":
         for k in SCALE_FIELDS:
             d.pop(k)

@@ -24,7 +24,8 @@ from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
 from cpjax.episodes.plant import PLANTS
 from cpjax.planning.backends import OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.qp.shift import shift_qp
+from cpjax.planning.qp.shift import select_agents, shift_qp
+from cpjax.planning.screen import agent_columns, reachable_agents
 from cpjax.planning.sqp import MPCProblem, QPWarmStart, seed_first_solves, solve_mpc_batch
 from cpjax.types import STATUS_DTYPE, USABLE, Mode
 from cpjax.validate import check_int
@@ -51,6 +52,7 @@ class SQPState:
     open_loop: bool = False
     x: np.ndarray | None = None  # f64[B, 4] the states the last plans start from
     last: np.ndarray | None = None  # f64[B, M, 2] the last plans (fallbacks included)
+    cols: list[np.ndarray | None] | None = None  # screened: each problem's agent columns
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +72,12 @@ class SQPPlanner:
         steps. Each step's plan starts from the previous one shifted one step and
         extended by a coasting input (no steering, no acceleration), and its QP warm
         start is shifted the same way. The open loop always plans the whole mission.
+      screen: build each episode's problem from only the agents a plan of the robot can
+        reach (:mod:`cpjax.planning.screen`: the same feasible set and cost; the far
+        agents' constraints cannot bind), padded to a power of two of columns, the last
+        QP solution's slacks and multipliers following their agents
+        (:func:`~cpjax.planning.qp.shift.select_agents`). Among crowds most pedestrians
+        are out of reach, and every QP shrinks with them. False: every agent column.
     """
 
     cfg: MPCConfig
@@ -77,6 +85,7 @@ class SQPPlanner:
     osqp: OSQPSettings | None = None
     workers: int = 1
     horizon: int | None = None
+    screen: bool = False
     name: str = "sqp"
 
     def __post_init__(self):
@@ -96,7 +105,9 @@ class SQPPlanner:
         else:  # OSQP keeps each episode's warm-started workspace; threads need their own
             backends = [make_backend(self.solver, self.osqp) for _ in range(B)]
         pool = ThreadPoolExecutor(self.workers) if self.workers > 1 else None
-        return SQPState([None] * B, [None] * B, backends, pool, spec.mode == Mode.OPEN)
+        state = SQPState([None] * B, [None] * B, backends, pool, spec.mode == Mode.OPEN)
+        state.cols = [None] * B if self.screen else None
+        return state
 
     def close(self, state: SQPState) -> None:
         if state.pool is not None:
@@ -107,10 +118,17 @@ class SQPPlanner:
         N = step.present.shape[1]
         open_loop = state.open_loop
         M = step.M if open_loop or self.horizon is None else min(step.M, self.horizon)
+        cols = self._columns(step) if state.cols is not None else None
         problems = []
         for b in range(B):
             prev = state.plans[b]
             u_init, warm = None, state.qps[b]
+            Y, present, Y0 = step.Y[b], np.broadcast_to(step.present[b], (n_r, N)), step.observed[b]
+            if cols is not None:
+                Y, present, Y0 = _columns_of(cols[b], Y, present, Y0)
+                if warm is not None and state.cols[b] is not None:
+                    warm = _followed(warm, state.cols[b], cols[b])
+                state.cols[b] = cols[b]
             if prev is not None:
                 u_init = prev[1 : M + 1]
                 if len(u_init) < M:  # a receding horizon: coast one step further
@@ -119,14 +137,14 @@ class SQPPlanner:
             problems.append(
                 MPCProblem(
                     x0=step.x[b],
-                    Y=step.Y[b],
-                    present=np.broadcast_to(step.present[b], (n_r, N)),
+                    Y=Y,
+                    present=present,
                     C=step.C[b],
                     goal=step.goal[b],
                     u_init=u_init,
                     warm=warm,
                     steps=None if open_loop else M,  # cold: to the mission's end (or h)
-                    Y0=step.observed[b],
+                    Y0=Y0,
                 )
             )
         if step.t == 0 and cfg.shared_cold_start:
@@ -153,6 +171,16 @@ class SQPPlanner:
         u = plans if open_loop else plans[:, 0]
         return u, state, report
 
+    def _columns(self, step: Step) -> list[np.ndarray]:
+        """Each episode's agent columns after the reach screen (:mod:`cpjax.planning.screen`)."""
+        cfg = self.cfg
+        radius = cfg.eps + cfg.L * np.asarray(step.C, np.float64)
+        keep = reachable_agents(
+            step.x, step.Y, step.present, radius, step.observed, cfg.dt,
+            max(abs(cfg.v_min), abs(cfg.v_max)),
+        )  # fmt: skip
+        return [agent_columns(k) for k in keep]
+
     def planned(self, state: SQPState) -> np.ndarray:
         """f64[B, M, 2]: the positions x_{t+1..t+M|t} the last step's plans reach (their
         rollout on the bicycle the SQP plans with; a fallback's plan where the solve
@@ -160,6 +188,28 @@ class SQPPlanner:
         if state.last is None:
             raise ValueError("SQPPlanner.planned: no step has been planned yet.")
         return PLANTS.get(self.cfg).rollout(state.x, state.last)[:, 1:, :2]
+
+
+def _columns_of(cols: np.ndarray, Y, present, Y0) -> tuple[np.ndarray, ...]:
+    """One problem's Ŷ f64[n_r, W, 2], present bool[n_r, W] and observed positions
+    f64[W, 2] on agent columns ``cols`` int[W] (−1: an absent column)."""
+    have = cols >= 0
+    j = np.maximum(cols, 0)
+    Yc = np.where(have[None, :, None], np.asarray(Y, np.float64)[:, j], 0.0)
+    Pc = np.asarray(present, bool)[:, j] & have[None, :]
+    Y0c = None if Y0 is None else np.where(have[:, None], np.asarray(Y0, np.float64)[j], np.nan)
+    return Yc, Pc, Y0c
+
+
+def _followed(warm: QPWarmStart, old: np.ndarray, new: np.ndarray) -> QPWarmStart:
+    """The warm start on agent columns ``new`` (agent ids) of one on columns ``old``: each
+    agent's slacks and multipliers move with it, an agent new to the problem starts at 0."""
+    if np.array_equal(old, new):
+        return warm
+    pos = {int(a): i for i, a in enumerate(old) if a >= 0}
+    where = np.array([pos.get(int(a), -1) if a >= 0 else -1 for a in new], np.int64)
+    st, x, y = select_agents(warm.structure, warm.x, warm.y, where)
+    return QPWarmStart(st, x, y, warm.trust)
 
 
 def _shifted(warm: QPWarmStart | None) -> QPWarmStart | None:

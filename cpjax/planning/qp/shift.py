@@ -71,3 +71,58 @@ def shift_qp(
     return np.where(zs >= 0, x[np.maximum(zs, 0)], 0.0), np.where(
         ys >= 0, y[np.maximum(ys, 0)], 0.0
     )
+
+
+def agent_index(old: QPStructure, cols: np.ndarray) -> tuple[QPStructure, np.ndarray, np.ndarray]:
+    """The structure with agent columns ``cols`` int[W] of ``old`` (−1: a new column), and
+    where each of its variables and rows sits in ``old`` (−1: new), at the same stages.
+
+    A screened problem (:mod:`cpjax.planning.screen`) keeps a different set of agents
+    each step; the previous QP solution's slacks and region multipliers follow their
+    agents to the new columns, the states, inputs and the goal rows stay where they are.
+    """
+    from cpjax.planning.qp.layout import qp_structure
+
+    cols = np.asarray(cols, np.int64)
+    if np.any(cols >= old.N):
+        raise ValueError(f"agent columns {cols} reach past the old problem's {old.N} agents.")
+    W = len(cols)
+    new = qp_structure(old.M, old.n_r, W, old.slack, old.goal_rows, old.swept)
+    kr = np.arange(1, new.n_r + 1)[:, None]
+    have = np.broadcast_to(cols >= 0, (new.n_r, W))
+    jo = np.broadcast_to(np.maximum(cols, 0), (new.n_r, W))
+    zs = np.full(new.n, -1, np.int64)
+    zs[: new.n_x + new.n_u] = np.arange(new.n_x + new.n_u)
+    if new.slack:
+        zs[new.si(kr, np.arange(W)).ravel()] = np.where(have, old.si(kr, jo), -1).ravel()
+        if new.swept:
+            zs[new.si_start(kr, np.arange(W)).ravel()] = np.where(
+                have, old.si_start(kr, jo), -1
+            ).ravel()
+    ys = np.full(new.m, -1, np.int64)
+    ys[new.rows_dynamics] = np.arange(4 * old.M)
+    region = (kr - 1) * W + np.arange(W)
+    region_old = np.where(have, (kr - 1) * old.N + jo, -1)
+    R0n, R0o = new.rows_regions.start, old.rows_regions.start
+    ys[(R0n + region).ravel()] = np.where(region_old >= 0, R0o + region_old, -1).ravel()
+    if new.swept:
+        S0n, S0o = new.rows_region_starts.start, old.rows_region_starts.start
+        ys[(S0n + region).ravel()] = np.where(region_old >= 0, S0o + region_old, -1).ravel()
+    g = np.arange(new.goal_rows)
+    ys[new.rows_goal.start + g] = old.rows_goal.start + g
+    has = zs >= 0
+    ys[new.rows_bounds.start + np.arange(new.n)[has]] = old.rows_bounds.start + zs[has]
+    return new, zs, ys
+
+
+def select_agents(
+    old: QPStructure, x: np.ndarray, y: np.ndarray, cols: np.ndarray
+) -> tuple[QPStructure, np.ndarray, np.ndarray]:
+    """A warm start (structure, x f64[n], y f64[m]) on agent columns ``cols`` of the QP
+    solution (``x``, ``y``) of ``old`` (:func:`agent_index`; new entries 0)."""
+    new, zs, ys = agent_index(old, cols)
+    return (
+        new,
+        np.where(zs >= 0, x[np.maximum(zs, 0)], 0.0),
+        np.where(ys >= 0, y[np.maximum(ys, 0)], 0.0),
+    )

@@ -293,14 +293,23 @@ def _seed_merits(cfg: MPCConfig, library: tuple, problems: list) -> np.ndarray:
     the region violation priced as in the SQP, and the clearance shortfall priced softly,
     in one vectorised :func:`~cpjax.planning.feasibility.violations` call per price."""
     P, L = len(problems), len(library)
-    present = np.stack([np.asarray(p.present, bool) for p in problems])
-    Y = np.stack([np.asarray(p.Y, np.float64) for p in problems])
+    N = max(np.shape(p.present)[-1] for p in problems)  # screened problems differ in N
+
+    def padded(a, axis, fill):  # one problem's agent axis padded to N columns
+        a = np.asarray(a)
+        pad = [(0, 0)] * a.ndim
+        pad[axis] = (0, N - a.shape[axis])
+        return np.pad(a, pad, constant_values=fill)
+
+    present = np.stack([padded(np.asarray(p.present, bool), 1, False) for p in problems])
+    Y = np.stack([padded(np.asarray(p.Y, np.float64), 1, 0.0) for p in problems])
     Y = np.where(present[..., None], Y, 0.0)
     radius = cfg.eps + cfg.L * np.stack([np.asarray(p.C, np.float64) for p in problems])
-    N = Y.shape[2]
     Y0 = np.stack(
         [
-            np.full((N, 2), np.nan) if p.Y0 is None else np.asarray(p.Y0, np.float64)
+            np.full((N, 2), np.nan)
+            if p.Y0 is None
+            else padded(np.asarray(p.Y0, np.float64), 0, np.nan)
             for p in problems
         ]
     )
