@@ -19,6 +19,10 @@ from cpjax.planning.qp.layout import QPStructure
 
 INF = np.inf
 
+#: m: where the nominal lies beyond the workspace box, the box is widened to it plus this
+#: (the nominal is a float32 rollout: the QP's linearised point differs by ~1e-6 m)
+BOX_CUSHION = 1e-3
+
 #: the smallest weight of a swept interval's two slack prices (ρ·max(s*, floor),
 #: ρ·max(1 − s*, floor)): a row whose end is not the closest point stays priced
 SLACK_PRICE_FLOOR = 0.05
@@ -265,6 +269,22 @@ def assemble_arrays(
     bounds = st.rows_bounds
     x_lo = np.tile([cfg.box[0], cfg.box[2], -INF, cfg.v_min], M)
     x_hi = np.tile([cfg.box[1], cfg.box[3], INF, cfg.v_max], M)
+    # the workspace box reaches out to the nominal's positions where they lie beyond it:
+    # p_1 = p_0 + Δ v_0 (cos θ_0, sin θ_0) is fixed by the state now, so a robot that
+    # leaves the box (by a linearisation error, a fallback step) made every QP
+    # infeasible for the rest of its run. The nominal (δu = 0, inside the trust region)
+    # then stays feasible, and no iterate goes farther out than the one before.
+    p_nom_all = xs[:, 1 : M + 1, :2]  # [b, M, 2]
+    outside = (p_nom_all[..., 0] < cfg.box[0]) | (p_nom_all[..., 0] > cfg.box[1])
+    outside |= (p_nom_all[..., 1] < cfg.box[2]) | (p_nom_all[..., 1] > cfg.box[3])
+    if outside.any():
+        x_lo, x_hi = np.tile(x_lo, (b, 1)), np.tile(x_hi, (b, 1))
+        pos = np.zeros((b, M, 4), bool)
+        pos[..., :2] = True
+        pos = pos.reshape(b, -1)
+        flat = np.concatenate([p_nom_all, np.zeros((b, M, 2))], axis=2).reshape(b, -1)
+        x_lo = np.where(pos, np.minimum(x_lo, flat - BOX_CUSHION), x_lo)
+        x_hi = np.where(pos, np.maximum(x_hi, flat + BOX_CUSHION), x_hi)
     nx, nu = st.n_x, st.n_u
     lo[:, bounds.start : bounds.start + nx] = x_lo
     hi[:, bounds.start : bounds.start + nx] = x_hi
