@@ -513,17 +513,38 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
             progress=not args.quiet,
         )
         metrics[mode] = summarize(r, table)
-        print(f"{mode} loop: {metrics[mode]['verdict_line']}")
+        print(f"{mode} loop: {metrics[mode].verdict_line}")
     print("\n".join(table_rows(metrics)))
     print("verdicts: " + verdict_legend())
     if args.out:
         conf = {k: v for k, v in vars(args).items() if k != "func"}
-        doc = {
-            "metrics": metrics,
-            "provenance": provenance(conf, None, time.perf_counter() - start),
-        }
+        from cpjax.results import schema
+
+        cells = [
+            schema.Cell(
+                {"mode": mode, "planner": "sqp", "policy": table.method},
+                schema.controller_label(mode),
+                m,
+            )
+            for mode, m in metrics.items()
+        ]
+        doc = schema.document(
+            "evaluate",
+            cells,
+            title="cpjax evaluate",
+            table=table.to_dict(),
+            provenance=provenance(conf, None, time.perf_counter() - start),
+        )
         write_json(args.out, json.loads(json.dumps(doc, default=str)))
         print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_upgrade_results(args: argparse.Namespace) -> int:
+    from cpjax.results.schema import upgrade_folder
+
+    for folder in args.results_dirs:
+        print(f"wrote {upgrade_folder(folder)}")
     return 0
 
 
@@ -554,10 +575,12 @@ def _cmd_replay(args: argparse.Namespace) -> int:
         cache_dir=args.cache,
         progress=not args.quiet,
     )
-    m = r.row["metrics"]
+    from cpjax.episodes.metrics import Metrics
+
+    m = Metrics.from_json(r.row["metrics"])
     print(
         f"cell {r.row['cell_id']} (delta={r.row['delta']}, H={r.row['H']}, "
-        f"mode={r.row['mode']}): {m['verdict']['value']}; episode {r.episode}"
+        f"mode={r.row['mode']}): {m.verdict.text}; episode {r.episode}"
     )
     if r.recomputed:
         print("its per-episode file was missing: the cell was recomputed (and saved)")
@@ -609,6 +632,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_replay_parser(sub)
     add_report_parser(sub)
     add_evaluate_parser(sub)
+    add_upgrade_results_parser(sub)
     return p
 
 
@@ -823,6 +847,16 @@ def add_report_parser(sub) -> None:
     rp.set_defaults(func=_cmd_report)
 
 
+def add_upgrade_results_parser(sub) -> None:
+    """The ``upgrade-results`` command's arguments."""
+    up = sub.add_parser(
+        "upgrade-results",
+        help="rewrite results folders' metrics.json in the current schema (numbers unchanged)",
+    )
+    up.add_argument("results_dirs", nargs="+", metavar="RESULTS_DIR", help="results folders")
+    up.set_defaults(func=_cmd_upgrade_results)
+
+
 def add_evaluate_parser(sub) -> None:
     """The ``evaluate`` command's arguments."""
     from cpjax.studies.config import EvaluateConfig
@@ -880,6 +914,13 @@ def _outputs(args: argparse.Namespace) -> list[tuple[Path, str, bool]]:
     cmd = args.command
     if cmd in ("reproduce", "sweep"):
         return [(Path(_default_out(args)), "dir", False)]
+    if cmd == "upgrade-results":
+        from cpjax.results.schema import METRICS_FILE
+
+        for d in args.results_dirs:
+            if not Path(d).is_dir():  # before a lock would create it
+                raise FileNotFoundError(f"results folder {d} does not exist.")
+        return [(Path(d) / METRICS_FILE, "file", True) for d in args.results_dirs]
     if cmd == "train":  # the checkpoint folder is made only when training succeeded
         return [(Path(args.out), "dir", True)]
     if cmd == "report":

@@ -98,8 +98,8 @@ def describe(r, table, wall: float) -> dict:
         "failed_solves": failed,
         "failed_per_1000_solves": 1000.0 * failed / solves,
         "episodes_with_fallback": int(r.failed.sum()),
-        "violations": m["violations"],
-        "violations_at_samples": m["violations_at_samples"],
+        "violations": m.violations.to_json(),
+        "violations_at_samples": m.violations_at_samples.to_json(),
         "goal_reached": int(r.goal_reached.sum()),
         "mean_cost": float(r.cost.mean()),
     }

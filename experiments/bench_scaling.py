@@ -49,6 +49,7 @@ from cpjax.episodes.executors import (
     configure_worker,
     dask_executor,
 )
+from cpjax.episodes.metrics import Metrics
 from cpjax.episodes.planners.ipopt import IpoptPlanner
 from cpjax.episodes.runner import ChunkSpec, SharedEpisodes, iter_chunks
 from cpjax.episodes.sweep import SweepFiles, load_cell, run_sweep
@@ -106,13 +107,13 @@ def main(argv=None) -> int:
         return row, wall, out
 
     def describe(row, wall):
-        m = row["metrics"]
+        m = Metrics.from_json(row["metrics"])
         return {
             "wall_s": wall,
-            "episodes_per_s": m["episodes"] / wall,
-            "violations": m["violations"]["count"],
-            "episodes_with_fallback": m["episodes_with_fallback"]["count"],
-            "mean_cost": m["cost"]["all"]["mean"],
+            "episodes_per_s": m.episodes / wall,
+            "violations": m.violations.count,
+            "episodes_with_fallback": m.episodes_with_fallback.count,
+            "mean_cost": m.cost.all.mean,
         }
 
     doc: dict = {

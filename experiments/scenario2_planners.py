@@ -65,11 +65,11 @@ def main() -> int:
             "wall_s": time.perf_counter() - t,
             "cost_mean": float(r.cost.mean()),
             "qps_per_episode": float(r.iterations.sum(axis=1).mean()),
-            "violations": m["violations"]["count"],
-            "slack_episodes": m["episodes_with_slack"]["count"],
-            "fallback_episodes": m["episodes_with_fallback"]["count"],
-            "goal_reached": m["goal_reached"]["count"],
-            "episodes": m["episodes"],
+            "violations": m.violations.count,
+            "slack_episodes": m.episodes_with_slack.count,
+            "fallback_episodes": m.episodes_with_fallback.count,
+            "goal_reached": m.goal_reached.count,
+            "episodes": m.episodes,
         }
         print(name, rows[name], flush=True)
     ratio = runs["fast"].cost / runs["converged"].cost

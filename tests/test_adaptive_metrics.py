@@ -38,13 +38,13 @@ def runs():
 def test_radii_no_theorem_covers_are_never_held(runs):
     table, fixed, const = runs
     mf, mc = summarize(fixed, table), summarize(const, table)
-    assert mf["policy"] == "fixed" and mc["policy"] != "fixed"
-    if mf["verdict"]["value"] == "HELD":  # the same run with the same radii...
+    assert mf.policy == "fixed" and mc.policy != "fixed"
+    if mf.verdict.value == "HELD":  # the same run with the same radii...
         assert np.allclose(const.C_used[:, 0, 0], table.C[0, 0])
     # ...under a policy is not: the guarantee premise is broken, and named
-    assert mc["verdict"]["value"] != "HELD"
-    assert mc["verdict"]["premises_broken_episodes"]["guarantee_defined"] == const.B
-    assert "radii chosen by the constant policy" in " ".join(mc["verdict"]["reasons"])
+    assert mc.verdict.value != "HELD"
+    assert mc.verdict.premises["guarantee_defined"] == const.B
+    assert "radii chosen by the constant policy" in " ".join(mc.verdict.reasons)
 
 
 def test_the_radii_and_miscoverage_are_those_used_by_a_loop(runs):
@@ -59,11 +59,11 @@ def test_the_radii_and_miscoverage_are_those_used_by_a_loop(runs):
                 if t + k <= T:
                     cells[k - 1] += 1
                     missed[k - 1] += const.scores[b, t, k - 1] > const.C_used[b, t, k - 1]
-    assert m["regions_planned"]["mean"] == pytest.approx(np.mean(planned))
-    assert m["regions_planned"]["max"] == pytest.approx(np.max(planned))
-    assert m["miscoverage_used"]["per_horizon"] == pytest.approx(list(missed / cells))
-    assert m["miscoverage_used"]["one_step"]["count"] == missed[0]
-    assert m["miscoverage_used"]["target"] == table.delta_bar
+    assert m.regions_planned.mean == pytest.approx(np.mean(planned))
+    assert m.regions_planned.max == pytest.approx(np.max(planned))
+    assert m.miscoverage_used.per_horizon == pytest.approx(list(missed / cells))
+    assert m.miscoverage_used.one_step.count == missed[0]
+    assert m.miscoverage_used.target == table.delta_bar
 
 
 def test_the_miscoverage_fails_when_the_radii_shrink(runs):
@@ -72,8 +72,8 @@ def test_the_miscoverage_fails_when_the_radii_shrink(runs):
     shrunk = dataclasses.replace(fixed, C_used=np.zeros_like(fixed.C_used), policy="shrunk")
     shrunk.covered = fixed.scores <= 0
     m = summarize(shrunk, table)
-    assert m["miscoverage_used"]["one_step"]["rate"] > 0.5
-    assert m["regions_planned"]["max"] == 0.0
+    assert m.miscoverage_used.one_step.rate > 0.5
+    assert m.regions_planned.max == 0.0
 
 
 def test_an_infinite_radius_breaks_the_finite_regions_premise(runs):
@@ -82,9 +82,9 @@ def test_an_infinite_radius_breaks_the_finite_regions_premise(runs):
     C[0, 3, 0] = np.inf
     r = dataclasses.replace(const, C_used=C)
     m = summarize(r, table)
-    assert m["regions_planned"]["infinite"] == 1
-    assert m["verdict"]["premises_broken_episodes"]["regions_finite"] == r.B
-    assert "1 radii the constant policy gave were infinite" in " ".join(m["verdict"]["reasons"])
+    assert m.regions_planned.infinite == 1
+    assert m.verdict.premises["regions_finite"] == r.B
+    assert "1 radii the constant policy gave were infinite" in " ".join(m.verdict.reasons)
     assert FixedTable(table).name == "fixed"
 
 
@@ -100,10 +100,10 @@ def test_the_coverage_block_of_a_policy_is_that_of_its_radii_and_can_fail(runs):
     radii of zero make the one-step event fail in every episode that has an agent."""
     table, fixed, const = runs
     m = summarize(const, table)
-    one = m["coverage"]["one_step"]
-    assert one["guaranteed"] is None
-    assert one["covered"] == int(const.covered[:, :, 0].all(axis=1).sum())
+    one = m.coverage.one_step
+    assert one.guaranteed is None
+    assert one.covered == int(const.covered[:, :, 0].all(axis=1).sum())
     shrunk = dataclasses.replace(fixed, C_used=np.zeros_like(fixed.C_used), policy="shrunk")
     shrunk.covered = fixed.scores <= 0
-    low = summarize(shrunk, table)["coverage"]["one_step"]
-    assert low["covered"] == int((fixed.scores[:, :, 0] <= 0).all(axis=1).sum()) < fixed.B
+    low = summarize(shrunk, table).coverage.one_step
+    assert low.covered == int((fixed.scores[:, :, 0] <= 0).all(axis=1).sum()) < fixed.B

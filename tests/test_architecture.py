@@ -24,6 +24,8 @@ FORBIDDEN = {
     "cpjax.sim": ("cpjax.episodes", "cpjax.planning", *TOP),
     "cpjax.studies": ("cpjax.cli",),
     "cpjax.plots": (*TOP, "cpjax.report"),
+    # the metrics.json schema: read by the report and the studies, above the metrics
+    "cpjax.results": (*TOP, "cpjax.plots", "cpjax.report.study", "cpjax.report.html"),
 }
 
 

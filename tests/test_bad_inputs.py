@@ -1356,8 +1356,8 @@ def test_a_record_with_a_consistent_digest_but_other_numbers_is_refused(tiny_swe
     arrays["violated"] = ~arrays["violated"]
     arrays["digest"] = np.array(npz_digest(arrays))
     np.savez(rec, **arrays)
-    with pytest.raises(ValueError, match=r"its digest \w+ is not the \w+ that its row .*"
-                                         r"violations\.count"):  # fmt: skip
+    with pytest.raises(ValueError, match=r"its digest \w+ is not the \w+ that .*metrics\.json "
+                                         r"holds for it; violations\.count"):  # fmt: skip
         load(out)
 
 
@@ -1376,6 +1376,7 @@ def test_older_results_without_digests_still_render(tiny_sweep, tmp_path, caplog
         r.pop("episodes_digest")
         r.pop("record")
     (out / JSONL).write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (out / "metrics.json").unlink()  # a sweep's folder before the schema: its rows alone
     for p in (out / RECORDS_DIR).glob("*.npz"):
         with np.load(p, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files if k != "digest"}

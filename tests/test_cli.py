@@ -6,6 +6,7 @@ import pytest
 
 from cpjax import __version__
 from cpjax.cli import main
+from cpjax.results.schema import read_file
 
 
 def test_version(capsys):
@@ -90,13 +91,13 @@ def test_evaluate_runs_episodes_and_writes_metrics(tmp_path, capsys):
     argv = ["evaluate", "--cal", str(cal), "--test", str(test), "--delta", "0.9", "--T", "6"]
     argv += ["--x0=-3,0,0,0", "--goal", "3,0", "--out", str(out), "--quiet", "--solver", "osqp"]
     assert main(argv) == 0
-    doc = json.loads(out.read_text())
-    assert set(doc["metrics"]) == {"open", "closed"}
-    assert doc["metrics"]["closed"]["episodes"] == 3
+    doc = read_file(out)
+    assert doc.study == "evaluate" and {c.keys["mode"] for c in doc.cells} == {"open", "closed"}
+    assert doc.cell(mode="closed").metrics.episodes == 3
     printed = capsys.readouterr().out
     assert "guarantee" in printed
     for mode in ("open", "closed"):  # one line per controller, led by its verdict
-        v = doc["metrics"][mode]["verdict"]["value"]
+        v = doc.cell(mode=mode).metrics.verdict.text
         assert f"{mode} loop: {v} at δ=0.9" in printed
     assert "verdicts: HELD: " in printed and "CERTIFIED: " in printed
 

@@ -14,8 +14,10 @@ import pytest
 from cpjax.data.crowds import CrowdEpisodes, CrowdProtocol, SceneTracks, random_tasks
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.crowd_runs import crowd_mpc, pad_agents, peer_metrics, scene_box, width
+from cpjax.episodes.metrics import Metrics
 from cpjax.episodes.runner import BatchResult
 from cpjax.planning.config import MPCConfig
+from cpjax.results.schema import read
 from cpjax.studies.config import CrowdsConfig
 from cpjax.studies.crowds import CrowdsStudy, paired_runs, scene_seed
 from cpjax.types import STATUS_DTYPE, Status
@@ -352,10 +354,14 @@ def test_the_study_runs_the_protocol_and_at_scale_and_resumes(tmp_path):
     proto = rows[0]["protocol_runs"]
     assert [r["frame"] for r in proto] == [100 + P.warmup, 200 + P.warmup]
     for r in rows:
-        m = r["summary"]
-        assert m["episodes"] == r["runs"] and m["verdict"]["value"]
+        m = Metrics.from_json(r["summary"])
+        assert m.episodes == r["runs"] and m.verdict.text
         assert r["peers"]["goal_reached"] == sum(r["per_run"]["reached"])
-        assert m["violations"]["count"] == sum(r["per_run"]["violated"])
+        assert m.violations.count == sum(r["per_run"]["violated"])
+    cells = read(doc).cells  # the schema's cells: the policy and the planner named apart
+    assert [(c.keys["part"], c.keys["policy"], c.keys["planner"]) for c in cells] == [
+        (r["part"], r["policy"], "sqp") for r in rows
+    ]
     assert {f"scale/zara1/{n}" for n in cfg.policies[1:]} <= doc["paired"].keys()
     text = (out / "table.md").read_text()
     assert text.count("| zara1 | 100 |") == len(cfg.policies) and "At scale" in text

@@ -51,8 +51,8 @@ def test_batch_equals_one_episode_at_a_time_and_metrics_match_a_loop():
             assert r.margin[b, tau - 1] == pytest.approx(d - CFG.eps, abs=1e-5)
         assert r.cost[b] == pytest.approx(sum(r.x[b, k, 3] ** 2 for k in range(1, T + 1)))
     m = summarize(r, table)
-    assert m["violations"]["count"] == sum(bool((r.margin_cont[b] < 0).any()) for b in range(3))
-    assert m["episodes"] == 3 and m["verdict"]["value"] in ("HELD", "NOT_ESTABLISHED")
+    assert m.violations.count == sum(bool((r.margin_cont[b] < 0).any()) for b in range(3))
+    assert m.episodes == 3 and m.verdict.value in ("HELD", "NOT_ESTABLISHED")
     assert r.goal_reached.all() and not r.failed.any()
 
 
@@ -76,11 +76,11 @@ def test_failed_solves_fall_back_and_keep_the_episode():
     assert (r.status[:, 3:5] == "infeasible").all()
     assert r.fallback[:, 3:5].all() and not r.fallback[:, :3].any()
     m = summarize(r, table)
-    assert m["infeasible_steps"]["count"] == 4 and m["episodes_with_fallback"]["count"] == 2
+    assert m.infeasible_steps.count == 4 and m.episodes_with_fallback.count == 2
     # a run with fallbacks cannot establish the guarantee (the theorem assumes none)
-    assert m["verdict"]["value"] == "NOT_ESTABLISHED"
-    assert m["verdict"]["premises_broken_episodes"]["no_fallback"] == 2
-    assert any("fallback" in r for r in m["verdict"]["reasons"])
+    assert m.verdict.value == "NOT_ESTABLISHED"
+    assert m.verdict.premises["no_fallback"] == 2
+    assert any("fallback" in r for r in m.verdict.reasons)
 
 
 def test_result_round_trip(tmp_path):

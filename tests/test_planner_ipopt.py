@@ -87,7 +87,7 @@ def test_the_protocol_planner_gives_the_old_loops_episodes(name):
     else:
         assert (r.status == Status.SOLVED.value).all() and r.goal_reached.all()
         m = summarize(r, cases()[name][1])
-        assert m["verdict"]["premises_broken_episodes"]["slack_known"] == 0
+        assert m.verdict.premises["slack_known"] == 0
 
 
 def test_the_open_loop_solves_once_and_applies_the_plan_whole():

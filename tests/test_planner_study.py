@@ -3,11 +3,11 @@ tables, verdicts and report judge it as they judge the SQP (``run_episodes`` has
 planner-specific code)."""
 
 import dataclasses
-import json
 
 import numpy as np
 
 from cpjax.episodes.planners import PlanReport
+from cpjax.results.schema import read_file
 from cpjax.studies import PlannerConfig, Scenario1Config, Scenario1Study
 
 
@@ -50,18 +50,19 @@ def test_a_planner_of_this_file_runs_through_the_scenario1_study_and_its_report(
     from cpjax.report.html import write_report
 
     page = write_report(out)
-    m = json.loads((out / "metrics.json").read_text())["metrics"]
+    doc = read_file(out / "metrics.json")
+    m = {c.keys["controller"]: c.metrics for c in doc.cells}
     for mode in ("open", "closed"):
-        v = m[mode]["verdict"]
-        assert m[mode]["episodes"] == 4
+        v = m[mode].verdict
+        assert m[mode].episodes == 4 and doc.cell(controller=mode).keys["planner"] == name
         # it cannot say whether it used slack, nor what it keeps between samples
-        assert v["premises_broken_episodes"]["slack_known"] == 4
-        assert v["premises_broken_episodes"]["continuous_time"] == 4
-        assert v["value"] != "HELD"
-        assert m[mode]["cost"]["all"]["mean"] > 0
+        assert v.premises["slack_known"] == 4
+        assert v.premises["continuous_time"] == 4
+        assert v.value != "HELD"
+        assert m[mode].cost.all.mean > 0
     assert f"Planner: `{name}`" in (out / "table.md").read_text()
     html = page.read_text()
-    assert "slack" in html and m["closed"]["verdict"]["value"] in html
+    assert "slack" in html and m["closed"].verdict.text in html
     from cpjax import configfile
 
     assert configfile.load(Scenario1Config, out / "config.toml").planner.name == name
@@ -99,18 +100,19 @@ def test_the_planner_comparison_pairs_every_planner_with_the_first(tmp_path):
                          modes=("closed",), test_episodes=4)  # fmt: skip
     out = tmp_path / "out"
     PlannersStudy(cfg).run(out, tmp_path / "cache", progress=False)
-    doc = json.loads((out / "metrics.json").read_text())
-    m, p = doc["metrics"], doc["paired"]
+    doc = read_file(out / "metrics.json")
+    m = {f"{c.keys['planner']}/{c.keys['mode']}": c.metrics for c in doc.cells}
+    p = doc.fields["paired"]
     assert list(m) == [f"{name}/closed" for name in cfg.planners]
     assert list(p) == [f"{name}/closed" for name in cfg.planners[1:]]
     mine = m[f"{__name__}:GoToGoal/closed"]
-    assert mine["episodes_slack_unknown"] == 4 and mine["verdict"]["value"] != "HELD"
-    assert m["sqp/closed"]["episodes_slack_unknown"] == 0
+    assert mine.episodes_slack_unknown == 4 and mine.verdict.value != "HELD"
+    assert m["sqp/closed"].episodes_slack_unknown == 0
     for key, row in p.items():
         v = row["violations"]
         # the paired counts are the per-episode difference of the two runs' violations
         assert v["only_planner"] - v["only_reference"] == (
-            m[key]["violations"]["count"] - m["sqp/closed"]["violations"]["count"]
+            m[key].violations.count - m["sqp/closed"].violations.count
         )
         assert 0 <= v["p_value"] <= 1 and row["cost"]["cheaper"] + row["cost"]["dearer"] <= 4
     table = (out / "table.md").read_text()

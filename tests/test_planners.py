@@ -88,7 +88,7 @@ def test_sampling_detours_around_a_standing_agent_and_reaches_the_goal():
     assert np.abs(r.x[:, :, 1]).max() > 0.5  # it left the straight line to do so
     assert r.goal_reached.all() and r.planner == "sampling" and r.safety == "continuous"
     m = summarize(r, table)
-    assert m["verdict"]["premises_broken_episodes"]["slack_known"] == 0
+    assert m.verdict.premises["slack_known"] == 0
 
 
 def test_sampling_brakes_when_no_candidate_keeps_the_regions():
@@ -145,7 +145,7 @@ def test_the_cbf_filter_keeps_an_agent_beside_the_path_out_of_its_region():
     r0, _ = _run_at(nominal, 0.6)
     assert r0.margin.min() < 0.2 - 0.05  # unfiltered, the robot enters the region
     m = summarize(r, table)
-    assert m["verdict"]["premises_broken_episodes"]["continuous_time"] == r.B
+    assert m.verdict.premises["continuous_time"] == r.B
 
 
 def test_the_cbf_filter_keeps_samples_only_and_the_continuous_margin_sees_it():
@@ -173,8 +173,8 @@ def test_nan_controls_brake_that_episode_with_an_explicit_status():
     np.testing.assert_allclose(r.u[1, 0], braking(CFG, T, 0.0)[0])
     np.testing.assert_allclose(r.u[0], np.tile([0.0, 2.0], (T, 1)))
     m = summarize(r, table)
-    assert m["episodes_with_fallback"]["count"] == 1
-    assert m["verdict"]["premises_broken_episodes"]["no_fallback"] == 1
+    assert m.episodes_with_fallback.count == 1
+    assert m.verdict.premises["no_fallback"] == 1
 
 
 def test_inputs_outside_the_bounds_are_not_applied():
@@ -249,8 +249,8 @@ def test_a_planner_that_cannot_say_about_slack_is_never_held():
     r, table = _run(FunctionPlanner(lambda s: np.tile([0.0, 1.0], (s.B, 1)), CFG))
     assert np.isnan(r.slack).all() and r.slack_unknown().all()
     m = summarize(r, table)
-    assert m["verdict"]["premises_broken_episodes"]["slack_known"] == r.B
-    assert m["verdict"]["premises_broken_episodes"]["continuous_time"] == r.B  # unknown
+    assert m.verdict.premises["slack_known"] == r.B
+    assert m.verdict.premises["continuous_time"] == r.B  # unknown
 
 
 def test_an_mpc_config_is_the_sqp_planner_and_names_resolve():

@@ -15,6 +15,7 @@ import pytest
 
 from cpjax.report import record
 from cpjax.report.html import write_report
+from cpjax.results.schema import read_file
 
 RESULTS = Path(__file__).resolve().parents[1] / "results"
 T = 8
@@ -35,6 +36,7 @@ def tiny(tmp_path_factory):
     from cpjax.plots import figures as figs
     from cpjax.predictors import ConstantVelocity
     from cpjax.provenance import provenance, write_json
+    from cpjax.results import schema
     from cpjax.sim.synthetic import WalkerConfig, random_walkers
 
     out = tmp_path_factory.mktemp("tiny") / "scenario1_tiny"
@@ -61,14 +63,23 @@ def tiny(tmp_path_factory):
         for m in ("open", "closed")
     }
     metrics = {m: summarize(r, table) for m, r in results.items()}
-    doc = {
-        "scenario": "scenario1",
-        "paper": {"cost_open_loop": 414.0},
-        "predictor": {"name": "constant_velocity"},
-        "table": table.to_dict(),
-        "metrics": metrics,
-        "provenance": provenance({"T": T, "delta": 0.5}, 0, 1.0),
-    }
+    cells = [
+        schema.Cell(
+            {"controller": m, "planner": "sqp", "policy": table.method},
+            schema.controller_label(m),
+            metrics[m],
+            record.cell_slug({"controller": m}),
+        )
+        for m in metrics
+    ]
+    doc = schema.document(
+        "scenario1",
+        cells,
+        regions=[schema.table_region_map(table.to_dict(), "C_{t+κ|t}")],
+        summary=["predictor: constant_velocity"],
+        paper={"cost_open_loop": 414.0},
+        provenance=provenance({"T": T, "delta": 0.5}, 0, 1.0),
+    )
     write_json(out / "metrics.json", doc)
     (out / "config.toml").write_text(configfile.dumps(mpc))
     (out / "table.md").write_text("# tiny study\n")
@@ -102,14 +113,14 @@ def test_tiny_report_loads_in_chromium_with_its_cells_and_images(tiny, tmp_path)
     assert len(seen.images) == 2 + 2 * (record.WORST + 1)
     assert sum(i["kind"].startswith("data:image/gif") for i in seen.images) == 3
     assert seen.svgs == 7  # violations, coverage event, per horizon, cost, heat map, 2 timelines
-    verdicts = next(t for t in seen.tables if t[0][:2] == ["controller", "verdict"])
+    verdicts = next(t for t in seen.tables if t[0][:2] == ["cell", "verdict"])
     m = tiny["metrics"]
     for row, mode in zip(verdicts[1:], ("open", "closed"), strict=True):
-        v = m[mode]["violations"]
-        assert row[0] == {"open": "open loop", "closed": "closed loop"}[mode]
-        assert row[1] == m[mode]["verdict"]["value"]
-        assert row[2].startswith(f"{v['count']}/{v['n']} = ")
-        assert row[8] == f"{m[mode]['goal_reached']['count']}/4"
+        v = m[mode].violations
+        assert row[0] == {"open": "open loop", "closed": "closed loop"}[mode]  # the file's label
+        assert row[1] == m[mode].verdict.value
+        assert row[2].startswith(f"{v.count}/{v.n} = ")
+        assert row[8] == f"{m[mode].goal_reached.count}/4"
     for heading in ("Verdict per cell", "Coverage per horizon", "Worst episodes by margin"):
         assert heading in seen.text
     from PIL import Image
@@ -148,8 +159,9 @@ def test_each_verdict_has_its_badge_and_colour_and_an_unknown_one_still_renders(
     out = tmp_path / "study"
     shutil.copytree(tiny["out"], out)
     doc = json.loads((out / "metrics.json").read_text())
-    doc["metrics"]["open"]["verdict"]["value"] = "CERTIFIED"
-    doc["metrics"]["closed"]["verdict"]["value"] = "UNHEARD_OF"
+    for cell, value in zip(doc["cells"], ("CERTIFIED", "UNHEARD_OF"), strict=True):
+        cell["metrics"]["verdict"]["value"] = value  # the open loop's, the closed loop's
+        del cell["metrics"]["verdict_line"]  # derived from the verdict: may be left out
     write_json(out / "metrics.json", doc)
     text = write_report(out, tmp_path / "r.html").read_text()
     table = re.search(r'<table id="verdict-table">.*?</table>', text, re.S).group(0)
@@ -189,7 +201,7 @@ def test_report_without_records_lists_the_closest_approach_per_cell(tiny, tmp_pa
     shutil.copytree(tiny["out"], bare, ignore=shutil.ignore_patterns(record.RECORDS_DIR))
     text = write_report(bare).read_text()
     assert "saved no per-episode records" in text and 'href="#cell-' not in text
-    mm = tiny["metrics"]["closed"]["min_margin"]["continuous"]
+    mm = tiny["metrics"]["closed"].min_margin.continuous
     assert f"{mm:+.3f}" in text
 
 
@@ -264,12 +276,11 @@ def test_committed_reports_are_small_and_self_contained(name):
     assert "<script" not in text and not re.search(r'(src|href)="(https?:)?//', text)
     doc = RESULTS / name / "metrics.json"
     if doc.exists():
-        m = json.loads(doc.read_text())
-        cells = m["cells"] if "cells" in m else list(m["metrics"].values())
+        cells = read_file(doc).cells
         # in the verdict table itself (the legend below it names every verdict)
         table = re.search(r'<table id="verdict-table">.*?</table>', text, re.S).group(0)
         for c in cells:
-            value = (c.get("metrics", c))["verdict"]["value"]
+            value = c.metrics.verdict.text
             assert f'<span class="v v-{value}">{value}</span>' in table
 
 

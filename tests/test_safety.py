@@ -118,7 +118,7 @@ def test_the_runner_counts_a_crossing_between_samples_as_a_violation():
     assert r.violated[0]
     assert r.margin_cont[0, k - 1] < 0 <= r.margin[0].min()
     m = summarize(r, _table(0.0))
-    assert m["violations"]["count"] == 1 and m["violations_at_samples"]["count"] == 0
+    assert m.violations.count == 1 and m.violations_at_samples.count == 0
 
 
 # ---------------------------------------------------------------------- ε validation
@@ -399,15 +399,15 @@ def test_wrong_regions_with_agents_in_the_path_must_give_violated(mode):
     ep = _head_on(20, seed=2)
     r = run_episodes(CFG, _Offset((0.0, 8.0)), table, ep, X0, GOAL, mode=mode)
     m = summarize(r, table)
-    v = m["verdict"]
-    assert m["violations"]["rate"] > table.delta
-    assert m["violations"]["ci95"][0] > table.delta
-    assert m["violations_at_samples"]["count"] >= 1  # head-on: at the samples too
-    assert r.margin_cont.min() < 0 and m["min_margin"]["continuous"] < 0
-    assert m["coverage_event"]["count"] == 0
-    assert v["value"] == "VIOLATED"
-    assert any("violation rate" in x for x in v["reasons"])
-    assert any("regions failed" in x for x in v["reasons"])
+    v = m.verdict
+    assert m.violations.rate > table.delta
+    assert m.violations.ci95[0] > table.delta
+    assert m.violations_at_samples.count >= 1  # head-on: at the samples too
+    assert r.margin_cont.min() < 0 and m.min_margin.continuous < 0
+    assert m.coverage_event.count == 0
+    assert v.value == "VIOLATED"
+    assert any("violation rate" in x for x in v.reasons)
+    assert any("regions failed" in x for x in v.reasons)
 
 
 def test_wrong_regions_far_from_the_path_fail_on_coverage_alone():
@@ -417,9 +417,9 @@ def test_wrong_regions_far_from_the_path_fail_on_coverage_alone():
     far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
     r = run_episodes(CFG, _Offset((3.0, 0.0)), table, far, X0, GOAL, mode="closed")
     m = summarize(r, table)
-    assert m["violations"]["count"] == 0
-    assert m["coverage_event"]["count"] == 0
-    assert m["verdict"]["value"] == "VIOLATED"
+    assert m.violations.count == 0
+    assert m.coverage_event.count == 0
+    assert m.verdict.value == "VIOLATED"
 
 
 def test_correct_regions_on_the_same_scene_hold():
@@ -431,14 +431,14 @@ def test_correct_regions_on_the_same_scene_hold():
     far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
     r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode="closed")
     m = summarize(r, table)
-    assert m["coverage_event"]["count"] == 15 and m["violations"]["count"] == 0
-    v = m["verdict"]
-    assert v["value"] == "NOT_ESTABLISHED", v["reasons"]
-    assert v["reasons"][0].startswith("15 violation-free episodes of the 29 needed")
-    broken = {k for k, n in v["premises_broken_episodes"].items() if n}
+    assert m.coverage_event.count == 15 and m.violations.count == 0
+    v = m.verdict
+    assert v.value == "NOT_ESTABLISHED", v.reasons
+    assert v.reasons[0].startswith("15 violation-free episodes of the 29 needed")
+    broken = {k for k, n in v.premises.items() if n}
     assert broken == ({"continuous_time"} if _best(r) == "CERTIFIED" else set())
     m = summarize(r, _table(0.05, delta=0.2))
-    assert m["verdict"]["value"] == _best(r), m["verdict"]["reasons"]
+    assert m.verdict.value == _best(r), m.verdict.reasons
 
 
 def test_exact_regions_can_still_be_tunnelled_between_samples():
@@ -453,11 +453,11 @@ def test_exact_regions_can_still_be_tunnelled_between_samples():
     cfg = dataclasses.replace(CFG, safety="samples")
     r = run_episodes(cfg, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
     m = summarize(r, table)
-    assert m["coverage_event"]["count"] == 20  # the regions held
-    assert m["violations_at_samples"]["count"] == 0
-    assert m["min_margin"]["at_samples"] >= -CFG.feas_tol
-    assert m["violations"]["ci95"][0] > table.delta
-    assert m["verdict"]["value"] == "VIOLATED"
+    assert m.coverage_event.count == 20  # the regions held
+    assert m.violations_at_samples.count == 0
+    assert m.min_margin.at_samples >= -CFG.feas_tol
+    assert m.violations.ci95[0] > table.delta
+    assert m.verdict.value == "VIOLATED"
 
 
 @pytest.mark.parametrize("mode", ["closed", "open"])
@@ -471,8 +471,8 @@ def test_the_continuous_planner_does_not_tunnel(mode):
     r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode=mode)
     m = summarize(r, table)
     assert r.safety == "continuous"
-    assert m["coverage_event"]["count"] == 20
-    assert m["violations"]["count"] == 0
+    assert m.coverage_event.count == 20
+    assert m.violations.count == 0
     assert r.margin_cont.min() >= -CFG.feas_tol
     assert r.goal_reached.all()
     samples = run_episodes(
@@ -484,7 +484,7 @@ def test_the_continuous_planner_does_not_tunnel(mode):
         GOAL,
         mode=mode,
     )
-    assert summarize(samples, table)["violations"]["count"] >= 10  # the ablation tunnels
+    assert summarize(samples, table).violations.count >= 10  # the ablation tunnels
 
 
 def test_a_run_with_fallbacks_is_not_established():
@@ -495,9 +495,9 @@ def test_a_run_with_fallbacks_is_not_established():
     r = run_episodes(cfg, ConstantVelocity(), table, far, X0, np.array([9.5, 9.5]), mode="open")
     m = summarize(r, table)
     assert r.failed.all()
-    v = m["verdict"]
-    assert v["value"] == "NOT_ESTABLISHED"
-    assert v["premises_broken_episodes"]["no_fallback"] == 3
+    v = m.verdict
+    assert v.value == "NOT_ESTABLISHED"
+    assert v.premises["no_fallback"] == 3
 
 
 # ---------------------------------------------------------------------- runner-level checks
@@ -510,12 +510,12 @@ def test_each_controller_is_judged_on_its_own_theorem_event():
     far = _recording(np.array([[[0.0, 6.0], [1.0, -6.0]]]), 15)
     for mode in ("closed", "open"):
         r = run_episodes(CFG, ConstantVelocity(), table, far, X0, GOAL, mode=mode)
-        assert summarize(r, table)["verdict"]["value"] == _best(r)
+        assert summarize(r, table).verdict.value == _best(r)
         covered = r.covered.copy()
         covered[:, 3, 0] = False
         m = summarize(dataclasses.replace(r, covered=covered), table)
         expected = "VIOLATED" if mode == "closed" else _best(r)
-        assert m["verdict"]["value"] == expected, (mode, m["verdict"]["reasons"])
+        assert m.verdict.value == expected, (mode, m.verdict.reasons)
 
 
 def test_slack_and_unmeasured_margins_reach_the_verdict_from_a_real_run():
@@ -531,13 +531,13 @@ def test_slack_and_unmeasured_margins_reach_the_verdict_from_a_real_run():
     ep = Trajectories(pos, valid, DT, 2)
     r = run_episodes(CFG, ConstantVelocity(), table, ep, X0, GOAL, mode="closed")
     m = summarize(r, table)
-    premises = m["verdict"]["premises_broken_episodes"]
+    premises = m.verdict.premises
     assert premises["no_slack"] >= 1 and premises["margins_finite"] == 1
-    assert m["episodes_with_slack"]["count"] >= 1
-    assert m["violations_at_samples"]["count"] == 1 and r.violated_at_samples[0]
+    assert m.episodes_with_slack.count >= 1
+    assert m.violations_at_samples.count == 1 and r.violated_at_samples[0]
     assert np.isinf(r.margin_cont[1]).all()
-    assert m["verdict"]["value"] != "HELD"
-    assert m["certification"]["violation_free_episodes"] == 0
+    assert m.verdict.value != "HELD"
+    assert m.certification["violation_free_episodes"] == 0
 
 
 def test_summarize_reads_what_the_planner_keeps_between_samples():
@@ -554,12 +554,12 @@ def test_summarize_reads_what_the_planner_keeps_between_samples():
         q = copy.copy(r)
         q.safety = safety
         m = summarize(q, table)
-        assert m["verdict"]["planner_safety"] == safety
-        values[safety] = m["verdict"]
-    assert values["samples"]["premises_broken_episodes"]["continuous_time"] == 15
-    assert values["samples"]["value"] == "CERTIFIED"
-    assert values["continuous"]["premises_broken_episodes"]["continuous_time"] == 0
-    assert values["continuous"]["value"] == "HELD", values["continuous"]["reasons"]
+        assert m.verdict.planner_safety == safety
+        values[safety] = m.verdict
+    assert values["samples"].premises["continuous_time"] == 15
+    assert values["samples"].value == "CERTIFIED"
+    assert values["continuous"].premises["continuous_time"] == 0
+    assert values["continuous"].value == "HELD", values["continuous"].reasons
 
 
 def test_judged_at_shifts_both_margins_and_round_trips(tmp_path):
@@ -574,10 +574,7 @@ def test_judged_at_shifts_both_margins_and_round_trips(tmp_path):
     back = j.judged_at(CFG.eps)
     np.testing.assert_allclose(back.margin_cont, r.margin_cont)
     assert back.planner_eps is None
-    assert (
-        summarize(j, _table(0.05))["verdict"]["premises_broken_episodes"]["planner_eps_matches"]
-        == 2
-    )
+    assert summarize(j, _table(0.05)).verdict.premises["planner_eps_matches"] == 2
     j.save_npz(tmp_path / "r.npz")
     loaded = BatchResult.load_npz(tmp_path / "r.npz")
     np.testing.assert_array_equal(loaded.margin_cont, j.margin_cont)
@@ -628,11 +625,11 @@ def test_cost_splits_and_violations_by_slack_follow_their_episodes():
         margin_cont=margin,
     )
     m = summarize(r, _table(0.05))
-    assert m["cost"]["all"]["mean"] == pytest.approx(3.0)
-    assert m["cost"]["goal_reached"]["mean"] == pytest.approx(1.5)
-    assert m["cost"]["no_fallback"]["mean"] == pytest.approx(4.0)
-    assert m["cost"]["no_fallback"]["n"] == 2 and m["cost"]["headline"] == "all"
-    s = m["violations_by_slack"]
-    assert s["with_slack"] == {"violations": 1, "episodes": 2}
-    assert s["without_slack"] == {"violations": 0, "episodes": 1}
-    assert m["episodes_with_fallback"]["count"] == 1 and m["episodes_with_slack"]["count"] == 2
+    assert m.cost.all.mean == pytest.approx(3.0)
+    assert m.cost.goal_reached.mean == pytest.approx(1.5)
+    assert m.cost.no_fallback.mean == pytest.approx(4.0)
+    assert m.cost.no_fallback.n == 2 and m.cost.headline == "all"
+    s = m.violations_by_slack
+    assert s.with_slack.to_json() == {"violations": 1, "episodes": 2}
+    assert s.without_slack.to_json() == {"violations": 0, "episodes": 1}
+    assert m.episodes_with_fallback.count == 1 and m.episodes_with_slack.count == 2

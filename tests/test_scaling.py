@@ -285,7 +285,8 @@ def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
     assert Counting.submits == 4
 
     def metrics(d):
-        return without_timings(json.loads((tmp_path / d / "metrics.json").read_text())["metrics"])
+        doc = json.loads((tmp_path / d / "metrics.json").read_text())
+        return without_timings([c["metrics"] for c in doc["cells"]])
 
     assert metrics("a") == metrics("b")
 

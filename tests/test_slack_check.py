@@ -43,8 +43,7 @@ def test_the_slack_rescue_removes_slack_where_a_plan_exists():
     assert c.episodes == tuple(np.nonzero(slack)[0])
     assert c.slack_free == c.episodes and c.no_plan == ()
     assert c.steps >= len(c.episodes) and c.starts == 2 + len(cfg.cold_restarts)
-    m = summarize(r, table)
-    m["slack_check"] = slack_split(cfg, r, ep, pred, GOAL)
+    m = dataclasses.replace(summarize(r, table), slack_check=slack_split(cfg, r, ep, pred, GOAL))
     n = int(slack.sum())
     assert slack_text(m) == f"{n} ({n} with a slack-free plan)"
     assert f"| {n} ({n} with a slack-free plan) |" in "\n".join(table_rows({"open": m}))
@@ -68,7 +67,9 @@ def test_a_pedestrian_at_the_start_forces_slack_and_ipopt_finds_no_plan():
     assert r.slack_solves().any(axis=1).tolist() == [True, False]
     c = check_slack(CFG, r, ep, pred, GOAL)
     assert c.episodes == (0,) and c.no_plan == (0,) and c.slack_free == ()
-    m = {"episodes_with_slack": {"count": 1}, "slack_check": slack_split(CFG, r, ep, pred, GOAL)}
+    m = summarize(r, table)
+    assert m.episodes_with_slack.count == 1
+    m = dataclasses.replace(m, slack_check=slack_split(CFG, r, ep, pred, GOAL))
     assert slack_text(m) == "1 (0 with a slack-free plan)"
-    m["slack_check"] = {"checked": False, "why": "CasADi is not installed"}
+    m = dataclasses.replace(m, slack_check={"checked": False, "why": "CasADi is not installed"})
     assert slack_text(m) == "1 (not checked: CasADi is not installed)"

@@ -59,16 +59,16 @@ def test_a_centimetre_of_slack_counts_and_a_tenth_of_a_millimetre_does_not():
     assert r.slack_solves().sum() == 1
     table = _table()
     m = summarize(r, table)
-    assert m["slack_steps"]["count"] == 1 and m["episodes_with_slack"]["count"] == 1
+    assert m.slack_steps.count == 1 and m.episodes_with_slack.count == 1
     assert violations_by_slack(r)["with_slack"] == {"violations": 0, "episodes": 1}
-    v = m["verdict"]
-    assert v["premises_broken_episodes"]["no_slack"] == 1
-    assert v["value"] != "HELD"  # the theorems assume no slack
+    v = m.verdict
+    assert v.premises["no_slack"] == 1
+    assert v.value != "HELD"  # the theorems assume no slack
     # the same episodes without that centimetre hold every premise
     slack[0, 2] = 0.0
     clean = summarize(_result(slack), table)
-    assert clean["episodes_with_slack"]["count"] == 0
-    assert clean["verdict"]["premises_broken_episodes"]["no_slack"] == 0
+    assert clean.episodes_with_slack.count == 0
+    assert clean.verdict.premises["no_slack"] == 0
 
 
 def test_a_failed_solve_with_slack_is_a_fallback_not_a_slack_episode():
@@ -85,14 +85,14 @@ def test_a_failed_solve_with_slack_is_a_fallback_not_a_slack_episode():
     r = _result(slack, status, fallback)
     np.testing.assert_array_equal(r.slack_solves().any(axis=1), [False, True, False])
     m = summarize(r, _table())
-    assert m["infeasible_steps"]["count"] == 1 and m["episodes_with_fallback"]["count"] == 1
-    assert m["slack_steps"]["count"] == 1 and m["episodes_with_slack"]["count"] == 1
+    assert m.infeasible_steps.count == 1 and m.episodes_with_fallback.count == 1
+    assert m.slack_steps.count == 1 and m.episodes_with_slack.count == 1
     assert violations_by_slack(r)["with_slack"]["episodes"] == 1
     broken = verdict_of(r, _table()).to_dict()["premises_broken_episodes"]
     assert broken["no_fallback"] == 1 and broken["no_slack"] == 1
     # with only the failed solve's slack, no episode used slack at all
     slack[1, 3] = 0.0
     only = summarize(_result(slack, status, fallback), _table())
-    assert only["slack_steps"]["count"] == 0 and only["episodes_with_slack"]["count"] == 0
-    assert only["verdict"]["premises_broken_episodes"]["no_slack"] == 0
-    assert only["verdict"]["premises_broken_episodes"]["no_fallback"] == 1
+    assert only.slack_steps.count == 0 and only.episodes_with_slack.count == 0
+    assert only.verdict.premises["no_slack"] == 0
+    assert only.verdict.premises["no_fallback"] == 1

@@ -8,6 +8,7 @@ import pytest
 
 from cpjax.episodes.safety import Verdict
 from cpjax.predictors import TrainConfig
+from cpjax.results.schema import document, read, read_file
 from cpjax.studies import (
     Calibration,
     Data,
@@ -41,20 +42,23 @@ def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
     out = tmp_path / "out"
     for f in ("table.md", "metrics.json", "fig2_scores.png", "fig3_snapshots.png", "episode.gif"):
         assert (out / f).stat().st_size > 0, f
-    m = json.loads((out / "metrics.json").read_text())["metrics"]
-    assert m["open"]["episodes"] == m["closed"]["episodes"] == 4
+    on_disk = read_file(out / "metrics.json")
+    assert on_disk.study == "scenario1" and on_disk.cells == read(doc).cells
+    m = {c.keys["controller"]: c.metrics for c in on_disk.cells}
+    assert on_disk.cell(controller="closed").label == "closed loop"
+    assert m["open"].episodes == m["closed"].episodes == 4
     table = (out / "table.md").read_text()
     # the paper's cost comparison runs at ε = 0; the headline safety at ε > 0
-    assert f"{m['closed_eps0']['cost']['all']['mean']:.1f}" in table
-    assert m["closed_eps0"]["eps"] == 0 and m["closed"]["eps"] == cfg.mpc.eps > 0
-    assert m["closed_eps0"]["verdict"]["value"] in ("NOT_ESTABLISHED", "VIOLATED")
+    assert f"{m['closed_eps0'].cost.all.mean:.1f}" in table
+    assert m["closed_eps0"].eps == 0 and m["closed"].eps == cfg.mpc.eps > 0
+    assert m["closed_eps0"].verdict.text in ("NOT_ESTABLISHED", "VIOLATED")
     assert "not measurable at ε = 0" in table
-    c0 = m["closed"]["coverage"]["joint_t0"]
-    assert f"{c0['covered']}/{c0['total']}" in table
+    c0 = m["closed"].coverage.joint_t0
+    assert f"{c0.covered}/{c0.total}" in table
     for mode in ("open", "closed"):
-        v = m[mode]["verdict"]
-        assert v["value"] in VERDICTS
-        assert f"**{mode.capitalize()} loop: {v['value']}**" in table
+        v = m[mode].verdict
+        assert v.text in VERDICTS
+        assert f"**{mode.capitalize()} loop: {v.text}**" in table
     assert "Verdicts: **HELD**" in table and "**CERTIFIED**" in table  # the legend
     assert doc["provenance"]["seed"] == 0 and "versions" in doc["provenance"]
     # the effective config, written beside the results, reruns the study (--config)
@@ -82,9 +86,9 @@ def test_scenario2_pipeline_on_imported_recordings(tmp_path):
         processes=1,
     )
     Scenario2Study(cfg).run(tmp_path / "out", tmp_path / "cache", progress=False)
-    m = json.loads((tmp_path / "out" / "metrics.json").read_text())["metrics"]
-    assert m["episodes"] == 3
-    pooled = m["one_step_pooled"]
+    m = read_file(tmp_path / "out" / "metrics.json").cell(controller="closed").metrics
+    assert m.episodes == 3
+    pooled = m.one_step_pooled
     assert pooled["all_steps"]["total"] == 3 * 6
     assert 0.0 <= pooled["all_steps"]["rate"] <= 1.0
     assert (tmp_path / "out" / "fig5_snapshots.png").stat().st_size > 0
@@ -115,12 +119,15 @@ def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
     assert len(doc["cells"]) == 2 * n and doc["cells_computed_this_run"] == 2 * n
     for f in ("table.md", "metrics.json", "shift.png", "cells.jsonl"):
         assert (out / f).stat().st_size > 0, f
-    for cell in json.loads((out / "metrics.json").read_text())["cells"]:
-        m = cell["metrics"]
-        assert m["eps"] == base.mpc.eps > 0
-        assert m["verdict"]["value"] in VERDICTS
-        if cell["controller"] == "closed_planner_eps0":
-            assert m["planner_eps"] == 0 and m["verdict"]["value"] != "HELD"
+    for cell in read_file(out / "metrics.json").cells:
+        m = cell.metrics
+        assert m.eps == base.mpc.eps > 0
+        assert m.verdict.text in VERDICTS
+        assert cell.keys["planner"] == "sqp"  # the planner and the region policy, apart
+        assert cell.keys["policy"] == ("none" if "no_regions" in cell.keys["controller"]
+                                       else "bonferroni")  # fmt: skip
+        if cell.keys["controller"] == "closed_planner_eps0":
+            assert m.planner_eps == 0 and m.verdict.text != "HELD"
     table = (out / "table.md").read_text()
     assert "closed loop, no regions" in table and "x1.5" in table
     from cpjax import configfile
@@ -132,15 +139,17 @@ def test_shift_study_writes_every_cell_with_a_verdict_and_resumes(tmp_path):
     more = dataclasses.replace(cfg, planners=("sampling",))
     both = ShiftStudy(more).run(out, tmp_path / "cache", progress=False)
     assert both["cells_computed_this_run"] == 2 and len(both["cells"]) == 2 * (n + 1)
-    added = [c for c in both["cells"] if c["controller"] == "closed_by_sampling"]
-    assert len(added) == 2 and all(c["metrics"]["planner"] == "sampling" for c in added)
-    closed = {c["level"]: c for c in both["cells"] if c["controller"] == "closed"}
+    cells = read(both).cells
+    added = [c for c in cells if c.keys["controller"] == "closed_by_sampling"]
+    assert len(added) == 2 and all(c.metrics.planner == "sampling" for c in added)
+    assert all(c.keys["planner"] == "sampling" for c in added)
+    closed = {c.keys["level"]: c for c in cells if c.keys["controller"] == "closed"}
     for c in added:
-        pr, ref = c["paired_with_closed"], closed[c["level"]]
+        pr, ref = c.extra["paired_with_closed"], closed[c.keys["level"]]
         # the paired counts agree with the two cells' own violation and goal counts
         v, g = pr["violations"], pr["goal"]
-        diff_v = c["metrics"]["violations"]["count"] - ref["metrics"]["violations"]["count"]
-        diff_g = c["metrics"]["goal_reached"]["count"] - ref["metrics"]["goal_reached"]["count"]
+        diff_v = c.metrics.violations.count - ref.metrics.violations.count
+        diff_g = c.metrics.goal_reached.count - ref.metrics.goal_reached.count
         assert v["only_planner"] - v["only_reference"] == diff_v
         assert g["only_planner"] - g["only_reference"] == diff_g
         assert pr["cost"]["cheaper"] + pr["cost"]["dearer"] <= 3
@@ -211,7 +220,8 @@ class _CoverageStudy(Study):
         (ctx.out / "fig.txt").write_text("drawn")
 
     def report(self, prep, results, wall_s):
-        doc = {"predictor": prep.predictor_info, "coverage": results.to_dict()}
+        # every study writes the one schema (cpjax.results.schema); this one has no cells
+        doc = document("coverage", [], predictor=prep.predictor_info, coverage=results.to_dict())
         return Report(doc, {"table.md": f"{results.summary()}\n"})
 
 
@@ -290,21 +300,24 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
     assert len(doc["cells"]) == 4 * n and doc["cells_computed_this_run"] == 4 * n
     for f in ("table.md", "metrics.json", "adaptive.png", "cells.jsonl", "config.toml"):
         assert (out / f).stat().st_size > 0, f
-    by = {(c["condition"], c["planner"]): c["metrics"] for c in doc["cells"]}
-    for (_cond, planner), m in by.items():
-        assert m["episodes"] == 3 and m["mode"] == "closed"
+    # the cells name the region policy and the planner apart (issue #29)
+    cells = read(doc).cells
+    assert all(c.keys["planner"] == "sqp" for c in cells)
+    by = {(c.keys["condition"], c.keys["policy"]): c.metrics for c in cells}
+    for (_cond, policy), m in by.items():
+        assert m.episodes == 3 and m.mode == "closed"
         fixed = {"bonferroni": "fixed", "joint_lp": "fixed", "bonferroni_samples": "fixed"}
-        assert m["policy"] == fixed.get(planner, planner)
-        if planner in ("aci", "constant"):  # no theorem covers these radii
-            assert m["verdict"]["value"] != "HELD"
-            assert m["verdict"]["premises_broken_episodes"]["guarantee_defined"] == 3
+        assert m.policy == fixed.get(policy, policy)
+        if policy in ("aci", "constant"):  # no theorem covers these radii
+            assert m.verdict.text != "HELD"
+            assert m.verdict.premises["guarantee_defined"] == 3
         # the table's own per-cell level: δ/T for Bonferroni (and the policies built on
         # it), δ for a joint table (its quantile covers all cells at once)
-        level = base.delta if planner == "joint_lp" else base.delta / base.T
-        assert m["miscoverage_used"]["target"] == pytest.approx(level)
+        level = base.delta if policy == "joint_lp" else base.delta / base.T
+        assert m.miscoverage_used.target == pytest.approx(level)
     # the constant policy plans with one radius everywhere: the Bonferroni table's mean
-    c = by[("exchangeable", "constant")]["regions_planned"]
-    assert c["mean"] == pytest.approx(c["max"])
+    c = by[("exchangeable", "constant")].regions_planned
+    assert c.mean == pytest.approx(c.max)
     # the reactive column moved the agents: its episodes differ from the replayed ones
     assert by[("reactive", "bonferroni")] != by[("exchangeable", "bonferroni")]
     table = (out / "table.md").read_text()
@@ -316,15 +329,15 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
     study = load(out)
     assert study.kind == "adaptive" and len(study.cells) == 4 * n
     assert all(c.records is not None for c in study.cells)
-    assert set(PLANNERS) == {c.label["planner"] for c in study.cells}
-    # each planner paired with the Bonferroni row on the same scenes, from the records
+    assert set(PLANNERS) == {c.label["policy"] for c in study.cells}
+    # each policy paired with the Bonferroni row on the same scenes, from the records
     paired = doc["paired_violations_vs_bonferroni"]
     assert len(paired) == 4 * (n - 1)
-    recs = {(c.label["condition"], c.label["planner"]): c.records for c in study.cells}
+    recs = {(c.label["condition"], c.label["policy"]): c.records for c in study.cells}
     for q in paired:
-        a = recs[q["condition"], q["planner"]]["violated"]
+        a = recs[q["condition"], q["policy"]]["violated"]
         b = recs[q["condition"], "bonferroni"]["violated"]
-        assert (q["only_planner"], q["only_bonferroni"]) == ((a & ~b).sum(), (~a & b).sum())
+        assert (q["only_policy"], q["only_bonferroni"]) == ((a & ~b).sum(), (~a & b).sum())
         assert 0 <= q["p_value"] <= 1
     again = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]

@@ -4,6 +4,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+import typing
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -17,11 +21,332 @@ from cpjax.types import Mode
 COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
 
 
+# --------------------------------------------------------------------------- the types
+
+
+def _freeze(x: Any) -> Any:
+    """JSON lists as tuples (nested), so a frozen field holds no mutable list."""
+    return tuple(_freeze(v) for v in x) if isinstance(x, list | tuple) else x
+
+
+def _thaw(x: Any) -> Any:
+    """Tuples back to JSON lists (nested)."""
+    return [_thaw(v) for v in x] if isinstance(x, list | tuple) else x
+
+
+class _Json:
+    """to_json / from_json of a frozen dataclass whose fields are JSON values, tuples
+    (lists in JSON), mappings or other ``_Json`` types (nested objects), in field order.
+    A field whose metadata has ``omit_none`` is left out of the JSON when None (the
+    blocks only some studies add)."""
+
+    def to_json(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            if v is None and f.metadata.get("omit_none"):
+                continue
+            out[f.metadata.get("key", f.name)] = _encode(v)
+        return out
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]):
+        return cls._from_fields(d)
+
+    @classmethod
+    def _from_fields(cls, d: Mapping[str, Any]):
+        if not isinstance(d, Mapping):
+            raise ValueError(f"{cls.__name__}: expected a JSON object, got {type(d).__name__}.")
+        hints = typing.get_type_hints(cls)
+        known = {f.metadata.get("key", f.name) for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown keys {unknown}.")
+        kw = {}
+        for f in dataclasses.fields(cls):  # type: ignore[arg-type]
+            key = f.metadata.get("key", f.name)
+            if key not in d:
+                if f.default is dataclasses.MISSING:
+                    raise ValueError(f"{cls.__name__}: missing key {key!r}.")
+                continue
+            kw[f.name] = _decode(hints[f.name], d[key])
+        return cls(**kw)
+
+
+def _encode(v: Any) -> Any:
+    if isinstance(v, _Json):
+        return v.to_json()
+    if isinstance(v, enum.Enum):
+        return v.value
+    if isinstance(v, Mapping):
+        return {k: _encode(x) for k, x in v.items()}
+    if isinstance(v, tuple):
+        return _thaw(v)
+    return v
+
+
+def _decode(hint: Any, v: Any) -> Any:
+    if v is None:
+        return None
+    for t in typing.get_args(hint) or (hint,):  # X | None: the X
+        if isinstance(t, type) and issubclass(t, _Json):
+            return t.from_json(v)
+    if isinstance(v, list):
+        return _freeze(v)
+    if isinstance(v, Mapping):
+        return dict(v)
+    return v
+
+
+@dataclasses.dataclass(frozen=True)
+class Rate(_Json):
+    """k of n with its 95 % Clopper–Pearson interval, and the bound a theorem puts on the
+    rate where one does (``bound``: δ for the violations)."""
+
+    count: int
+    n: int
+    rate: float | None
+    ci95: tuple[float, float]
+    bound: float | None = dataclasses.field(default=None, metadata={"omit_none": True})
+
+    @classmethod
+    def of(cls, k: int, n: int, bound: float | None = None) -> Rate:
+        c = RateCheck(int(k), int(n))
+        lo, hi = c.ci95
+        return cls(c.count, c.n, c.rate, (float(lo), float(hi)), bound)
+
+
+@dataclasses.dataclass(frozen=True)
+class Split(_Json):
+    """Violations among some episodes."""
+
+    violations: int
+    episodes: int
+
+
+@dataclasses.dataclass(frozen=True)
+class BySlack(_Json):
+    """Violations among the episodes that applied a plan with region slack and among the
+    others (:func:`violations_by_slack`)."""
+
+    with_slack: Split
+    without_slack: Split
+
+
+@dataclasses.dataclass(frozen=True)
+class CostStats(_Json):
+    """Mean, median and standard error of J over n episodes (None where n is too small)."""
+
+    mean: float | None
+    median: float | None
+    sem: float | None
+    n: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Costs(_Json):
+    """The paper's J over every episode (the headline, ``COST_HEADLINE``), over those
+    that reached the goal, and over those without a fallback step."""
+
+    headline: str
+    all: CostStats
+    goal_reached: CostStats
+    no_fallback: CostStats
+
+
+@dataclasses.dataclass(frozen=True)
+class Margins(_Json):
+    """The smallest continuous and sample-time margins (m; None where none is finite)."""
+
+    continuous: float | None
+    at_samples: float | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Iterations(_Json):
+    mean: float
+    p95: float
+
+
+@dataclasses.dataclass(frozen=True)
+class SolveTimes(_Json):
+    median: float
+    p95: float
+
+
+@dataclasses.dataclass(frozen=True)
+class CoverageRate(_Json):
+    """covered / total of one coverage event, its interval, the level a theorem gives it
+    (None where none does) and whether the data are consistent with that level."""
+
+    covered: int
+    total: int
+    rate: float | None
+    ci95: tuple[float, float]
+    guaranteed: float | None
+    consistent: bool | None
+
+
+@dataclasses.dataclass(frozen=True)
+class CoverageMean(_Json):
+    mean: float | None
+    sem: float | None
+    n: int
+    ci95: tuple[float | None, float | None]
+    guaranteed: float | None
+    consistent: bool | None
+
+
+@dataclasses.dataclass(frozen=True)
+class Coverage(_Json):
+    """The table's coverage by the episodes' test scores
+    (:class:`~cpjax.conformal.coverage.CoverageReport` as numbers)."""
+
+    joint_t0: CoverageRate
+    one_step: CoverageRate
+    joint_all: CoverageRate
+    marginal_pooled: CoverageMean
+    marginal_upper: float | None
+    marginal_rate: tuple[tuple[float | None, ...], ...]
+
+
+@dataclasses.dataclass(frozen=True)
+class Radii(_Json):
+    """Mean and max of the finite radii planned with (m), how many were infinite or
+    undefined, of how many cells."""
+
+    mean: float | None
+    max: float | None
+    infinite: int
+    cells: int
+
+
+@dataclasses.dataclass(frozen=True)
+class Miscoverage(_Json):
+    """The long-run miscoverage of the radii used, per horizon κ, the one-step one with
+    its (cell-level) interval, and the table's per-cell level δ̄ (:func:`miscoverage_used`)."""
+
+    per_horizon: tuple[float, ...]
+    one_step: Rate
+    target: float
+
+
+@dataclasses.dataclass(frozen=True)
+class CoverageEvent(_Json):
+    """The episodes inside the coverage event a controller's theorem rests on, with the
+    level the theorem gives it (None where none does) and the theorem's name."""
+
+    count: int
+    n: int
+    rate: float | None
+    ci95: tuple[float, float]
+    guaranteed: float | None
+    theorem: str
+
+
+def _opt(default: Any = None) -> Any:
+    """A field only some studies fill (left out of the JSON when None)."""
+    return dataclasses.field(default=default, metadata={"omit_none": True})
+
+
+@dataclasses.dataclass(frozen=True)
+class Metrics(_Json):
+    """Metrics of one controller over B episodes (:func:`summarize`): typed, frozen, and
+    written as one JSON object (``to_json``; ``from_json`` reads it back exactly).
+
+    The verdict is the typed :class:`~cpjax.episodes.safety.SafetyVerdict`; the coverage
+    event, the certification and the verdict line are read from it (properties) and
+    written beside it. The last fields are the blocks a study adds to its cells
+    (``dataclasses.replace``): the slack check, scenario 2's pooled one-step coverage, the
+    planner's name and speed, the episodes whose planner cannot say whether it used
+    slack; each is None (and absent from the JSON) where the study adds none.
+    """
+
+    mode: Mode
+    episodes: int
+    eps: float
+    planner_eps: float
+    violations: Rate
+    violations_at_samples: Rate
+    infeasible_steps: Rate
+    episodes_with_fallback: Rate
+    slack_steps: Rate
+    episodes_with_slack: Rate
+    violations_by_slack: BySlack
+    goal_reached: Rate
+    cost: Costs
+    min_margin: Margins
+    sqp_iterations: Iterations
+    solve_time_s: SolveTimes
+    status_counts: Mapping[str, int]
+    coverage: Coverage
+    policy: str
+    regions_planned: Radii
+    miscoverage_used: Miscoverage
+    verdict: SafetyVerdict
+    wall_s: float | None
+    slack_check: Mapping[str, Any] | None = _opt()
+    one_step_pooled: Mapping[str, Any] | None = _opt()
+    planner: str | None = _opt()
+    episodes_per_s: float | None = _opt()
+    episodes_slack_unknown: int | None = _opt()
+
+    @property
+    def coverage_event(self) -> CoverageEvent:
+        """The event the controller's theorem rests on: count, n, interval, guaranteed
+        level and the theorem's name."""
+        v = self.verdict
+        c = v.coverage_event
+        lo, hi = c.ci95
+        return CoverageEvent(c.count, c.n, c.rate, (lo, hi), v.coverage_guaranteed, v.theorem)
+
+    @property
+    def certification(self) -> dict[str, Any]:
+        return dict(self.verdict.certification)
+
+    @property
+    def verdict_line(self) -> str:
+        return self.verdict.line()
+
+    @property
+    def delta(self) -> float:
+        return float(self.verdict.delta)
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON object, in the order the files have always listed it (the verdict's
+        derived blocks before it)."""
+        out: dict[str, Any] = {}
+        for k, v in super().to_json().items():
+            if k == "verdict":
+                out["coverage_event"] = self.coverage_event.to_json()
+                out["certification"] = self.certification
+                out["verdict"] = self.verdict.to_dict()
+                out["verdict_line"] = self.verdict_line
+            else:
+                out[k] = v
+        return out
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> Metrics:
+        """The metrics of a JSON object (what ``to_json`` wrote); the derived blocks
+        (coverage event, certification, verdict line) must agree with the verdict."""
+        if not isinstance(d, Mapping):
+            raise ValueError(f"Metrics: expected a JSON object, got {type(d).__name__}.")
+        derived = {k: d[k] for k in ("coverage_event", "certification", "verdict_line") if k in d}
+        rest = {k: v for k, v in d.items() if k not in derived}
+        if "verdict" in rest:
+            rest["verdict"] = SafetyVerdict.from_dict(rest["verdict"])
+        if "mode" in rest:
+            rest["mode"] = Mode.of(rest["mode"])
+        m = cls._from_fields(rest)
+        for k, v in derived.items():
+            if _encode(getattr(m, k)) != v:
+                raise ValueError(f"Metrics: {k!r} does not agree with the verdict.")
+        return m
+
+
 def _rate(k: int, n: int, bound: float | None = None) -> dict[str, Any]:
-    out = RateCheck(int(k), int(n)).to_dict()
-    if bound is not None:
-        out["bound"] = bound
-    return out
+    return Rate.of(k, n, bound).to_json()
 
 
 def violations_by_slack(result: BatchResult, slack_tol: float = SLACK_TOL) -> dict[str, Any]:
@@ -109,10 +434,9 @@ def verdict_of(
     )
 
 
-def summarize(
-    result: BatchResult, table: RegionTable, slack_tol: float = SLACK_TOL
-) -> dict[str, Any]:
-    """Metrics of one controller over B episodes.
+def summarize(result: BatchResult, table: RegionTable, slack_tol: float = SLACK_TOL) -> Metrics:
+    """Metrics of one controller over B episodes (a frozen :class:`Metrics`; its
+    ``to_json()`` is the object every study's cells hold).
 
     * violations: episodes where c = min_j ‖p − Y_j‖ − ε < 0 against the actual agents at
       some instant (the continuous margin, between samples too); ``violations_at_samples``
@@ -127,8 +451,11 @@ def summarize(
     * coverage: of the table by these episodes' test scores (joint at t = 0, one-step,
       all cells, marginal), each with the level a theorem guarantees (None where none
       does); ``coverage_event``: the event the controller's theorem rests on.
-    * verdict: :class:`~cpjax.episodes.safety.SafetyVerdict` as a dict (value, reasons,
-      counts); ``verdict_line``: the same in one line.
+    * verdict: :class:`~cpjax.episodes.safety.SafetyVerdict` (value, reasons, counts);
+      ``verdict_line``: the same in one line.
+
+    The numbers are assembled as the JSON object the files hold and read into the typed
+    value (:meth:`Metrics.from_json`), so the two cannot drift apart.
     """
     _check_table(result, table)
     B = result.B
@@ -185,7 +512,7 @@ def summarize(
         "verdict_line": v.line(),
         "wall_s": result.wall_s,
     }
-    return out
+    return Metrics.from_json(out)
 
 
 def without_timings(m: Any) -> Any:
@@ -265,12 +592,11 @@ def miscoverage_used(result: BatchResult, table: RegionTable) -> dict[str, Any]:
     }
 
 
-def fmt_rate(r: dict[str, Any], digits: int = 3) -> str:
-    """ "k/n = rate [lo, hi]" of a :func:`_rate` dict."""
-    lo, hi = r["ci95"]
-    rate = r["rate"]
-    rate_s = "—" if rate is None else f"{rate:.{digits}f}"
-    return f"{r['count']}/{r['n']} = {rate_s} [{lo:.{digits}f}, {hi:.{digits}f}]"
+def fmt_rate(r: Rate | CoverageEvent, digits: int = 3) -> str:
+    """ "k/n = rate [lo, hi]" of a :class:`Rate` (or the coverage event)."""
+    lo, hi = r.ci95
+    rate_s = "—" if r.rate is None else f"{r.rate:.{digits}f}"
+    return f"{r.count}/{r.n} = {rate_s} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def guarantee_text(g: float | None) -> str:
@@ -281,7 +607,7 @@ def _num(x: float | None, digits: int = 1) -> str:
     return "—" if x is None else f"{x:.{digits}f}"
 
 
-def table_rows(metrics: dict[str, dict[str, Any]]) -> list[str]:
+def table_rows(metrics: Mapping[str, Metrics]) -> list[str]:
     """A markdown table of several controllers' metrics (keys: row labels)."""
     head = (
         "| controller | ε (m) | episodes | violations (95 % CI) | at samples | coverage event "
@@ -290,25 +616,21 @@ def table_rows(metrics: dict[str, dict[str, Any]]) -> list[str]:
     )
     rows = [head, "|" + "---|" * 12]
     for name, m in metrics.items():
-        ev = m["coverage_event"]
-        eps = m["eps"]
-        viol = fmt_rate(m["violations"]) if eps > 0 else "not measurable at ε = 0"
-        samples = (
-            f"{m['violations_at_samples']['count']}/{m['violations_at_samples']['n']}"
-            if eps > 0
-            else "—"
-        )
+        ev = m.coverage_event
+        eps = m.eps
+        viol = fmt_rate(m.violations) if eps > 0 else "not measurable at ε = 0"
+        samples = f"{m.violations_at_samples.count}/{m.violations_at_samples.n}" if eps > 0 else "—"
         rows.append(
-            f"| {name} | {eps:g} | {m['episodes']} | {viol} | {samples} | "
-            f"{fmt_rate(ev)} ({guarantee_text(ev['guaranteed'])}) | "
-            f"{m['episodes_with_fallback']['count']} | {_slack_cell(m)} | "
-            f"{m['goal_reached']['count']}/{m['episodes']} | {_num(m['cost']['all']['mean'])} | "
-            f"{_num(m['cost']['goal_reached']['mean'])} | {m['verdict']['value']} |"
+            f"| {name} | {eps:g} | {m.episodes} | {viol} | {samples} | "
+            f"{fmt_rate(ev)} ({guarantee_text(ev.guaranteed)}) | "
+            f"{m.episodes_with_fallback.count} | {_slack_cell(m)} | "
+            f"{m.goal_reached.count}/{m.episodes} | {_num(m.cost.all.mean)} | "
+            f"{_num(m.cost.goal_reached.mean)} | {m.verdict.text} |"
         )
     return rows
 
 
-def _slack_cell(m: dict[str, Any]) -> str:
+def _slack_cell(m: Metrics) -> str:
     from cpjax.episodes.slack_check import slack_text
 
     return slack_text(m)
@@ -321,25 +643,25 @@ def legend_md() -> str:
     return "Verdicts: " + "; ".join(f"**{v.value}**: {t}" for v, t in VERDICT_MEANING.items()) + "."
 
 
-def reason_line(label: str, m: dict[str, Any]) -> str:
+def reason_line(label: str, m: Metrics) -> str:
     """One markdown bullet: a cell's verdict and its reasons."""
-    v = m["verdict"]
-    why = "; ".join(v["reasons"]) or "every premise held"
-    return f"- {label}: **{v['value']}** — {why}."
+    v = m.verdict
+    why = "; ".join(v.reasons) or "every premise held"
+    return f"- {label}: **{v.text}** — {why}."
 
 
-def verdict_md(name: str, m: dict[str, Any]) -> list[str]:
+def verdict_md(name: str, m: Metrics) -> list[str]:
     """Markdown lines: a controller's verdict, its reasons, premise counts and the
     certification count."""
-    v = m["verdict"]
-    c = v["certification"]
-    lines = [f"**{name}: {v['value']}** — {v['theorem']}."]
-    lines += [f"- {r}" for r in v["reasons"]] or ["- every premise held"]
+    v = m.verdict
+    c = v.certification
+    lines = [f"**{name}: {v.text}** — {v.theorem}."]
+    lines += [f"- {r}" for r in v.reasons] or ["- every premise held"]
     lines.append(
-        f"- certifying “violation rate ≤ δ = {v['delta']:g}” at 95 % takes "
+        f"- certifying “violation rate ≤ δ = {v.delta:g}” at 95 % takes "
         f"{c['violation_free_needed']} violation-free episodes when none violates; this "
-        f"run has {c['violation_free_episodes']} violation-free of {v['violations']['n']} "
-        f"and {v['violations']['count']} with a violation, so its one-sided 95 % upper "
+        f"run has {c['violation_free_episodes']} violation-free of {v.violations.n} "
+        f"and {v.violations.count} with a violation, so its one-sided 95 % upper "
         f"bound is {c['upper_one_sided95']:.4f}: "
         + (
             "certified."
@@ -354,6 +676,11 @@ def verdict_md(name: str, m: dict[str, Any]) -> list[str]:
 
 __all__ = [
     "COST_HEADLINE",
+    "Coverage",
+    "CoverageEvent",
+    "Costs",
+    "Metrics",
+    "Rate",
     "Verdict",
     "event_cells",
     "fmt_rate",

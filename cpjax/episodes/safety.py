@@ -123,6 +123,8 @@ class Verdict(str, enum.Enum):
     VIOLATED = "VIOLATED"  # the data refute the claim (violations or coverage)
 
 
+_VERDICTS = {v.value for v in Verdict}
+
 #: each verdict in one phrase, for the tables' and the report's legends
 VERDICT_MEANING = {
     Verdict.HELD: "every premise of the theorem held, the violation rate is certified ≤ δ "
@@ -186,7 +188,8 @@ class SafetyVerdict:
     """One controller's verdict.
 
     Attributes:
-      value: HELD, CERTIFIED, NOT_ESTABLISHED or VIOLATED.
+      value: HELD, CERTIFIED, NOT_ESTABLISHED or VIOLATED (read back from a file a newer
+        cpjax wrote, a verdict this version does not know stays its text: :attr:`text`).
       reasons: why (every failed check and broken premise, in words).
       theorem: the theorem the controller relies on (``THEOREMS``).
       delta: the failure probability the claim is about.
@@ -203,7 +206,7 @@ class SafetyVerdict:
         or None where unknown).
     """
 
-    value: Verdict
+    value: Verdict | str
     reasons: tuple[str, ...]
     theorem: str
     delta: float
@@ -215,9 +218,14 @@ class SafetyVerdict:
     infinite_regions: int = 0
     planner_safety: str | None = None
 
+    @property
+    def text(self) -> str:
+        """The verdict's word ("HELD", ...), as tables and files show it."""
+        return self.value.value if isinstance(self.value, Verdict) else str(self.value)
+
     def to_dict(self) -> dict[str, Any]:
         return {
-            "value": self.value.value,
+            "value": self.text,
             "reasons": list(self.reasons),
             "theorem": self.theorem,
             "delta": self.delta,
@@ -232,6 +240,30 @@ class SafetyVerdict:
             "planner_safety": self.planner_safety,
         }
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SafetyVerdict:
+        """The verdict of its :meth:`to_dict` (the counts' rates and intervals are
+        recomputed from count and n, and must agree with the stored ones)."""
+        try:
+            v = cls(
+                value=Verdict(d["value"]) if d["value"] in _VERDICTS else str(d["value"]),
+                reasons=tuple(d["reasons"]),
+                theorem=d["theorem"],
+                delta=d["delta"],
+                violations=RateCheck(d["violations"]["count"], d["violations"]["n"]),
+                coverage_event=RateCheck(d["coverage_event"]["count"], d["coverage_event"]["n"]),
+                coverage_guaranteed=d["coverage_event"]["guaranteed"],
+                premises=dict(d["premises_broken_episodes"]),
+                certification=dict(d["certification"]),
+                infinite_regions=d.get("infinite_regions", 0),
+                planner_safety=d.get("planner_safety"),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"not a safety verdict ({type(e).__name__}: {e}).") from None
+        if v.to_dict() != d:
+            raise ValueError("a safety verdict whose rates or intervals disagree with its counts.")
+        return v
+
     def line(self) -> str:
         """One line for a table or a terminal."""
         v, c = self.violations, self.coverage_event
@@ -242,7 +274,7 @@ class SafetyVerdict:
             else (f"guaranteed ≥ {self.coverage_guaranteed:.3f}")
         )
         text = (
-            f"{self.value.value} at δ={self.delta:g}: violations {v.count}/{v.n} "
+            f"{self.text} at δ={self.delta:g}: violations {v.count}/{v.n} "
             f"[{lo:.3f}, {hi:.3f}], coverage event {c.count}/{c.n} ({g})"
         )
         if self.value is not Verdict.HELD:

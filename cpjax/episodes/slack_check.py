@@ -164,10 +164,11 @@ def slack_split(
     }
 
 
-def slack_text(m: dict[str, Any]) -> str:
-    """The slack-episode count of a metrics dict with its split, for a table cell."""
-    n = m["episodes_with_slack"]["count"]
-    sc = m.get("slack_check")
+def slack_text(m) -> str:
+    """The slack-episode count of a :class:`~cpjax.episodes.metrics.Metrics` with its
+    split, for a table cell."""
+    n = m.episodes_with_slack.count
+    sc = m.slack_check
     if not n or not sc:
         return str(n)
     if not sc.get("checked"):

@@ -358,9 +358,10 @@ def _run_sweep(
         if on_cell is not None:
             more = on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
         r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
-        row = {**c, **(extra or {}), "metrics": summarize(r, table), "C_t0": table.C[0].tolist()}
         # did its slack episodes have a slack-free plan? (Ipopt, at most 20 checked a cell)
-        row["metrics"]["slack_check"] = slack_split(cfg, r, test, preds, goal, limit=20)
+        sc = slack_split(cfg, r, test, preds, goal, limit=20)
+        m = dataclasses.replace(summarize(r, table), slack_check=sc).to_json()
+        row = {**c, **(extra or {}), "metrics": m, "C_t0": table.C[0].tolist()}
         row.update(more if isinstance(more, dict) else {})
         # binds the per-episode file to this row: cpjax replay refuses one that differs
         row["episodes_digest"] = cell_digest(read_npz(files.cell(cid)))

@@ -97,17 +97,17 @@ def violations(cells) -> str | None:
     the samples beside it, and δ; cells at ε = 0 (not measurable) are left out."""
     from matplotlib.lines import Line2D
 
-    shown = [c for c in cells if c.metrics["eps"] > 0]
+    shown = [c for c in cells if c.metrics.eps > 0]
     if not shown:
         return None
     fig, ax = _forest(len(shown))
     for y, c in enumerate(shown):
-        v, s = c.metrics["violations"], c.metrics["violations_at_samples"]
-        lo, hi = v["ci95"]
+        v, s = c.metrics.violations, c.metrics.violations_at_samples
+        lo, hi = v.ci95
         colour = verdict_colour(c.verdict)
         ax.plot([lo, hi], [y, y], color=colour, lw=2)
-        ax.plot(v["rate"], y, "o", color=colour, ms=6)
-        ax.plot(s["rate"], y, "D", mfc="white", mec="0.3", ms=4)
+        ax.plot(v.rate, y, "o", color=colour, ms=6)
+        ax.plot(s.rate, y, "D", mfc="white", mec="0.3", ms=4)
         ax.plot(c.delta, y, "|", color="black", ms=14, mew=2)
     ax.set_yticks(range(len(shown)), [c.name for c in shown], fontsize=8)
     ax.set_xlabel("episodes with a violation (rate), 95 % Clopper–Pearson interval")
@@ -127,12 +127,12 @@ def coverage_event(cells) -> str | None:
 
     fig, ax = _forest(len(cells))
     for y, c in enumerate(cells):
-        ev = c.metrics["coverage_event"]
-        lo, hi = ev["ci95"]
+        ev = c.metrics.coverage_event
+        lo, hi = ev.ci95
         colour = verdict_colour(c.verdict)
         ax.plot([lo, hi], [y, y], color=colour, lw=2)
-        ax.plot(ev["rate"], y, "o", color=colour, ms=6)
-        if ev["guaranteed"] is None:
+        ax.plot(ev.rate, y, "o", color=colour, ms=6)
+        if ev.guaranteed is None:
             ax.annotate(
                 "no guarantee",
                 (hi, y),
@@ -143,7 +143,7 @@ def coverage_event(cells) -> str | None:
                 color="0.4",
             )
         else:
-            ax.plot(ev["guaranteed"], y, "|", color="black", ms=14, mew=2)
+            ax.plot(ev.guaranteed, y, "|", color="black", ms=14, mew=2)
     ax.set_yticks(range(len(cells)), [c.name for c in cells], fontsize=8)
     ax.set_xlabel("episodes inside the theorem's coverage event (rate), 95 % interval")
     ax.set_xlim(right=1.0)
@@ -159,13 +159,13 @@ def _horizon_series(cells):
     whose coverage is the same (the same test scores and regions) merged."""
     groups: dict[tuple, list] = {}
     for c in cells:
-        cov = c.metrics["coverage"]
+        cov = c.metrics.coverage
         rate = np.array(
-            [[np.nan if r is None else r for r in row] for row in cov["marginal_rate"]], float
+            [[np.nan if r is None else r for r in row] for row in cov.marginal_rate], float
         )
-        level = cov["marginal_pooled"]["guaranteed"]
-        key = (level, c.metrics["episodes"], rate.tobytes(), rate.shape)
-        groups.setdefault(key, [level, c.metrics["episodes"], rate, []])[3].append(c.name)
+        level = cov.marginal_pooled.guaranteed
+        key = (level, c.metrics.episodes, rate.tobytes(), rate.shape)
+        groups.setdefault(key, [level, c.metrics.episodes, rate, []])[3].append(c.name)
     return [(names, level, n, rate) for level, n, rate, names in groups.values()]
 
 
@@ -237,13 +237,13 @@ def costs(cells) -> str:
             )
             ax.plot(J.mean(), y, "D", mfc="white", mec="black", ms=4)
         else:
-            a = c.metrics["cost"]["all"]
-            if a["mean"] is None:
+            a = c.metrics.cost.all
+            if a.mean is None:
                 continue
-            half = 1.96 * (a["sem"] or 0.0)
-            ax.plot([a["mean"] - half, a["mean"] + half], [y, y], color=colour, lw=2)
-            ax.plot(a["mean"], y, "D", mfc="white", mec="black", ms=4)
-            ax.plot(a["median"], y, "x", color=colour, ms=6)
+            half = 1.96 * (a.sem or 0.0)
+            ax.plot([a.mean - half, a.mean + half], [y, y], color=colour, lw=2)
+            ax.plot(a.mean, y, "D", mfc="white", mec="black", ms=4)
+            ax.plot(a.median, y, "x", color=colour, ms=6)
     ax.set_yticks(range(len(cells)), [c.name for c in cells], fontsize=8)
     ax.set_xlabel("cost J = Σ v² of the executed trajectory (all episodes)")
     handles = [

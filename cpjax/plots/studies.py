@@ -11,6 +11,13 @@ import numpy as np
 from cpjax.types import Mode
 
 
+def _m(row):
+    """A study row's metrics, typed (:class:`~cpjax.episodes.metrics.Metrics`)."""
+    from cpjax.episodes.metrics import Metrics
+
+    return Metrics.from_json(row["metrics"])
+
+
 def sweep_panels(rows, path: Path) -> None:
     """The δ × H sweep's three panels against δ, one line per (mode, H): the violation
     rate, the coverage of the theorem's event and the mean cost, with 95 % bands (rows:
@@ -30,7 +37,7 @@ def sweep_panels(rows, path: Path) -> None:
     for (mode, H), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["delta"])
         label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
-        _band(ax, rs, [r["metrics"]["violations"] for r in rs], mode, label)
+        _band(ax, rs, [_m(r).violations for r in rs], mode, label)
     ds = sorted({r["delta"] for r in rows})
     ax.plot(ds, ds, "k:", label="y = δ (the bound)")
     ax.set_xlabel("δ")
@@ -42,7 +49,7 @@ def sweep_panels(rows, path: Path) -> None:
         rs = sorted(rs, key=lambda r: r["delta"])
         key = "joint_t0" if mode == Mode.OPEN else "one_step"
         label = "open loop, t = 0 event" if mode == Mode.OPEN else f"closed loop H = {H}, one-step"
-        _band(ax, rs, [r["metrics"]["coverage"][key] for r in rs], mode, label)
+        _band(ax, rs, [getattr(_m(r).coverage, key) for r in rs], mode, label)
     ax.plot(ds, [1 - x for x in ds], "k:", label="guarantee 1 − δ")
     ax.set_xlabel("δ")
     ax.set_ylabel("coverage of the theorem's event")
@@ -54,7 +61,7 @@ def sweep_panels(rows, path: Path) -> None:
         label = f"open loop (H = {H})" if mode == Mode.OPEN else f"closed loop, H = {H}"
         ax.plot(
             [r["delta"] for r in rs],
-            [r["metrics"]["cost"]["all"]["mean"] for r in rs],
+            [_m(r).cost.all.mean for r in rs],
             ("--" if mode == Mode.OPEN else "-") + "o",
             label=label,
         )
@@ -68,11 +75,11 @@ def sweep_panels(rows, path: Path) -> None:
 
 def _band(ax, rows, estimates, mode, label) -> None:
     """One line of rates against δ (``rows`` sorted by δ, ``estimates`` their
-    {rate, ci95} dicts) with its 95 % band; dashed for the open loop."""
+    rates with ``rate`` and ``ci95``) with its 95 % band; dashed for the open loop."""
     d = np.array([r["delta"] for r in rows])
-    rate = np.array([e["rate"] for e in estimates])
-    lo = np.array([e["ci95"][0] for e in estimates])
-    hi = np.array([e["ci95"][1] for e in estimates])
+    rate = np.array([e.rate for e in estimates])
+    lo = np.array([e.ci95[0] for e in estimates])
+    hi = np.array([e.ci95[1] for e in estimates])
     (line,) = ax.plot(d, rate, ("--" if mode == Mode.OPEN else "-") + "o", label=label)
     ax.fill_between(d, lo, hi, color=line.get_color(), alpha=0.15)
 
@@ -109,10 +116,10 @@ def shift_panels(
             rows = [
                 next(r for r in cells if r["level"] == n and r["controller"] == c) for n in names
             ]
-            est = [r["metrics"][key] for r in rows]
-            rate = np.array([e["rate"] for e in est])
-            lo = np.array([e["ci95"][0] for e in est])
-            hi = np.array([e["ci95"][1] for e in est])
+            est = [getattr(_m(r), key) for r in rows]
+            rate = np.array([e.rate for e in est])
+            lo = np.array([e.ci95[0] for e in est])
+            hi = np.array([e.ci95[1] for e in est])
             xs = x + (i - (len(ctrls) - 1) / 2) * width
             ax.errorbar(
                 xs, rate, yerr=[rate - lo, hi - rate], fmt="o", capsize=3, label=label_of(c)
@@ -142,7 +149,8 @@ def adaptive_bars(
     cells,
     path: Path,
 ) -> None:
-    """Violation rate, one-step miscoverage and cost per planner across conditions."""
+    """Violation rate, one-step miscoverage and cost per region policy across conditions
+    (``cells``: the adaptive study's rows, whose "planner" field names the policy)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -156,24 +164,24 @@ def adaptive_bars(
     width = 0.8 / len(policies)
     for i, p in enumerate(policies):
         rows = {r["condition"]: r for r in cells if r["planner"] == p}
-        ms = [rows[c]["metrics"] for c in conds]
+        ms = [_m(rows[c]) for c in conds]
         off = x - 0.4 + width * (i + 0.5)
         for ax, get in (
-            (axes[0], lambda m: m["violations"]),
-            (axes[1], lambda m: m["miscoverage_used"]["one_step"]),
+            (axes[0], lambda m: m.violations),
+            (axes[1], lambda m: m.miscoverage_used.one_step),
         ):
-            rate = np.array([get(m)["rate"] for m in ms])
-            lo = np.array([get(m)["ci95"][0] for m in ms])
-            hi = np.array([get(m)["ci95"][1] for m in ms])
+            rate = np.array([get(m).rate for m in ms])
+            lo = np.array([get(m).ci95[0] for m in ms])
+            hi = np.array([get(m).ci95[1] for m in ms])
             ax.bar(off, rate, width, label=labels[p], yerr=[rate - lo, hi - rate], capsize=2)
-        axes[2].bar(off, [m["cost"]["all"]["mean"] for m in ms], width, label=labels[p])
+        axes[2].bar(off, [m.cost.all.mean for m in ms], width, label=labels[p])
     axes[0].axhline(delta, color="k", ls=":", label="δ (the bound)")
     axes[0].set_title("violation rate (continuous margin, 95 % CI)")
     axes[1].axhline(delta / T, color="k", ls=":", label="target δ/T")
     axes[1].set_title("one-step miscoverage of the radii used")
     axes[1].set_yscale("symlog", linthresh=1e-3)
     axes[2].set_title("mean cost J = Σ v²")
-    lo = min(m["metrics"]["cost"]["all"]["mean"] for m in cells)
+    lo = min(_m(r).cost.all.mean for r in cells)
     axes[2].set_ylim(0.95 * lo, None)
     for ax in axes:
         ax.set_xticks(x, conds, fontsize=8)

@@ -34,7 +34,6 @@ from cpjax.report.study import Cell, Study, last_commit, load
 
 REPORT_NAME = "report.html"
 WORST_TABLE = 10  # rows of the study-wide table of worst episodes
-LABEL_NAMES = {"controller": "controller", "mode": "mode", "delta": "δ", "H": "H", "level": "level"}
 
 CSS = """
 body{font:14px/1.45 system-ui,-apple-system,"Segoe UI",Roboto,Helvetica,Arial,sans-serif;
@@ -82,11 +81,11 @@ def _badge(value: str) -> str:
     return f'<span class="v v-{_e(value)}">{_e(value)}</span>'
 
 
-def _rate(r: dict[str, Any], digits: int = 3) -> str:
-    """ "k/n = rate [lo, hi]" of a rate dict of the metrics."""
-    lo, hi = r["ci95"]
-    rate = "—" if r["rate"] is None else f"{r['rate']:.{digits}f}"
-    return f"{r['count']}/{r['n']} = {rate} [{lo:.{digits}f}, {hi:.{digits}f}]"
+def _rate(r: Any, digits: int = 3) -> str:
+    """ "k/n = rate [lo, hi]" of a rate of the metrics (:class:`~cpjax.episodes.metrics.Rate`)."""
+    lo, hi = r.ci95
+    rate = "—" if r.rate is None else f"{r.rate:.{digits}f}"
+    return f"{r.count}/{r.n} = {rate} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
 def _two_lines(text: str) -> str:
@@ -97,14 +96,6 @@ def _two_lines(text: str) -> str:
 
 def _num(x: float | None, fmt: str = ".1f") -> str:
     return "—" if x is None else format(x, fmt)
-
-
-def _label_value(key: str, value: Any) -> str:
-    if key == "controller":
-        from cpjax.report.study import CONTROLLERS
-
-        return CONTROLLERS.get(value, value)
-    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def _data_uri(path: Path) -> str:
@@ -120,10 +111,11 @@ def _img(path: Path, alt: str) -> str:
 
 
 def _verdict_table(study: Study) -> str:
-    keys = list(study.cells[0].label)
-    # a δ column where the cells' δ differ and their label does not say it
+    # the cell's label, as the study wrote it in its metrics (it names the cell's keys)
+    keys = set().union(*(c.label for c in study.cells))
+    # a δ column where the cells' δ differ and their keys do not say it
     with_delta = "delta" not in keys and len({c.delta for c in study.cells}) > 1
-    head = [LABEL_NAMES.get(k, k) for k in keys] + [
+    head = ["cell"] + [
         "verdict",
         "violations (95 % CI)",
         *(["δ"] if with_delta else []),
@@ -141,42 +133,40 @@ def _verdict_table(study: Study) -> str:
     rows = []
     for c in study.cells:
         m = c.metrics
-        ev = m["coverage_event"]
-        g = ev["guaranteed"]
-        ev_bad = g is not None and ev["ci95"][1] < g
-        v_bad = m["eps"] > 0 and m["violations"]["ci95"][0] > c.delta
-        viol = _rate(m["violations"]) if m["eps"] > 0 else "not measurable at ε = 0"
-        mm = m["min_margin"]["continuous"]
-        cert = m["certification"]
+        ev = m.coverage_event
+        g = ev.guaranteed
+        ev_bad = g is not None and ev.ci95[1] < g
+        v_bad = m.eps > 0 and m.violations.ci95[0] > c.delta
+        viol = _rate(m.violations) if m.eps > 0 else "not measurable at ε = 0"
+        mm = m.min_margin.continuous
+        cert = m.certification
         certified = "✓" if cert["certified_rate_le_delta"] else "✗"
-        labels = []
-        for i, k in enumerate(keys):
-            text = _e(_label_value(k, c.label[k]))
-            if i == 0 and c.records is not None:
-                text = f'<a href="#cell-{c.slug}" title="worst episodes">{text}</a>'
-            labels.append(f'<td class="l">{text}</td>')
+        name = _e(c.name)
+        if c.records is not None:
+            name = f'<a href="#cell-{c.slug}" title="worst episodes">{name}</a>'
+        labels = [f'<td class="l">{name}</td>']
         rows.append(
             "<tr>"
             + "".join(labels)
             + f"<td>{_badge(c.verdict)}</td>"
             + f'<td class="n{" bad" if v_bad else ""}">{_two_lines(viol)}</td>'
             + (f'<td class="n">{c.delta:g}</td>' if with_delta else "")
-            + f'<td class="n">{m["violations_at_samples"]["count"]}</td>'
+            + f'<td class="n">{m.violations_at_samples.count}</td>'
             + f'<td class="n{" bad" if ev_bad else ""}">{_two_lines(_rate(ev))}</td>'
             + f'<td class="n">{"none" if g is None else f"{g:.4g}"}</td>'
-            + f'<td class="n">{m["episodes_with_slack"]["count"]}</td>'
-            + f'<td class="n">{m["episodes_with_fallback"]["count"]}</td>'
-            + f'<td class="n">{m["goal_reached"]["count"]}/{m["episodes"]}</td>'
-            + f'<td class="n">{_num(m["cost"]["all"]["mean"])}</td>'
+            + f'<td class="n">{m.episodes_with_slack.count}</td>'
+            + f'<td class="n">{m.episodes_with_fallback.count}</td>'
+            + f'<td class="n">{m.goal_reached.count}/{m.episodes}</td>'
+            + f'<td class="n">{_num(m.cost.all.mean)}</td>'
             + f'<td class="n{" bad" if mm is not None and mm < 0 else ""}">{_num(mm, "+.3f")}</td>'
-            + f'<td class="n">{_num(None if mm is None else mm + m["eps"], ".3f")}</td>'
+            + f'<td class="n">{_num(None if mm is None else mm + m.eps, ".3f")}</td>'
             + f'<td class="n">{cert["violation_free_needed"]} / '
             + f"{cert['violation_free_episodes']} {certified}</td>"
             + "</tr>"
         )
     reasons = "".join(
         f"<li>{_e(c.name)}: {_badge(c.verdict)} "
-        f"{_e('; '.join(c.metrics['verdict']['reasons']) or 'every premise held')}.</li>"
+        f"{_e('; '.join(c.metrics.verdict.reasons) or 'every premise held')}.</li>"
         for c in study.cells
     )
     return (
@@ -206,7 +196,7 @@ def _figure(svg: str | None, caption: str) -> str:
 def _worst_table(study: Study) -> str:
     picked = []
     for c in study.cells:
-        if c.records is None or c.metrics["eps"] <= 0:  # at ε = 0 a margin is a distance
+        if c.records is None or c.metrics.eps <= 0:  # at ε = 0 a margin is a distance
             continue
         for e in c.records["worst"]:
             picked.append((float(c.records["margin"][e]), c, int(e)))
@@ -297,15 +287,15 @@ def _worst_section(study: Study, dt: float | None) -> str:
         # the cells judged at ε > 0 first, each by its smallest margin
         order = sorted(
             recorded,
-            key=lambda c: (c.metrics["eps"] <= 0, float(np.min(c.records["margin"]))),
+            key=lambda c: (c.metrics.eps <= 0, float(np.min(c.records["margin"]))),
         )
         out += [_cell_episodes(c, dt) for c in order]
     if missing:
         rows = sorted(
             missing,
             key=lambda c: (
-                c.metrics["min_margin"]["continuous"] is None,
-                c.metrics["min_margin"]["continuous"] or 0.0,
+                c.metrics.min_margin.continuous is None,
+                c.metrics.min_margin.continuous or 0.0,
             ),
         )
         out.append(
@@ -321,10 +311,10 @@ def _worst_section(study: Study, dt: float | None) -> str:
             "<th>at samples</th><th>violations</th><th>verdict</th></tr></thead><tbody>"
             + "".join(
                 f"<tr><td>{_e(c.name)}</td>"
-                f'<td class="n">{_num(c.metrics["min_margin"]["continuous"], "+.3f")}</td>'
-                f'<td class="n">{_num(c.metrics["min_margin"]["at_samples"], "+.3f")}</td>'
-                f'<td class="n">{c.metrics["violations"]["count"]}/'
-                f"{c.metrics['violations']['n']}</td><td>{_badge(c.verdict)}</td></tr>"
+                f'<td class="n">{_num(c.metrics.min_margin.continuous, "+.3f")}</td>'
+                f'<td class="n">{_num(c.metrics.min_margin.at_samples, "+.3f")}</td>'
+                f'<td class="n">{c.metrics.violations.count}/'
+                f"{c.metrics.violations.n}</td><td>{_badge(c.verdict)}</td></tr>"
                 for c in rows
             )
             + "</tbody></table>"

@@ -2,21 +2,18 @@
 metrics, per-episode records where the study saved them), region tables, figures,
 config and provenance.
 
-The folders it reads, as the studies write them:
-
-* scenario 1 (``metrics.json`` with ``"scenario": "scenario1"``): one cell per controller
-  key of ``metrics`` (open, closed, and the paper's ε = 0 runs); the table ``C``;
-* scenario 2 (``"scenario": "scenario2"``): one closed-loop cell; the Theorem-1 table and
-  the mission's min-over-t regions;
-* the shift study (``"study": "shift"``): one cell per (level, controller);
-* the adaptive study (``"study": "adaptive"``): one cell per (condition, planner);
-* a δ × H sweep (``*_delta_H.jsonl`` with ``*_delta_H_provenance.json``): one cell per row,
-  the regions C_{κ|0} of every δ.
+Every study writes one schema (:mod:`cpjax.results.schema`, ``cpjax.metrics/1``): the
+cells with their keys, labels and :class:`~cpjax.episodes.metrics.Metrics`, the region
+maps and the summary lines. This module reads that document alone; a folder of an
+older cpjax is read through the schema's one migration (:func:`cpjax.results.schema.upgrade`,
+and a δ × H sweep's JSON lines through :func:`~cpjax.results.schema.sweep_document`),
+and a file it cannot read is refused naming the file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import subprocess
 from pathlib import Path
@@ -24,21 +21,12 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.io import read_json, read_jsonl
-from cpjax.report.record import NOT_LISTED, cell_slug, check_record, label_json, read_records
+from cpjax.episodes.metrics import Metrics
+from cpjax.report.record import NOT_LISTED, cell_slug, check_record, read_records
+from cpjax.results import schema
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = {
-    "open": "open loop",
-    "closed": "closed loop",
-    "open_eps0": "open loop, ε = 0 (paper's cost)",
-    "closed_eps0": "closed loop, ε = 0 (paper's cost)",
-    "open_samples": "ablation: open loop, sample-time planner (the paper's)",
-    "closed_samples": "ablation: closed loop, sample-time planner (the paper's)",
-    "closed_planner_eps0": "ablation: closed loop, planner ε = 0",
-    "closed_no_regions": "ablation: closed loop, no regions (C = 0)",
-}
 FIGURES = {
     "fig3_snapshots.png": "The figure episode under the closed loop (top) and the open loop "
     "(bottom), as the paper's Fig. 3.",
@@ -54,26 +42,28 @@ FIGURES = {
 
 @dataclasses.dataclass
 class Cell:
-    """One cell of a study: label (its coordinates), name (display), metrics (the dict
-    of :func:`cpjax.episodes.metrics.summarize`), records (per-episode arrays of
-    :func:`cpjax.report.record.record_cell`, or None where the study saved none)."""
+    """One cell of a study: label (its keys, the coordinates), name (display),
+    metrics (:class:`~cpjax.episodes.metrics.Metrics`), records (per-episode arrays of
+    :func:`cpjax.report.record.record_cell`, or None where the study saved none) and
+    the slug of its record file (``record``: None where the study names none)."""
 
     label: dict[str, Any]
     name: str
-    metrics: dict[str, Any]
+    metrics: Metrics
     records: dict[str, Any] | None = None
+    record: str | None = None
 
     @property
     def slug(self) -> str:
-        return cell_slug(self.label)
+        return self.record or cell_slug(self.label)
 
     @property
     def delta(self) -> float:
-        return float(self.metrics["verdict"]["delta"])
+        return self.metrics.delta
 
     @property
     def verdict(self) -> str:
-        return self.metrics["verdict"]["value"]
+        return self.metrics.verdict.text
 
 
 @dataclasses.dataclass
@@ -115,166 +105,6 @@ def _read_text(path: Path) -> str:
         raise ValueError(f"{path}: not UTF-8 text ({e}).") from None
 
 
-def _read_json(path: Path) -> Any:
-    return read_json(path, "a study's results file")
-
-
-def _table(d: dict[str, Any]) -> np.ndarray:
-    return np.array([[np.nan if c is None else float(c) for c in row] for row in d["C"]])
-
-
-def _table_map(t: dict[str, Any], title: str) -> RegionMap:
-    """The heat map of a study's region table C[t, κ] (its ``table`` dict)."""
-    C = _table(t)
-    return RegionMap(
-        title, C, "t (mission step)", "κ (steps ahead)", [str(i) for i in range(C.shape[0])]
-    )
-
-
-def _controller(key: str) -> str:
-    return CONTROLLERS.get(key, key.replace("_", " "))
-
-
-def _scenario(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
-    t = doc["table"]
-    regions = [
-        _table_map(
-            t,
-            f"C_{{t+κ|t}} (δ = {t['delta']:g}, δ̄ = {t['delta_bar']:.4g}, K = {t['K']}, "
-            f"{t['method']})",
-        )
-    ]
-    if doc["scenario"] == "scenario2":
-        cells = [Cell({"controller": "closed"}, "closed loop", doc["metrics"])]
-        kappa = np.array([[np.nan if c is None else float(c) for c in doc["kappa_regions"]]])
-        regions.append(
-            RegionMap(
-                "mission regions min_t C[t, κ] (used at every step)",
-                kappa,
-                "",
-                "κ (steps ahead)",
-                ["min over t"],
-                "The paper's scenario-2 choice; no theorem gives these a joint level.",
-            )
-        )
-    else:
-        cells = [Cell({"controller": k}, _controller(k), m) for k, m in doc["metrics"].items()]
-    return cells, regions, [f"predictor: {doc.get('predictor', {}).get('name', '?')}"]
-
-
-def _shift(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
-    t = doc["table"]
-    cells = [
-        Cell(
-            {"level": c["level"], "controller": c["controller"]},
-            f"{c['level']} · {_controller(c['controller'])}",
-            c["metrics"],
-        )
-        for c in doc["cells"]
-    ]
-    regions = [
-        _table_map(
-            t, f"C_{{t+κ|t}} calibrated on the unshifted data (δ = {t['delta']:g}, K = {t['K']})"
-        )
-    ]
-    summary = [
-        f"predictor: {doc['predictor']['name']}",
-        "levels: " + ", ".join(lv["name"] for lv in doc["levels"]),
-    ]
-    return cells, regions, summary
-
-
-def _crowds(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
-    cells = [
-        Cell(
-            {"part": c["part"], "scene": c["scene"], "policy": c["policy"]},
-            f"{c['part']} · {c['scene']} · {c['policy']}",
-            c["summary"],
-        )
-        for c in doc["cells"]
-    ]
-    regions = [
-        _table_map(
-            t,
-            f"{scene}: Bonferroni C_{{t+κ|t}} calibrated on the other scenes (δ = "
-            f"{t['delta']:g}, K = {t['K']})",
-        )
-        for scene, t in doc["table_dicts"].items()
-    ]
-    summary = [
-        f"predictor: {doc['predictor']['name']}",
-        "scenes: " + ", ".join(doc["table_dicts"]),
-    ]
-    return cells, regions, summary
-
-
-def _adaptive(doc: dict[str, Any]) -> tuple[list[Cell], list[RegionMap], list[str]]:
-    labels = doc.get("labels", {})
-    t = doc["table"]
-    cells = [
-        Cell(
-            {"condition": c["condition"], "planner": c["planner"]},
-            f"{c['condition']} · {labels.get(c['planner'], c['planner'])}",
-            c["metrics"],
-        )
-        for c in doc["cells"]
-    ]
-    regions = [
-        _table_map(
-            t,
-            f"Bonferroni C_{{t+κ|t}} (δ = {t['delta']:g}, K = {t['K']}): the fixed row's "
-            "regions, ACI's start and the constant inflation's mean",
-        )
-    ]
-    summary = [
-        f"predictor: {doc['predictor']['name']}",
-        "conditions: " + ", ".join(c["name"] for c in doc["conditions"]),
-        "planners: " + ", ".join(labels.get(p, p) for p in doc["planners"]),
-    ]
-    return cells, regions, summary
-
-
-def _sweep(rows: list[dict[str, Any]]) -> tuple[list[Cell], list[RegionMap], list[str]]:
-    cells = [
-        Cell(
-            {"mode": r["mode"], "delta": r["delta"], "H": r["H"]},
-            f"{r['mode']} loop, δ = {r['delta']:g}, H = {r['H']}",
-            r["metrics"],
-        )
-        for r in rows
-    ]
-    # C_{κ|0} depends on δ alone (every H reads the first H of the same radii): the row of
-    # the largest H per δ
-    by_delta: dict[float, list] = {}
-    for r in sorted(rows, key=lambda r: r["H"]):
-        by_delta[r["delta"]] = r["C_t0"]
-    deltas = sorted(by_delta)
-    width = max(len(v) for v in by_delta.values())
-    C = np.full((len(deltas), width), np.nan)
-    for i, d in enumerate(deltas):
-        row = [np.nan if c is None else float(c) for c in by_delta[d]]
-        C[i, : len(row)] = row
-    regions = [
-        RegionMap(
-            "C_{κ|0} per δ (the regions at t = 0)",
-            C,
-            "δ",
-            "κ (steps ahead)",
-            [f"{d:g}" for d in deltas],
-        )
-    ]
-    summary = [
-        f"predictor: {rows[0].get('predictor', '?')}",
-        "δ: " + ", ".join(f"{d:g}" for d in deltas),
-        "H: " + ", ".join(str(h) for h in sorted({r["H"] for r in rows})),
-    ]
-    return cells, regions, summary
-
-
-def _slug_of_row(r: dict[str, Any]) -> str:
-    return cell_slug({"mode": r["mode"], "delta": r["delta"], "H": r["H"]})
-
-
 def _figures(folder: Path) -> list[tuple[Path, str]]:
     """The folder's PNGs and GIFs: the known figures first, in FIGURES' order."""
     known = list(FIGURES)
@@ -286,63 +116,34 @@ def _figures(folder: Path) -> list[tuple[Path, str]]:
 
 
 def load(results_dir: str | Path) -> Study:
-    """Read a results folder (module docstring); raises ValueError naming the folder when
-    it holds none of the studies' outputs."""
+    """Read a results folder (module docstring); raises ValueError naming the folder or
+    the file when it holds no study's results, or results this cpjax cannot read."""
     folder = Path(results_dir)
     if not folder.is_dir():
         raise FileNotFoundError(f"results folder {folder} does not exist.")
-    sweeps = sorted(folder.glob("*_delta_H.jsonl"))
-    metrics = folder / "metrics.json"
-    if sweeps:
-        jsonl = sweeps[0]
-        rows = read_jsonl(jsonl, repair=False)
-        if not rows:
-            raise ValueError(f"{jsonl} holds no sweep cells yet.")
-        cells, regions, summary = _sweep(rows)
-        prov_path = jsonl.with_name(jsonl.stem + "_provenance.json")
-        prov = _read_json(prov_path) if prov_path.exists() else {}
-        prov = prov.get("provenance", prov)  # the sweep's metrics file, or (older) its provenance
-        kind, title, paper = "sweep", "δ × H sweep", {}
-        notes = jsonl.with_suffix(".md")
-        # each row holds the digest of its cell's record (sweeps since issue #30)
-        expected = {_slug_of_row(r): (r.get("record") or {}).get("digest") for r in rows}
-        digests_in = f"its row in {jsonl}"
-    elif metrics.exists():
-        doc = _read_json(metrics)
-        paper = doc.get("paper") or {}
-        if doc.get("study") == "shift":
-            cells, regions, summary = _shift(doc)
-            kind, title = "shift", "Shift study"
-        elif doc.get("study") == "crowds":
-            cells, regions, summary = _crowds(doc)
-            kind, title = "crowds", "A robot among real crowds"
-        elif doc.get("study") == "adaptive":
-            cells, regions, summary = _adaptive(doc)
-            kind, title = "adaptive", "Adaptive study"
-        elif doc.get("scenario") in ("scenario1", "scenario2"):
-            cells, regions, summary = _scenario(doc)
-            kind = doc["scenario"]
-            title = {"scenario1": "Scenario 1", "scenario2": "Scenario 2"}[kind]
-        else:
-            raise ValueError(
-                f"{metrics}: not a study's metrics (no 'scenario' or 'study' key); "
-                "cpjax report reads the folders of cpjax reproduce, cpjax sweep, the shift "
-                "and adaptive studies."
-            )
-        prov = doc.get("provenance", {})
-        notes = folder / "table.md"
-        # the digests of the records the run wrote (studies since issue #30)
-        expected = doc.get("records")
-        digests_in = str(metrics)
-    else:
-        raise ValueError(
-            f"{folder} holds no study results (no metrics.json, no *_delta_H.jsonl); "
-            "cpjax report reads the folders of cpjax reproduce, cpjax sweep, the shift and "
-            "adaptive studies."
+    metrics = folder / schema.METRICS_FILE
+    where = metrics if metrics.exists() else folder
+    doc = schema.read(schema.folder_document(folder), where)
+    cells = [Cell(dict(c.keys), c.label, c.metrics, None, c.record) for c in doc.cells]
+    regions = [
+        RegionMap(
+            r["title"],
+            np.array([[np.nan if c is None else float(c) for c in row] for row in r["C"]]),
+            r["row_name"],
+            r["col_name"],
+            list(r["row_ticks"]),
+            r.get("note", ""),
         )
-    records = read_records(folder)
+        for r in doc.regions
+    ]
+    notes = folder / "table.md"
+    if doc.study == "sweep":
+        notes = next(iter(sorted(folder.glob("*_delta_H.md"))), notes)
+    # {slug: digest} of the records the run wrote (studies since issue #30)
+    expected = None if doc.records is None else dict(doc.records)
+    records = {cell_slug(json.loads(k)): rec for k, rec in read_records(folder).items()}
     for c in cells:
-        c.records = records.get(label_json(c.label))
+        c.records = records.get(c.slug)
         if c.records is not None:
             want = None if expected is None else expected.get(c.slug, NOT_LISTED)
             if want is None:
@@ -351,20 +152,20 @@ def load(results_dir: str | Path) -> Study:
                     "recorded them); checked against the cell's metrics only",
                     c.records["path"],
                 )
-            check_record(c.records, c.metrics, want, digests_in)
+            check_record(c.records, c.metrics.to_json(), want, str(where))
     config = folder / "config.toml"
     return Study(
-        kind=kind,
-        title=title,
+        kind=doc.study,
+        title=doc.title,
         folder=folder,
         cells=cells,
         regions=regions,
         figures=_figures(folder),
         config_text=_read_text(config) if config.exists() else None,
-        provenance=prov,
+        provenance=dict(doc.fields.get("provenance") or {}),
         notes_md=_read_text(notes) if notes.exists() else None,
-        summary=summary,
-        paper=paper,
+        summary=list(doc.summary),
+        paper=dict(doc.fields.get("paper") or {}),
     )
 
 

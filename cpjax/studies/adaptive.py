@@ -31,18 +31,14 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.results.schema import POLICY_LABELS, upgrade
 from cpjax.studies.base import Calibration, Context, Prepared, Report
 from cpjax.studies.cache import cache_key
 from cpjax.studies.config import AdaptiveCondition, AdaptiveConfig, Scenario1Config
 from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
 
-LABELS = {
-    "bonferroni": "fixed, Bonferroni (paper)",
-    "joint_lp": "fixed, joint (LP)",
-    "aci": "ACI (ACP-MPC)",
-    "constant": "constant inflation",
-    "bonferroni_samples": "ablation: fixed, Bonferroni, sample-time planner",
-}
+#: the region policies' labels (one map, the schema's: :data:`cpjax.results.schema.POLICY_LABELS`)
+LABELS = POLICY_LABELS
 
 
 def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str, run: dict) -> str:
@@ -90,8 +86,8 @@ def paired_violations(cfg: AdaptiveConfig, out: Path) -> list[dict[str, Any]]:
             rows.append(
                 {
                     "condition": c.name,
-                    "planner": p,
-                    "only_planner": only_p,
+                    "policy": p,
+                    "only_policy": only_p,
                     "only_bonferroni": only_ref,
                     "p_value": float(pval),
                 }
@@ -190,9 +186,10 @@ class AdaptiveStudy(Scenario1Study):
                     used_table = policy.table if p == "joint_lp" else table
                     m = summarize(r, used_table)
                     if cond.reactive:  # their recordings and predictions are the run's own
-                        m["slack_check"] = {"checked": False, "why": "reactive agents"}
+                        sc = {"checked": False, "why": "reactive agents"}
                     else:
-                        m["slack_check"] = slack_split(mpc, r, test, preds, b.goal)
+                        sc = slack_split(mpc, r, test, preds, b.goal)
+                    m = dataclasses.replace(m, slack_check=sc)
                     record_cell(ctx.out, {"condition": cond.name, "planner": p}, r, used_table)
                 row = {
                     "id": ids[cond.name, p],
@@ -201,13 +198,13 @@ class AdaptiveStudy(Scenario1Study):
                     "reactive": cond.reactive,
                     "planner": p,
                     "policy": described[p],
-                    "metrics": m,
+                    "metrics": m.to_json(),
                     "run": run,
                 }
                 append_jsonl(jsonl, row)
                 done[row["id"]] = row
                 computed += 1
-                ctx.log("%s / %s: %s", cond.name, p, m["verdict_line"])
+                ctx.log("%s / %s: %s", cond.name, p, m.verdict_line)
         cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.planners]
         return AdaptiveCells(cells, computed, described, paired_violations(cfg, ctx.out))
 
@@ -235,12 +232,16 @@ class AdaptiveStudy(Scenario1Study):
             "cells_computed_this_run": cells.computed,
             "paired_violations_vs_bonferroni": cells.paired,
         }
+        # the rows (as cells.jsonl keeps them, "planner" naming the region policy there)
+        # become the schema's cells, keyed by "policy" and "planner", with the one
+        # conversion older files go through
+        doc = upgrade(doc, "the adaptive study's cells")
         text = markdown(cfg, cells.cells, prep.predictor_info, wall_s, cells.computed, cells.paired)
         return Report(doc, {"table.md": text})
 
 
 def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, paired=()) -> str:
-    from cpjax.episodes.metrics import fmt_rate, legend_md, reason_line
+    from cpjax.episodes.metrics import Metrics, fmt_rate, legend_md, reason_line
 
     b = cfg.base
     lines = [
@@ -261,29 +262,29 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, pair
         f"CERTIFIED. This run: {wall:.0f} s ({computed} of {len(cells)} cells "
         "computed in it).",
         "",
-        "| condition | planner | violations (95 % CI) | at samples | one-step miscoverage "
+        "| condition | region policy | violations (95 % CI) | at samples | one-step miscoverage "
         "(95 % CI) | cell level | mean radius | max radius | slack ep. | fallback ep. | "
         "cost J | verdict |",
         "|" + "---|" * 12,
     ]
     for r in cells:
-        m = r["metrics"]
-        mis = m["miscoverage_used"]["one_step"]
-        rad = m["regions_planned"]
-        mean = "—" if rad["mean"] is None else f"{rad['mean']:.3f}"
-        mx = "—" if rad["max"] is None else f"{rad['max']:.3f}"
-        mx += f" (+{rad['infinite']} ∞)" if rad["infinite"] else ""
+        m = Metrics.from_json(r["metrics"])
+        mis = m.miscoverage_used.one_step
+        rad = m.regions_planned
+        mean = "—" if rad.mean is None else f"{rad.mean:.3f}"
+        mx = "—" if rad.max is None else f"{rad.max:.3f}"
+        mx += f" (+{rad.infinite} ∞)" if rad.infinite else ""
         lines.append(
-            f"| {r['condition']} | {LABELS[r['planner']]} | {fmt_rate(m['violations'])} | "
-            f"{m['violations_at_samples']['count']} | {fmt_rate(mis, 4)} | "
-            f"{m['miscoverage_used']['target']:.4f} | "
-            f"{mean} | {mx} | {m['episodes_with_slack']['count']} | "
-            f"{m['episodes_with_fallback']['count']} | {m['cost']['all']['mean']:.1f} | "
-            f"{m['verdict']['value']} |"
+            f"| {r['condition']} | {LABELS[r['planner']]} | {fmt_rate(m.violations)} | "
+            f"{m.violations_at_samples.count} | {fmt_rate(mis, 4)} | "
+            f"{m.miscoverage_used.target:.4f} | "
+            f"{mean} | {mx} | {m.episodes_with_slack.count} | "
+            f"{m.episodes_with_fallback.count} | {m.cost.all.mean:.1f} | "
+            f"{m.verdict.text} |"
         )
     lines += ["", "Per-horizon long-run miscoverage (κ = 1, 5, 10, 20) against δ/T:", ""]
     for r in cells:
-        per = r["metrics"]["miscoverage_used"]["per_horizon"]
+        per = Metrics.from_json(r["metrics"]).miscoverage_used.per_horizon
         pick = [per[k - 1] for k in (1, 5, 10, 20) if k <= len(per)]
         lines.append(
             f"- {r['condition']}, {LABELS[r['planner']]}: " + ", ".join(f"{x:.4f}" for x in pick)
@@ -294,15 +295,16 @@ def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, pair
             "Violations paired with the Bonferroni row on the same scenes (episodes only "
             "one of the two violated in; exact two-sided sign test):",
             "",
-            "| condition | planner | only this planner | only Bonferroni | p |",
+            "| condition | region policy | only this policy | only Bonferroni | p |",
             "|---|---|---|---|---|",
         ]
         for q in paired:
             lines.append(
-                f"| {q['condition']} | {LABELS[q['planner']]} | {q['only_planner']} | "
+                f"| {q['condition']} | {LABELS[q['policy']]} | {q['only_policy']} | "
                 f"{q['only_bonferroni']} | {q['p_value']:.3g} |"
             )
     lines += ["", legend_md(), "", "Verdict reasons per cell:", ""]
     for r in cells:
-        lines.append(reason_line(f"{r['condition']}, {LABELS[r['planner']]}", r["metrics"]))
+        m = Metrics.from_json(r["metrics"])
+        lines.append(reason_line(f"{r['condition']}, {LABELS[r['planner']]}", m))
     return "\n".join(lines) + "\n"

@@ -219,7 +219,11 @@ class Study(abc.ABC):
 
             # the records of cells read back from an earlier run stay listed beside the
             # ones written now (a resumed study rewrites only the cells it computed)
-            records = {**carried_records(out, self.metrics_file), **written_records(out)}
+            records = {
+                **report.doc.get("records", {}),  # those the study's own rows list (a sweep)
+                **carried_records(out, self.metrics_file),
+                **written_records(out),
+            }
 
             doc = {
                 **report.doc,
@@ -229,6 +233,9 @@ class Study(abc.ABC):
                 "timings_s": ctx.laps.timings,
                 "provenance": provenance(self.config.to_dict(), self.seed, wall),
             }
+            from cpjax.results.schema import read
+
+            read(doc, out / self.metrics_file, old=False)  # every study writes the schema
             write_json(out / self.metrics_file, doc)
             atomic_write_text(out / "config.toml", configfile.dumps(self.config))
             for name, text in report.texts.items():

@@ -42,6 +42,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.results.schema import upgrade
 from cpjax.studies.base import Calibration, Context, Prepared, Report, Study
 from cpjax.studies.cache import cache_key
 from cpjax.studies.config import CrowdsConfig
@@ -313,6 +314,7 @@ class CrowdsStudy(Study):
         record_cell(ctx.out, label, r, table, scene_obj, worst=2, gif=first, gif_dpi=48)
 
     def episodes(self, prep: Prepared, ctx: Context) -> CrowdCells:
+        from cpjax.episodes.metrics import Metrics
         from cpjax.io import append_jsonl, read_jsonl
 
         cfg, data, cal = self.config, prep.data, prep.calibration
@@ -343,7 +345,13 @@ class CrowdsStudy(Study):
                     done[row["id"]] = row
                     self.record(part, s, name, r, table, mpc, drawn, ctx)
                     computed += 1
-                    ctx.log("%s/%s/%s: %s", part, s, name, row["summary"]["verdict_line"])
+                    ctx.log(
+                        "%s/%s/%s: %s",
+                        part,
+                        s,
+                        name,
+                        Metrics.from_json(row["summary"]).verdict_line,
+                    )
         cells = [done[ids[k]] for k in ids]
         return CrowdCells(cells, computed)
 
@@ -364,6 +372,9 @@ class CrowdsStudy(Study):
             "paired": paired,
             "cells_computed_this_run": results.computed,
         }
+        # the rows (as cells.jsonl keeps them) become the schema's cells with the one
+        # conversion older files go through
+        doc = upgrade(doc, "the crowds study's cells")
         return Report(doc, {"table.md": markdown(cfg, cells, paired, cal, wall_s)})
 
 
@@ -425,7 +436,7 @@ def cell_row(part, scene, policy, r, pm, table, tasks) -> dict[str, Any]:
         "policy": policy,
         "runs": r.B,
         "wall_s": round(float(r.wall_s), 2),
-        "summary": m,
+        "summary": m.to_json(),
         "peers": peers,
         "per_run": {
             "violated": r.violated.tolist(),
@@ -475,7 +486,7 @@ def paired_cells(cfg: CrowdsConfig, cells) -> dict[str, Any]:
 
 def markdown(cfg: CrowdsConfig, cells, paired, cal, wall_s: float) -> str:
     """The study's table.md: the nine protocol runs, then the at-scale cells."""
-    from cpjax.episodes.metrics import fmt_rate
+    from cpjax.episodes.metrics import Metrics, fmt_rate
 
     p = cfg.protocol
     lines = [
@@ -528,10 +539,10 @@ def markdown(cfg: CrowdsConfig, cells, paired, cal, wall_s: float) -> str:
             "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for c in scale:
-            m, pe = c["summary"], c["peers"]
+            m, pe = Metrics.from_json(c["summary"]), c["peers"]
             lines.append(
-                f"| {c['scene']} | {c['policy']} | {fmt_rate(m['violations'])} | "
-                f"{m['verdict']['value']} | {pe['runs_with_collision']}/{c['runs']} | "
+                f"| {c['scene']} | {c['policy']} | {fmt_rate(m.violations)} | "
+                f"{m.verdict.text} | {pe['runs_with_collision']}/{c['runs']} | "
                 f"{_fmt(pe['collision_fraction_mean'])} | {pe['goal_reached']}/{c['runs']} | "
                 f"{_fmt(pe['infeasible_fraction_mean'])} | {_fmt(pe['miscoverage_mean'])} | "
                 f"{c['wall_s']:.0f} |"
@@ -560,11 +571,11 @@ def markdown(cfg: CrowdsConfig, cells, paired, cal, wall_s: float) -> str:
         "|---|---|---|---|---|",
     ]
     for c in cells:
-        m = c["summary"]
-        reasons = "; ".join(m["verdict"].get("reasons", [])) or "—"
+        m = Metrics.from_json(c["summary"])
+        reasons = "; ".join(m.verdict.reasons) or "—"
         lines.append(
             f"| {c['part']}/{c['scene']}/{c['policy']} | {c['runs']} | "
-            f"{fmt_rate(m['violations'])} | {m['verdict']['value']} | {reasons} |"
+            f"{fmt_rate(m.violations)} | {m.verdict.text} | {reasons} |"
         )
     lines.append("")
     return "\n".join(lines)

@@ -99,30 +99,54 @@ class PlannersStudy(Scenario1Study):
                         run, mode, cfg.mpc, prep.predictor, table, test, preds,
                         progress=ctx.progress, executor=ctx.executor,
                     )  # fmt: skip
-                m = summarize(r, table)
-                m["planner"] = name
-                m["episodes_per_s"] = r.B / r.wall_s
-                m["episodes_slack_unknown"] = int(r.slack_unknown().any(axis=1).sum())
+                m = dataclasses.replace(
+                    summarize(r, table),
+                    planner=name,
+                    episodes_per_s=r.B / r.wall_s,
+                    episodes_slack_unknown=int(r.slack_unknown().any(axis=1).sum()),
+                )
                 metrics[key], results[key] = m, r
                 record_cell(ctx.out, {"planner": name, "mode": mode}, r, table, None)
                 ref = f"{self.config.planners[0]}/{mode}"
                 if key != ref:
                     paired_rows[key] = paired(results[ref], r)
-                ctx.log("%s: %s", key, m["verdict_line"])
+                ctx.log("%s: %s", key, m.verdict_line)
         return PlannerRuns(metrics, paired_rows)
 
     def figures(self, prep: Prepared, runs: PlannerRuns, ctx: Context) -> None:
         pass  # the per-episode records (record_cell) are the report's figures
 
     def report(self, prep: Prepared, runs: PlannerRuns, wall_s: float) -> Report:
-        doc = {
-            "scenario": "scenario1",
-            "study": "planners",
-            "predictor": prep.predictor_info,
-            "table": prep.calibration.table.to_dict(),
-            "metrics": runs.metrics,
-            "paired": runs.paired,
-        }
+        from cpjax.report.record import cell_slug
+        from cpjax.results import schema
+
+        t = prep.calibration.table
+        cells = []
+        for key, m in runs.metrics.items():
+            name, mode = key.split("/")
+            label = {"planner": name, "mode": mode}  # the record's (episodes())
+            cells.append(
+                schema.Cell(
+                    {**label, "policy": t.method}, f"{name}, {mode} loop", m, cell_slug(label)
+                )
+            )
+        doc = schema.document(
+            "planners",
+            cells,
+            regions=[
+                schema.table_region_map(
+                    t.to_dict(),
+                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                )
+            ],
+            summary=[
+                f"predictor: {prep.predictor_info['name']}",
+                "planners: " + ", ".join(self.config.planners),
+            ],
+            predictor=prep.predictor_info,
+            table=t.to_dict(),
+            paired=runs.paired,
+        )
         return Report(doc, {"table.md": table_md(self.config, runs, prep.predictor_info, wall_s)})
 
 
@@ -145,12 +169,12 @@ def table_md(cfg: PlannersConfig, runs: PlannerRuns, pinfo: dict, wall_s: float)
     ]
     for key, m in runs.metrics.items():
         name, mode = key.split("/")
-        goal = m["goal_reached"]
+        goal = m.goal_reached
         lines.append(
-            f"| {name} | {mode} | {fmt_rate(m['violations'])} | {m['verdict']['value']} | "
-            f"{m['cost']['all']['mean']:.1f} | {goal['count']}/{goal['n']} | "
-            f"{m['episodes_with_slack']['count']} | {m['episodes_slack_unknown']} | "
-            f"{m['episodes_with_fallback']['count']} | {m['episodes_per_s']:.1f} |"
+            f"| {name} | {mode} | {fmt_rate(m.violations)} | {m.verdict.text} | "
+            f"{m.cost.all.mean:.1f} | {goal.count}/{goal.n} | "
+            f"{m.episodes_with_slack.count} | {m.episodes_slack_unknown} | "
+            f"{m.episodes_with_fallback.count} | {m.episodes_per_s:.1f} |"
         )
     lines += [
         "",

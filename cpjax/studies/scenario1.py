@@ -92,7 +92,7 @@ class Scenario1Runs:
 
     preds: Any  # cpjax.episodes.Predictions
     results: dict[str, Any]
-    metrics: dict[str, dict]
+    metrics: dict[str, Any]  # key → cpjax.episodes.metrics.Metrics
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,8 +179,10 @@ class Scenario1Study(Study):
             results[key], metrics[key] = r, summarize(r, table)
             if mpc.eps > 0:  # did the slack episodes have a slack-free plan? (Ipopt)
                 with ctx.lap(f"{key}_slack_check"):
-                    metrics[key]["slack_check"] = slack_split(mpc, r, test, preds, cfg.goal)
-            ctx.log("%s loop: %s", key, metrics[key]["verdict_line"])
+                    metrics[key] = dataclasses.replace(
+                        metrics[key], slack_check=slack_split(mpc, r, test, preds, cfg.goal)
+                    )
+            ctx.log("%s loop: %s", key, metrics[key].verdict_line)
         return Scenario1Runs(preds, results, metrics)
 
     def figures(self, prep: Prepared, runs: Scenario1Runs, ctx: Context) -> None:
@@ -220,15 +222,34 @@ class Scenario1Study(Study):
 
     def report(self, prep: Prepared, runs: Scenario1Runs, wall_s: float) -> Report:
         from cpjax.episodes.metrics import table_rows
+        from cpjax.report.record import cell_slug
+        from cpjax.results import schema
 
         cfg, m, pinfo = self.config, runs.metrics, prep.predictor_info
-        doc = {
-            "scenario": "scenario1",
-            "paper": PAPER,
-            "predictor": pinfo,
-            "table": prep.calibration.table.to_dict(),
-            "metrics": m,
-        }
+        t = prep.calibration.table
+        cells = [
+            schema.Cell(
+                {"controller": k, "planner": cfg.planner.name, "policy": t.method},
+                schema.controller_label(k),
+                mk,
+                cell_slug({"controller": k}),  # the record figures() wrote
+            )
+            for k, mk in m.items()
+        ]
+        doc = schema.document(
+            "scenario1",
+            cells,
+            regions=[
+                schema.table_region_map(
+                    t.to_dict(),
+                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                )
+            ],
+            summary=[f"predictor: {pinfo['name']}"],
+            paper=PAPER,
+            predictor=pinfo,
+            table=t.to_dict(),
+        )
         return Report(doc, {"table.md": _table_md(cfg, m, pinfo, table_rows(m), wall_s)})
 
 
@@ -245,10 +266,10 @@ def _table_md(cfg, m, pinfo, rows, wall) -> str:
     from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, verdict_md
 
     o, c = m["open"], m["closed"]
-    cov = c["coverage"]["joint_t0"]
-    one = c["coverage"]["one_step"]
+    cov = c.coverage.joint_t0
+    one = c.coverage.one_step
     eps = cfg.mpc.eps
-    paper_cost = {k: m.get(f"{k}_eps0", m[k])["cost"]["all"]["mean"] for k in MODES}
+    paper_cost = {k: m.get(f"{k}_eps0", m[k]).cost.all.mean for k in MODES}
     cost_note = "ε = 0, as the paper" if cfg.paper_eps0 else f"ε = {eps:g}"
     lines = [
         "# Scenario 1: ours beside the paper",
@@ -262,19 +283,19 @@ def _table_md(cfg, m, pinfo, rows, wall) -> str:
         "| quantity | paper | cpjax |",
         "|---|---|---|",
         f"| test recordings inside all C_τ\\|0 | {PAPER['coverage_t0']} | "
-        f"{cov['covered']}/{cov['total']} ({guarantee_text(cov['guaranteed'])}) |",
+        f"{cov.covered}/{cov.total} ({guarantee_text(cov.guaranteed)}) |",
         f"| test recordings inside all one-step C_t+1\\|t (Theorem 3's event) | — | "
-        f"{one['covered']}/{one['total']} [{one['ci95'][0]:.3f}, {one['ci95'][1]:.3f}] "
-        f"({guarantee_text(one['guaranteed'])}) |",
+        f"{one.covered}/{one.total} [{one.ci95[0]:.3f}, {one.ci95[1]:.3f}] "
+        f"({guarantee_text(one.guaranteed)}) |",
         f"| mean cost J, open loop ({cost_note}) | {PAPER['cost_open_loop']} | "
         f"{paper_cost['open']:.1f} |",
         f"| mean cost J, closed loop ({cost_note}) | {PAPER['cost_closed_loop']} | "
         f"{paper_cost['closed']:.1f} |",
         f"| runs with a violation at ε = {eps:g}, open loop (95 % CI) | — | "
-        f"{fmt_rate(o['violations'])} (bound δ = {cfg.delta}) |",
+        f"{fmt_rate(o.violations)} (bound δ = {cfg.delta}) |",
         f"| runs with a violation at ε = {eps:g}, closed loop (95 % CI) | — | "
-        f"{fmt_rate(c['violations'])} (bound δ = {cfg.delta}) |",
-        f"| verdict, open / closed loop | — | {o['verdict']['value']} / {c['verdict']['value']} |",
+        f"{fmt_rate(c.violations)} (bound δ = {cfg.delta}) |",
+        f"| verdict, open / closed loop | — | {o.verdict.text} / {c.verdict.text} |",
         "",
         f"The planner keeps its regions {_safety_words(cfg.mpc.safety)}; the rows "
         "`open_samples` and `closed_samples` are the ablation with the paper's sample-time "

@@ -91,7 +91,7 @@ class Scenario2Run:
     preds: Any  # cpjax.episodes.Predictions
     result: Any  # cpjax.episodes.BatchResult
     metrics: dict
-    ablation: dict | None = None  # the sample-time planner's metrics on the same episodes
+    ablation: Any = None  # Metrics | None: the sample-time planner's metrics on the same episodes
 
 
 def _pooled_rate(inside: np.ndarray) -> dict[str, Any]:
@@ -159,11 +159,11 @@ class Scenario2Study(Study):
                 ablation = summarize(closed_loop(samples), mission)
         m = summarize(r, mission)
         with ctx.lap("slack_check"):
-            m["slack_check"] = slack_split(cfg.mpc, r, test, preds, cfg.goal)
+            m = dataclasses.replace(m, slack_check=slack_split(cfg.mpc, r, test, preds, cfg.goal))
         # one-step coverage pooled over (episode, t) cells: the paper's 99.985 %
         ok = preds.defined[:, 0]
         first = ok & (np.arange(len(ok)) < cfg.T_cal)
-        m["one_step_pooled"] = {
+        pooled = {
             "all_steps": _pooled_rate(r.covered[:, ok, 0]),
             "first_T_cal_steps": _pooled_rate(r.covered[:, first, 0]),
             # the same cells under Theorem 1's own table (C[t, 1] per t, t < T_cal)
@@ -172,7 +172,8 @@ class Scenario2Study(Study):
             ),
             "bound": 1 - table.delta_bar,
         }
-        ctx.log("%s", m["verdict_line"])
+        m = dataclasses.replace(m, one_step_pooled=pooled)
+        ctx.log("%s", m.verdict_line)
         return Scenario2Run(kappa, mission, preds, r, m, ablation)
 
     def figures(self, prep: Prepared, run: Scenario2Run, ctx: Context) -> None:
@@ -199,32 +200,56 @@ class Scenario2Study(Study):
         scene = figs.Scene(
             prep.data.test, run.preds, run.mission, cfg.goal, cfg.mpc.r_goal, box=(-25, 25, -35, 45)
         )
-        record_cell(ctx.out, {"controller": "closed"}, run.result, run.mission, scene)
+        record_cell(ctx.out, RECORD_LABEL, run.result, run.mission, scene)
 
     def report(self, prep: Prepared, run: Scenario2Run, wall_s: float) -> Report:
         from cpjax.episodes.metrics import table_rows
+        from cpjax.report.record import cell_slug
+        from cpjax.results import schema
 
         cfg, m = self.config, run.metrics
-        doc = {
-            "scenario": "scenario2",
-            "paper": PAPER,
-            "predictor": prep.predictor_info,
-            "table": prep.calibration.table.to_dict(),
-            "kappa_regions": run.kappa.C[0].tolist(),
-            "metrics": m,
-            "ablation_samples": run.ablation,
-        }
+        t = prep.calibration.table
+        keys = {"controller": "closed", "planner": "sqp", "policy": t.method}
+        kappa = run.kappa.C[0].tolist()
+        doc = schema.document(
+            "scenario2",
+            [schema.Cell(keys, schema.controller_label("closed"), m, cell_slug(RECORD_LABEL))],
+            regions=[
+                schema.table_region_map(
+                    t.to_dict(),
+                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                ),
+                schema.region_map(
+                    "mission regions min_t C[t, κ] (used at every step)",
+                    [kappa],
+                    "",
+                    "κ (steps ahead)",
+                    ["min over t"],
+                    "The paper's scenario-2 choice; no theorem gives these a joint level.",
+                ),
+            ],
+            summary=[f"predictor: {prep.predictor_info['name']}"],
+            paper=PAPER,
+            predictor=prep.predictor_info,
+            table=t.to_dict(),
+            kappa_regions=kappa,
+            ablation_samples=None if run.ablation is None else run.ablation.to_json(),
+        )
         rows = {"closed": m}
         if run.ablation is not None:
             rows["closed_samples"] = run.ablation
         return Report(doc, {"table.md": _table_md(cfg, m, table_rows(rows), wall_s)})
 
 
+#: the label of the closed loop's per-episode record (its slug is the cell's ``record``)
+RECORD_LABEL = {"controller": "closed"}
+
+
 def _table_md(cfg, m, rows, wall) -> str:
     from cpjax.episodes.metrics import legend_md, verdict_md
 
-    p = m["one_step_pooled"]
-    v = m["violations"]
+    p = m.one_step_pooled
+    v = m.violations
     return "\n".join(
         [
             "# Scenario 2: ours beside the paper",
@@ -236,7 +261,7 @@ def _table_md(cfg, m, rows, wall) -> str:
             "",
             "| quantity | paper (CARLA) | cpjax |",
             "|---|---|---|",
-            f"| closed-loop runs with a violation | {PAPER['violations']} | {v['count']}/{v['n']} "
+            f"| closed-loop runs with a violation | {PAPER['violations']} | {v.count}/{v.n} "
             f"(bound δ = {cfg.delta}) |",
             f"| one-step coverage, pooled | {PAPER['one_step_coverage']:.5f} | "
             f"{p['all_steps']['rate']:.5f} over all {cfg.mission_steps} steps, "

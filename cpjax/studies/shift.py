@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.results.schema import PLANNER_CELL, controller_label, upgrade
 from cpjax.studies.base import Context, Prepared, Report
 from cpjax.studies.cache import StudyCache, cache_key
 from cpjax.studies.config import LEVELS, PlannerConfig, Scenario1Config, ShiftConfig, ShiftLevel
@@ -77,7 +78,6 @@ def _cell_id(cfg: ShiftConfig, level: ShiftLevel, controller: str, run: dict) ->
 
 
 #: the cell name of an extra planner's closed loop
-PLANNER_CELL = "closed_by_"
 
 
 def planner_of(controller: str) -> str | None:
@@ -86,9 +86,8 @@ def planner_of(controller: str) -> str | None:
 
 
 def label_of(controller: str) -> str:
-    """A cell's row label."""
-    p = planner_of(controller)
-    return LABELS[controller] if p is None else f"closed loop, planner {p}"
+    """A cell's row label (:func:`cpjax.results.schema.controller_label`)."""
+    return controller_label(controller)
 
 
 def _outcomes(out: Path, label: dict):
@@ -189,10 +188,10 @@ class ShiftStudy(Scenario1Study):
                     judged = r.judged_at(b.mpc.eps)
                     m = summarize(judged, tab)
                     if planner is None:  # (Ipopt's check of the SQP's slack steps)
-                        m["slack_check"] = slack_split(mpc, judged, test, preds, b.goal)
+                        sc = slack_split(mpc, judged, test, preds, b.goal)
+                        m = dataclasses.replace(m, slack_check=sc)
                     else:
-                        m["planner"] = planner
-                        m["episodes_per_s"] = r.B / r.wall_s
+                        m = dataclasses.replace(m, planner=planner, episodes_per_s=r.B / r.wall_s)
                     scene = figs.Scene(test, preds, tab, b.goal, b.mpc.r_goal)
                     label = {"level": level.name, "controller": c}
                     record_cell(ctx.out, label, judged, tab, scene, worst=2, gif=False)
@@ -203,13 +202,13 @@ class ShiftStudy(Scenario1Study):
                     "num_agents": sim.num_agents,
                     "controller": c,
                     "planner_eps": mpc.eps,
-                    "metrics": m,
+                    "metrics": m.to_json(),
                     "run": run,
                 }
                 append_jsonl(jsonl, row)
                 done[row["id"]] = row
                 computed += 1
-                ctx.log("%s / %s: %s", level.name, c, m["verdict_line"])
+                ctx.log("%s / %s: %s", level.name, c, m.verdict_line)
         cells = [done[ids[lv.name, c]] for lv in cfg.levels for c in names]
         for row in cells:  # the extra planners paired against the base planner's loop
             if planner_of(row["controller"]) is not None:
@@ -239,21 +238,15 @@ class ShiftStudy(Scenario1Study):
             "cells": cells.cells,
             "cells_computed_this_run": cells.computed,
         }
+        # the rows (as cells.jsonl keeps them) become the schema's cells with the one
+        # conversion older files go through, so both read the same
+        doc = upgrade(doc, "the shift study's cells")
         text = markdown(cfg, cells.cells, pinfo, wall_s, cells.computed)
         return Report(doc, {"table.md": text})
 
 
-LABELS = {
-    "open": "open loop",
-    "closed": "closed loop",
-    "closed_samples": "ablation: closed loop, sample-time planner (the paper's)",
-    "closed_planner_eps0": "ablation: closed loop, planner ε = 0",
-    "closed_no_regions": "ablation: closed loop, no regions (C = 0)",
-}
-
-
 def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) -> str:
-    from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
+    from cpjax.episodes.metrics import Metrics, fmt_rate, guarantee_text, legend_md, reason_line
 
     b = cfg.base
     lines = [
@@ -269,7 +262,8 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
         "goal-reaching ones. Min distance: the closest centre-to-centre approach over all "
         "episodes (continuous). Certify: violation-free episodes needed to certify "
         f"“rate ≤ δ” at 95 % against this cell's. Episode wall time summed over the cells "
-        f"{sum(r['metrics']['wall_s'] for r in cells):.0f} s; this run {wall:.0f} s"
+        f"{sum(Metrics.from_json(r['metrics']).wall_s or 0.0 for r in cells):.0f} s; this run "
+        f"{wall:.0f} s"
         + ("" if computed is None else f" ({computed} of {len(cells)} cells computed in it)")
         + ".",
         "",
@@ -279,22 +273,22 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
         "|" + "---|" * 13,
     ]
     for row in cells:
-        m = row["metrics"]
-        ev = m["coverage_event"]
-        dmin = m["min_margin"]["continuous"]
-        dist = "—" if dmin is None else f"{dmin + m['eps']:.2f}"
-        cost = m["cost"]["all"]["mean"]
-        cost_g = m["cost"]["goal_reached"]["mean"]
-        cert = m["certification"]
+        m = Metrics.from_json(row["metrics"])
+        ev = m.coverage_event
+        dmin = m.min_margin.continuous
+        dist = "—" if dmin is None else f"{dmin + m.eps:.2f}"
+        cost = m.cost.all.mean
+        cost_g = m.cost.goal_reached.mean
+        cert = m.certification
         lines.append(
-            f"| {row['level']} | {label_of(row['controller'])} | {fmt_rate(m['violations'])} | "
-            f"{m['violations_at_samples']['count']} | {fmt_rate(ev)} "
-            f"({guarantee_text(ev['guaranteed'])}) | {m['episodes_with_slack']['count']} | "
-            f"{m['episodes_with_fallback']['count']} | {m['goal_reached']['count']}/"
-            f"{m['episodes']} | {'—' if cost is None else f'{cost:.1f}'} | "
+            f"| {row['level']} | {label_of(row['controller'])} | {fmt_rate(m.violations)} | "
+            f"{m.violations_at_samples.count} | {fmt_rate(ev)} "
+            f"({guarantee_text(ev.guaranteed)}) | {m.episodes_with_slack.count} | "
+            f"{m.episodes_with_fallback.count} | {m.goal_reached.count}/"
+            f"{m.episodes} | {'—' if cost is None else f'{cost:.1f}'} | "
             f"{'—' if cost_g is None else f'{cost_g:.1f}'} | {dist} | "
             f"{cert['violation_free_needed']} / {cert['violation_free_episodes']} | "
-            f"{m['verdict']['value']} |"
+            f"{m.verdict.text} |"
         )
     lines += [
         "",
@@ -308,18 +302,19 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
     for row in cells:
         if row["controller"] not in MODES:
             continue
-        m = row["metrics"]
-        ev = m["coverage_event"]
+        m = Metrics.from_json(row["metrics"])
+        ev = m.coverage_event
         why = []
-        if ev["guaranteed"] is not None and ev["ci95"][1] < ev["guaranteed"]:
+        if ev.guaranteed is not None and ev.ci95[1] < ev.guaranteed:
             why.append(
-                f"coverage interval [{ev['ci95'][0]:.3f}, {ev['ci95'][1]:.3f}] wholly below "
-                f"its guarantee {ev['guaranteed']:.2f}"
+                f"coverage interval [{ev.ci95[0]:.3f}, {ev.ci95[1]:.3f}] wholly below "
+                f"its guarantee {ev.guaranteed:.2f}"
             )
-        if m["violations"]["ci95"][0] > b.delta:
-            why.append(f"violation rate {fmt_rate(m['violations'])} above δ = {b.delta}")
+        if m.violations.ci95[0] > b.delta:
+            why.append(f"violation rate {fmt_rate(m.violations)} above δ = {b.delta}")
         if why:
-            lines.append(f"- {row['level']}, {LABELS[row['controller']]}: " + "; ".join(why) + ".")
+            name = label_of(row["controller"])
+            lines.append(f"- {row['level']}, {name}: " + "; ".join(why) + ".")
     lines += [
         "",
         "What keeps the violations down (closed loop): violations among the episodes that "
@@ -331,10 +326,10 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
     for row in cells:
         if row["controller"] != Mode.CLOSED:
             continue
-        s = row["metrics"]["violations_by_slack"]
+        s = Metrics.from_json(row["metrics"]).violations_by_slack
         lines.append(
-            f"| {row['level']} | {s['with_slack']['violations']}/{s['with_slack']['episodes']} | "
-            f"{s['without_slack']['violations']}/{s['without_slack']['episodes']} |"
+            f"| {row['level']} | {s.with_slack.violations}/{s.with_slack.episodes} | "
+            f"{s.without_slack.violations}/{s.without_slack.episodes} |"
         )
     extra = [row for row in cells if "paired_with_closed" in row]
     if extra:
@@ -352,14 +347,16 @@ def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) 
             pr = row["paired_with_closed"]
             v, c, g = pr["violations"], pr["cost"], pr["goal"]
             ratio = "—" if c["mean_ratio"] is None else f"{c['mean_ratio']:.4f}"
+            mp = Metrics.from_json(row["metrics"])
             lines.append(
-                f"| {row['level']} | {row['metrics']['planner']} | {v['only_planner']} / "
+                f"| {row['level']} | {mp.planner} | {v['only_planner']} / "
                 f"{v['only_reference']} ({v['p_value']:.2g}) | {c['cheaper']} / {c['dearer']} "
                 f"({c['p_value']:.2g}) | {ratio} | {g['only_planner']} / "
                 f"{g['only_reference']} ({g['p_value']:.2g}) | "
-                f"{row['metrics']['episodes_per_s']:.1f} |"
+                f"{mp.episodes_per_s:.1f} |"
             )
     lines += ["", legend_md(), "", "Verdict reasons:", ""]
     for row in cells:
-        lines.append(reason_line(f"{row['level']}, {label_of(row['controller'])}", row["metrics"]))
+        m = Metrics.from_json(row["metrics"])
+        lines.append(reason_line(f"{row['level']}, {label_of(row['controller'])}", m))
     return "\n".join(lines) + "\n"

@@ -37,7 +37,9 @@ class SweepStudy(Scenario1Study):
 
     config: SweepConfig = SweepConfig()
     name = "sweep"
-    metrics_file = "scenario1_delta_H_provenance.json"
+    # the schema's document of every cell (cpjax.results.schema); the rows stay in the
+    # JSON lines, where a rerun resumes from
+    metrics_file = "metrics.json"
 
     @property
     def scenario(self) -> Scenario1Config:
@@ -116,19 +118,23 @@ class SweepStudy(Scenario1Study):
         sweep_panels(cells.rows, ctx.out / "scenario1_delta_H.png")
 
     def report(self, prep: Prepared, cells: SweepCells, wall_s: float) -> Report:
-        doc = {
-            "study": "sweep",
-            "predictor": prep.predictor_info,
-            "cells": len(cells.rows),
-            # a resumed run's wall time covers only the cells it computed
-            "cells_resumed_from_file": cells.resumed,
-        }
+        from cpjax.results import schema
+
+        doc = schema.sweep_document(
+            cells.rows,
+            {
+                "predictor": prep.predictor_info,
+                # a resumed run's wall time covers only the cells it computed
+                "cells_resumed_from_file": cells.resumed,
+            },
+            cells.ablation,
+        )
         text = markdown(cells.rows, self.scenario, cells.ablation)
         return Report(doc, {"scenario1_delta_H.md": text})
 
 
 def markdown(rows, cfg, ablation=()) -> str:
-    from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
+    from cpjax.episodes.metrics import Metrics, fmt_rate, guarantee_text, legend_md, reason_line
     from cpjax.episodes.safety import episodes_to_certify
 
     eps = cfg.mpc.eps
@@ -153,24 +159,24 @@ def markdown(rows, cfg, ablation=()) -> str:
         "|" + "---|" * 14,
     ]
     for r in rows:
-        m = r["metrics"]
-        cov = m["coverage"]
-        c0, c1 = cov["joint_t0"], cov["one_step"]
-        cert = m["certification"]
-        ca, cg = m["cost"]["all"]["mean"], m["cost"]["goal_reached"]["mean"]
+        m = Metrics.from_json(r["metrics"])
+        c0, c1 = m.coverage.joint_t0, m.coverage.one_step
+        cert = m.certification
+        ca, cg = m.cost.all.mean, m.cost.goal_reached.mean
         lines.append(
-            f"| {r['mode']} | {r['delta']} | {r['H']} | {fmt_rate(m['violations'])} | "
-            f"{m['violations_at_samples']['count']} | {c1['covered']}/{c1['total']} "
-            f"({guarantee_text(c1['guaranteed'])}) | {c0['covered']}/{c0['total']} "
-            f"({guarantee_text(c0['guaranteed'])}) | {m['episodes_with_slack']['count']} | "
-            f"{m['episodes_with_fallback']['count']} | {m['goal_reached']['count']}/"
-            f"{m['episodes']} | {'—' if ca is None else f'{ca:.1f}'} | "
+            f"| {r['mode']} | {r['delta']} | {r['H']} | {fmt_rate(m.violations)} | "
+            f"{m.violations_at_samples.count} | {c1.covered}/{c1.total} "
+            f"({guarantee_text(c1.guaranteed)}) | {c0.covered}/{c0.total} "
+            f"({guarantee_text(c0.guaranteed)}) | {m.episodes_with_slack.count} | "
+            f"{m.episodes_with_fallback.count} | {m.goal_reached.count}/"
+            f"{m.episodes} | {'—' if ca is None else f'{ca:.1f}'} | "
             f"{'—' if cg is None else f'{cg:.1f}'} | {episodes_to_certify(r['delta'])} / "
-            f"{cert['violation_free_episodes']} | {m['verdict']['value']} |"
+            f"{cert['violation_free_episodes']} | {m.verdict.text} |"
         )
     lines += ["", legend_md(), "", "Verdict reasons per cell:", ""]
     for r in rows:
-        lines.append(reason_line(f"{r['mode']}, δ = {r['delta']}, H = {r['H']}", r["metrics"]))
+        m = Metrics.from_json(r["metrics"])
+        lines.append(reason_line(f"{r['mode']}, δ = {r['delta']}, H = {r['H']}", m))
     if ablation:
         lines += ["", *_ablation_md(rows, ablation)]
     return "\n".join(lines) + "\n"
@@ -179,9 +185,9 @@ def markdown(rows, cfg, ablation=()) -> str:
 def _ablation_md(rows, ablation) -> list[str]:
     """The continuous-time planner beside the paper's sample-time planner, cell by cell
     (the same episodes, tables and ε)."""
-    from cpjax.episodes.metrics import fmt_rate
+    from cpjax.episodes.metrics import Metrics, fmt_rate
 
-    main = {(r["mode"], r["delta"], r["H"]): r["metrics"] for r in rows}
+    main = {(r["mode"], r["delta"], r["H"]): Metrics.from_json(r["metrics"]) for r in rows}
     out = [
         "## Ablation: the paper's sample-time planner",
         "",
@@ -196,19 +202,19 @@ def _ablation_md(rows, ablation) -> list[str]:
         "|" + "---|" * 10,
     ]
     for a in ablation:
-        m_s = a["metrics"]
+        m_s = Metrics.from_json(a["metrics"])
         m = main.get((a["mode"], a["delta"], a["H"]))
         if m is None:
             continue
 
         def between(x):
-            return x["violations"]["count"] - x["violations_at_samples"]["count"]
+            return x.violations.count - x.violations_at_samples.count
 
         out.append(
-            f"| {a['mode']} | {a['delta']} | {a['H']} | {fmt_rate(m['violations'])} | "
-            f"{between(m)} | {fmt_rate(m_s['violations'])} | {between(m_s)} | "
-            f"{m['episodes_with_slack']['count']} / {m_s['episodes_with_slack']['count']} | "
-            f"{m['cost']['all']['mean']:.1f} / {m_s['cost']['all']['mean']:.1f} | "
-            f"{m['verdict']['value']} / {m_s['verdict']['value']} |"
+            f"| {a['mode']} | {a['delta']} | {a['H']} | {fmt_rate(m.violations)} | "
+            f"{between(m)} | {fmt_rate(m_s.violations)} | {between(m_s)} | "
+            f"{m.episodes_with_slack.count} / {m_s.episodes_with_slack.count} | "
+            f"{m.cost.all.mean:.1f} / {m_s.cost.all.mean:.1f} | "
+            f"{m.verdict.text} / {m_s.verdict.text} |"
         )
     return out

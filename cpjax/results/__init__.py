@@ -1,0 +1,1 @@
+"""A study's results as files: the one ``metrics.json`` schema (:mod:`.schema`)."""
