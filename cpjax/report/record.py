@@ -20,10 +20,11 @@ results folder's ``episodes/``:
   the worst episodes (the scene at its closest approach) and ``<slug>_e<k>.gif`` for the
   worst one.
 
-The report (:mod:`cpjax.report.html`) matches a record to its cell by the label, so the
-label must be the one the report reads from the study's metrics: ``{"controller": key}``
-for scenarios 1 and 2 (key as in metrics.json), ``{"mode", "delta", "H"}`` for a sweep
-row, ``{"level", "controller"}`` for a shift cell (see :func:`cpjax.report.study.load`).
+The report (:mod:`cpjax.report.study`) matches a record to its cell by the slug: each
+cell of a study's metrics.json names its record (``record``: :func:`cell_slug` of the
+label the study recorded it with, ``{"controller": key}`` for scenarios 1 and 2,
+``{"mode", "delta", "H"}`` for a sweep cell, ``{"level", "controller"}`` for a shift
+cell; :mod:`cpjax.results.schema`).
 """
 
 from __future__ import annotations

@@ -380,7 +380,7 @@ def _up_planners(doc: Mapping[str, Any]) -> dict[str, Any]:
         summary=[
             _predictor_line(doc),
             "planners: " + ", ".join(dict.fromkeys(c.keys["planner"] for c in cells)),
-        ],  # fmt: skip
+        ],
         **_rest(doc, "scenario", "study", "metrics"),
     )
 
@@ -438,11 +438,11 @@ def _up_adaptive(doc: Mapping[str, Any]) -> dict[str, Any]:
                 },
             )
         )
+    renamed = {"planner": "policy", "only_planner": "only_policy"}
     paired = [
-        {("policy" if k == "planner" else "only_policy" if k == "only_planner" else k): v
-         for k, v in row.items()}
+        {renamed.get(k, k): v for k, v in row.items()}
         for row in doc.get("paired_violations_vs_bonferroni", [])
-    ]  # fmt: skip
+    ]
     rest = _rest(doc, "study", "cells", "planners", "labels", "paired_violations_vs_bonferroni")
     return document(
         "adaptive",
@@ -498,13 +498,15 @@ def _up_crowds(doc: Mapping[str, Any]) -> dict[str, Any]:
     )
 
 
-def sweep_cell(row: Mapping[str, Any]) -> Cell:
-    """A δ × H sweep's JSON line (:func:`cpjax.episodes.sweep.run_sweep`) as a cell."""
+def sweep_cell(row: Mapping[str, Any], planner: str = "sqp") -> Cell:
+    """A δ × H sweep's JSON line (:func:`cpjax.episodes.sweep.run_sweep`) as a cell
+    (``planner``: the sweep's, its config's ``[planner]``)."""
     label = {"mode": row["mode"], "delta": row["delta"], "H": row["H"]}
-    planner = row.get("planner")
-    keys = {**label, "planner": "sqp" if planner in (None, "samples") else planner}
-    keys["policy"] = "bonferroni"
-    extra = {k: v for k, v in row.items() if k not in ("mode", "delta", "H", "metrics", "record")}
+    keys = {**label, "planner": planner, "policy": "bonferroni"}
+    drop = ("mode", "delta", "H", "metrics", "record", "planner")
+    extra = {k: v for k, v in row.items() if k not in drop}
+    if row.get("planner") == "samples":  # the ablation's rows: the SQP kept at samples
+        extra["planner_safety"] = "samples"
     if row.get("record"):
         extra["record_file"] = row["record"]["file"]
     return Cell(
@@ -520,10 +522,12 @@ def sweep_document(
     rows: Sequence[Mapping[str, Any]],
     fields: Mapping[str, Any] | None = None,
     ablation: Sequence[Mapping[str, Any]] = (),
+    planner: str | None = None,
 ) -> dict[str, Any]:
     """The document of a δ × H sweep from its JSON lines (``rows``; ``ablation``: the
     sample-time planner's, kept as ``ablation_cells``), with ``fields`` (the sweep's
-    own: predictor, counts, timings, provenance)."""
+    own: predictor, counts, timings, provenance); ``planner``: the sweep's (None: the
+    one its provenance names, "sqp" where it names none)."""
     if not rows:
         raise ValueError("a sweep with no cells has no document.")
     # C_{κ|0} depends on δ alone (every H reads the first H of the same radii): the row
@@ -535,6 +539,7 @@ def sweep_document(
     width = max(len(v) for v in by_delta.values())
     C = [list(by_delta[d]) + [None] * (width - len(by_delta[d])) for d in deltas]
     fields = dict(fields or {})
+    planner = _planner_of(fields) if planner is None else planner
     records = {
         _slug({"mode": r["mode"], "delta": r["delta"], "H": r["H"]}): r["record"]["digest"]
         for r in rows
@@ -544,7 +549,7 @@ def sweep_document(
         fields["records"] = dict(sorted(records.items()))
     return document(
         "sweep",
-        [sweep_cell(r) for r in rows],
+        [sweep_cell(r, planner) for r in rows],
         regions=[
             region_map(
                 "C_{κ|0} per δ (the regions at t = 0)",
@@ -559,7 +564,11 @@ def sweep_document(
             "δ: " + ", ".join(f"{d:g}" for d in deltas),
             "H: " + ", ".join(str(h) for h in sorted({r["H"] for r in rows})),
         ],
-        **({"ablation_cells": [sweep_cell(a).to_json() for a in ablation]} if ablation else {}),
+        **(
+            {"ablation_cells": [sweep_cell(a, planner).to_json() for a in ablation]}
+            if ablation
+            else {}
+        ),
         **fields,
     )
 

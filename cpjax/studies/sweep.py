@@ -128,6 +128,7 @@ class SweepStudy(Scenario1Study):
                 "cells_resumed_from_file": cells.resumed,
             },
             cells.ablation,
+            planner=self.scenario.planner.name,
         )
         text = markdown(cells.rows, self.scenario, cells.ablation)
         return Report(doc, {"scenario1_delta_H.md": text})
