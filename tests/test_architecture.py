@@ -124,6 +124,17 @@ def test_plots_have_one_home():
             assert "matplotlib" not in path.read_text(), f"{path.name} draws: move it to plots/"
 
 
+def test_the_report_has_no_per_study_parser():
+    """cpjax/report/ reads the one metrics schema (cpjax.results.schema): no study's name
+    appears in it, so no branch reads one study's file its own way."""
+    studies = {"scenario1", "scenario2", "shift", "adaptive", "crowds", "planners", "sweep"}
+    for name, path in MODULES:
+        if name.startswith("cpjax.report"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Constant) and node.value in studies:
+                    pytest.fail(f"{path.name}:{node.lineno} names the study {node.value!r}")
+
+
 def test_the_circle_finder_finds_a_circle_and_passes_a_chain():
     assert _circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert _circles({"a": {"b"}, "b": {"c"}, "c": set()}) == []

@@ -136,9 +136,8 @@ def load(results_dir: str | Path) -> Study:
         )
         for r in doc.regions
     ]
-    notes = folder / "table.md"
-    if doc.study == "sweep":
-        notes = next(iter(sorted(folder.glob("*_delta_H.md"))), notes)
+    # the study's text beside its metrics (the document names it where not table.md)
+    notes = folder / str(doc.fields.get("notes_file", "table.md"))
     # {slug: digest} of the records the run wrote (studies since issue #30)
     expected = None if doc.records is None else dict(doc.records)
     records = {cell_slug(json.loads(k)): rec for k, rec in read_records(folder).items()}

@@ -18,6 +18,7 @@ A document::
       ],
       "regions": [{"title", "C", "row_name", "col_name", "row_ticks", "note"}, ...],
       "summary": ["predictor: lstm", ...],
+      "notes_file": "table.md",                  # its text beside it (default table.md)
       ...the study's own fields (its table, predictor, paired tests), records, timings_s,
       provenance
     }
@@ -642,12 +643,12 @@ def folder_document(folder: str | Path) -> dict[str, Any]:
         raise ValueError(f"{jsonl} holds no sweep cells yet.")
     ab = jsonl.with_name(jsonl.stem + "_samples.jsonl")
     ablation = read_jsonl(ab, repair=False) if ab.exists() else []
-    fields: dict[str, Any] = {}
+    fields: dict[str, Any] = {"notes_file": jsonl.with_suffix(".md").name}
     if prov_path is not None:
         prov = read_json(prov_path, "a sweep's provenance file")
         # the sweep's metrics file, or (older) its provenance alone
         # ("cells": their count, which the document's cells now are)
-        fields = (
+        fields |= (
             _rest(prov, "study", "records", "cells")
             if "provenance" in prov
             else {"provenance": prov}

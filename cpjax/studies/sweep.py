@@ -16,6 +16,8 @@ from cpjax.studies.scenario1 import Scenario1Study
 from cpjax.types import Mode
 
 JSONL = "scenario1_delta_H.jsonl"
+#: the sweep's table (markdown)
+NOTES = "scenario1_delta_H.md"
 #: the cells of the sample-time planner (SweepConfig.ablation_horizons)
 ABLATION_JSONL = "scenario1_delta_H_samples.jsonl"
 
@@ -123,6 +125,7 @@ class SweepStudy(Scenario1Study):
         doc = schema.sweep_document(
             cells.rows,
             {
+                "notes_file": NOTES,
                 "predictor": prep.predictor_info,
                 # a resumed run's wall time covers only the cells it computed
                 "cells_resumed_from_file": cells.resumed,
@@ -131,7 +134,7 @@ class SweepStudy(Scenario1Study):
             planner=self.scenario.planner.name,
         )
         text = markdown(cells.rows, self.scenario, cells.ablation)
-        return Report(doc, {"scenario1_delta_H.md": text})
+        return Report(doc, {NOTES: text})
 
 
 def markdown(rows, cfg, ablation=()) -> str:
