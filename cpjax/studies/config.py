@@ -424,7 +424,10 @@ class AdaptiveConfig:
 
     Attributes:
       base: scenario 1 (calibration data, predictor, δ, T, the planner).
-      conditions: the columns. planners: the rows, any of :data:`PLANNERS`:
+      conditions: the columns. planners: the rows, region policies (the field keeps
+        its older name so that committed config.toml files and cells.jsonl ids still
+        resume; metrics.json keys each cell by ``policy``, the planner by ``planner``),
+        any of :data:`PLANNERS`:
         "bonferroni" (Theorem 1's table), "joint_lp" (a joint table with the LP
         normaliser fitted on half the calibration recordings, the other half
         calibrating), "aci" (ACP-MPC: per-episode, per-horizon ACI from the Bonferroni
