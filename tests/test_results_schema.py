@@ -171,6 +171,13 @@ def test_the_upgrade_keeps_every_number_of_the_older_formats():
     # a document in the schema comes back as it is
     doc = schema.folder_document(OLD / "scenario1")
     assert schema.upgrade(doc) == doc
+    # and the report reads the older folders through the migration
+    from cpjax.report.study import load
+
+    for name, labels in (("scenario1", ["open loop", "closed loop"]),
+                         ("sweeps", ["closed loop, δ = 0.01, H = 5",
+                                     "closed loop, δ = 0.01, H = 10"])):  # fmt: skip
+        assert [c.name for c in load(OLD / name).cells] == labels
 
 
 def test_cpjax_upgrade_results_rewrites_a_folder_in_the_schema(tmp_path):
