@@ -274,121 +274,203 @@ def run_sweep(
         check_horizon(H, T, "the sweep's H")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    run = _Sweep(
+        cfg=cfg, predictor=predictor, cal=cal, test=test, x0=x0, goal=goal, T=T,
+        deltas=list(dict.fromkeys(deltas)), horizons=horizons,
+        modes=list(dict.fromkeys(modes)), files=SweepFiles(out), solver=solver,
+        workers=workers, processes=processes, executor=executor, chunk=chunk,
+        progress=progress, extra=extra, on_cell=on_cell,
+    )  # fmt: skip
     with OutputLock(out, kind="file") if lock else contextlib.nullcontext():
-        return _run_sweep(
-            cfg, predictor, cal, test, x0, goal, T, list(dict.fromkeys(deltas)),
-            horizons, list(dict.fromkeys(modes)), SweepFiles(out), solver,
-            workers, processes, executor, chunk,
-            progress, extra, on_cell,
-        )  # fmt: skip
+        return _run_sweep(run)
 
 
-def _run_sweep(
-    cfg, predictor, cal, test, x0, goal, T, deltas, horizons, modes, files, solver, workers,
-    processes, executor, chunk, progress, extra, on_cell,
-):  # fmt: skip
-    out = files.cells
-    fields = run_fields(cfg, predictor, cal, test, x0, goal, T, solver, extra)
-    rows = read_cells(out)
-    _check_run(out, rows, fields)
-    logged = read_jsonl(files.chunks)
-    _check_run(files.chunks, logged, fields)
-    done = {cell_key(c): c for c in rows}
-    cells = []
-    for mode in modes:
-        for d in deltas:
-            for H in [T] if mode == Mode.OPEN else horizons:
-                cells.append({"delta": d, "H": H, "mode": mode})
-    todo = [c for c in cells if cell_key(c) not in done]
-    K = cal.num_recordings
-    for d in sorted({c["delta"] for c in todo}):  # before the first cell, not midway
-        need = min_calibration_size(d, T)
-        if K < need:
-            raise InsufficientCalibrationData(
-                f"δ={d:g} over T={T} needs at least K={need} calibration recordings for "
-                f"finite regions; the sweep has K={K}. Drop that δ or add recordings."
-            )
-    if not todo:
-        return [done[cell_key(c)] for c in cells]
-    if executor is None and processes > 1:
-        from cpjax.episodes.executors import local_pool
+@dataclasses.dataclass(frozen=True)
+class _Sweep:
+    """One :func:`run_sweep` call's arguments, checked (δs and modes deduplicated in
+    order, horizons sorted) and with its files."""
 
-        executor = local_pool(processes)
-    B = test.num_recordings
-    x0 = np.broadcast_to(np.asarray(x0, np.float64), (B, 4)).copy()
-    goal = np.broadcast_to(np.asarray(goal, np.float64), (B, 2)).copy()
-    H_max = max(c["H"] for c in cells)
-    scores, defined = calibration_scores(predictor, cal, T, H_max)
-    sorted_scores = np.sort(np.asarray(scores), axis=0)
-    preds = Predictions.of(predictor, test, T, H_max)
-    ranges = chunks(B, chunk if executor is not None or chunk else B, executor)
-    # the chunks a previous run finished (a chunk's line is written after its file)
-    have = {(r["cell_id"], r["start"], r["stop"]) for r in logged if isinstance(r, dict)}
-    parts: dict[str, dict[int, BatchResult]] = {}
-    tables, tasks = {}, []
-    for c in todo:
-        cid = cell_id(c, fields)
-        c = {**c, "cell_id": cid}
-        H = c["H"]
-        table = table_from_scores(sorted_scores[:, :, :H], c["delta"], T, defined=defined[:, :H])
-        tables[cid] = (c, table)
-        parts[cid] = {}
-        spec = ChunkSpec(cfg, table, c["mode"], H, workers, solver)
-        for j, rng in enumerate(ranges):
-            path = files.chunk(cid, rng)
-            if (cid, rng.start, rng.stop) in have and path.exists():
-                try:
-                    parts[cid][j] = BatchResult.load_npz(path)
-                    continue
-                except Exception as e:  # a damaged file (truncated, not a zip): redo it
-                    log.warning("chunk file %s is unreadable (%s); recomputing it", path, e)
-            tasks.append((cid, j, spec, rng))
-    bar = None
-    if progress:
-        from tqdm import tqdm
+    cfg: MPCConfig
+    predictor: Any
+    cal: Trajectories
+    test: Trajectories
+    x0: np.ndarray
+    goal: np.ndarray
+    T: int
+    deltas: list[float]
+    horizons: list[int]
+    modes: list[str]
+    files: SweepFiles
+    solver: str
+    workers: int
+    processes: int
+    executor: Any
+    chunk: int | None
+    progress: bool
+    extra: dict[str, Any] | None
+    on_cell: Callable[[dict[str, Any], Any, Any, Predictions], Any] | None
 
-        bar = tqdm(total=len(tables), desc="sweep cells", unit="cell")
+    def cells(self) -> list[dict[str, Any]]:
+        """Every (δ, H, mode) cell in the order of the returned rows; the open loop once
+        per δ at H = T."""
+        cells = []
+        for mode in self.modes:
+            for d in self.deltas:
+                for H in [self.T] if mode == Mode.OPEN else self.horizons:
+                    cells.append({"delta": d, "H": H, "mode": mode})
+        return cells
 
-    def finish_ready(cid: str) -> None:
-        c, table = tables[cid]
-        if len(parts[cid]) < len(ranges):
+    def check_calibration_size(self, todo: list[dict[str, Any]]) -> None:
+        """Refuse, before the first cell rather than midway, a δ whose regions the
+        calibration recordings cannot make finite."""
+        K = self.cal.num_recordings
+        for d in sorted({c["delta"] for c in todo}):
+            need = min_calibration_size(d, self.T)
+            if K < need:
+                raise InsufficientCalibrationData(
+                    f"δ={d:g} over T={self.T} needs at least K={need} calibration recordings "
+                    f"for finite regions; the sweep has K={K}. Drop that δ or add recordings."
+                )
+
+
+@dataclasses.dataclass
+class _Cells:
+    """The cells a sweep computes in this run, as their chunks come in: each cell's
+    (cell, table) and finished chunks, the chunk ranges, and the rows so far."""
+
+    run: _Sweep
+    fields: dict[str, str]
+    done: dict[str, dict[str, Any]]
+    ranges: list[range]
+    preds: Predictions
+    goal: np.ndarray  # f64[B, 2]
+    tables: dict[str, tuple[dict[str, Any], RegionTable]] = dataclasses.field(default_factory=dict)
+    parts: dict[str, dict[int, BatchResult]] = dataclasses.field(default_factory=dict)
+    bar: Any = None
+
+    def finish_ready(self, cid: str) -> None:
+        """Write cell ``cid``'s per-episode file and row once all its chunks are in."""
+        c, table = self.tables[cid]
+        run, files, ranges = self.run, self.run.files, self.ranges
+        if len(self.parts[cid]) < len(ranges):
             return
-        r = concatenate([parts[cid][j] for j in range(len(ranges))])
+        r = concatenate([self.parts[cid][j] for j in range(len(ranges))])
         more = None
-        if on_cell is not None:
-            more = on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, preds)
+        if run.on_cell is not None:
+            more = run.on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, self.preds)
+        B = run.test.num_recordings
         r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
-        row = {**c, **(extra or {}), "metrics": summarize(r, table), "C_t0": table.C[0].tolist()}
+        row = {
+            **c,
+            **(run.extra or {}),
+            "metrics": summarize(r, table),
+            "C_t0": table.C[0].tolist(),
+        }
         # did its slack episodes have a slack-free plan? (Ipopt, at most 20 checked a cell)
-        row["metrics"]["slack_check"] = slack_split(cfg, r, test, preds, goal, limit=20)
+        row["metrics"]["slack_check"] = slack_split(
+            run.cfg, r, run.test, self.preds, self.goal, limit=20
+        )
         row.update(more if isinstance(more, dict) else {})
         # binds the per-episode file to this row: cpjax replay refuses one that differs
         row["episodes_digest"] = cell_digest(read_npz(files.cell(cid)))
-        row["run"] = fields
-        _append(out, row)
+        row["run"] = self.fields
+        _append(files.cells, row)
         # the row as it reads back from the file (strict JSON: NaN -> null, inf ->
         # "inf"), so fresh and resumed rows look the same
-        done[cell_key(c)] = loads_strict(dumps_strict(row))
+        self.done[cell_key(c)] = loads_strict(dumps_strict(row))
         for rng in ranges:
             with contextlib.suppress(FileNotFoundError):
                 files.chunk(cid, rng).unlink()
-        del parts[cid]
-        if bar is not None:
-            bar.update(1)
-            bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")
+        del self.parts[cid]
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")
 
-    for cid in list(tables):  # cells whose every chunk a previous run finished
-        finish_ready(cid)
-    shared = SharedEpisodes.of(test, x0, goal, preds)
-    labels = ["cell δ={delta}, H={H}, {mode}".format(**tables[t[0]][0]) for t in tasks]
+
+def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
+    """:func:`run_sweep` inside its lock."""
+    files = run.files
+    fields = run_fields(
+        run.cfg, run.predictor, run.cal, run.test, run.x0, run.goal, run.T, run.solver, run.extra
+    )
+    rows = read_cells(files.cells)
+    _check_run(files.cells, rows, fields)
+    logged = read_jsonl(files.chunks)
+    _check_run(files.chunks, logged, fields)
+    done = {cell_key(c): c for c in rows}
+    cells = run.cells()
+    todo = [c for c in cells if cell_key(c) not in done]
+    run.check_calibration_size(todo)
+    if not todo:
+        return [done[cell_key(c)] for c in cells]
+    executor = run.executor
+    if executor is None and run.processes > 1:
+        from cpjax.episodes.executors import local_pool
+
+        executor = local_pool(run.processes)
+    B = run.test.num_recordings
+    x0 = np.broadcast_to(np.asarray(run.x0, np.float64), (B, 4)).copy()
+    goal = np.broadcast_to(np.asarray(run.goal, np.float64), (B, 2)).copy()
+    H_max = max(c["H"] for c in cells)
+    scores, defined = calibration_scores(run.predictor, run.cal, run.T, H_max)
+    sorted_scores = np.sort(np.asarray(scores), axis=0)
+    preds = Predictions.of(run.predictor, run.test, run.T, H_max)
+    ranges = chunks(B, run.chunk if executor is not None or run.chunk else B, executor)
+    state = _Cells(run, fields, done, ranges, preds, goal)
+    tasks = _plan_cells(state, todo, logged, sorted_scores, defined)
+    if run.progress:
+        from tqdm import tqdm
+
+        state.bar = tqdm(total=len(state.tables), desc="sweep cells", unit="cell")
+    for cid in list(state.tables):  # cells whose every chunk a previous run finished
+        state.finish_ready(cid)
+    shared = SharedEpisodes.of(run.test, x0, goal, preds)
+    labels = ["cell δ={delta}, H={H}, {mode}".format(**state.tables[t[0]][0]) for t in tasks]
     for i, r in iter_chunks(executor, shared, [(t[2], t[3]) for t in tasks], labels):
         cid, j, _, rng = tasks[i]
         files.chunk(cid, rng).parent.mkdir(parents=True, exist_ok=True)
         r.save_npz(files.chunk(cid, rng))
         chunk_row = {"cell_id": cid, "start": rng.start, "stop": rng.stop, "run": fields}
         append_jsonl(files.chunks, chunk_row)
-        parts[cid][j] = r
-        finish_ready(cid)
-    if bar is not None:
-        bar.close()
+        state.parts[cid][j] = r
+        state.finish_ready(cid)
+    if state.bar is not None:
+        state.bar.close()
     return [done[cell_key(c)] for c in cells]
+
+
+def _plan_cells(
+    state: _Cells,
+    todo: list[dict[str, Any]],
+    logged: list[Any],
+    sorted_scores: np.ndarray,
+    defined: np.ndarray,
+) -> list[tuple[str, int, ChunkSpec, range]]:
+    """Each cell's table (every δ an order statistic of the same ``sorted_scores``
+    f32[K, T, H_max], ``defined`` bool[T, H_max]), the chunks a previous run finished
+    (read back into ``state.parts``), and the (cell id, chunk index, spec, range) tasks
+    left to run."""
+    run = state.run
+    # the chunks a previous run finished (a chunk's line is written after its file)
+    have = {(r["cell_id"], r["start"], r["stop"]) for r in logged if isinstance(r, dict)}
+    tasks = []
+    for c in todo:
+        cid = cell_id(c, state.fields)
+        c = {**c, "cell_id": cid}
+        H = c["H"]
+        table = table_from_scores(
+            sorted_scores[:, :, :H], c["delta"], run.T, defined=defined[:, :H]
+        )
+        state.tables[cid] = (c, table)
+        state.parts[cid] = {}
+        spec = ChunkSpec(run.cfg, table, c["mode"], H, run.workers, run.solver)
+        for j, rng in enumerate(state.ranges):
+            path = run.files.chunk(cid, rng)
+            if (cid, rng.start, rng.stop) in have and path.exists():
+                try:
+                    state.parts[cid][j] = BatchResult.load_npz(path)
+                    continue
+                except Exception as e:  # a damaged file (truncated, not a zip): redo it
+                    log.warning("chunk file %s is unreadable (%s); recomputing it", path, e)
+            tasks.append((cid, j, spec, rng))
+    return tasks
