@@ -24,6 +24,7 @@ lock-step batch follow the same iterates.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import functools
 import time
 from collections.abc import Generator
@@ -276,6 +277,119 @@ def curvature(cfg: MPCConfig, M: int, Hf: np.ndarray, y: np.ndarray) -> np.ndarr
     return S - np.einsum("ki,ij->kij", D, np.eye(6))
 
 
+class _Loop(enum.Enum):
+    """What an SQP iteration tells the loop: iterate again, or stop."""
+
+    NEXT = enum.auto()
+    STOP = enum.auto()
+
+
+@dataclasses.dataclass(frozen=True)
+class _Context:
+    """What one SQP's iterations share: the prepared problem, the elastic QP's view of
+    the config and structure, the merit's region price ``mu``, the objective's constant
+    and proximal weights, the scene its rollouts are judged against, the iteration cap,
+    whether the real-time iteration's acceptance applies, and the goal funnel."""
+
+    cfg: MPCConfig
+    pr: _Prepared
+    backend: Any
+    qcfg: MPCConfig
+    st: Any
+    mu: float
+    const: float
+    w_p: np.ndarray
+    scene: Scene
+    cap: int
+    rti: bool
+    funnel: float
+    start: float
+
+    @classmethod
+    def of(
+        cls,
+        cfg: MPCConfig,
+        pr: _Prepared,
+        backend: Any,
+        problem: MPCProblem,
+        cold: bool,
+        start: float,
+    ) -> _Context:
+        M, n_r, N = pr.M, pr.n_r, pr.N
+        # Elastic QP: the region rows always carry slack, priced at rho (the user's slack
+        # penalty) or at mu_hard for hard constraints; a hard problem whose solution still
+        # needs slack is reported INFEASIBLE below.
+        mu = cfg.rho if cfg.slack else cfg.mu_hard
+        qcfg = elastic_view(cfg)
+        st = structure_for(qcfg, M, n_r, N)
+        if M == 1 and st.goal_rows:
+            # p_T = p_{T-1} + Δ v cos θ is fixed by the current state: no input moves it, so
+            # the terminal constraint is data, not a constraint (it is still reported by the
+            # episode's goal_reached)
+            st = qp_structure(M, n_r, N, True, 0, st.swept)
+        const = objective.cost_constant(cfg, pr.goal)
+        w_p = objective.prox_weights(cfg)
+        scene = Scene(cfg, pr.Y, pr.present, pr.radius, pr.goal, st.goal_rows > 0, pr.Y0)
+        continues = problem.continues and not cold
+        cap = cfg.max_iter_warm if continues and cfg.max_iter_warm is not None else cfg.max_iter
+        rti = cfg.rti and (continues or problem.first) and not cold
+        # the goal funnel: with adaptive_penalty no step may take the goal violation beyond
+        # max(funnel, its current value): feas_tol for a warm solve, cold_funnel for a
+        # first solve (whose plan the corrections and later iterations still pull in)
+        funnel = cfg.feas_tol if continues else cfg.cold_funnel
+        return cls(cfg, pr, backend, qcfg, st, mu, const, w_p, scene, cap, rti, funnel, start)
+
+    def merit_of(
+        self, mu_goal: float, xs: np.ndarray, us: np.ndarray, reg: np.ndarray, gv: float
+    ) -> tuple[float, np.ndarray, float, float]:
+        """(J, reg, gv, merit) of a rollout xs of us with region and goal misses reg, gv."""
+        cfg = self.cfg
+        J = objective.plan_cost(cfg, xs, us, self.pr.goal)
+        # misses within half the tolerance are not penalised: the QP meets the goal polygon
+        # and the region half-planes exactly in its linearised states, and the rollout then
+        # misses them by the linearisation error (~1e-4 m), which, priced at mu, posed as
+        # a descent the QP predicted and never delivered (it stalled the SQP at tiny trust
+        # radii). SOLVED still needs the full misses within feas_tol.
+        dead = 0.5 * cfg.feas_tol
+        pen_r = float(np.maximum(reg - dead, 0.0).sum())
+        pen_g = max(gv - dead, 0.0)
+        return J, reg, gv, J + self.mu * pen_r + mu_goal * pen_g
+
+    def merit_of_reg(self, reg: np.ndarray) -> float:
+        return self.mu * float(np.maximum(reg - 0.5 * self.cfg.feas_tol, 0.0).sum())
+
+
+@dataclasses.dataclass
+class _Iterate:
+    """The SQP's state: the iterate (inputs us, their rollout xs, its J, misses reg and
+    gv, merit), the trust radius, the linearisation at the iterate (None: to redo), the
+    curvature blocks and the duals they come from, the QP warm start, the goal's merit
+    price ``mu_goal``, and the counts."""
+
+    xs: np.ndarray
+    us: np.ndarray
+    J: float
+    reg: np.ndarray
+    gv: float
+    merit: float
+    trust: float
+    mu_goal: float
+    blocks: np.ndarray | None = None
+    pending_y: np.ndarray | None = None  # duals of the accepted QP: curvature at the new point
+    warm_x: np.ndarray | None = None
+    warm_y: np.ndarray | None = None
+    lin: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (A, B, c) at the iterate
+    it: int = 0
+    qp_it: int = 0
+    qp_time: float = 0.0
+    qp_errors: int = 0
+    converged: bool = False
+    rti_done: bool = False
+
+    def take(self, xs, us, J, reg, gv, merit) -> None:
+        self.us, self.xs, self.J, self.reg, self.gv, self.merit = us, xs, J, reg, gv, merit
+
+
 def sqp(
     cfg: MPCConfig,
     problem: MPCProblem,
@@ -295,212 +409,213 @@ def sqp(
     if pr is None:
         inf = float("inf")
         return Solution(Status.INFEASIBLE, None, None, 0, 0, inf, inf, time.perf_counter() - start)
-    x0, Y, present, goal, radius, Y0 = pr.x0, pr.Y, pr.present, pr.goal, pr.radius, pr.Y0
-    M, n_r, N = pr.M, pr.n_r, pr.N
-    us = pr.us
-    # Elastic QP: the region rows always carry slack, priced at rho (the user's slack
-    # penalty) or at mu_hard for hard constraints; a hard problem whose solution still
-    # needs slack is reported INFEASIBLE below.
-    mu = cfg.rho if cfg.slack else cfg.mu_hard
-    qcfg = elastic_view(cfg)
-    st = structure_for(qcfg, M, n_r, N)
-    if M == 1 and st.goal_rows:
-        # p_T = p_{T-1} + Δ v cos θ is fixed by the current state: no input moves it, so
-        # the terminal constraint is data, not a constraint (it is still reported by the
-        # episode's goal_reached)
-        st = qp_structure(M, n_r, N, True, 0, st.swept)
-    const = objective.cost_constant(cfg, goal)
-    w_p = objective.prox_weights(cfg)
-    stage_idx = st.stage_index
-
-    scene = Scene(cfg, Y, present, radius, goal, st.goal_rows > 0, Y0)
-
-    def merit_of(xs, us, reg, gv):
-        J = objective.plan_cost(cfg, xs, us, goal)
-        # misses within half the tolerance are not penalised: the QP meets the goal polygon
-        # and the region half-planes exactly in its linearised states, and the rollout then
-        # misses them by the linearisation error (~1e-4 m), which, priced at mu, posed as
-        # a descent the QP predicted and never delivered (it stalled the SQP at tiny trust
-        # radii). SOLVED still needs the full misses within feas_tol.
-        dead = 0.5 * cfg.feas_tol
-        pen_r = float(np.maximum(reg - dead, 0.0).sum())
-        pen_g = max(gv - dead, 0.0)
-        return J, reg, gv, J + mu * pen_r + mu_goal[0] * pen_g
-
-    def merit_of_reg(reg):
-        return mu * float(np.maximum(reg - 0.5 * cfg.feas_tol, 0.0).sum())
-
+    ctx = _Context.of(cfg, pr, backend, problem, cold, start)
     # the goal's penalty in the merit: mu, or with adaptive_penalty the classic exact-
     # penalty rule, twice the largest goal multiplier of the QPs so far plus one (kept
     # nondecreasing, at most mu); a goal penalty of 1e4 against multipliers of ~100 made
     # every linearisation error of p_M (~1 mm) read as an ascent (the Maratos effect)
-    mu_goal = [1.0 if cfg.adaptive_penalty else mu]
-
-    xs, reg0, gv0 = yield Evaluate(x0, us, scene)
-    J, reg, gv, merit = merit_of(xs, us, reg0, gv0)
-    blocks = None
-    trust = cfg.trust_init
-    pending_y = None  # duals of the QP whose step was accepted: curvature at the new point
-    warm_x = warm_y = None
+    mu_goal = 1.0 if cfg.adaptive_penalty else ctx.mu
+    xs, reg0, gv0 = yield Evaluate(pr.x0, pr.us, ctx.scene)
+    J, reg, gv, merit = ctx.merit_of(mu_goal, xs, pr.us, reg0, gv0)
+    s = _Iterate(xs, pr.us, J, reg, gv, merit, cfg.trust_init, mu_goal)
     warm = problem.warm
     if warm is not None and problem.u_init is not None:
         # the previous step's QP solution, shifted one stage: a primal-dual warm start
         # for OSQP and dynamics multipliers for the curvature of the first QP
-        if warm.structure == st:  # the same problem shape: a re-solve, nothing to shift
-            warm_x, warm_y = np.array(warm.x), np.array(warm.y)
+        if warm.structure == ctx.st:  # the same problem shape: a re-solve, nothing to shift
+            s.warm_x, s.warm_y = np.array(warm.x), np.array(warm.y)
         else:
-            warm_x, warm_y = shift_qp(warm.structure, warm.x, warm.y, st)
-        pending_y = warm_y
-        trust = min(cfg.trust_max, max(2 * warm.trust, 1e-3))  # where the last solve ended
-    lin = None  # (A, B, c) at the current iterate; reused after a rejected step
-    it, qp_it, qp_time = 0, 0, 0.0
-    qp_errors = 0
-    converged = False
-    continues = problem.continues and not cold
-    cap = cfg.max_iter_warm if continues and cfg.max_iter_warm is not None else cfg.max_iter
-    rti = cfg.rti and (continues or problem.first) and not cold
-    # the goal funnel: with adaptive_penalty no step may take the goal violation beyond
-    # max(funnel, its current value): feas_tol for a warm solve, cold_funnel for a
-    # first solve (whose plan the corrections and later iterations still pull in)
-    funnel = cfg.feas_tol if continues else cfg.cold_funnel
-    rti_done = False
-    while it < cap:
-        it += 1
-        if lin is None:
-            A, B, c, Hf = yield Linearise(xs[:-1], us)
-            lin = (A, B, c)
-            if pending_y is not None and cfg.exact_hessian:
-                t_c = now()
-                blocks = _curvature(cfg, M, Hf, pending_y)
-                STEP_TIMES.add("linearise", now() - t_c)
-        A, B, c = lin
-        use_blocks = blocks is not None and cfg.exact_hessian
-        inputs = QPInputs(
-            x0, A, B, c, xs, us, Y, present, radius, goal, trust, blocks if use_blocks else None, Y0
-        )
-        trust_qp = trust
-        res, data = yield SolveQP(backend, st, qcfg, inputs, warm_x, warm_y)
-        qp_it += res.iterations
-        qp_time += res.solve_time_s
-        if res.status is not QPStatus.SOLVED:
-            if res.status is QPStatus.INFEASIBLE and trust < cfg.trust_max:
-                trust = min(cfg.trust_max, 2 * trust)  # maybe the trust region is too tight
-                continue
-            if res.status is QPStatus.ERROR:
-                qp_errors += 1
-                if it > 1 and qp_errors <= 2:
-                    # a numerical failure of the QP solver on one subproblem: retry a
-                    # smaller step from the current iterate (and drop the warm start)
-                    trust *= 0.5
-                    warm_x = warm_y = None
-                    continue
-                if it > 1 and feasible(cfg, reg, gv):
-                    break  # keep the last good iterate; reported MAX_ITER below
-            failed = Status.INFEASIBLE if res.status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
-            elapsed = time.perf_counter() - start
-            slack_now = float(reg.max(initial=0))
-            return Solution(failed, us, xs, it, qp_it, slack_now, J, elapsed, qp_time, None)
-        warm_x, warm_y = res.x, res.y
-        if cfg.adaptive_penalty and res.y is not None and st.goal_rows:
-            need = min(mu, 2.0 * float(np.abs(res.y[st.rows_goal]).max(initial=0.0)) + 1.0)
-            if need > mu_goal[0]:
-                mu_goal[0] = need
-                J, reg, gv, merit = merit_of(xs, us, reg, gv)
-        z = res.x
-        u_new = np.clip(
-            z[st.n_x : st.n_x + st.n_u].reshape(M, 2), -cfg.input_scale, cfg.input_scale
-        )
-        prox = float(np.sum(w_p * (u_new - us) ** 2))
-        # the QP's model of the merit at its solution (proximal term excluded)
-        zk = np.zeros((M, 6))
-        zk[:, 4:] = z[stage_idx[:, 4:]]
-        zk[1:, :4] = z[stage_idx[1:, :4]]
-        quad = 0.5 * float(np.sum(data.P_diag * z * z))
-        if use_blocks:
-            quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
-        model = quad + float(data.q @ z) + const + data.const
-        model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
-        # the model's own region penalty at the current point replaces the merit's: the
-        # swept rows price an interval's miss at both ends (MPCConfig.safety), which at
-        # the nominal can exceed the merit's ρ·(violation) (a price floor, a rotated
-        # first-interval normal), and a predicted decrease measured from the merit would
-        # then read as none (the SQP stopped early under forced slack, issue #25)
-        predicted = (
-            merit
-            + _slack_model_bias(st, data, xs, us, 0.5 * cfg.feas_tol, merit_of_reg(reg))
-            - model
-        )
-        if predicted <= cfg.tol_merit * max(1.0, abs(J)):
-            if feasible(cfg, reg, gv):
-                converged = True  # the linearisation sees no more descent: stationary
-                break
-            # infeasible yet no predicted descent: the model (curvature included) is too
-            # pessimistic at this radius; shrink and retry rather than give up
-            trust *= 0.5
-            if trust < 1e-6:
-                converged = True
-                break
-            continue
-        xs_n, reg_n, gv_n = yield Evaluate(x0, u_new, scene)
-        J_n, reg_n, gv_n, merit_n = merit_of(xs_n, u_new, reg_n, gv_n)
-        G = None
-        for _ in range(cfg.soc_steps if st.goal_rows else 0):
-            if gv_n <= 0.5 * cfg.feas_tol:
-                break
-            # second-order correction of the terminal position (no QP): the minimum-norm
-            # change of the scaled inputs that moves the rollout's p_M back to the QP's,
-            # through the linearisation's sensitivity ∂p_M/∂u; kept if the merit drops
-            if G is None:
-                G = (terminal_sensitivity(A, B) * cfg.input_scale).reshape(2, -1)
-            e = xs_n[-1, :2] - z[[st.xi(M, 0), st.xi(M, 1)]]
-            du = -(G.T @ np.linalg.solve(G @ G.T + 1e-12 * np.eye(2), e)).reshape(M, 2)
-            u_c = np.clip(u_new + du * cfg.input_scale, -cfg.input_scale, cfg.input_scale)
-            xs_c, reg_c, gv_c = yield Evaluate(x0, u_c, scene)
-            c_parts = merit_of(xs_c, u_c, reg_c, gv_c)
-            if c_parts[3] < merit_n:
-                u_new, xs_n = u_c, xs_c
-                J_n, reg_n, gv_n, merit_n = c_parts
-            else:
-                break
-        ratio = (merit - merit_n) / predicted
-        if cfg.adaptive_penalty and gv_n > max(funnel, gv):
-            ratio = -np.inf  # outside the goal funnel: rejected
-        step = float(np.max(np.abs(u_new - us) / cfg.input_scale))
-        full_step = step < 0.9 * trust_qp  # not cut by the trust region
-        if rti and ratio >= cfg.rti_ratio and full_step and feasible(cfg, reg_n, gv_n):
-            # the real-time iteration's acceptance test (MPCConfig.rti): a full step that
-            # the quadratic model predicted well, meeting the hard constraints
-            us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
-            rti_done = True
+            s.warm_x, s.warm_y = shift_qp(warm.structure, warm.x, warm.y, ctx.st)
+        s.pending_y = s.warm_y
+        s.trust = min(cfg.trust_max, max(2 * warm.trust, 1e-3))  # where the last solve ended
+    while s.it < ctx.cap:
+        s.it += 1
+        out = yield from _iteration(ctx, s)
+        if isinstance(out, Solution):
+            return out
+        if out is _Loop.STOP:
             break
-        if ratio > 0.1:  # accept
-            us, xs, J, reg, gv, merit = u_new, xs_n, J_n, reg_n, gv_n, merit_n
-            lin, pending_y = None, res.y
-            if ratio > 0.75 and step >= 0.9 * trust:
-                trust = min(cfg.trust_max, 2 * trust)
-            elif ratio < 0.25:
-                trust *= 0.5
-            if step < cfg.tol:
-                converged = True
-                break
+    return _solution(ctx, s)
+
+
+def _iteration(ctx: _Context, s: _Iterate) -> Generator[Request, Any, _Loop | Solution]:
+    """One SQP iteration: the QP at the iterate, its predicted decrease, the step (with
+    second-order corrections) and the trust region's verdict on it."""
+    cfg = ctx.cfg
+    if s.lin is None:
+        A, B, c, Hf = yield Linearise(s.xs[:-1], s.us)
+        s.lin = (A, B, c)
+        if s.pending_y is not None and cfg.exact_hessian:
+            t_c = now()
+            s.blocks = _curvature(cfg, ctx.pr.M, Hf, s.pending_y)
+            STEP_TIMES.add("linearise", now() - t_c)
+    A, B, c = s.lin
+    use_blocks = s.blocks is not None and cfg.exact_hessian
+    pr = ctx.pr
+    inputs = QPInputs(
+        pr.x0, A, B, c, s.xs, s.us, pr.Y, pr.present, pr.radius, pr.goal, s.trust,
+        s.blocks if use_blocks else None, pr.Y0,
+    )  # fmt: skip
+    trust_qp = s.trust
+    res, data = yield SolveQP(ctx.backend, ctx.st, ctx.qcfg, inputs, s.warm_x, s.warm_y)
+    s.qp_it += res.iterations
+    s.qp_time += res.solve_time_s
+    if res.status is not QPStatus.SOLVED:
+        return _qp_failed(ctx, s, res.status)
+    s.warm_x, s.warm_y = res.x, res.y
+    if cfg.adaptive_penalty and res.y is not None and ctx.st.goal_rows:
+        need = min(ctx.mu, 2.0 * float(np.abs(res.y[ctx.st.rows_goal]).max(initial=0.0)) + 1.0)
+        if need > s.mu_goal:
+            s.mu_goal = need
+            s.J, s.reg, s.gv, s.merit = ctx.merit_of(s.mu_goal, s.xs, s.us, s.reg, s.gv)
+    u_new, predicted = _predicted_decrease(ctx, s, res.x, data, use_blocks)
+    if predicted <= cfg.tol_merit * max(1.0, abs(s.J)):
+        if feasible(cfg, s.reg, s.gv):
+            s.converged = True  # the linearisation sees no more descent: stationary
+            return _Loop.STOP
+        # infeasible yet no predicted descent: the model (curvature included) is too
+        # pessimistic at this radius; shrink and retry rather than give up
+        s.trust *= 0.5
+        if s.trust < 1e-6:
+            s.converged = True
+            return _Loop.STOP
+        return _Loop.NEXT
+    trial = yield from _corrected_step(ctx, s, u_new, res.x, A, B)
+    return _judge(ctx, s, trial, predicted, trust_qp, res.y)
+
+
+def _qp_failed(ctx: _Context, s: _Iterate, status: QPStatus) -> _Loop | Solution:
+    """After a QP that did not solve: a wider trust region (infeasible), a smaller step
+    (a numerical failure), the last good iterate, or the failed Solution."""
+    cfg = ctx.cfg
+    if status is QPStatus.INFEASIBLE and s.trust < cfg.trust_max:
+        s.trust = min(cfg.trust_max, 2 * s.trust)  # maybe the trust region is too tight
+        return _Loop.NEXT
+    if status is QPStatus.ERROR:
+        s.qp_errors += 1
+        if s.it > 1 and s.qp_errors <= 2:
+            # a numerical failure of the QP solver on one subproblem: retry a
+            # smaller step from the current iterate (and drop the warm start)
+            s.trust *= 0.5
+            s.warm_x = s.warm_y = None
+            return _Loop.NEXT
+        if s.it > 1 and feasible(cfg, s.reg, s.gv):
+            return _Loop.STOP  # keep the last good iterate; reported MAX_ITER below
+    failed = Status.INFEASIBLE if status is QPStatus.INFEASIBLE else Status.SOLVER_ERROR
+    elapsed = time.perf_counter() - ctx.start
+    slack_now = float(s.reg.max(initial=0))
+    return Solution(failed, s.us, s.xs, s.it, s.qp_it, slack_now, s.J, elapsed, s.qp_time, None)
+
+
+def _predicted_decrease(
+    ctx: _Context, s: _Iterate, z: np.ndarray, data: Any, use_blocks: bool
+) -> tuple[np.ndarray, float]:
+    """The QP solution z's inputs f64[M, 2] and the merit decrease the QP's model
+    predicts for them (proximal term excluded)."""
+    cfg, st, M, w_p, us = ctx.cfg, ctx.st, ctx.pr.M, ctx.w_p, s.us
+    u_new = np.clip(z[st.n_x : st.n_x + st.n_u].reshape(M, 2), -cfg.input_scale, cfg.input_scale)
+    prox = float(np.sum(w_p * (u_new - us) ** 2))
+    # the QP's model of the merit at its solution (proximal term excluded)
+    stage_idx = st.stage_index
+    zk = np.zeros((M, 6))
+    zk[:, 4:] = z[stage_idx[:, 4:]]
+    zk[1:, :4] = z[stage_idx[1:, :4]]
+    quad = 0.5 * float(np.sum(data.P_diag * z * z))
+    if use_blocks:
+        quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, s.blocks, zk))
+    model = quad + float(data.q @ z) + ctx.const + data.const
+    model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
+    # the model's own region penalty at the current point replaces the merit's: the
+    # swept rows price an interval's miss at both ends (MPCConfig.safety), which at
+    # the nominal can exceed the merit's ρ·(violation) (a price floor, a rotated
+    # first-interval normal), and a predicted decrease measured from the merit would
+    # then read as none (the SQP stopped early under forced slack, issue #25)
+    bias = _slack_model_bias(st, data, s.xs, us, 0.5 * cfg.feas_tol, ctx.merit_of_reg(s.reg))
+    return u_new, s.merit + bias - model
+
+
+def _corrected_step(
+    ctx: _Context, s: _Iterate, u_new: np.ndarray, z: np.ndarray, A: np.ndarray, B: np.ndarray
+) -> Generator[Request, Any, tuple]:
+    """The rollout of the step u_new and its second-order corrections: (J, reg, gv,
+    merit, u, xs) of the step kept."""
+    cfg, st, M = ctx.cfg, ctx.st, ctx.pr.M
+    xs_n, reg_n, gv_n = yield Evaluate(ctx.pr.x0, u_new, ctx.scene)
+    J_n, reg_n, gv_n, merit_n = ctx.merit_of(s.mu_goal, xs_n, u_new, reg_n, gv_n)
+    G = None
+    for _ in range(cfg.soc_steps if st.goal_rows else 0):
+        if gv_n <= 0.5 * cfg.feas_tol:
+            break
+        # second-order correction of the terminal position (no QP): the minimum-norm
+        # change of the scaled inputs that moves the rollout's p_M back to the QP's,
+        # through the linearisation's sensitivity ∂p_M/∂u; kept if the merit drops
+        if G is None:
+            G = (terminal_sensitivity(A, B) * cfg.input_scale).reshape(2, -1)
+        e = xs_n[-1, :2] - z[[st.xi(M, 0), st.xi(M, 1)]]
+        du = -(G.T @ np.linalg.solve(G @ G.T + 1e-12 * np.eye(2), e)).reshape(M, 2)
+        u_c = np.clip(u_new + du * cfg.input_scale, -cfg.input_scale, cfg.input_scale)
+        xs_c, reg_c, gv_c = yield Evaluate(ctx.pr.x0, u_c, ctx.scene)
+        c_parts = ctx.merit_of(s.mu_goal, xs_c, u_c, reg_c, gv_c)
+        if c_parts[3] < merit_n:
+            u_new, xs_n = u_c, xs_c
+            J_n, reg_n, gv_n, merit_n = c_parts
         else:
-            trust = 0.5 * min(trust, max(step, cfg.tol))
-            if trust < 1e-6:
-                converged = True
-                break
-    # xs is the nonlinear rollout of us (every accepted iterate is rolled out)
-    slack = float(reg.max(initial=0.0))
-    if not feasible(cfg, reg, gv):
+            break
+    return J_n, reg_n, gv_n, merit_n, u_new, xs_n
+
+
+def _judge(
+    ctx: _Context, s: _Iterate, trial: tuple, predicted: float, trust_qp: float, y: Any
+) -> _Loop:
+    """The trust region's verdict on a step: taken by the real-time iteration's test,
+    accepted (the trust region grown or shrunk), or rejected (shrunk)."""
+    cfg = ctx.cfg
+    J_n, reg_n, gv_n, merit_n, u_new, xs_n = trial
+    ratio = (s.merit - merit_n) / predicted
+    if cfg.adaptive_penalty and gv_n > max(ctx.funnel, s.gv):
+        ratio = -np.inf  # outside the goal funnel: rejected
+    step = float(np.max(np.abs(u_new - s.us) / cfg.input_scale))
+    full_step = step < 0.9 * trust_qp  # not cut by the trust region
+    if ctx.rti and ratio >= cfg.rti_ratio and full_step and feasible(cfg, reg_n, gv_n):
+        # the real-time iteration's acceptance test (MPCConfig.rti): a full step that
+        # the quadratic model predicted well, meeting the hard constraints
+        s.take(xs_n, u_new, J_n, reg_n, gv_n, merit_n)
+        s.rti_done = True
+        return _Loop.STOP
+    if ratio > 0.1:  # accept
+        s.take(xs_n, u_new, J_n, reg_n, gv_n, merit_n)
+        s.lin, s.pending_y = None, y
+        if ratio > 0.75 and step >= 0.9 * s.trust:
+            s.trust = min(cfg.trust_max, 2 * s.trust)
+        elif ratio < 0.25:
+            s.trust *= 0.5
+        if step < cfg.tol:
+            s.converged = True
+            return _Loop.STOP
+    else:
+        s.trust = 0.5 * min(s.trust, max(step, cfg.tol))
+        if s.trust < 1e-6:
+            s.converged = True
+            return _Loop.STOP
+    return _Loop.NEXT
+
+
+def _solution(ctx: _Context, s: _Iterate) -> Solution:
+    """The Solution at the last iterate (xs is the nonlinear rollout of us: every
+    accepted iterate is rolled out)."""
+    cfg = ctx.cfg
+    slack = float(s.reg.max(initial=0.0))
+    if not feasible(cfg, s.reg, s.gv):
         status = Status.INFEASIBLE  # no trajectory meeting the hard constraints was found
-    elif converged:
+    elif s.converged:
         status = Status.SOLVED
-    elif rti_done:
+    elif s.rti_done:
         status = Status.RTI
     else:
         status = Status.MAX_ITER
-    qp = QPWarmStart(st, warm_x, warm_y, trust) if warm_x is not None else None
-    elapsed = time.perf_counter() - start
-    return Solution(status, us, xs, it, qp_it, slack, J, elapsed, qp_time, qp)
+    qp = QPWarmStart(ctx.st, s.warm_x, s.warm_y, s.trust) if s.warm_x is not None else None
+    elapsed = time.perf_counter() - ctx.start
+    return Solution(status, s.us, s.xs, s.it, s.qp_it, slack, s.J, elapsed, s.qp_time, qp)
 
 
 _RANK = {Status.SOLVED: 0, Status.MAX_ITER: 1, Status.INFEASIBLE: 2, Status.SOLVER_ERROR: 3}
