@@ -223,3 +223,42 @@ def test_the_study_scripts_are_the_command_line():
     for name in BASED_STUDIES:
         text = (EXPERIMENTS / f"{name}.py").read_text()
         assert f'main(["reproduce", "{name}", *sys.argv[1:]])' in text
+
+
+# the god functions of issue #29: each at most this many lines, def line to last line of
+# the body (docstring included); split a longer one into named helpers
+MAX_LINES = 80
+BOUNDED = {
+    "cpjax/episodes/runner.py": ("run_episodes",),
+    "cpjax/cli.py": ("build_parser",),
+    "cpjax/planning/sqp/core.py": ("sqp",),
+    "cpjax/planning/sqp/batch.py": ("_sqp_group",),
+    "cpjax/episodes/sweep.py": ("_run_sweep",),
+}
+
+
+def _function_lines(tree) -> dict[str, int]:
+    """{name: lines from its def to its last line} of the module's top-level functions."""
+    return {
+        node.name: node.end_lineno - node.lineno + 1
+        for node in tree.body
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+    }
+
+
+@pytest.mark.parametrize("rel", sorted(BOUNDED))
+def test_the_god_functions_stay_split(rel):
+    lines = _function_lines(ast.parse((PKG.parent / rel).read_text()))
+    for name in BOUNDED[rel]:
+        assert name in lines, f"{rel} has no top-level {name}: update BOUNDED"
+        assert lines[name] <= MAX_LINES, (
+            f"{rel}: {name} has {lines[name]} lines (at most {MAX_LINES}): split it"
+        )
+
+
+def test_the_line_counter_counts_from_def_to_the_last_line():
+    src = "@decorator\ndef f(a,\n      b):\n    '''doc.'''\n    x = 1\n\n    return x\n"
+    src += "class C:\n    def m(self):\n        pass\n"
+    assert _function_lines(ast.parse(src)) == {"f": 6}  # a method is not top-level
+    long = "def g():\n" + "    x = 1\n" * MAX_LINES
+    assert _function_lines(ast.parse(long))["g"] == MAX_LINES + 1  # would fail the test
