@@ -9,6 +9,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import NoReturn
 
 from cpjax._version import __version__
 
@@ -21,7 +22,7 @@ class _Parser(argparse.ArgumentParser):
     """argparse with errors as one ``cpjax: error: ...`` line (exit code 2) instead of the
     usage text; subcommand parsers inherit it."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         where = self.prog.removeprefix("cpjax").strip()
         hint = f" (see cpjax {where + ' ' if where else ''}--help)"
         raise UsageError(f"{where + ': ' if where else ''}{message}{hint}")
@@ -324,7 +325,7 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.scenario == "scenario2":
         if args.planner:
             raise UsageError("--planner is for scenario1 and the sweep (scenario 2 runs the SQP).")
-        study = Scenario2Study
+        study: type[Scenario1Study] | type[Scenario2Study] = Scenario2Study
         if args.config:
             cfg = _config_file(Scenario2Config, args)
         else:
@@ -612,7 +613,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def add_data_parser(sub) -> None:
+def add_data_parser(sub: argparse._SubParsersAction) -> None:
     """The ``data`` command's arguments."""
     data = sub.add_parser("data", help="generate or convert trajectory data")
     dsub = data.add_subparsers(dest="source", metavar="SOURCE", required=True)
@@ -670,7 +671,7 @@ def add_data_parser(sub) -> None:
     eth.set_defaults(func=_cmd_data_ethucy)
 
 
-def add_calibrate_parser(sub) -> None:
+def add_calibrate_parser(sub: argparse._SubParsersAction) -> None:
     """The ``calibrate`` command's arguments."""
     cal = sub.add_parser("calibrate", help="conformal region table C[t, κ] from a cal set")
     cal.add_argument("--data", required=True, help="calibration recordings (.npz)")
@@ -686,7 +687,7 @@ def add_calibrate_parser(sub) -> None:
     cal.set_defaults(func=_cmd_calibrate)
 
 
-def add_train_parser(sub) -> None:
+def add_train_parser(sub: argparse._SubParsersAction) -> None:
     """The ``train`` command's arguments."""
     from cpjax.predictors.config import TrainConfig
 
@@ -712,7 +713,7 @@ def add_train_parser(sub) -> None:
     tr.set_defaults(func=_cmd_train)
 
 
-def add_reproduce_parser(sub) -> None:
+def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """The ``reproduce`` command's arguments."""
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
     rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES])
@@ -755,7 +756,7 @@ def add_reproduce_parser(sub) -> None:
     rep.set_defaults(func=_cmd_reproduce)
 
 
-def add_sweep_parser(sub) -> None:
+def add_sweep_parser(sub: argparse._SubParsersAction) -> None:
     """The ``sweep`` command's arguments."""
     from cpjax.studies.config import SweepConfig
 
@@ -791,7 +792,7 @@ def add_sweep_parser(sub) -> None:
     sw.set_defaults(func=_cmd_sweep)
 
 
-def add_replay_parser(sub) -> None:
+def add_replay_parser(sub: argparse._SubParsersAction) -> None:
     """The ``replay`` command's arguments."""
     rl = sub.add_parser("replay", help="draw or animate one episode of a sweep cell")
     rl.add_argument("results_dir", help="the results folder of cpjax sweep")
@@ -808,7 +809,7 @@ def add_replay_parser(sub) -> None:
     rl.set_defaults(func=_cmd_replay)
 
 
-def add_report_parser(sub) -> None:
+def add_report_parser(sub: argparse._SubParsersAction) -> None:
     """The ``report`` command's arguments."""
     rp = sub.add_parser("report", help="one self-contained HTML page of a study's results")
     rp.add_argument("results_dir", help="a results folder of reproduce, sweep or the shift study")
@@ -823,7 +824,7 @@ def add_report_parser(sub) -> None:
     rp.set_defaults(func=_cmd_report)
 
 
-def add_evaluate_parser(sub) -> None:
+def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     """The ``evaluate`` command's arguments."""
     from cpjax.studies.config import EvaluateConfig
 
@@ -926,10 +927,10 @@ def _configure_logging(quiet: bool) -> None:
     import logging
 
     logger = logging.getLogger("cpjax")
-    if not any(getattr(h, "_cpjax_cli", False) for h in logger.handlers):
+    if not any(h.get_name() == "cpjax-cli" for h in logger.handlers):
         handler = logging.StreamHandler(sys.stderr)
         handler.setFormatter(logging.Formatter("%(message)s"))
-        handler._cpjax_cli = True
+        handler.set_name("cpjax-cli")
         logger.addHandler(handler)
     logger.setLevel(logging.WARNING if quiet else logging.INFO)
 

@@ -21,14 +21,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 import types
 import typing
 from pathlib import Path
 from typing import Any
 
-try:  # Python >= 3.11
+if sys.version_info >= (3, 11):
     import tomllib
-except ModuleNotFoundError:  # pragma: no cover - Python 3.10
+else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 NONE = "none"
@@ -124,6 +125,11 @@ def _is_optional(tp: Any) -> tuple[bool, Any]:
     return False, tp
 
 
+def _is_dataclass_type(tp: Any) -> typing.TypeGuard[type]:
+    """Whether the annotation ``tp`` is a dataclass (the class, not an instance)."""
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
 def describe(tp: Any) -> str:
     """What a field of type ``tp`` takes, in a TOML file's words."""
     optional, tp = _is_optional(tp)
@@ -138,11 +144,11 @@ def describe(tp: Any) -> str:
         text = "a string (in quotes)"
     elif origin is typing.Literal:
         text = "one of " + ", ".join(_show(a) for a in args)
-    elif dataclasses.is_dataclass(tp):
+    elif _is_dataclass_type(tp):
         text = f"a table of {tp.__name__} keys"
     elif origin is tuple and len(args) == 2 and args[1] is Ellipsis:
         text = f"an array whose every entry is {describe(args[0])}"
-        if dataclasses.is_dataclass(args[0]):
+        if _is_dataclass_type(args[0]):
             text = f"an array of tables of {args[0].__name__} keys"
     elif origin is tuple:
         kinds = {describe(a) for a in args}
@@ -214,7 +220,7 @@ def _convert(tp: Any, v: Any, key: str, where: str, field: str, default: Any = N
         except ConfigError:
             raise _mismatch(where, key, v, field, tp) from None
     origin, args = typing.get_origin(tp), typing.get_args(tp)
-    if dataclasses.is_dataclass(tp):
+    if _is_dataclass_type(tp):
         base = default if dataclasses.is_dataclass(default) else None
         return from_dict(tp, v, where, base, key)
     if origin is tuple:

@@ -130,7 +130,7 @@ def remove_stale_temps(folder: str | Path, min_age_s: float = STALE_TEMP_S) -> l
     the paths removed."""
     import fcntl
 
-    removed = []
+    removed: list[Path] = []
     now = time.time()
     try:
         entries = list(os.scandir(folder))

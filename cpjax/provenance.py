@@ -14,7 +14,7 @@ _PACKAGES = ("cpjax", "jax", "jaxlib", "flax", "optax", "numpy", "scipy", "osqp"
 
 
 def package_versions() -> dict[str, str | None]:
-    out = {}
+    out: dict[str, str | None] = {}
     for name in _PACKAGES:
         try:
             out[name] = importlib.metadata.version(name)

@@ -43,7 +43,7 @@ class Mode(str, enum.Enum):
         return format(self.value, spec)
 
     @classmethod
-    def of(cls, value) -> Mode:
+    def of(cls, value: Mode | str) -> Mode:
         """``value`` ("open" | "closed" or a Mode) as a Mode; anything else is refused by
         name."""
         try:

@@ -52,7 +52,7 @@ def check_int(name: str, value: Any, lo: int | None = None, hi: int | None = Non
     rng = _interval(lo, hi, False, False).replace("-inf, ", "..., ").replace(", inf", ", ...")
     if isinstance(value, bool) or not isinstance(value, Integral):
         if isinstance(value, Real) and not isinstance(value, bool) and float(value).is_integer():
-            value = int(value)
+            value = int(float(value))
         else:
             raise ValueError(f"{name} must be an integer in {rng}; got {value!r}.")
     v = int(value)

@@ -61,7 +61,7 @@ class ACIState(NamedTuple):
 
     alpha: np.ndarray
     history: np.ndarray
-    count: np.ndarray
+    count: np.ndarray  # type: ignore[assignment]  # shadows tuple.count by design (unused)
 
 
 def aci_init(
@@ -160,7 +160,7 @@ def aci_update(
     slot = np.asarray(state.count % W)
     history = np.array(state.history, np.float64)  # a new state: the old one is kept
     where = np.nonzero(rev)  # the histories that get a score, each in its slot
-    history[(*where, slot[where])] = R[where]
+    history[where + (slot[where],)] = R[where]
     return ACIState(alpha, history, state.count + rev)
 
 

@@ -20,9 +20,12 @@ step, x_{t+κ|t}, and adapts the regions online with ACI per horizon
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 
-def egocentric_scores(robot, pred, truth, present) -> np.ndarray:
+def egocentric_scores(
+    robot: ArrayLike, pred: ArrayLike, truth: ArrayLike, present: ArrayLike
+) -> np.ndarray:
     """s = [d(x, Ŷ) − d(x, Y)]_+ over the agents ``present``; 0 where none is.
 
     Args:

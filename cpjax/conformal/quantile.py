@@ -96,7 +96,7 @@ def check_on_infinite(on_infinite: str) -> str:
 
 
 def check_scores(
-    scores: np.ndarray, what: str = "scores", mask: np.ndarray | None = None
+    scores: np.ndarray | jax.Array, what: str = "scores", mask: np.ndarray | None = None
 ) -> np.ndarray:
     """Refuse NaN, ±inf and negative scores (they are distances), naming the first one.
 
@@ -136,7 +136,7 @@ def infinite_message(K: int, delta_bar: Number, context: str = "") -> str:
 
 
 def masked_quantile(
-    scores: np.ndarray, delta_bar: Number, mask: np.ndarray, axis: int = 0
+    scores: np.ndarray | jax.Array, delta_bar: Number, mask: np.ndarray, axis: int = 0
 ) -> tuple[np.ndarray, np.ndarray]:
     """Per-cell conformal quantiles when recordings reach different cells.
 

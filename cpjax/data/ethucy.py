@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -239,7 +240,7 @@ def load_benchmark(
     root: str | Path,
     benchmark: str,
     split: str = "test",
-    **kwargs,
+    **kwargs: Any,
 ) -> Trajectories:
     """The ``split`` ("train", "val" or "test") of a leave-one-out benchmark, from the
     ``splits.json`` in ``root``; keyword arguments go to :func:`load_files`."""

@@ -103,8 +103,8 @@ def read_records(path: str | Path) -> Records:
         _fail(path, "no samples.")
     key = np.stack([rec.episode, rec.agent], 1)
     order = np.lexsort((rec.time, rec.agent, rec.episode))
-    k, t = key[order], rec.time[order]
-    same = np.all(k[1:] == k[:-1], axis=1) & (t[1:] == t[:-1])
+    keys, t = key[order], rec.time[order]
+    same = np.all(keys[1:] == keys[:-1], axis=1) & (t[1:] == t[:-1])
     if same.any():
         i = order[int(np.argmax(same)) + 1]
         where = f"row {rows[i]}" if rows is not None else f"entry {i}"
@@ -142,7 +142,7 @@ def _parse_csv(path: Path, f):
         _fail(path, f"header {header} lacks {missing}; need agent_id,time,x,y (+ episode).")
     names = [c for c in (*COLUMNS, "episode") if c in header]
     idx = {c: header.index(c) for c in names}
-    data = {c: [] for c in names}
+    data: dict[str, list[float]] = {c: [] for c in names}
     rows = []
     for line_no, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
@@ -248,7 +248,7 @@ def to_trajectories(
                         "larger max_gap to interpolate across it, or allow_gaps=True to mark "
                         "the agent missing there."
                     )
-                for g in np.nonzero(big)[0]:
+                for g in np.nonzero(big)[0].tolist():
                     inside &= ~((grid > t[g] + 1e-9) & (grid < t[g + 1] - 1e-9))
             pos[i, inside, j, 0] = np.interp(grid[inside], t, x)
             pos[i, inside, j, 1] = np.interp(grid[inside], t, y)

@@ -17,9 +17,12 @@ import zipfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import jax
 
 FORMAT_VERSION = 1
 _NPZ_KEYS = ("pos", "valid", "dt", "t0", "meta", "format_version")
@@ -135,7 +138,7 @@ class Trajectories:
         K, S, N, _ = self.pos.shape
         return f"Trajectories(K={K}, S={S}, N={N}, dt={self.dt}, t0={self.t0})"
 
-    def batch_last_arrays(self):
+    def batch_last_arrays(self) -> tuple[jax.Array, jax.Array]:
         """``(pos f32[S, N, 2, K], valid bool[S, N, K])`` as JAX arrays, the recordings on
         the minor axis, where XLA on CPU vectorises best. Transposed and transferred once,
         then cached: the container is immutable, so the copy never goes stale."""
@@ -253,12 +256,12 @@ def split_indices(n: int, sizes: Sequence[int] | Sequence[float], *, seed: int) 
                 f"(sum {fr.sum():.6g})."
             )
         raw = fr * n
-        counts = np.floor(raw + 1e-9).astype(int)
+        whole = np.floor(raw + 1e-9).astype(int)
         if abs(fr.sum() - 1) <= 1e-9:
-            rest = n - counts.sum()
-            order = np.argsort(-(raw - counts), kind="stable")
-            counts[order[:rest]] += 1
-        counts = counts.tolist()
+            rest = n - whole.sum()
+            order = np.argsort(-(raw - whole), kind="stable")
+            whole[order[:rest]] += 1
+        counts = whole.tolist()
     perm = np.random.default_rng(seed).permutation(n)
     out, start = [], 0
     for c in counts:

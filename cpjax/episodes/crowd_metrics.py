@@ -42,7 +42,7 @@ def _robot_agents(robot, agents, present):
     return robot, agents, present
 
 
-def min_distances(robot, agents, present) -> np.ndarray:
+def min_distances(robot: np.ndarray, agents: np.ndarray, present: np.ndarray) -> np.ndarray:
     """f64[B, T]: the smallest robot–agent centre distance at each step (+∞ with no
     agent present). robot f[B, T, 2], agents f[B, T, N, 2], present bool[B, T, N]."""
     robot, agents, present = _robot_agents(robot, agents, present)
@@ -50,14 +50,16 @@ def min_distances(robot, agents, present) -> np.ndarray:
     return np.where(present, d, np.inf).min(axis=-1, initial=np.inf)
 
 
-def collisions(robot, agents, present, distance: float) -> np.ndarray:
+def collisions(
+    robot: np.ndarray, agents: np.ndarray, present: np.ndarray, distance: float
+) -> np.ndarray:
     """bool[B, T]: a present agent's centre is strictly closer than ``distance`` (the
     sum of the radii, e.g. ``CrowdProtocol.collision_distance``)."""
     d = check_real("distance", distance, 0.0)
     return min_distances(robot, agents, present) < d
 
 
-def goal_steps(robot, goal, tolerance: float, start: int = 0) -> np.ndarray:
+def goal_steps(robot: np.ndarray, goal: np.ndarray, tolerance: float, start: int = 0) -> np.ndarray:
     """i64[B]: the first step s ≥ ``start`` with ‖robot[s] − goal‖ ≤ ``tolerance``; T
     (the number of steps given) where the goal is never reached.
 
@@ -76,7 +78,7 @@ def goal_steps(robot, goal, tolerance: float, start: int = 0) -> np.ndarray:
     return np.where(at.any(axis=1), np.argmax(at, axis=1), T).astype(np.int64)
 
 
-def fraction_before_goal(flags, goal_step, start: int = 0) -> np.ndarray:
+def fraction_before_goal(flags: np.ndarray, goal_step: np.ndarray, start: int = 0) -> np.ndarray:
     """f64[B]: the mean of ``flags`` bool[B, T] over steps ``start`` ≤ s < goal_step[b]
     (NaN where that window is empty)."""
     flags = np.asarray(flags, bool)
@@ -95,20 +97,27 @@ def fraction_before_goal(flags, goal_step, start: int = 0) -> np.ndarray:
 
 
 def collision_fraction(
-    robot, agents, present, goal_step, distance: float, start: int = 0
+    robot: np.ndarray,
+    agents: np.ndarray,
+    present: np.ndarray,
+    goal_step: np.ndarray,
+    distance: float,
+    start: int = 0,
 ) -> np.ndarray:
     """f64[B]: the fraction of steps ``start`` ≤ s < goal_step in collision
     (:func:`collisions`, :func:`fraction_before_goal`)."""
     return fraction_before_goal(collisions(robot, agents, present, distance), goal_step, start)
 
 
-def infeasible_fraction(infeasible, goal_step, start: int = 0) -> np.ndarray:
+def infeasible_fraction(
+    infeasible: np.ndarray, goal_step: np.ndarray, start: int = 0
+) -> np.ndarray:
     """f64[B]: the fraction of steps ``start`` ≤ s < goal_step where the planner found no
     feasible plan (``infeasible`` bool[B, T])."""
     return fraction_before_goal(infeasible, goal_step, start)
 
 
-def miscoverage(scores, radii, counted) -> np.ndarray:
+def miscoverage(scores: np.ndarray, radii: np.ndarray, counted: np.ndarray) -> np.ndarray:
     """f64[B]: the fraction of counted cells with score > radius, over every axis after
     the first (e.g. scores f[B, T, H] of :func:`~cpjax.episodes.interactive.diagonal`'s
     cells against the radii they were planned with). NaN where nothing is counted; a

@@ -35,7 +35,7 @@ import numpy as np
 from cpjax.conformal.egocentric import egocentric_scores
 from cpjax.conformal.quantile import check_delta
 from cpjax.conformal.risk import risk_update
-from cpjax.episodes.policies import AdaptiveACI, revealed_cells
+from cpjax.episodes.policies import ACIPolicyState, AdaptiveACI, revealed_cells
 from cpjax.validate import check_int, check_real
 
 
@@ -96,6 +96,7 @@ class EgocentricACI:
     horizons: int | None = None
     max_radius: float = math.inf
     name: str = "egocentric"
+    _aci: AdaptiveACI = dataclasses.field(init=False, repr=False)  # set in __post_init__
     #: the closed loop passes it the egocentric scores of the robot's plans
     #: (:func:`cpjax.episodes.runner.plan_positions`), not the position scores
     needs_plans = True
@@ -119,13 +120,15 @@ class EgocentricACI:
     def H(self) -> int:
         return self._aci.H
 
-    def init(self, B: int):
+    def init(self, B: int) -> ACIPolicyState:
         return self._aci.init(B)
 
-    def radii(self, state, t: int):
+    def radii(self, state: ACIPolicyState, t: int) -> tuple[np.ndarray, ACIPolicyState]:
         return self._aci.radii(state, t)
 
-    def update(self, state, t: int, scores: np.ndarray, revealed: np.ndarray):
+    def update(
+        self, state: ACIPolicyState, t: int, scores: np.ndarray, revealed: np.ndarray
+    ) -> ACIPolicyState:
         """The state after the egocentric scores f64[B, H] of the cells revealed after
         step t (:func:`egocentric_revealed`); position scores would make this ACP-MPC."""
         return self._aci.update(state, t, scores, revealed)

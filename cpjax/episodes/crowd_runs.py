@@ -36,7 +36,9 @@ from cpjax.episodes.crowd_metrics import (
     infeasible_fraction,
     miscoverage,
 )
+from cpjax.episodes.result import BatchResult
 from cpjax.planning.config import MPCConfig
+from cpjax.predictors.base import Predictor
 from cpjax.types import Mode
 from cpjax.validate import check_int, check_real
 
@@ -111,7 +113,9 @@ def width(n: int, multiple: int = 16) -> int:
 CROWD_PREDICTORS = ("trajectron++", "cv")
 
 
-def crowd_predictor(name: str, fc: Forecasts, episodes: CrowdEpisodes, tracks: SceneTracks):
+def crowd_predictor(
+    name: str, fc: Forecasts, episodes: CrowdEpisodes, tracks: SceneTracks
+) -> Predictor:
     """The predictor ``name`` (:data:`CROWD_PREDICTORS`) for the runs ``episodes`` of a
     scene: the cached forecasts aligned with them, or constant velocity."""
     if name == "trajectron++":
@@ -161,7 +165,7 @@ PEER_METRICS = ("collision_fraction", "goal_step", "infeasible_fraction", "misco
 
 
 def peer_metrics(
-    result, episodes: CrowdEpisodes, protocol: CrowdProtocol, offset: int = 0
+    result: BatchResult, episodes: CrowdEpisodes, protocol: CrowdProtocol, offset: int = 0
 ) -> dict[str, np.ndarray]:
     """The peers' metrics of B closed-loop runs (a BatchResult of ``episodes``).
 
@@ -199,6 +203,8 @@ def peer_metrics(
     scores = result.scores if own is None else np.where(np.isfinite(own), own, 0.0)
     cells = np.broadcast_to(result.mission_cells(), result.scores.shape)
     C = result.C_used
+    if C is None:
+        raise ValueError("peer_metrics needs the radii the run planned with (C_used).")
     counted = cells & np.isfinite(C) & (True if own is None else np.isfinite(own))
     return {
         "collision_fraction": hit,

@@ -43,7 +43,7 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -326,7 +326,7 @@ class LocalPool(Executor):
                 self.rebuilds += 1
         broken.shutdown(wait=False, cancel_futures=True)
 
-    def submit(self, fn, /, *args, **kwargs) -> Future:
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> Future:
         outer: Future = Future()  # pending until its result: cancel() reaches the task
         task = _Task(fn, args, kwargs, self._marker_dir(), next(self._ids))
         self._attempt(outer, task, 0)
@@ -572,7 +572,7 @@ def dask_executor(
         release_claims(made)
 
 
-def dask_client(executor: Executor):
+def dask_client(executor: Executor) -> Any:
     """The Dask client behind an executor of :func:`dask_executor` (None for others)."""
     client = getattr(executor, "_client", None)
     return client if type(executor).__name__ == "ClientExecutor" else None

@@ -36,6 +36,7 @@ import numpy as np
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.crowd_policies import egocentric_revealed
 from cpjax.episodes.policies import revealed_cells
+from cpjax.predictors.base import Predictor
 from cpjax.predictors.metrics import episode_scores
 from cpjax.sim.reactive import ReactiveConfig, Scenes, scenes_at_start, sim_config_of, step_scenes
 
@@ -49,7 +50,7 @@ def diagonal(scores: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
     return np.where(ok[None], R, 0.0), np.broadcast_to(ok, (B, H))
 
 
-def observed_at(pos, valid, s: int) -> np.ndarray:
+def observed_at(pos: np.ndarray, valid: np.ndarray, s: int) -> np.ndarray:
     """f64[B, N, 2]: positions pos f[B, S, N, 2] at absolute step s, NaN where not valid."""
     p = np.asarray(pos[:, s], np.float64)
     return np.where(np.asarray(valid)[:, s, :, None], p, np.nan)
@@ -96,7 +97,9 @@ class ReplayedAgents:
         return egocentric_revealed(t, plans, self.predictions.pred, ep.pos, self._valid, ep.t0)
 
 
-def step_predictions(predictor, pos: np.ndarray, valid: np.ndarray, t: int, H: int) -> np.ndarray:
+def step_predictions(
+    predictor: Predictor, pos: np.ndarray, valid: np.ndarray, t: int, H: int
+) -> np.ndarray:
     """The predictions f32[B, H, N, 2] of B episodes made at absolute step ``t`` from their
     recordings pos f32[B, S, N, 2], valid bool[B, S, N] (only steps ≤ t are read): one
     jitted, vmapped call of ``predictor.predict`` (compiled once per shape)."""
@@ -214,7 +217,7 @@ class ReactiveAgents:
         f[B, T, H, 2] (:func:`~cpjax.episodes.crowd_policies.egocentric_revealed`)."""
         return egocentric_revealed(t, plans, self.pred, self.pos, self.valid, self.t0)
 
-    def finish(self):
+    def finish(self) -> tuple[Trajectories, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """(the recordings the agents produced, as Trajectories with mission steps
         0..T; (pred f32[T, H, N, 2, B], scores f32[B, T, H], defined bool[T, H]))."""
         traj = Trajectories(self.pos, self.valid, self.dt, self.t0, self.meta)

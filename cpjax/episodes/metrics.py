@@ -91,7 +91,7 @@ def verdict_of(
         delta=table.delta,
         eps=result.eps,
         violated=result.violated,
-        covered_event=result.covered[:, cells].all(axis=1),
+        covered_event=np.asarray(result.covered[:, cells].all(axis=1)),
         # a policy's radii (ACI, a constant) carry no theorem's level: at best CERTIFIED
         guaranteed=None if policy else table.event_level(cells),
         regions_used=radii_planned(result, table)
@@ -99,13 +99,13 @@ def verdict_of(
         else regions_used(table, result.mode, result.H),
         margin=result.margin_cont,
         fallback_episodes=result.failed,
-        slack_episodes=result.slack_solves(slack_tol).any(axis=1),
+        slack_episodes=np.asarray(result.slack_solves(slack_tol).any(axis=1)),
         method=f"{result.policy} policy" if policy else table.method,
         planner_eps=result.planner_eps,
         L=result.L,
         violated_at_samples=result.violated_at_samples,
         planner_safety=getattr(result, "safety", None),
-        slack_unknown_episodes=result.slack_unknown().any(axis=1),
+        slack_unknown_episodes=np.asarray(result.slack_unknown().any(axis=1)),
     )
 
 

@@ -46,7 +46,9 @@ from cpjax.validate import check_int, check_real
 class RegionPolicy(Protocol):
     """What the closed loop asks of a policy (see the module docstring)."""
 
-    name: str
+    @property
+    def name(self) -> str:
+        """The policy's name in tables and result files."""
 
     @property
     def H(self) -> int:
@@ -108,7 +110,9 @@ class FixedTable:
     def radii(self, state: BatchState, t: int) -> tuple[np.ndarray, BatchState]:
         return np.broadcast_to(self.table.C[t], (state.B, self.H)), state
 
-    def update(self, state: BatchState, t, scores, revealed) -> BatchState:
+    def update(
+        self, state: BatchState, t: int, scores: np.ndarray, revealed: np.ndarray
+    ) -> BatchState:
         return state
 
     def describe(self) -> dict[str, Any]:
@@ -160,7 +164,9 @@ class ConstantInflation:
     def radii(self, state: BatchState, t: int) -> tuple[np.ndarray, BatchState]:
         return np.full((state.B, self.H), self.radius), state
 
-    def update(self, state: BatchState, t, scores, revealed) -> BatchState:
+    def update(
+        self, state: BatchState, t: int, scores: np.ndarray, revealed: np.ndarray
+    ) -> BatchState:
         return state
 
     def describe(self) -> dict[str, Any]:

@@ -11,12 +11,15 @@ here, below all three, is what keeps ``episodes/`` free of import circles
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from cpjax.data.trajectories import Trajectories
-from cpjax.episodes.planners.base import SLACK_TOL
+from cpjax.episodes.planners.base import SLACK_TOL, PlanReport
 from cpjax.predictors import prediction_sweep
+from cpjax.predictors.base import Predictor
 from cpjax.types import FAILED_VALUES, MODES, STATUS_DTYPE, Mode  # noqa: F401 (MODES)
 
 
@@ -161,22 +164,22 @@ class BatchResult:
     @property
     def failed(self) -> np.ndarray:
         """bool[B]: some step ran on a fallback."""
-        return self.fallback.any(axis=1)
+        return np.asarray(self.fallback.any(axis=1))
 
     @property
     def covered_t0(self) -> np.ndarray:
         """bool[B]: every region C_{τ|0} held (the event of Theorems 1 and 2)."""
-        return self.covered[:, 0, :].all(axis=1)
+        return np.asarray(self.covered[:, 0, :].all(axis=1))
 
     @property
     def covered_one_step(self) -> np.ndarray:
         """bool[B, T]: the one-step regions C_{t+1|t} (what Algorithm 1 relies on)."""
         return self.covered[:, :, 0]
 
-    def save_npz(self, path, **extra: np.ndarray) -> None:
+    def save_npz(self, path: str | Path, **extra: Any) -> None:
         """All per-episode arrays (no pickle: status is a fixed-width string array), plus
         ``extra`` arrays (e.g. episode ids; :meth:`load_npz` leaves them out)."""
-        arrays = {
+        arrays: dict[str, Any] = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
             if isinstance(getattr(self, f.name), np.ndarray)
@@ -198,13 +201,13 @@ class BatchResult:
         )
 
     @classmethod
-    def load_npz(cls, path) -> BatchResult:
+    def load_npz(cls, path: str | Path) -> BatchResult:
         from cpjax.io import read_npz  # errors name the file and the missing arrays
 
         names = {f.name for f in dataclasses.fields(cls)}
         need = [f.name for f in dataclasses.fields(cls) if f.default is dataclasses.MISSING]
         z = read_npz(path, need, "an episodes file of cpjax (BatchResult.save_npz)")
-        kw = {k: v for k, v in z.items() if k in names}
+        kw: dict[str, Any] = {k: v for k, v in z.items() if k in names}
         kw["mode"] = str(kw["mode"])
         kw["wall_s"] = float(kw["wall_s"])
         kw["eps"] = float(kw["eps"])
@@ -216,9 +219,9 @@ class BatchResult:
         kw["safety"] = str(kw.get("safety", "")) or None
         return cls(**kw)
 
-    def take(self, idx) -> BatchResult:
+    def take(self, idx: np.ndarray | slice) -> BatchResult:
         """The episodes ``idx`` (an index array or slice) as a new result."""
-        kw = {}
+        kw: dict[str, Any] = {}
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
             kw[f.name] = v[idx] if isinstance(v, np.ndarray) else v
@@ -235,12 +238,12 @@ class Predictions:
     scores: np.ndarray
     defined: np.ndarray
 
-    def take(self, idx) -> Predictions:
+    def take(self, idx: np.ndarray | slice) -> Predictions:
         """The predictions of episodes ``idx``."""
         return Predictions(self.pred[..., idx], self.scores[idx], self.defined)
 
     @classmethod
-    def of(cls, predictor, episodes: Trajectories, T: int, H: int) -> Predictions:
+    def of(cls, predictor: Predictor, episodes: Trajectories, T: int, H: int) -> Predictions:
         pred, scores, defined = prediction_sweep(predictor, episodes, T, H)
         return cls(np.asarray(pred), np.asarray(scores), defined)
 
@@ -256,7 +259,7 @@ class Solves:
     slack: np.ndarray
     solve_time_s: np.ndarray
 
-    def record(self, j: int, report) -> None:
+    def record(self, j: int, report: PlanReport) -> None:
         """Solve j of every episode from a :class:`~cpjax.episodes.planners.PlanReport`."""
         self.status[:, j] = report.status
         self.iterations[:, j] = report.iterations
@@ -279,7 +282,7 @@ class Solves:
 
 def concatenate(parts: list[BatchResult]) -> BatchResult:
     """Episodes of several results (same mode and T) as one result."""
-    kw = {}
+    kw: dict[str, Any] = {}
     for f in dataclasses.fields(BatchResult):
         vals = [getattr(p, f.name) for p in parts]
         if isinstance(vals[0], np.ndarray):

@@ -33,17 +33,20 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Executor
+from types import EllipsisType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cpjax.conformal.table import RegionTable, check_horizon
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
-from cpjax.episodes.interactive import ReplayedAgents
+from cpjax.episodes.interactive import ReactiveAgents, ReplayedAgents
 from cpjax.episodes.planners.base import (  # noqa: F401 (braking, SLACK_TOL: re-exported)
     SLACK_TOL,
+    Planner,
     PlanSpec,
     Step,
     braking,
@@ -63,7 +66,12 @@ from cpjax.episodes.safety import continuous_margin, sample_margin
 from cpjax.planning import objective
 from cpjax.planning.backends import OSQPSettings
 from cpjax.planning.config import MPCConfig
+from cpjax.predictors.base import Predictor
 from cpjax.types import Mode
+
+if TYPE_CHECKING:
+    from cpjax.episodes.executors import WorkerSettings
+    from cpjax.sim.reactive import ReactiveConfig
 
 
 def _check_inputs(cfg, table, episodes, x0, goal, mode, H):
@@ -137,7 +145,7 @@ def _check_agents(mode, policy, reactive, predictions, executor, processes) -> N
         )
 
 
-def execution(processes: int, executor, B: int):
+def execution(processes: int, executor: Executor | None, B: int) -> Executor | None:
     """Where a run's chunks go: ``executor`` if given, else the kept local pool of
     ``processes`` workers when the batch is worth splitting (B ≥ 2·processes), else
     None (this process)."""
@@ -191,7 +199,16 @@ def _step(agents, t: int, n_r: int, x, goal, C, M: int) -> Step:
     )
 
 
-def open_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_table, bar) -> Trace:
+def open_loop_driver(
+    planner: Planner,
+    agents: ReplayedAgents | ReactiveAgents,
+    policy: RegionPolicy,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    spec: PlanSpec,
+    H_table: int,
+    bar: Any,
+) -> Trace:
     """Theorem 2: the planner plans on what is known at t = 0 (the predictions Ŷ_{τ|0}
     and radii C_{τ|0}, τ = 1..T, of the policy's table). One that returns its whole plan
     at t = 0 has it applied whole (one solve); one that returns an input is asked again
@@ -199,7 +216,8 @@ def open_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_table,
     agents' positions Ŷ_{t|0}, the history up to t = 0): T solves."""
     B, T = x0.shape[0], spec.T
     tr = Trace.empty(B, T, H_table, 1, x0)
-    tr.C_used[:] = policy.table.C  # a FixedTable (checked)
+    assert isinstance(policy, FixedTable)  # _check_agents: the open loop's only policy
+    tr.C_used[:] = policy.table.C
     plant = PLANTS.get(planner.cfg)
     state = planner.init(B, x0, goal, T, spec)
     try:
@@ -230,7 +248,16 @@ def open_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_table,
     return tr
 
 
-def closed_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_table, bar) -> Trace:
+def closed_loop_driver(
+    planner: Planner,
+    agents: ReplayedAgents | ReactiveAgents,
+    policy: RegionPolicy,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    spec: PlanSpec,
+    H_table: int,
+    bar: Any,
+) -> Trace:
     """Algorithm 1: at every mission step the policy gives the radii, the planner plans
     and its first input is applied to the true plant; the agents move and the policy
     learns from the errors revealed."""
@@ -266,6 +293,7 @@ def closed_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_tabl
                 pstate = policy.update(pstate, t, *agents.revealed(t))
             else:
                 R, rev = agents.egocentric_revealed(t, plans)
+                assert tr.policy_scores is not None  # made with the plans above
                 src, _ = revealed_cells(t, H_table)
                 k = np.flatnonzero(rev.any(axis=0))
                 tr.policy_scores[:, src[k], k] = np.where(rev[:, k], R[:, k], np.nan)
@@ -276,7 +304,7 @@ def closed_loop_driver(planner, agents, policy, x0, goal, spec: PlanSpec, H_tabl
     return tr
 
 
-def plan_positions(planner, policy):
+def plan_positions(planner: Planner, policy: RegionPolicy) -> Callable[[Any], np.ndarray] | None:
     """The planner's ``planned(state)`` (f64[B, n, 2]: x_{t+1..t+n|t}, the positions its
     last plan reaches) when the region policy learns from the robot's plans
     (``policy.needs_plans``), else None. A planner without it is refused by name."""
@@ -300,8 +328,8 @@ def _close(planner, state) -> None:
 
 
 def run_episodes(
-    planner,
-    predictor,
+    planner: Planner | MPCConfig | Callable[[Step], Any],
+    predictor: Predictor | None,
     table: RegionTable,
     episodes: Trajectories,
     x0: np.ndarray,
@@ -314,10 +342,10 @@ def run_episodes(
     solver: str = "osqp",
     osqp: OSQPSettings | None = None,
     processes: int = 1,
-    executor=None,
+    executor: Executor | None = None,
     chunk: int | None = None,
     policy: RegionPolicy | None = None,
-    reactive=None,
+    reactive: ReactiveConfig | None = None,
     progress: bool = False,
 ) -> BatchResult:
     """Run B episodes of one planner in lock-step.
@@ -364,10 +392,10 @@ def run_episodes(
     B = episodes.num_recordings
     policy = check_policy(policy, table)
     _check_agents(mode, policy, reactive, predictions, executor, processes)
-    if reactive is None and predictions is None:
-        predictions = Predictions.of(predictor, episodes, T, table.H)
+    predictions = _replayed(predictor, predictions, reactive, episodes, T, table.H)
     executor = execution(processes, executor, B)
     if executor is not None:
+        assert predictions is not None  # _check_agents: reactive agents run in-process
         shared = SharedEpisodes.of(episodes, x0, goal, predictions)
         spec = ChunkSpec(planner, table, mode, H, policy=policy)
         merged = concatenate(
@@ -381,23 +409,52 @@ def run_episodes(
     )  # fmt: skip
 
 
+def _replayed(
+    predictor: Predictor | None,
+    predictions: Predictions | None,
+    reactive: ReactiveConfig | None,
+    episodes: Trajectories,
+    T: int,
+    H: int,
+) -> Predictions | None:
+    """The predictions of the recorded agents (``predictions``, or made by ``predictor``);
+    None for reactive agents, whose predictions are made as they move."""
+    if reactive is not None or predictions is not None:
+        return predictions
+    if predictor is None:
+        raise ValueError("run_episodes needs a predictor, or the predictions it makes.")
+    return Predictions.of(predictor, episodes, T, H)
+
+
 def run_in_process(
-    planner, predictor, table, episodes, x0, goal, mode, T, H, predictions, policy, reactive,
-    progress, start,
-) -> BatchResult:  # fmt: skip
+    planner: Planner,
+    predictor: Predictor | None,
+    table: RegionTable,
+    episodes: Trajectories,
+    x0: np.ndarray,
+    goal: np.ndarray,
+    mode: Mode,
+    T: int,
+    H: int,
+    predictions: Predictions | None,
+    policy: RegionPolicy,
+    reactive: ReactiveConfig | None,
+    progress: bool,
+    start: float,
+) -> BatchResult:
     """:func:`run_episodes` in this process, on checked inputs: the agents (replayed or
     reactive), the open- or closed-loop driver, then the :class:`BatchResult`."""
     B, N = episodes.num_recordings, episodes.num_agents
     if reactive is None:
+        assert predictions is not None  # made by run_episodes
         pred = predictions.pred
         if pred.shape[0] != T or pred.shape[1] < table.H or pred.shape[-1] != B:
             raise ValueError(
                 f"predictions of shape {pred.shape} do not match T={T}, H>={table.H}, B={B}."
             )
-        agents = ReplayedAgents(episodes, predictions, table.H)
+        agents: ReplayedAgents | ReactiveAgents = ReplayedAgents(episodes, predictions, table.H)
     else:
-        from cpjax.episodes.interactive import ReactiveAgents
-
+        assert predictor is not None  # reactive agents are predicted every step
         agents = ReactiveAgents(predictor, episodes, T, table.H, reactive)
     spec = PlanSpec(mode, T, H, N, float(planner.cfg.dt))
     drive = open_loop_driver if mode == Mode.OPEN else closed_loop_driver
@@ -407,10 +464,11 @@ def run_in_process(
     finally:
         bar.close()
     agent_pos = None
-    if reactive is not None:
+    if isinstance(agents, ReactiveAgents):
         episodes, (p, sc, d) = agents.finish()
         predictions = Predictions(p, sc, d)
         agent_pos = np.asarray(episodes.pos[:, episodes.t0 : episodes.t0 + T + 1])
+    assert predictions is not None
     result = batch_result(
         planner.cfg,
         mode,
@@ -436,7 +494,7 @@ def run_in_process(
 
 def batch_result(
     cfg: MPCConfig,
-    mode: str,
+    mode: Mode,
     episodes: Trajectories,
     predictions: Predictions,
     table: RegionTable,
@@ -448,7 +506,7 @@ def batch_result(
     fallback: np.ndarray,
     wall_s: float,
     C_used: np.ndarray | None = None,
-    safety: str | None | object = ...,
+    safety: str | None | EllipsisType = ...,
 ) -> BatchResult:
     """The :class:`BatchResult` of executed trajectories x f64[B, T+1, 4] (inputs u
     f64[B, T, 2], fallback bool[B, T]) against the episodes' actual agents: margins,
@@ -491,7 +549,7 @@ def batch_result(
         H=int(H),
         L=float(cfg.L),
         C_used=C_used,
-        safety=cfg.safety if safety is ... else safety,
+        safety=cfg.safety if isinstance(safety, EllipsisType) else safety,
     )
 
 
@@ -511,7 +569,9 @@ class SharedEpisodes:
     predictions: Predictions
 
     @classmethod
-    def of(cls, episodes: Trajectories, x0, goal, predictions: Predictions) -> SharedEpisodes:
+    def of(
+        cls, episodes: Trajectories, x0: np.ndarray, goal: np.ndarray, predictions: Predictions
+    ) -> SharedEpisodes:
         return cls(
             np.asarray(episodes.pos),
             np.asarray(episodes.valid),
@@ -522,7 +582,7 @@ class SharedEpisodes:
             predictions,
         )
 
-    def take(self, idx) -> SharedEpisodes:
+    def take(self, idx: range | np.ndarray) -> SharedEpisodes:
         """The episodes ``idx`` (a range or index array)."""
         idx = np.asarray(idx)
         return dataclasses.replace(
@@ -552,7 +612,12 @@ class ChunkSpec:
     policy: RegionPolicy | None = None  # None: FixedTable(table)
 
 
-def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> BatchResult:
+def run_chunk(
+    shared: SharedEpisodes,
+    idx: range | np.ndarray | None,
+    spec: ChunkSpec,
+    settings: WorkerSettings | None = None,
+) -> BatchResult:
     """The task a worker runs: the episodes ``idx`` of ``shared`` (None: all of them,
     when the driver already sent only the chunk) under ``spec``. ``settings``
     (:class:`~cpjax.episodes.executors.WorkerSettings`) configure the worker first."""
@@ -580,7 +645,10 @@ def run_chunk(shared: SharedEpisodes, idx, spec: ChunkSpec, settings=None) -> Ba
 
 
 def iter_chunks(
-    executor, shared: SharedEpisodes, tasks, labels: list[str] | None = None
+    executor: Executor | None,
+    shared: SharedEpisodes,
+    tasks: Sequence[tuple[ChunkSpec, range]],
+    labels: list[str] | None = None,
 ) -> Iterator[tuple[int, BatchResult]]:
     """Run ``tasks`` (a list of (ChunkSpec, episode range)) on ``executor`` (None: here,
     in order); yield (task index, BatchResult) as each finishes. ``shared`` goes to Dask
@@ -623,7 +691,9 @@ def iter_chunks(
             f.cancel()
 
 
-def run_chunks(executor, shared: SharedEpisodes, tasks) -> list[BatchResult]:
+def run_chunks(
+    executor: Executor | None, shared: SharedEpisodes, tasks: Sequence[tuple[ChunkSpec, range]]
+) -> list[BatchResult]:
     """:func:`iter_chunks`' results in task order."""
     out: list[BatchResult | None] = [None] * len(tasks)
     for i, r in iter_chunks(executor, shared, tasks):

@@ -107,9 +107,13 @@ def check_slack(
     N = episodes.num_agents
     plant = PLANTS.get(cfg)
     mpcs: dict[tuple[int, int], Any] = {}
-    free, none, steps, n_starts = [], [], 0, 0
+    free: list[int] = []
+    none: list[int] = []
+    steps, n_starts = 0, 0
     C_used = result.C_used
     for b in eps_ids:
+        if C_used is None:
+            raise ValueError("check_slack needs the radii the run planned with (C_used).")
         found = False
         for j in np.nonzero(used[b])[0]:
             t = 0 if result.mode == Mode.OPEN else int(j)

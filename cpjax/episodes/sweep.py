@@ -29,6 +29,7 @@ import hashlib
 import json
 import logging
 from collections.abc import Callable, Iterable
+from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +65,7 @@ from cpjax.io import (
     read_npz,
 )
 from cpjax.planning.config import MPCConfig
+from cpjax.predictors.base import Predictor
 from cpjax.types import Mode
 
 log = logging.getLogger(__name__)
@@ -75,7 +77,7 @@ def cell_key(cell: dict[str, Any]) -> str:
 
 def run_fields(
     cfg: MPCConfig,
-    predictor,
+    predictor: Predictor,
     cal: Trajectories,
     test: Trajectories,
     x0: np.ndarray,
@@ -224,7 +226,7 @@ def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, RegionTable]:
 
 def run_sweep(
     cfg: MPCConfig,
-    predictor,
+    predictor: Predictor,
     cal: Trajectories,
     test: Trajectories,
     x0: np.ndarray,
@@ -238,7 +240,7 @@ def run_sweep(
     solver: str = "condensed",
     workers: int = 2,
     processes: int = 1,
-    executor=None,
+    executor: Executor | None = None,
     chunk: int | None = None,
     progress: bool = True,
     extra: dict[str, Any] | None = None,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import numbers
+from typing import Any
 
 import numpy as np
 
@@ -178,7 +179,7 @@ class MPCConfig:
             raise ValueError(f"goal_sides must be >= 3; got {self.goal_sides}.")
 
     @classmethod
-    def realtime(cls, **kw) -> MPCConfig:
+    def realtime(cls, **kw: Any) -> MPCConfig:
         """The fast closed-loop planner (issue #16): real-time iterations, the shared
         cold start, the adaptive goal penalty with its funnel and three second-order
         corrections per step; ``kw`` sets any other field."""

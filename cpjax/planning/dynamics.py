@@ -44,7 +44,7 @@ class Bicycle:
         """(A f32[4, 4], B f32[4, 2]) = (∂f/∂x, ∂f/∂u) at (x, u)."""
         return jax.jacfwd(self.step, argnums=(0, 1))(x, u)
 
-    def linearize(self, xs: jax.Array, us: jax.Array):
+    def linearize(self, xs: jax.Array, us: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Affine model along a nominal trajectory.
 
         Args:

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,7 @@ _INFEASIBLE = ("Infeasible_Problem_Detected",)
 
 # Ipopt's warm start of a primal-dual point: the point kept (almost) where it is instead
 # of pushed into the interior, and a small initial barrier parameter
-_WARM_OPTIONS = {
+_WARM_OPTIONS: dict[str, Any] = {
     "ipopt.warm_start_init_point": "yes",
     "ipopt.warm_start_bound_push": 1e-6,
     "ipopt.warm_start_bound_frac": 1e-6,
@@ -242,8 +243,9 @@ class IpoptMPC:
         self.dual_warm_start = dual_warm_start
         U = ca.SX.sym("u", 2, M)  # column k: u_k
         X = ca.SX.sym("x", 4, M)  # column k: x_{k+1}
-        S = ca.SX.sym("s", N, n_r) if lay.slack else None  # column k: s_{k, :}
-        Th = ca.SX.sym("th", N, n_r) if lay.swept else None  # column k: θ_{k, :}
+        # (the slacks and separating angles enter the NLP only with slack / swept rows)
+        S = ca.SX.sym("s", N, n_r)  # column k: s_{k, :}
+        Th = ca.SX.sym("th", N, n_r)  # column k: θ_{k, :}
         x0 = ca.SX.sym("x0", 4)
         g = ca.SX.sym("goal", 2)
         R = ca.SX.sym("r", n_r)
@@ -276,6 +278,7 @@ class IpoptMPC:
                     # inactive agents get act = 0: the rows read s >= 0
                     c, sn = ca.cos(Th[j, k]), ca.sin(Th[j, k])
                     reg.append(act[j, k] * (c * dx + sn * dy - R[k]) + s_kj)
+                    r0: float | ca.SX
                     if k == 0:
                         px, py = x0[0] - Y0[2 * j], x0[1] - Y0[2 * j + 1]
                         a0, r0 = act[j, 0] * act0[j], cfg.eps
@@ -309,7 +312,7 @@ class IpoptMPC:
         )
         p = ca.vertcat(x0, g, R, ca.vec(act), ca.vec(Y), Y0, act0)
         nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*dyn, *reg, *reg_start, *goal)}
-        opts = {
+        opts: dict[str, Any] = {
             "print_time": False,
             "error_on_fail": False,
             "ipopt.print_level": 0,
@@ -341,7 +344,18 @@ class IpoptMPC:
         )
         self._last: IpoptDuals | None = None
 
-    def solve(self, x0, Y, present, C, goal, u_init, x_init, lam_init=None, Y0=None) -> IpoptResult:
+    def solve(
+        self,
+        x0: np.ndarray,
+        Y: np.ndarray,
+        present: np.ndarray,
+        C: np.ndarray,
+        goal: np.ndarray,
+        u_init: np.ndarray,
+        x_init: np.ndarray,
+        lam_init: IpoptDuals | None = None,
+        Y0: np.ndarray | None = None,
+    ) -> IpoptResult:
         """Solve from an initial point.
 
         Args:

@@ -12,10 +12,15 @@ from __future__ import annotations
 import io
 import itertools
 import re
+from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cpjax.stats import clopper_pearson
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 #: one colour per verdict, strongest first; older metrics.json files hold the first,
 #: third and fourth alone
@@ -60,7 +65,7 @@ def _plt():
     return plt
 
 
-def svg(fig) -> str:
+def svg(fig: Figure) -> str:
     """The figure as an ``<svg>`` element (no XML prolog), its ids made unique."""
     plt = _plt()
     buf = io.StringIO()
@@ -92,7 +97,7 @@ def _verdict_handles(cells) -> list:
     ]
 
 
-def violations(cells) -> str | None:
+def violations(cells: Sequence[Any]) -> str | None:
     """Violation rate (continuous margin) with its 95 % interval per cell, the rate at
     the samples beside it, and δ; cells at ε = 0 (not measurable) are left out."""
     from matplotlib.lines import Line2D
@@ -120,7 +125,7 @@ def violations(cells) -> str | None:
     return svg(fig)
 
 
-def coverage_event(cells) -> str | None:
+def coverage_event(cells: Sequence[Any]) -> str | None:
     """The share of episodes inside the event each controller's theorem rests on, with
     its 95 % interval, against the level the theorem guarantees."""
     from matplotlib.lines import Line2D
@@ -169,7 +174,7 @@ def _horizon_series(cells):
     return [(names, level, n, rate) for level, n, rate, names in groups.values()]
 
 
-def coverage_per_horizon(cells, dt: float | None = None) -> str | None:
+def coverage_per_horizon(cells: Sequence[Any], dt: float | None = None) -> str | None:
     """Per κ steps ahead: coverage of the region C_{κ|0} (points, 95 % interval) and the
     mean over t of C_{t+κ|t} (line), against the level each region is guaranteed (1 − δ̄
     for a Bonferroni table); one panel per level."""
@@ -216,7 +221,7 @@ def coverage_per_horizon(cells, dt: float | None = None) -> str | None:
     return svg(fig)
 
 
-def costs(cells) -> str:
+def costs(cells: Sequence[Any]) -> str:
     """The distribution of the paper's J = Σ v² per cell: box plots of the episodes'
     costs where the study recorded them, else the mean ± 1.96 SEM and the median."""
     from matplotlib.lines import Line2D
@@ -257,7 +262,7 @@ def costs(cells) -> str:
     return svg(fig)
 
 
-def heatmap(region) -> str:
+def heatmap(region: Any) -> str:
     """A table of radii C (m) as a heat map; undefined or infinite cells grey."""
     plt = _plt()
     C = region.C
@@ -288,7 +293,7 @@ def _finite(a: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(a), a, np.nan)
 
 
-def margin_timeline(rec, names: list[str]) -> str:
+def margin_timeline(rec: Mapping[str, Any], names: list[str]) -> str:
     """The worst episodes' margins over the mission: the continuous margin per interval
     (line) and at the samples (dots); below 0 the robot was within ε of an agent."""
     plt = _plt()

@@ -16,13 +16,20 @@ the path it then drove, labelled so.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cpjax.io import atomic_path, save_figure
 from cpjax.types import Mode
+
+if TYPE_CHECKING:
+    from cpjax.conformal.table import RegionTable
+    from cpjax.data.trajectories import Trajectories
+    from cpjax.episodes.result import BatchResult, Predictions
+    from cpjax.sim.intersection import IntersectionConfig
 
 ROBOT, PLAN, AGENT, PRED, REGION, GOAL, CLOSEST = (
     "tab:blue",
@@ -51,7 +58,12 @@ def _plt():
 
 
 def score_histograms(
-    scores: np.ndarray, C_by_T: dict, path: Path, t: int = 10, taus=(15, 18), dt: float = 0.125
+    scores: np.ndarray,
+    C_by_T: dict,
+    path: Path,
+    t: int = 10,
+    taus: tuple[int, ...] = (15, 18),
+    dt: float = 0.125,
 ) -> None:
     """Histograms of R_{τ|t} over the calibration set for τ ∈ taus at step t, with the
     region C_{τ|t} for several mission lengths T (δ̄ = δ/T): scores f[K, T, H]."""
@@ -94,12 +106,12 @@ class Scene:
     test: Any
     preds: Any
     table: Any
-    goal: tuple[float, float]
+    goal: tuple[float, ...]  # (x, y)
     r_goal: float
-    box: tuple[float, float, float, float] = (-6.0, 6.0, -5.0, 5.0)
+    box: tuple[float, ...] = (-6.0, 6.0, -5.0, 5.0)  # (x_min, x_max, y_min, y_max)
     road: Any = "auto"
 
-    def intersection(self):
+    def intersection(self) -> IntersectionConfig | None:
         """The IntersectionConfig to draw, or None."""
         if self.road != "auto":
             return self.road
@@ -262,7 +274,8 @@ def _draw(ax, scene: Scene, ep: _Episode, e: int, t: int, road) -> None:
     ax.plot(x[: t + 1, 0], x[: t + 1, 1], "-", color=ROBOT, lw=1.2, zorder=4)
     heading = np.degrees(x[t, 2]) - 90.0  # the triangle's tip along θ
     ax.plot(*x[t, :2], marker=(3, 0, heading), color=ROBOT, ms=8, ls="none", zorder=5)
-    ax.add_patch(Circle(scene.goal, scene.r_goal, fill=False, color=GOAL, lw=1.2, zorder=3))
+    gx, gy = scene.goal
+    ax.add_patch(Circle((gx, gy), scene.r_goal, fill=False, color=GOAL, lw=1.2, zorder=3))
     ax.plot(*scene.goal, "*", color=GOAL, ms=6, zorder=3)
     c = ep.closest
     if c is not None:
@@ -331,20 +344,20 @@ def _row_title(ep: _Episode, e: int, dt: float) -> str:
 
 
 def snapshots(
-    T,
-    goal,
-    r_goal,
-    test,
-    preds,
-    table,
-    results,
-    e,
-    path,
-    times=(4, 8, 15),
-    box=(-6, 6, -5, 5),
-    modes=(Mode.CLOSED, Mode.OPEN),
-    road="auto",
-):
+    T: int,
+    goal: Sequence[float],
+    r_goal: float,
+    test: Trajectories,
+    preds: Predictions,
+    table: RegionTable,
+    results: Mapping[str, BatchResult],
+    e: int,
+    path: str | Path,
+    times: tuple[int, ...] = (4, 8, 15),
+    box: tuple[float, float, float, float] = (-6, 6, -5, 5),
+    modes: tuple[Mode, ...] = (Mode.CLOSED, Mode.OPEN),
+    road: Any = "auto",
+) -> None:
     """Episode e at the given times, one row per controller: closed loop (Ŷ_{τ|t},
     C_{τ|t}) on top, open loop (Ŷ_{τ|0}, C_{τ|0}) below, as in the paper's Fig. 3; each
     row names the controller's verdict and the episode's closest approach. ``road``: see
@@ -403,7 +416,9 @@ def _single(scene: Scene, ep: _Episode, e: int, width: float):
     return plt, fig, ax, inter
 
 
-def episode_snapshot(scene: Scene, result, e: int, path, t: int | None = None) -> Path:
+def episode_snapshot(
+    scene: Scene, result: BatchResult, e: int, path: str | Path, t: int | None = None
+) -> Path:
     """One panel of episode e at step t (default: the start of the interval of its
     closest approach), titled with the controller's verdict, the episode's closest
     approach and its cost."""
@@ -419,7 +434,12 @@ def episode_snapshot(scene: Scene, result, e: int, path, t: int | None = None) -
 
 
 def episode_animation(
-    scene: Scene, result, e: int, path, dpi: int = 64, max_frames: int = 31
+    scene: Scene,
+    result: BatchResult,
+    e: int,
+    path: str | Path,
+    dpi: int = 64,
+    max_frames: int = 31,
 ) -> Path:
     """A GIF of episode e at 4 frames per second: one frame per step, or every k-th step
     where the mission has more than ``max_frames`` steps (each frame names its step)."""
@@ -442,7 +462,17 @@ def episode_animation(
 
 
 def animation(
-    T, goal, r_goal, test, preds, table, result, e, path, box=(-6, 6, -5, 5), road="auto"
+    T: int,
+    goal: Sequence[float],
+    r_goal: float,
+    test: Trajectories,
+    preds: Predictions,
+    table: RegionTable,
+    result: BatchResult,
+    e: int,
+    path: str | Path,
+    box: tuple[float, float, float, float] = (-6, 6, -5, 5),
+    road: Any = "auto",
 ) -> None:
     """A GIF of episode e under ``result``'s controller, one frame per step (T, the
     mission length, is the result's own: ``result.x`` holds T + 1 states)."""

@@ -5,13 +5,14 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from cpjax.types import Mode
 
 
-def sweep_panels(rows, path: Path) -> None:
+def sweep_panels(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     """The δ × H sweep's three panels against δ, one line per (mode, H): the violation
     rate, the coverage of the theorem's event and the mean cost, with 95 % bands (rows:
     the sweep's cells, each with mode, H, delta and metrics)."""
@@ -83,7 +84,7 @@ def shift_panels(
     label_of: Callable[[str], str],
     delta: float,
     eps: float,
-    cells,
+    cells: Any,
     path: Path,
 ) -> None:
     """The shift study's two panels per test distribution (``levels``, in order): the
@@ -139,7 +140,7 @@ def adaptive_bars(
     labels: Mapping[str, str],
     delta: float,
     T: int,
-    cells,
+    cells: Any,
     path: Path,
 ) -> None:
     """Violation rate, one-step miscoverage and cost per planner across conditions."""

@@ -182,7 +182,8 @@ class ExternalForecasts(Predictor):
             ts = t0 + jnp.arange(T)
             return jax.vmap(lambda t: _serve(pred, has, anchor, p, v, t, horizon))(ts)
 
-        return jax.vmap(one, in_axes=-1, out_axes=-1)(*params, pos, valid)
+        pred, has, anchor = params
+        return jax.vmap(one, in_axes=-1, out_axes=-1)(pred, has, anchor, pos, valid)
 
     def sweep(self, params, pos, valid, t0, T, horizon):
         self._check_horizon(horizon)

@@ -55,7 +55,9 @@ def train_or_load(
         raise ValueError(f"a {model} needs a checkpoint directory to train into or read.")
     d = Path(directory)
     if (d / "predictor.json").exists():
-        pred = load_predictor(d, train_set.num_agents)
+        from cpjax.predictors.checkpoint import load
+
+        pred = load(d, num_agents=train_set.num_agents)
         log = pred.checkpoint_meta["extra"]["train_log"]
         return pred, {"name": model, "train_log": log, "cached_checkpoint": True}
     from cpjax.predictors.checkpoint import save

@@ -44,6 +44,13 @@ from cpjax.predictors.base import Predictor
 MODELS = ("lstm", "social_lstm")
 
 
+def _apply(module: nn.Module, params: Any, *args: Any) -> Any:
+    """``module.apply(params, *args)``: the module's output (flax types ``apply``'s
+    result as the output or (output, variables), as its ``mutable`` argument asks; none
+    is passed here)."""
+    return module.apply(params, *args)
+
+
 @dataclasses.dataclass(frozen=True)
 class LSTMConfig:
     """Architecture of the recurrent predictors (see the module docstring)."""
@@ -145,6 +152,8 @@ class LSTMPredictor(Predictor):
         self._params = params
         self.core = RecurrentCore(cfg)
         self.name = cfg.model
+        #: the metadata of the checkpoint it was loaded from (checkpoint.load); else empty
+        self.checkpoint_meta: dict[str, Any] = {}
 
     @property
     def params(self):
@@ -182,7 +191,7 @@ class LSTMPredictor(Predictor):
         def step(carry_out, xs):
             carry, out = carry_out
             inc_s, pos_s, valid_s, s = xs
-            new_carry, new_out = self.core.apply(params, carry, inc_s, pos_s, valid_s)
+            new_carry, new_out = _apply(self.core, params, carry, inc_s, pos_s, valid_s)
             if upto is not None:
                 live = s <= upto
                 new_carry = jax.tree.map(lambda a, b: jnp.where(live, a, b), new_carry, carry)
@@ -211,7 +220,7 @@ class LSTMPredictor(Predictor):
 
         def step(c, _):
             carry, out, p = c
-            carry, out = self.core.apply(params, carry, out, p, present)
+            carry, out = _apply(self.core, params, carry, out, p, present)
             p = p + scale * out
             return (carry, out, p), p
 
@@ -247,7 +256,7 @@ class LSTMPredictor(Predictor):
         if sched.width == 0:  # horizon 1 or nothing past κ = 1 inside the recordings
             rest = jnp.zeros((T, horizon - 1) + p1.shape[1:], p1.dtype)
             return jnp.concatenate([p1[:, None], rest], axis=1)
-        step = jax.vmap(lambda c, o, q, v: self.core.apply(params, c, o, q, v))
+        step = jax.vmap(lambda c, o, q, v: _apply(self.core, params, c, o, q, v))
 
         def body(state, xs):
             start, load = xs  # bool[R]: a branch starts here; i32[R]: which one
@@ -345,6 +354,7 @@ def branch_schedule(T: int, horizon: int, t0: int, limit: int | None) -> BranchS
             fill[r] += int(calls[b])
         if best is None or W * len(fill) < best[0] * len(best[1]):
             best = (W, fill, place)
+    assert best is not None  # the loop tries at least one width
     W, fill, place = best
     R = len(fill)
     start = np.zeros((W, R), bool)

@@ -66,8 +66,8 @@ def find_browser() -> tuple[str, str]:
     """(chromium, chromedriver) paths; raises BrowserMissing naming what is missing."""
     chromium = next((p for p in map(shutil.which, CHROMIUM) if p), None)
     driver = shutil.which("chromedriver")
-    missing = [n for n, p in (("chromium", chromium), ("chromedriver", driver)) if not p]
-    if missing:
+    if not chromium or not driver:
+        missing = [n for n, p in (("chromium", chromium), ("chromedriver", driver)) if not p]
         raise BrowserMissing(
             f"{' and '.join(missing)} not found on PATH (Debian: apt-get install -y chromium "
             "chromium-driver)."

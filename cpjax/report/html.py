@@ -206,16 +206,17 @@ def _figure(svg: str | None, caption: str) -> str:
 def _worst_table(study: Study) -> str:
     picked = []
     for c in study.cells:
-        if c.records is None or c.metrics["eps"] <= 0:  # at ε = 0 a margin is a distance
+        rec = c.records
+        if rec is None or c.metrics["eps"] <= 0:  # at ε = 0 a margin is a distance
             continue
-        for e in c.records["worst"]:
-            picked.append((float(c.records["margin"][e]), c, int(e)))
+        for e in rec["worst"]:
+            picked.append((float(rec["margin"][e]), c, int(e), float(rec["eps"])))
     picked.sort(key=lambda p: p[0])
     rows = [
         f'<tr><td><a href="#ep-{c.slug}-{e}">{_e(c.name)}</a></td><td class="n">{e}</td>'
         f'<td class="n{" bad" if m < 0 else ""}">{m:+.3f}</td>'
-        f'<td class="n">{m + float(c.records["eps"]):.3f}</td><td>{_badge(c.verdict)}</td></tr>'
-        for m, c, e in picked[:WORST_TABLE]
+        f'<td class="n">{m + eps:.3f}</td><td>{_badge(c.verdict)}</td></tr>'
+        for m, c, e, eps in picked[:WORST_TABLE]
     ]
     return (
         "<table><thead><tr><th>cell</th><th>episode</th><th>min margin (m)</th>"
@@ -231,6 +232,8 @@ def _yes(x: bool, bad: bool = True) -> str:
 
 def _cell_episodes(c: Cell, dt: float | None) -> str:
     rec = c.records
+    if rec is None:
+        raise ValueError(f"cell {c.name} has no per-episode records to show.")
     eps = float(rec["eps"])
     figs = {f["episode"]: f for f in rec["figures"]}
     rows, tiles, names = [], [], []
@@ -286,7 +289,7 @@ def _cell_episodes(c: Cell, dt: float | None) -> str:
 
 def _worst_section(study: Study, dt: float | None) -> str:
     out = []
-    recorded = [c for c in study.cells if c.records is not None]
+    recorded = [(c, c.records) for c in study.cells if c.records is not None]
     missing = [c for c in study.cells if c.records is None]
     if recorded:
         out.append(
@@ -296,10 +299,9 @@ def _worst_section(study: Study, dt: float | None) -> str:
         out.append(_worst_table(study))
         # the cells judged at ε > 0 first, each by its smallest margin
         order = sorted(
-            recorded,
-            key=lambda c: (c.metrics["eps"] <= 0, float(np.min(c.records["margin"]))),
+            recorded, key=lambda cr: (cr[0].metrics["eps"] <= 0, float(np.min(cr[1]["margin"])))
         )
-        out += [_cell_episodes(c, dt) for c in order]
+        out += [_cell_episodes(c, dt) for c, _ in order]
     if missing:
         rows = sorted(
             missing,

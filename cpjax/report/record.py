@@ -33,11 +33,16 @@ import json
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cpjax.io import DIGEST_KEY, atomic_save_npz, npz_digest, read_npz
+
+if TYPE_CHECKING:
+    from cpjax.conformal.table import RegionTable
+    from cpjax.episodes.result import BatchResult
+    from cpjax.plots.figures import Scene
 
 RECORDS_DIR = "episodes"
 WORST = 3  # episodes drawn per cell
@@ -64,7 +69,7 @@ def worst_episodes(margin: np.ndarray, n: int) -> np.ndarray:
     return order[np.isfinite(margin[order])][:n]
 
 
-def episode_arrays(result, table) -> dict[str, np.ndarray]:
+def episode_arrays(result: BatchResult, table: RegionTable) -> dict[str, np.ndarray]:
     """The per-episode arrays of one cell (see the module docstring) from its
     BatchResult and the RegionTable it planned with."""
     from cpjax.episodes.metrics import event_cells
@@ -93,9 +98,9 @@ def episode_arrays(result, table) -> dict[str, np.ndarray]:
 def record_cell(
     out: str | Path,
     label: Mapping[str, Any],
-    result,
-    table,
-    scene=None,
+    result: BatchResult,
+    table: RegionTable,
+    scene: Scene | None = None,
     worst: int = WORST,
     gif: bool = True,
     gif_dpi: int = 64,

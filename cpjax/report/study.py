@@ -302,7 +302,8 @@ def load(results_dir: str | Path) -> Study:
         prov_path = jsonl.with_name(jsonl.stem + "_provenance.json")
         prov = _read_json(prov_path) if prov_path.exists() else {}
         prov = prov.get("provenance", prov)  # the sweep's metrics file, or (older) its provenance
-        kind, title, paper = "sweep", "δ × H sweep", {}
+        kind, title = "sweep", "δ × H sweep"
+        paper: dict[str, Any] = {}
         notes = jsonl.with_suffix(".md")
         # each row holds the digest of its cell's record (sweeps since issue #30)
         expected = {_slug_of_row(r): (r.get("record") or {}).get("digest") for r in rows}

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -118,7 +119,8 @@ class CircleCrossingConfig:
 
 def sample_scene(rng: np.random.Generator, cfg: CircleCrossingConfig, max_tries: int = 10_000):
     """Starts and goals f64[N, 2] of one scene, by TrajNet++'s rejection sampling."""
-    starts, goals = [], []
+    starts: list[np.ndarray] = []
+    goals: list[np.ndarray] = []
     for _ in range(cfg.num_agents):
         for _ in range(max_tries):
             angle = rng.uniform(0.0, 1.0) * 2 * np.pi
@@ -442,11 +444,12 @@ def generate_circle_crossing(
     if bar is not None:
         bar.close()
 
-    kept, n_sim, rej_goal, rej_smooth = [], 0, 0, 0
-    for i in sorted(done):
+    kept: list[dict[str, Any]] = []
+    n_sim, rej_goal, rej_smooth = 0, 0, 0
+    for scene in sorted(done):
         if len(kept) == num:
             break
-        rec = done[i]
+        rec = done[scene]
         n_sim += 1
         if rec["valid"]:
             kept.append(rec)

@@ -123,7 +123,8 @@ def _sample_point(rng, areas):
 def sample_scene(rng: np.random.Generator, cfg: IntersectionConfig):
     """Starts f64[N, 2], goals f64[N, 2] and preferred speeds f64[N] of one scene."""
     areas = cfg.areas()
-    starts, goals = [], []
+    starts: list[np.ndarray] = []
+    goals: list[np.ndarray] = []
     while len(starts) < cfg.num_agents:
         p = _sample_point(rng, areas)
         if any(np.linalg.norm(p - q) < cfg.min_separation for q in starts):

@@ -151,9 +151,17 @@ class Planner(Protocol):
     """The planner protocol (see the module docstring). ``close(state)``, if defined, is
     called once after the last step (threads, workspaces)."""
 
-    name: str
-    cfg: MPCConfig
-    safety: str | None
+    @property
+    def name(self) -> str:
+        """The planner's name in tables and result files."""
+
+    @property
+    def cfg(self) -> MPCConfig:
+        """The robot it plans for (bounds, ε, L, dt)."""
+
+    @property
+    def safety(self) -> str | None:
+        """What it keeps between samples ("continuous", "samples", or None: unknown)."""
 
     def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> Any: ...
 
@@ -183,7 +191,9 @@ def braking(cfg: MPCConfig, M: int, v0: float) -> np.ndarray:
 VALID_STATUS = tuple(s.value for s in Status)
 
 
-def checked_plan(planner, state, step: Step, spec: PlanSpec):
+def checked_plan(
+    planner: Planner, state: Any, step: Step, spec: PlanSpec
+) -> tuple[np.ndarray, Any, PlanReport, np.ndarray]:
     """Call ``planner.plan(state, step)`` and check what comes back.
 
     Returns (u f64[B, M_u, 2], state, report, invalid bool[B]) with M_u = 1, or T where
@@ -270,10 +280,10 @@ class FunctionPlanner:
     name: str = ""
     safety: str | None = None
 
-    def init(self, B, x0, goal, T, spec):
+    def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> Any:
         return None
 
-    def plan(self, state, step: Step):
+    def plan(self, state: Any, step: Step) -> tuple[np.ndarray, Any, PlanReport]:
         out = self.fn(step)
         if isinstance(out, tuple) and len(out) == 2:
             return out[0], state, out[1]
@@ -289,10 +299,10 @@ class PerEpisode:
     name: str = ""
     safety: str | None = None
 
-    def init(self, B, x0, goal, T, spec):
+    def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> Any:
         return None
 
-    def plan(self, state, step: Step):
+    def plan(self, state: Any, step: Step) -> tuple[np.ndarray, Any, PlanReport]:
         B = step.B
         u = np.zeros((B, 2))
         status = np.full(B, Status.SOLVED.value, STATUS_DTYPE)
@@ -324,7 +334,10 @@ class PerEpisode:
 
 
 def per_episode(
-    fn: Callable[[Step], Any], cfg: MPCConfig | None = None, name: str = "", safety=None
+    fn: Callable[[Step], Any],
+    cfg: MPCConfig | None = None,
+    name: str = "",
+    safety: str | None = None,
 ) -> PerEpisode:
     """A batched planner from ``fn(step_b) -> u f64[2]`` (or ``(u, slack)``), called on
     each episode's :class:`Step` (its arrays without the leading B). An exception in one

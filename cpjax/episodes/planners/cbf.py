@@ -70,7 +70,7 @@ class CBFPlanner:
         if int(self.rounds) != self.rounds or self.rounds < 1:
             raise ValueError(f"rounds must be a positive integer; got {self.rounds}.")
 
-    def init(self, B: int, x0, goal, T: int, spec: PlanSpec):
+    def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> str:
         return spec.mode
 
     def nominal(self, x: np.ndarray, goal: np.ndarray, M: int) -> np.ndarray:
@@ -97,7 +97,16 @@ class CBFPlanner:
         held = np.repeat(u[:, None], n, axis=1)
         return bicycle_rollout(self.cfg, x, held)[:, 1:, :2]
 
-    def filter(self, x, goal, Y, C, present, Y0, M):
+    def filter(
+        self,
+        x: np.ndarray,
+        goal: np.ndarray,
+        Y: np.ndarray,
+        C: np.ndarray,
+        present: np.ndarray,
+        Y0: np.ndarray | None,
+        M: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(u f64[B, 2], slack f64[B], ok bool[B]) of one step: the nominal filtered by
         the barrier rows of the predictions Y f[B, n_r, N, 2] with radii C f[B, n_r]."""
         cfg = self.cfg
@@ -196,7 +205,7 @@ class CBFPlanner:
         u[:, 1] = np.clip(u[:, 1], a_lo, a_hi)
         return u, done
 
-    def plan(self, state, step: Step):
+    def plan(self, state: str, step: Step) -> tuple[np.ndarray, str, PlanReport]:
         cfg, B = self.cfg, step.B
         if state == Mode.OPEN:  # the filter forward on the model, on the predictions at t = 0
             x, us, slack, ok = step.x.copy(), [], np.zeros(B), np.ones(B, bool)

@@ -18,7 +18,7 @@ Needs CasADi (``pip install -e ".[bench]"``).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +27,9 @@ from cpjax.episodes.plant import PLANTS
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.sqp import initial_inputs
 from cpjax.types import STATUS_DTYPE, Mode, Status
+
+if TYPE_CHECKING:
+    from cpjax.planning.reference_ipopt import IpoptMPC
 
 
 class IpoptSolvers:
@@ -39,7 +42,7 @@ class IpoptSolvers:
         self.options = options
         self._mpcs: dict[tuple[int, int, int], Any] = {}
 
-    def get(self, M: int, n_r: int, N: int):
+    def get(self, M: int, n_r: int, N: int) -> IpoptMPC:
         from cpjax.planning.reference_ipopt import IpoptMPC
 
         key = (M, n_r, N)
@@ -111,7 +114,7 @@ class IpoptPlanner:
             SOLVERS[key] = IpoptSolvers(self.cfg, **opts)
         return SOLVERS[key]
 
-    def init(self, B: int, x0, goal, T: int, spec: PlanSpec) -> IpoptState:
+    def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> IpoptState:
         plant = PLANTS.get(self.cfg)
         guess_u = np.stack([initial_inputs(self.cfg, x0[b], goal[b], T) for b in range(B)])
         guess_x = list(plant.rollout(x0, guess_u))
@@ -164,8 +167,10 @@ class IpoptPlanner:
                 state.duals[b] = None
                 if M > 1:
                     state.pending.append(b)
-            u[b] = state.plans[b]
-            state.guess_u[b] = state.plans[b][1:]
+            plan = state.plans[b]
+            assert plan is not None  # set in both branches above
+            u[b] = plan
+            state.guess_u[b] = plan[1:]
         report = PlanReport(status, slack, fallback, iters, np.zeros(B, np.int64), secs)
         return (u if state.open_loop else u[:, 0]), state, report
 

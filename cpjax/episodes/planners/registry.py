@@ -8,7 +8,8 @@ import os
 import sys
 from typing import Any
 
-from cpjax.episodes.planners.base import FunctionPlanner, is_planner
+from cpjax.episodes.planners.base import FunctionPlanner, Planner, is_planner
+from cpjax.planning.backends import OSQPSettings
 from cpjax.planning.config import MPCConfig
 from cpjax.types import PLANNERS
 
@@ -16,7 +17,9 @@ from cpjax.types import PLANNERS
 BUILTIN = PLANNERS
 
 
-def as_planner(obj: Any, *, solver: str = "osqp", osqp=None, workers: int = 1):
+def as_planner(
+    obj: Any, *, solver: str = "osqp", osqp: OSQPSettings | None = None, workers: int = 1
+) -> Planner:
     """``obj`` as a planner: a planner as it is, an :class:`MPCConfig` as cpjax's SQP of
     it (with the QP ``solver``, ``osqp`` settings and ``workers`` threads), a plain
     function ``fn(step) -> u`` as a :class:`FunctionPlanner` (of the default robot)."""
@@ -39,7 +42,7 @@ def as_planner(obj: Any, *, solver: str = "osqp", osqp=None, workers: int = 1):
     raise TypeError(f"expected a planner (init and plan), an MPCConfig or a function; got {obj!r}.")
 
 
-def make_planner(name: str, cfg: MPCConfig, **options: Any):
+def make_planner(name: str, cfg: MPCConfig, **options: Any) -> Planner:
     """A planner of the robot ``cfg``: one of :data:`BUILTIN` (``options`` its
     keywords), or ``module:object`` where the object is a planner, a class taking
     ``cfg`` (and the options), or a function of the step (a :class:`FunctionPlanner`)."""

@@ -57,7 +57,12 @@ def _step(cfg: MPCConfig, x: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 
 def region_violation(
-    cfg: MPCConfig, xs: np.ndarray, Y: np.ndarray, present: np.ndarray, C: np.ndarray, Y0
+    cfg: MPCConfig,
+    xs: np.ndarray,
+    Y: np.ndarray,
+    present: np.ndarray,
+    C: np.ndarray,
+    Y0: np.ndarray,
 ) -> np.ndarray:
     """f64[B, K]: the largest region violation (m) of K rollouts xs f64[B, K, M+1, 4] of
     each of B episodes against their predictions Y f[B, n_r, N, 2], radii C f[B, n_r]
@@ -127,7 +132,9 @@ class SamplingPlanner:
         """Lattice candidates per episode (the shifted previous plan comes on top)."""
         return len(self.offsets) * len(self.fractions) * len(self.accels)
 
-    def init(self, B: int, x0, goal, T: int, spec: PlanSpec) -> SamplingState:
+    def init(
+        self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec
+    ) -> SamplingState:
         return SamplingState(None, spec.mode == Mode.OPEN)
 
     def lattice(self, x: np.ndarray, goal: np.ndarray, M: int) -> np.ndarray:
@@ -177,7 +184,9 @@ class SamplingPlanner:
             state = _step(cfg, state, u[..., k, :])
         return u
 
-    def plan(self, state: SamplingState, step: Step):
+    def plan(
+        self, state: SamplingState, step: Step
+    ) -> tuple[np.ndarray, SamplingState, PlanReport]:
         cfg, B, M = self.cfg, step.B, step.M
         cand = self.lattice(step.x, step.goal, M)
         if state.plans is not None and state.plans.shape[1] == M + 1:

@@ -87,7 +87,7 @@ class SQPPlanner:
     def safety(self) -> str:
         return self.cfg.safety
 
-    def init(self, B: int, x0, goal, T: int, spec: PlanSpec) -> SQPState:
+    def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> SQPState:
         if self.solver in ("piqp", "condensed") and self.workers <= 1:
             # PIQP takes no warm start, so the episodes' QPs (solved one after another)
             # share one backend: one workspace set up per step's QP shape; the condensed
@@ -147,7 +147,9 @@ class SQPPlanner:
                 state.qps[b] = None
                 fallback[b] = True
                 state.plans[b] = shifted if shifted is not None else braking(cfg, M, step.x[b, 3])
-            plans[b] = state.plans[b][:M]
+            plan = state.plans[b]
+            assert plan is not None  # set in both branches above
+            plans[b] = plan[:M]
         report = PlanReport(status, slack, fallback, iters, qp_iters, secs)
         state.x, state.last = np.array(step.x, np.float64), plans
         u = plans if open_loop else plans[:, 0]
@@ -157,7 +159,7 @@ class SQPPlanner:
         """f64[B, M, 2]: the positions x_{t+1..t+M|t} the last step's plans reach (their
         rollout on the bicycle the SQP plans with; a fallback's plan where the solve
         failed)."""
-        if state.last is None:
+        if state.last is None or state.x is None:
             raise ValueError("SQPPlanner.planned: no step has been planned yet.")
         return PLANTS.get(self.cfg).rollout(state.x, state.last)[:, 1:, :2]
 

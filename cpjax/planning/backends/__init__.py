@@ -12,7 +12,7 @@ from cpjax.planning.backends.qpsolvers import QPSolversBackend
 SOLVERS = ("osqp", "piqp", "condensed")
 
 
-def make_backend(solver: str, osqp: OSQPSettings | None = None, max_workspaces: int = 1):
+def make_backend(solver: str, osqp: OSQPSettings | None = None, max_workspaces: int = 1) -> Backend:
     """A fresh backend for one episode, keeping ``max_workspaces`` workspaces (a closed
     loop's pattern changes every step)."""
     if solver == "osqp":

@@ -25,7 +25,9 @@ import numpy as np
 
 from cpjax.planning.backends.base import QPResult, invalid
 from cpjax.planning.backends.piqp import PIQPBackend
+from cpjax.planning.qp.assemble import QPData
 from cpjax.planning.qp.condense import BIG, bad_values, condense, expand, index_of, stacked
+from cpjax.planning.qp.layout import QPStructure
 from cpjax.planning.timing import STEP_TIMES
 from cpjax.types import QPStatus
 
@@ -62,11 +64,21 @@ class CondensedBackend:
     def setups(self) -> int:
         return self.sparse.setups
 
-    def solve(self, st, data, warm_x=None, warm_y=None) -> QPResult:
+    def solve(
+        self,
+        st: QPStructure,
+        data: QPData,
+        warm_x: np.ndarray | None = None,
+        warm_y: np.ndarray | None = None,
+    ) -> QPResult:
         return self.solve_batch(st, [data], [warm_y])[0]
 
     def solve_batch(
-        self, st, datas: list, warm_ys: list | None = None, arrays: dict | None = None
+        self,
+        st: QPStructure,
+        datas: list,
+        warm_ys: list | None = None,
+        arrays: dict | None = None,
     ) -> list[QPResult]:
         """The QPs ``datas`` of structure ``st``, with optional sparse warm duals (one
         per QP, None for none); results in order. ``arrays``: the same values already
@@ -85,7 +97,9 @@ class CondensedBackend:
             if len(good) < b:
                 sd = {k: (None if v is None else v[good]) for k, v in sd.items()}
             self._solve_good(st, sd, datas, warm_ys, good, out, start)
-        return out
+        results = [r for r in out if r is not None]
+        assert len(results) == b, "every QP has a result"
+        return results
 
     def _solve_good(self, st, sd, datas, warm_ys, good, out, start) -> None:
         daqp = self._daqp

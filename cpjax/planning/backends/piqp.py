@@ -8,6 +8,7 @@ import functools
 import time
 
 import numpy as np
+import scipy.sparse as sp
 
 from cpjax.planning.backends.base import QPResult, Workspaces, checked, invalid, status_of
 from cpjax.planning.backends.osqp import OSQPBackend
@@ -24,7 +25,7 @@ class PIQPSettings:
 
 
 @functools.lru_cache(maxsize=256)
-def row_split(st: QPStructure):
+def row_split(st: QPStructure) -> list[tuple[sp.csc_matrix, np.ndarray]]:
     """A's rows as PIQP takes them: the dynamics equalities (A x = b), the region and goal
     inequalities (h_l ≤ G x ≤ h_u), and the bounds (native x_l ≤ x ≤ x_u). Returns the
     CSC templates of the first two with the COO entries that fill them."""
@@ -43,7 +44,9 @@ def row_split(st: QPStructure):
 PIQP_INF = 1e30  # PIQP's infinity: bounds beyond it are "no bound"
 
 
-def free_rows_off(G, h_l: np.ndarray, h_u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def free_rows_off(
+    G: sp.csc_matrix, h_l: np.ndarray, h_u: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Rows of h_l ≤ G x ≤ h_u with both bounds infinite (an absent agent's region, an
     infinite radius) turned off the way PIQP does it itself (the row of G zeroed in
     place, bounds −1 ≤ 0 ≤ 1), before PIQP sees them: PIQP would do the same but print
@@ -87,7 +90,13 @@ class PIQPBackend:
     def setups(self) -> int:
         return self.workspaces.setups
 
-    def solve(self, st, data: QPData, warm_x=None, warm_y=None) -> QPResult:
+    def solve(
+        self,
+        st: QPStructure,
+        data: QPData,
+        warm_x: np.ndarray | None = None,
+        warm_y: np.ndarray | None = None,
+    ) -> QPResult:
         piqp = self._piqp
         start = time.perf_counter()
         bad = invalid(data)

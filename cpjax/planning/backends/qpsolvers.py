@@ -9,6 +9,8 @@ import numpy as np
 import scipy.sparse as sp
 
 from cpjax.planning.backends.base import QPResult
+from cpjax.planning.qp.assemble import QPData
+from cpjax.planning.qp.layout import QPStructure
 from cpjax.types import QPStatus
 
 
@@ -18,7 +20,13 @@ class QPSolversBackend:
     def __init__(self, solver: str = "clarabel"):
         self.name = solver
 
-    def solve(self, st, data, warm_x=None, warm_y=None) -> QPResult:
+    def solve(
+        self,
+        st: QPStructure,
+        data: QPData,
+        warm_x: np.ndarray | None = None,
+        warm_y: np.ndarray | None = None,
+    ) -> QPResult:
         import qpsolvers
 
         start = time.perf_counter()

@@ -132,11 +132,11 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
     Y0 = np.stack(
         [np.full((N, 2), np.nan) if i.Y0 is None else np.asarray(i.Y0, np.float64) for i in inputs]
     )
-    curved = [k for k, i in enumerate(inputs) if i.blocks is not None]
+    curved = {k: i.blocks for k, i in enumerate(inputs) if i.blocks is not None}
     blocks = None
     if curved:
         blocks = np.zeros((len(inputs), st.M, 6, 6))
-        blocks[curved] = np.stack([inputs[k].blocks for k in curved])
+        blocks[list(curved)] = np.stack(list(curved.values()))
     arrays = assemble_arrays(
         cfg,
         st,
@@ -275,6 +275,7 @@ def assemble_arrays(
     const = np.zeros(b)
     curved = np.nonzero(have)[0]
     if len(curved):
+        assert blocks is not None, "curvature blocks flagged in `have` but none given"
         blk = blocks[curved]  # [k, M, 6, 6]
         zbar = np.concatenate([xs[curved, :-1], us[curved]], axis=2)  # (x_k, u_k) [k, M, 6]
         Bz = np.einsum("bkij,bkj->bki", blk, zbar)

@@ -282,7 +282,7 @@ def expand(
     cyv = np.where(ix.ineq_cy[used] >= 0, vals[:, np.maximum(ix.ineq_cy[used], 0)], 0.0)
     yi = y[:, ix.ineq_rows[used]]
     for dim, cv in ((0, cxv), (1, cyv)):
-        np.add.at(res[:, :, dim], (slice(None), k_i), cv * yi)
+        np.add.at(res[:, :, dim], (slice(None), k_i), cv * yi)  # type: ignore[arg-type]  # numpy's stubs refuse a tuple index to ufunc.at; numpy takes it
     res += y[:, bnd : bnd + nx].reshape(b, M, 4)
     lam = np.zeros((b, M, 4))
     lam[:, M - 1] = -res[:, M - 1]

@@ -36,10 +36,11 @@ from __future__ import annotations
 import dataclasses
 import functools
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import scipy.sparse as sp
+from numpy.typing import ArrayLike
 
 from cpjax.planning.config import MPCConfig
 
@@ -114,19 +115,19 @@ class QPStructure:
         """One identity row per variable (state box, input bounds ∩ trust region, s ≥ 0)."""
         return slice(self.rows_goal.stop, self.m)
 
-    def xi(self, k, d):
+    def xi(self, k: ArrayLike, d: ArrayLike) -> np.ndarray:
         """Variable index of state component d at step k = 1..M."""
         return 4 * (np.asarray(k) - 1) + d
 
-    def ui(self, k, e):
+    def ui(self, k: ArrayLike, e: ArrayLike) -> np.ndarray:
         """Variable index of input component e at step k = 0..M-1."""
         return self.n_x + 2 * np.asarray(k) + e
 
-    def si(self, k, j):
+    def si(self, k: ArrayLike, j: ArrayLike) -> np.ndarray:
         """Variable index of the slack of region row (k, j) (an interval's end)."""
         return self.n_x + self.n_u + (np.asarray(k) - 1) * self.N + j
 
-    def si_start(self, k, j):
+    def si_start(self, k: ArrayLike, j: ArrayLike) -> np.ndarray:
         """Variable index of the slack of a swept interval's start row (k, j)."""
         return self.si(k, j) + self.n_r * self.N
 
@@ -208,7 +209,7 @@ class QPStructure:
         return np.stack([np.maximum(self.stage_vars(k), 0) for k in range(self.M)])
 
     @cached_property
-    def P_pattern(self):
+    def P_pattern(self) -> tuple[sp.csc_matrix, np.ndarray, np.ndarray]:
         """Upper-triangular P pattern: the diagonal plus the per-stage (x_k, u_k) blocks.
 
         Returns (CSC template, index of each diagonal entry in its data, and for each
@@ -239,7 +240,7 @@ class QPStructure:
                         blocks[k, a, b] = pos[(int(v[a]), int(v[b]))]
         return tmpl, diag, blocks
 
-    def P_values(self, data) -> np.ndarray:
+    def P_values(self, data: Any) -> np.ndarray:  # a QPData (qp.assemble imports this)
         tmpl, diag, blocks = self.P_pattern
         vals = np.zeros(tmpl.nnz)
         np.add.at(vals, diag, data.P_diag)
@@ -248,7 +249,7 @@ class QPStructure:
             np.add.at(vals, blocks[m], np.asarray(data.P_blocks)[m])
         return vals
 
-    def P_csc(self, data) -> sp.csc_matrix:
+    def P_csc(self, data: Any) -> sp.csc_matrix:  # a QPData
         tmpl, _, _ = self.P_pattern
         out = tmpl.copy()
         out.data = self.P_values(data)

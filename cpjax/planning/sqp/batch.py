@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -44,7 +45,7 @@ from cpjax.planning.timing import STEP_TIMES, now
 from cpjax.types import QPStatus, Status
 
 
-def linearise(model, xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, ...]:
+def linearise(model: Callable[..., Any], xs: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, ...]:
     """(A, B, c, Hf) per stage, f64[b, M, ...], of nominals xs f64[b, M, 4], us f64[b, M, 2],
     in one jitted call over all b·M stages."""
     b, M = us.shape[:2]
@@ -93,7 +94,9 @@ def sqp_batch(
         )
         for i, s in zip(idx, sols, strict=True):
             out[i] = s
-    return out
+    done = [s for s in out if s is not None]
+    assert len(done) == b, "every problem has a Solution"
+    return done
 
 
 def _sqp_group(start, cfg, problems, preps, backends, rollout, model, cold) -> list[Solution]:

@@ -36,7 +36,7 @@ from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import feasible
 from cpjax.planning.qp.assemble import QPInputs
-from cpjax.planning.qp.layout import qp_structure, structure_for
+from cpjax.planning.qp.layout import QPStructure, qp_structure, structure_for
 from cpjax.planning.qp.shift import shift_qp
 from cpjax.planning.sqp.requests import (
     Evaluate,
@@ -186,8 +186,9 @@ def prepare_many(cfg: MPCConfig, problems: list[MPCProblem]) -> list[_Prepared |
         return [prepare(cfg, p) for p in problems]
     Y = np.where(present[..., None], Y, 0.0)
     radius = cfg.eps + cfg.L * C
-    infinite = (~np.isfinite(radius) & present.any(axis=2)).any(axis=1)
+    infinite = np.asarray((~np.isfinite(radius) & present.any(axis=2)).any(axis=1))
     radius = np.where(np.isfinite(radius), radius, 0.0)
+    us: list[np.ndarray] | np.ndarray
     if su is None:
         us = [initial_inputs(cfg, x0[i], goal[i], M) for i in range(len(problems))]
     else:
@@ -230,7 +231,15 @@ def _slack_model_bias(
     return float(out[0]) - merit_regions
 
 
-def slack_model_bias(st, A_vals, lo, q, xs, us, dead: float) -> np.ndarray:
+def slack_model_bias(
+    st: QPStructure,
+    A_vals: np.ndarray,
+    lo: np.ndarray,
+    q: np.ndarray,
+    xs: np.ndarray,
+    us: np.ndarray,
+    dead: float,
+) -> np.ndarray:
     """The model's region term f64[b] at iterates xs f64[b, M+1, 4], us f64[b, M, 2] of b
     QPs of the swept structure ``st`` (A's values, lower bounds and linear costs f64[b, ·]):
     Σ price · max(lo − A z − dead, 0) over the region rows."""
@@ -242,7 +251,7 @@ def slack_model_bias(st, A_vals, lo, q, xs, us, dead: float) -> np.ndarray:
     R = st.rows_regions
     sel = (r >= R.start) & (r < R.stop)
     Az = np.zeros((b, R.stop - R.start))
-    np.add.at(Az, (slice(None), r[sel] - R.start), A_vals[:, sel] * z[:, c[sel]])
+    np.add.at(Az, (slice(None), r[sel] - R.start), A_vals[:, sel] * z[:, c[sel]])  # type: ignore[arg-type]  # numpy's stubs refuse a tuple index to ufunc.at; numpy takes it
     miss = np.maximum(lo[:, R] - Az - dead, 0.0)  # the merit's dead zone, as there
     prices = q[:, st.n_x + st.n_u : st.n_x + st.n_u + st.n_s]
     return np.sum(prices * miss, axis=1)
@@ -468,7 +477,7 @@ def _iteration(ctx: _Context, s: _Iterate) -> Generator[Request, Any, _Loop | So
         if need > s.mu_goal:
             s.mu_goal = need
             s.J, s.reg, s.gv, s.merit = ctx.merit_of(s.mu_goal, s.xs, s.us, s.reg, s.gv)
-    u_new, predicted = _predicted_decrease(ctx, s, res.x, data, use_blocks)
+    u_new, predicted = _predicted_decrease(ctx, s, res.x, data, s.blocks if use_blocks else None)
     if predicted <= cfg.tol_merit * max(1.0, abs(s.J)):
         if feasible(cfg, s.reg, s.gv):
             s.converged = True  # the linearisation sees no more descent: stationary
@@ -508,10 +517,10 @@ def _qp_failed(ctx: _Context, s: _Iterate, status: QPStatus) -> _Loop | Solution
 
 
 def _predicted_decrease(
-    ctx: _Context, s: _Iterate, z: np.ndarray, data: Any, use_blocks: bool
+    ctx: _Context, s: _Iterate, z: np.ndarray, data: Any, blocks: np.ndarray | None
 ) -> tuple[np.ndarray, float]:
-    """The QP solution z's inputs f64[M, 2] and the merit decrease the QP's model
-    predicts for them (proximal term excluded)."""
+    """The QP solution z's inputs f64[M, 2] and the merit decrease the QP's model (with
+    the curvature ``blocks`` the QP had) predicts for them (proximal term excluded)."""
     cfg, st, M, w_p, us = ctx.cfg, ctx.st, ctx.pr.M, ctx.w_p, s.us
     u_new = np.clip(z[st.n_x : st.n_x + st.n_u].reshape(M, 2), -cfg.input_scale, cfg.input_scale)
     prox = float(np.sum(w_p * (u_new - us) ** 2))
@@ -521,8 +530,8 @@ def _predicted_decrease(
     zk[:, 4:] = z[stage_idx[:, 4:]]
     zk[1:, :4] = z[stage_idx[1:, :4]]
     quad = 0.5 * float(np.sum(data.P_diag * z * z))
-    if use_blocks:
-        quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, s.blocks, zk))
+    if blocks is not None:
+        quad += 0.5 * float(np.einsum("ki,kij,kj->", zk, blocks, zk))
     model = quad + float(data.q @ z) + ctx.const + data.const
     model += float(np.sum(w_p * us**2)) - prox  # undo the prox terms in P and q
     # the model's own region penalty at the current point replaces the merit's: the
@@ -613,7 +622,9 @@ def _solution(ctx: _Context, s: _Iterate) -> Solution:
         status = Status.RTI
     else:
         status = Status.MAX_ITER
-    qp = QPWarmStart(ctx.st, s.warm_x, s.warm_y, s.trust) if s.warm_x is not None else None
+    qp = None  # a backend without duals hands on no warm start (shift_qp needs them)
+    if s.warm_x is not None and s.warm_y is not None:
+        qp = QPWarmStart(ctx.st, s.warm_x, s.warm_y, s.trust)
     elapsed = time.perf_counter() - ctx.start
     return Solution(status, s.us, s.xs, s.it, s.qp_it, slack, s.J, elapsed, s.qp_time, qp)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -31,7 +32,9 @@ from cpjax.planning.timing import STEP_TIMES, now
 from cpjax.types import USABLE
 
 
-def batched_rollouts(rollout, reqs: list[Rollout]) -> list[np.ndarray]:
+def batched_rollouts(
+    rollout: Callable[..., Any], reqs: Sequence[Rollout | Evaluate]
+) -> list[np.ndarray]:
     """All rollout requests in one call (:func:`~cpjax.planning.sqp.model.rollouts`),
     their inputs zero-padded to a common length."""
     M = max(len(r.us) for r in reqs)
@@ -42,7 +45,7 @@ def batched_rollouts(rollout, reqs: list[Rollout]) -> list[np.ndarray]:
     return [xs[i, : len(r.us) + 1] for i, r in enumerate(reqs)]
 
 
-def batched_evaluations(rollout, reqs: list[Evaluate]) -> list[tuple]:
+def batched_evaluations(rollout: Callable[..., Any], reqs: list[Evaluate]) -> list[tuple]:
     """All evaluation requests of a round: the rollouts in one call
     (:func:`batched_rollouts`), then the violations of every group of requests whose
     scenes share a key in one vectorised call (:func:`~cpjax.planning.feasibility.
@@ -67,11 +70,11 @@ def batched_evaluations(rollout, reqs: list[Evaluate]) -> list[tuple]:
             Y0,
         )
         for k, i in enumerate(idx):
-            out[i] = (xs_all[i], reg[k], float(gv[k]))
+            out[i] = (xs_all[i], reg[k], float(np.asarray(gv)[k]))
     return out
 
 
-def batched_models(model, reqs: list[Linearise]) -> list[list[np.ndarray]]:
+def batched_models(model: Callable[..., Any], reqs: list[Linearise]) -> list[list[np.ndarray]]:
     """All linearisation requests in one call: the stages of every problem stacked on
     one axis (the model is per stage)."""
     sizes = [len(r.us) for r in reqs]
@@ -189,6 +192,7 @@ def solve_mpc_batch(
         for i, req in pending.items():
             groups.setdefault(type(req), []).append(i)
         answers: dict[int, Any] = {}
+        outs: list[Any]
         for kind, idx in groups.items():
             t = now()
             if kind is Evaluate:
@@ -210,7 +214,9 @@ def solve_mpc_batch(
         for i, out in answers.items():
             advance(i, out)
     share = (time.perf_counter() - start) / max(1, len(gens))
-    return [dataclasses.replace(s, time_s=share) for s in results]
+    done = [s for s in results if s is not None]
+    assert len(done) == len(gens), "every SQP returned a Solution"
+    return [dataclasses.replace(s, time_s=share) for s in done]
 
 
 #: radii (m) of the virtual disc at the midpoint of start and goal that the detour seeds

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -66,7 +69,7 @@ def pad0(a: np.ndarray, n: int) -> np.ndarray:
     return a if len(a) == n else np.concatenate([a, np.repeat(a[:1], n - len(a), 0)])
 
 
-def rollouts(rollout, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
+def rollouts(rollout: Callable[..., Any], x0: np.ndarray, us: np.ndarray) -> np.ndarray:
     """States f64[b, M+1, 4] of inputs us f64[b, M, 2] from x0 f64[b, 4] in one jitted
     call: inputs padded with zeros to at least :data:`MIN_ROLLOUT_STEPS` steps (extra steps
     do not change the earlier states), so a closed loop's shrinking horizons share one
@@ -80,7 +83,7 @@ def rollouts(rollout, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
     return xs[:b, : M + 1]
 
 
-def linearise_stages(model, xs: np.ndarray, us: np.ndarray) -> list[np.ndarray]:
+def linearise_stages(model: Callable[..., Any], xs: np.ndarray, us: np.ndarray) -> list[np.ndarray]:
     """The model (A, B, c, Hf) f64[n, ...] of n stages xs f64[n, 4], us f64[n, 2] in one
     jitted call, padded to a bucket."""
     n = len(xs)

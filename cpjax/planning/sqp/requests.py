@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.planning.backends.base import QPResult
 from cpjax.planning.qp.assemble import QPData, QPInputs
 from cpjax.planning.qp.layout import QPStructure
 from cpjax.types import Status
@@ -131,7 +132,7 @@ class SolveQP:
     warm_x: np.ndarray | None
     warm_y: np.ndarray | None
 
-    def run(self, data: QPData):
+    def run(self, data: QPData) -> tuple[QPResult, QPData]:
         return self.backend.solve(self.structure, data, self.warm_x, self.warm_y), data
 
 
