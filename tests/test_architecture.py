@@ -262,3 +262,76 @@ def test_the_line_counter_counts_from_def_to_the_last_line():
     assert _function_lines(ast.parse(src)) == {"f": 6}  # a method is not top-level
     long = "def g():\n" + "    x = 1\n" * MAX_LINES
     assert _function_lines(ast.parse(long))["g"] == MAX_LINES + 1  # would fail the test
+
+
+def _public_module(path: Path) -> bool:
+    """A module whose dotted name has no private part (``__init__`` counts as public)."""
+    parts = path.relative_to(PKG.parent).with_suffix("").parts
+    return not any(p.startswith("_") and p != "__init__" for p in parts)
+
+
+def _missing_annotations(tree) -> list[str]:
+    """``name: what`` for every public function and public method of a public class
+    (top level) lacking an annotation: a parameter (self and cls aside, as the first of
+    a method that is not a staticmethod), ``*args``/``**kwargs``, or the return."""
+    out = []
+
+    def check(fn, label, method):
+        a = fn.args
+        params = [*a.posonlyargs, *a.args, *a.kwonlyargs]
+        static = any(isinstance(d, ast.Name) and d.id == "staticmethod" for d in fn.decorator_list)
+        if method and not static and params and params[0].arg in ("self", "cls"):
+            params = params[1:]
+        miss = [p.arg for p in params if p.annotation is None]
+        miss += ["*" + v.arg for v in (a.vararg, a.kwarg) if v is not None and v.annotation is None]
+        miss += ["return"] if fn.returns is None else []
+        if miss:
+            out.append(f"{label} (line {fn.lineno}): {', '.join(miss)}")
+
+    functions = (ast.FunctionDef, ast.AsyncFunctionDef)
+    for node in tree.body:
+        if isinstance(node, functions) and not node.name.startswith("_"):
+            check(node, node.name, False)
+        elif isinstance(node, ast.ClassDef) and not node.name.startswith("_"):
+            for m in node.body:
+                if isinstance(m, functions) and not m.name.startswith("_"):
+                    check(m, f"{node.name}.{m.name}", True)
+    return out
+
+
+@pytest.mark.parametrize(
+    "name,path", [(n, p) for n, p in _modules() if _public_module(p)], ids=lambda v: str(v)
+)
+def test_public_functions_are_fully_annotated(name, path):
+    missing = _missing_annotations(ast.parse(path.read_text()))
+    assert not missing, f"{name}: public functions lack annotations: " + "; ".join(missing)
+
+
+def test_the_annotation_check_finds_what_is_missing():
+    src = (
+        "def f(a, b: int) -> None: ...\n"
+        "def g(x: int, *args, **kw: int): ...\n"
+        "def _private(a): ...\n"
+        "def ok(a: int, *, b: str = '') -> int: ...\n"
+        "class C:\n"
+        "    def m(self, v) -> int: ...\n"
+        "    @classmethod\n"
+        "    def k(cls) -> None: ...\n"
+        "    @staticmethod\n"
+        "    def s(self) -> None: ...\n"
+        "    @property\n"
+        "    def p(self): ...\n"
+        "    def _hidden(self, v): ...\n"
+        "class _Private:\n"
+        "    def m(self, v): ...\n"
+    )
+    assert _missing_annotations(ast.parse(src)) == [
+        "f (line 1): a",
+        "g (line 2): *args, return",
+        "C.m (line 6): v",
+        "C.s (line 10): self",
+        "C.p (line 12): return",
+    ]
+    assert _public_module(PKG / "episodes" / "runner.py")
+    assert _public_module(PKG / "episodes" / "__init__.py")
+    assert not _public_module(PKG / "_version.py")

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.coverage import coverage_from_scores
+from cpjax.conformal.coverage import CoverageReport, coverage_from_scores
 from cpjax.conformal.table import RegionTable, planned_cells, regions_used  # noqa: F401
 from cpjax.episodes.result import SLACK_TOL, BatchResult
 from cpjax.episodes.safety import RateCheck, SafetyVerdict, Verdict, safety_verdict
@@ -213,7 +213,7 @@ def _check_table(result: BatchResult, table: RegionTable) -> None:
         )
 
 
-def coverage_of_used(result: BatchResult, table: RegionTable):
+def coverage_of_used(result: BatchResult, table: RegionTable) -> CoverageReport:
     """The coverage report of the radii the episodes planned with: the table's
     (:func:`~cpjax.conformal.coverage.coverage_from_scores`) for the fixed table, else
     the same events of ``result.covered`` (scores against ``C_used``) with no theorem's

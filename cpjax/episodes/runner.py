@@ -454,7 +454,6 @@ def run_in_process(
             )
         agents: ReplayedAgents | ReactiveAgents = ReplayedAgents(episodes, predictions, table.H)
     else:
-        assert predictor is not None  # reactive agents are predicted every step
         agents = ReactiveAgents(predictor, episodes, T, table.H, reactive)
     spec = PlanSpec(mode, T, H, N, float(planner.cfg.dt))
     drive = open_loop_driver if mode == Mode.OPEN else closed_loop_driver

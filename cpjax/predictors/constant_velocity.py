@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 
@@ -38,7 +40,9 @@ class ConstantVelocity(Predictor):
 
     name = "constant_velocity"
 
-    def predict(self, params, pos, valid, t, horizon):
+    def predict(
+        self, params: Any, pos: jax.Array, valid: jax.Array, t: jax.Array, horizon: int
+    ) -> jax.Array:
         t = jnp.asarray(t)
         prev_t = jnp.maximum(t - 1, 0)
         last, prev = pos[t], pos[prev_t]
@@ -46,12 +50,23 @@ class ConstantVelocity(Predictor):
         vel = jnp.where(ok[:, None], last - prev, 0.0)
         return _extrapolate(last[None], vel[None], horizon)[0]
 
-    def sweep(self, params, pos, valid, t0, T, horizon):
+    def sweep(
+        self, params: Any, pos: jax.Array, valid: jax.Array, t0: int, T: int, horizon: int
+    ) -> jax.Array:
         if t0 < 1:
             return super().sweep(params, pos, valid, t0, T, horizon)
         return _cv_sweep(pos, valid, t0, T, horizon)
 
-    def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
+    def sweep_batch(
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
+    ) -> jax.Array:
         if t0 < 1:
             return super().sweep_batch(params, pos, valid, t0, T, horizon, limit)
         return _cv_sweep(pos, valid, t0, T, horizon)

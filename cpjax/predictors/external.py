@@ -25,6 +25,9 @@ Rules of the alignment:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -137,7 +140,7 @@ class ExternalForecasts(Predictor):
         return self.pred.shape[0]
 
     @property
-    def params(self):
+    def params(self) -> tuple[jax.Array, jax.Array, jax.Array]:
         cached = self.__dict__.get("_params")
         if cached is None:  # batch-last, as the sweeps' recordings
             cached = (
@@ -148,7 +151,7 @@ class ExternalForecasts(Predictor):
             self.__dict__["_params"] = cached
         return cached
 
-    def subset(self, index) -> ExternalForecasts:
+    def subset(self, index: Sequence[int] | np.ndarray) -> ExternalForecasts:
         """The alignment of runs ``index`` (e.g. ``[k]`` for :meth:`predict`)."""
         i = np.atleast_1d(np.arange(self.num_runs)[index])
         return ExternalForecasts(self.pred[i], self.has_forecast[i], self.anchor[i], self.source)
@@ -168,13 +171,24 @@ class ExternalForecasts(Predictor):
                 "(ExternalForecasts.for_episodes(forecasts, episodes)), or subset([k]) for one."
             )
 
-    def predict(self, params, pos, valid, t, horizon):
+    def predict(
+        self, params: Any, pos: jax.Array, valid: jax.Array, t: jax.Array, horizon: int
+    ) -> jax.Array:
         self._check_horizon(horizon)
         self._check_runs(1)
         pred, has, anchor = (p[..., 0] for p in params)
         return _serve(pred, has, anchor, pos, valid, jnp.asarray(t), horizon)
 
-    def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
+    def sweep_batch(
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
+    ) -> jax.Array:
         self._check_horizon(horizon)
         self._check_runs(pos.shape[-1])
 
@@ -185,7 +199,9 @@ class ExternalForecasts(Predictor):
         pred, has, anchor = params
         return jax.vmap(one, in_axes=-1, out_axes=-1)(pred, has, anchor, pos, valid)
 
-    def sweep(self, params, pos, valid, t0, T, horizon):
+    def sweep(
+        self, params: Any, pos: jax.Array, valid: jax.Array, t0: int, T: int, horizon: int
+    ) -> jax.Array:
         self._check_horizon(horizon)
         self._check_runs(1)
         pred, has, anchor = (p[..., 0] for p in params)

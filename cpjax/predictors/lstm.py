@@ -133,7 +133,7 @@ class RecurrentCore(nn.Module):
         return new_carry, out
 
 
-def zero_carry(cfg: LSTMConfig, N: int):
+def zero_carry(cfg: LSTMConfig, N: int) -> tuple[jax.Array, jax.Array]:
     z = jnp.zeros((N, cfg.hidden), jnp.float32)
     return (z, z)
 
@@ -156,11 +156,11 @@ class LSTMPredictor(Predictor):
         self.checkpoint_meta: dict[str, Any] = {}
 
     @property
-    def params(self):
+    def params(self) -> Any:
         return self._params
 
     @staticmethod
-    def init_params(config: LSTMConfig, key: jax.Array, num_agents: int = 3):
+    def init_params(config: LSTMConfig, key: jax.Array, num_agents: int = 3) -> Any:
         core = RecurrentCore(config)
         N = num_agents
         return core.init(
@@ -171,7 +171,9 @@ class LSTMPredictor(Predictor):
         return {"name": self.name, **self.cfg.to_dict()}
 
     # --- pure pieces ---------------------------------------------------------------------
-    def encode(self, params, pos, valid, upto=None):
+    def encode(
+        self, params: Any, pos: jax.Array, valid: jax.Array, upto: jax.Array | None = None
+    ) -> Any:
         """Run the core along a recording from step 0 (whose increment is 0).
 
         Args:
@@ -202,7 +204,15 @@ class LSTMPredictor(Predictor):
         last, (carries, outs) = jax.lax.scan(step, init, (inc, pos, valid, steps))
         return (carries, outs) if upto is None else last
 
-    def rollout(self, params, carry, out, pos, present, horizon: int):
+    def rollout(
+        self,
+        params: Any,
+        carry: tuple[jax.Array, jax.Array],
+        out: jax.Array,
+        pos: jax.Array,
+        present: jax.Array,
+        horizon: int,
+    ) -> jax.Array:
         """Recursive H-step prediction from one state.
 
         Args:
@@ -228,12 +238,23 @@ class LSTMPredictor(Predictor):
         return jnp.concatenate([p1[None], rest])
 
     # --- the predictor protocol ----------------------------------------------------------
-    def predict(self, params, pos, valid, t, horizon):
+    def predict(
+        self, params: Any, pos: jax.Array, valid: jax.Array, t: jax.Array, horizon: int
+    ) -> jax.Array:
         t = jnp.asarray(t)
         carry, out = self.encode(params, pos, valid, upto=t)
         return self.rollout(params, carry, out, pos[t], valid[t], horizon)
 
-    def sweep(self, params, pos, valid, t0, T, horizon, limit=None):
+    def sweep(
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
+    ) -> jax.Array:
         """Encode once, then branch a rollout from every t (see the protocol).
 
         ``limit``: optional static length of the real recording; predictions of steps
@@ -281,7 +302,16 @@ class LSTMPredictor(Predictor):
         rest = flat[jnp.asarray(sched.cell)]  # [T, H - 1, N, 2]; undefined cells -> 0
         return jnp.concatenate([p1[:, None], rest], axis=1)
 
-    def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
+    def sweep_batch(
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
+    ) -> jax.Array:
         # The recurrent kernel wants recordings on a leading axis; chunks of recordings
         # (lax.map) sized so one step's gate tensors (about ROWS rows) stay in cache.
         p = jnp.moveaxis(pos, -1, 0)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -73,7 +74,15 @@ def increment_scale(traj: Trajectories) -> float:
     return s
 
 
-def episode_loss(pred: LSTMPredictor, params, pos, valid, key, tcfg: TrainConfig, a_min=1):
+def episode_loss(
+    pred: LSTMPredictor,
+    params: Any,
+    pos: jax.Array,
+    valid: jax.Array,
+    key: jax.Array,
+    tcfg: TrainConfig,
+    a_min: int = 1,
+) -> jax.Array:
     """Loss of one recording. pos f32[S + Hr, N, 2] (padded with invalid steps); rollout
     branches start at random steps in [a_min, S-2]."""
     Hr = tcfg.rollout_horizon

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -117,7 +118,9 @@ class CircleCrossingConfig:
 # --- scene initialisation (host, seeded numpy) -------------------------------------------
 
 
-def sample_scene(rng: np.random.Generator, cfg: CircleCrossingConfig, max_tries: int = 10_000):
+def sample_scene(
+    rng: np.random.Generator, cfg: CircleCrossingConfig, max_tries: int = 10_000
+) -> tuple[np.ndarray, np.ndarray]:
     """Starts and goals f64[N, 2] of one scene, by TrajNet++'s rejection sampling."""
     starts: list[np.ndarray] = []
     goals: list[np.ndarray] = []
@@ -147,7 +150,7 @@ def sample_scene(rng: np.random.Generator, cfg: CircleCrossingConfig, max_tries:
 # --- simulation of one episode (jittable) ------------------------------------------------
 
 
-def preferred_velocity(pos, goal, cfg: CircleCrossingConfig):
+def preferred_velocity(pos: jax.Array, goal: jax.Array, cfg: CircleCrossingConfig) -> jax.Array:
     """f32[N, 2]: toward the goal, speed min(pref_speed, distance); zero inside the goal
     range."""
     v = goal - pos
@@ -156,7 +159,7 @@ def preferred_velocity(pos, goal, cfg: CircleCrossingConfig):
     return jnp.where(d < cfg.goal_range, 0.0, v)
 
 
-def init_state(start, goal, cfg: CircleCrossingConfig) -> dict:
+def init_state(start: jax.Array, goal: jax.Array, cfg: CircleCrossingConfig) -> dict:
     """The simulation state of one scene at rest (a pytree of arrays).
 
     Args:
@@ -260,7 +263,7 @@ def finalize(state: dict) -> dict:
     }
 
 
-def simulate_episode(start, goal, cfg: CircleCrossingConfig) -> dict:
+def simulate_episode(start: jax.Array, goal: jax.Array, cfg: CircleCrossingConfig) -> dict:
     """Simulate one scene from rest to the end (see :func:`finalize` for the outputs)."""
     out = jax.lax.while_loop(
         lambda c: running(c, cfg), lambda c: advance(c, cfg), init_state(start, goal, cfg)
@@ -277,12 +280,12 @@ def _cached(key, build):
     return _FNS[key]
 
 
-def episode_simulator(cfg: CircleCrossingConfig):
+def episode_simulator(cfg: CircleCrossingConfig) -> Callable[..., Any]:
     """The jitted simulator of a single scene (the unbatched baseline)."""
     return _cached(("episode", cfg), lambda: jax.jit(lambda s, g: simulate_episode(s, g, cfg)))
 
 
-def batch_simulator(cfg: CircleCrossingConfig):
+def batch_simulator(cfg: CircleCrossingConfig) -> Callable[..., Any]:
     """The jitted simulator of a batch of scenes f32[B, N, 2], each run to its end (the
     batch runs until its slowest scene ends)."""
     return _cached(

@@ -120,7 +120,9 @@ def _sample_point(rng, areas):
     return np.array([rng.uniform(a[0], a[1]), rng.uniform(a[2], a[3])])
 
 
-def sample_scene(rng: np.random.Generator, cfg: IntersectionConfig):
+def sample_scene(
+    rng: np.random.Generator, cfg: IntersectionConfig
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Starts f64[N, 2], goals f64[N, 2] and preferred speeds f64[N] of one scene."""
     areas = cfg.areas()
     starts: list[np.ndarray] = []

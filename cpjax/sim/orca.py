@@ -20,6 +20,7 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
+from jax.typing import ArrayLike
 
 from cpjax.validate import check_int, check_real
 
@@ -79,7 +80,15 @@ def _normalize(v: jax.Array) -> jax.Array:
 # side of line i is det(direction_i, point_i - v) <= 0 (left of the direction).
 
 
-def linear_program1(point, direction, active, line_no, radius, opt, direction_opt):
+def linear_program1(
+    point: jax.Array,
+    direction: jax.Array,
+    active: jax.Array,
+    line_no: ArrayLike,
+    radius: ArrayLike,
+    opt: jax.Array,
+    direction_opt: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
     """Best point on line ``line_no`` subject to the lines before it and the disc.
 
     Returns ``(ok bool[], result f32[2])``, RVO2's ``linearProgram1``.
@@ -108,7 +117,14 @@ def linear_program1(point, direction, active, line_no, radius, opt, direction_op
     return ok, result
 
 
-def linear_program2(point, direction, active, radius, opt, direction_opt):
+def linear_program2(
+    point: jax.Array,
+    direction: jax.Array,
+    active: jax.Array,
+    radius: ArrayLike,
+    opt: jax.Array,
+    direction_opt: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
     """Incremental 2-D LP (RVO2's ``linearProgram2``).
 
     Returns ``(fail i32[], result f32[2])``: ``fail`` is the index of the first line that
@@ -130,7 +146,14 @@ def linear_program2(point, direction, active, radius, opt, direction_opt):
     return _loop(M, body, (jnp.int32(M), init))
 
 
-def linear_program3(point, direction, active, begin_line, radius, result):
+def linear_program3(
+    point: jax.Array,
+    direction: jax.Array,
+    active: jax.Array,
+    begin_line: ArrayLike,
+    radius: ArrayLike,
+    result: jax.Array,
+) -> jax.Array:
     """Fallback when the 2-D LP is infeasible (RVO2's ``linearProgram3``, no obstacle
     lines): minimise the largest penetration of the remaining half-planes."""
     M = point.shape[0]
@@ -158,7 +181,9 @@ def linear_program3(point, direction, active, begin_line, radius, result):
     return result
 
 
-def solve_velocity(point, direction, active, radius, pref):
+def solve_velocity(
+    point: jax.Array, direction: jax.Array, active: jax.Array, radius: ArrayLike, pref: jax.Array
+) -> jax.Array:
     """The permitted velocity closest to ``pref``: LP2, then LP3 if it failed."""
     M = point.shape[0]
     fail, result = linear_program2(point, direction, active, radius, pref, False)
@@ -169,7 +194,16 @@ def solve_velocity(point, direction, active, radius, pref):
 # --- ORCA lines and one simulation step --------------------------------------------------
 
 
-def orca_lines(pos_a, vel_a, pos_b, vel_b, radius_a, radius_b, tau, time_step):
+def orca_lines(
+    pos_a: jax.Array,
+    vel_a: jax.Array,
+    pos_b: jax.Array,
+    vel_b: jax.Array,
+    radius_a: ArrayLike,
+    radius_b: ArrayLike,
+    tau: ArrayLike,
+    time_step: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
     """ORCA half-planes of agent a induced by neighbours b (RVO2's agent lines).
 
     Args:
@@ -214,7 +248,9 @@ def orca_lines(pos_a, vel_a, pos_b, vel_b, radius_a, radius_b, tau, time_step):
     return vel_a + 0.5 * u, direction
 
 
-def neighbors(pos, present, a, neighbor_dist, max_neighbors):
+def neighbors(
+    pos: jax.Array, present: jax.Array, a: ArrayLike, neighbor_dist: ArrayLike, max_neighbors: int
+) -> tuple[jax.Array, jax.Array]:
     """Indices i32[M] of agent a's nearest neighbours within range, nearest first, and
     their mask bool[M] (M = min(max_neighbors, N-1)), as RVO2's kd-tree query gives."""
     N = pos.shape[0]
@@ -226,7 +262,15 @@ def neighbors(pos, present, a, neighbor_dist, max_neighbors):
     return order, eligible[order]
 
 
-def new_velocity(a, pos, vel, pref, present, radius, params: OrcaParams):
+def new_velocity(
+    a: ArrayLike,
+    pos: jax.Array,
+    vel: jax.Array,
+    pref: jax.Array,
+    present: jax.Array,
+    radius: jax.Array,
+    params: OrcaParams,
+) -> jax.Array:
     """Agent a's ORCA velocity f32[2] (RVO2 ``computeNewVelocity``, agents only)."""
     idx, active = neighbors(pos, present, a, params.neighbor_dist, params.max_neighbors)
     if idx.shape[0] == 0:  # a lone agent: the preferred velocity clipped to max speed
@@ -245,7 +289,14 @@ def new_velocity(a, pos, vel, pref, present, radius, params: OrcaParams):
     return solve_velocity(point, direction, active, params.max_speed, pref[a])
 
 
-def orca_step(pos, vel, pref, present, radius, params: OrcaParams):
+def orca_step(
+    pos: jax.Array,
+    vel: jax.Array,
+    pref: jax.Array,
+    present: jax.Array,
+    radius: jax.Array,
+    params: OrcaParams,
+) -> tuple[jax.Array, jax.Array]:
     """One synchronous ORCA step for one episode.
 
     Args:

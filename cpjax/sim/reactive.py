@@ -31,6 +31,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.typing import ArrayLike
 
 from cpjax.bodies import ROBOT_RADIUS
 from cpjax.data.trajectories import Trajectories
@@ -135,7 +136,16 @@ def scenes_at_start(traj: Trajectories, sim: CircleCrossingConfig) -> tuple[Scen
     return Scenes(np.asarray(pos), np.asarray(vel), goal), np.asarray(hist)
 
 
-def step_period(pos, vel, goal, robot0, robot1, sim: CircleCrossingConfig, robot_radius, visible):
+def step_period(
+    pos: jax.Array,
+    vel: jax.Array,
+    goal: jax.Array,
+    robot0: jax.Array,
+    robot1: jax.Array,
+    sim: CircleCrossingConfig,
+    robot_radius: ArrayLike,
+    visible: ArrayLike,
+) -> tuple[jax.Array, jax.Array]:
     """One sample period of one scene's pedestrians with the robot among them.
 
     Args:

@@ -26,6 +26,7 @@ written from all cells at the end.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -239,7 +240,14 @@ class AdaptiveStudy(Scenario1Study):
         return Report(doc, {"table.md": text})
 
 
-def markdown(cfg: AdaptiveConfig, cells, pinfo, wall: float, computed: int, paired=()) -> str:
+def markdown(
+    cfg: AdaptiveConfig,
+    cells: list[dict[str, Any]],
+    pinfo: dict[str, Any],
+    wall: float,
+    computed: int,
+    paired: Sequence[dict[str, Any]] = (),
+) -> str:
     from cpjax.episodes.metrics import fmt_rate, legend_md, reason_line
 
     b = cfg.base

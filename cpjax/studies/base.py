@@ -120,7 +120,7 @@ class Context:
     progress: bool
     executor: Any = None  # where the episodes run (None: the config's processes)
 
-    def lap(self, name: str):
+    def lap(self, name: str) -> contextlib.AbstractContextManager[None]:
         """Time a stage (``with ctx.lap("closed_loop"): ...``)."""
         return self.laps(name)
 

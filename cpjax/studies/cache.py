@@ -58,7 +58,9 @@ class StudyCache:
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
 
-    def orca(self, num: int, seed: int, cfg=None, progress: bool = True):
+    def orca(
+        self, num: int, seed: int, cfg: Any = None, progress: bool = True
+    ) -> tuple[Trajectories, dict[str, Any]]:
         """Scenario-1 recordings (:func:`~cpjax.sim.circle_crossing.generate_circle_crossing`),
         simulated once and kept as ``orca_<num>_<seed>_<config hash>.npz``.
 

@@ -56,7 +56,7 @@ class PlannerConfig:
                 f"{self.name!r}."
             )
 
-    def build(self, mpc: MPCConfig):
+    def build(self, mpc: MPCConfig) -> Any:  # the MPCConfig (the SQP) or a Planner
         """The planner for ``mpc``: the MPCConfig itself for the SQP (the runner's
         default, with the study's solver and threads), else the named planner."""
         if self.name == "sqp":

@@ -42,8 +42,9 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.conformal.table import RegionTable
 from cpjax.studies.base import Calibration, Context, Prepared, Report, Study
-from cpjax.studies.cache import cache_key
+from cpjax.studies.cache import PredictorSpec, cache_key
 from cpjax.studies.config import CrowdsConfig
 
 __all__ = ["CrowdsConfig", "CrowdsStudy", "paired_runs", "scene_seed"]
@@ -73,7 +74,7 @@ class CrowdCalibration(Calibration):
     sources: dict[str, dict[str, int]] = dataclasses.field(default_factory=dict)
     joint: dict[str, Any] = dataclasses.field(default_factory=dict)
 
-    def table_for(self, scene: str, policy: str):
+    def table_for(self, scene: str, policy: str) -> RegionTable:
         """The table a policy's cell of ``scene`` plans from and is judged against: the
         joint table for "joint", else the Bonferroni table."""
         return self.joint[scene] if policy == "joint" else self.tables[scene]
@@ -87,7 +88,7 @@ class CrowdCells:
     computed: int
 
 
-def joint_regions(R: np.ndarray, delta: float, seed: int):
+def joint_regions(R: np.ndarray, delta: float, seed: int) -> RegionTable:
     """The joint table over every (t, κ) cell at ``delta`` of the calibration scores
     R f[K, T, H]: LP-optimised normalisers fitted on a seeded half of the runs, the
     quantile of the normalised maxima on the other half (:func:`joint_table`)."""
@@ -145,10 +146,12 @@ class CrowdsStudy(Study):
             tracks[s] = scene_tracks(fcs[s])
         return CrowdData(fcs, tracks)
 
-    def predictor_spec(self):  # pragma: no cover - the forecasts are read, not trained
+    def predictor_spec(
+        self,
+    ) -> PredictorSpec:  # pragma: no cover - the forecasts are read, not trained
         raise NotImplementedError("the crowds study serves cached forecasts")
 
-    def predictor(self, data: CrowdData, ctx: Context):
+    def predictor(self, data: CrowdData, ctx: Context) -> tuple[None, dict[str, Any]]:
         if self.config.predictor == "cv":
             return None, {"name": "constant velocity (on the replayed tracks)"}
         info = {
@@ -158,7 +161,7 @@ class CrowdsStudy(Study):
         }
         return None, info
 
-    def calibrate(self, predictor, data: CrowdData) -> CrowdCalibration:
+    def calibrate(self, predictor: Any, data: CrowdData) -> CrowdCalibration:
         from cpjax.conformal import table_from_scores
         from cpjax.data.crowds import calibration_tasks
         from cpjax.episodes.crowd_runs import scene_scores
@@ -235,7 +238,9 @@ class CrowdsStudy(Study):
             max_distance=reach,
         )
 
-    def run_cell(self, part: str, scene: str, data: CrowdData, cal: CrowdCalibration, ctx):
+    def run_cell(
+        self, part: str, scene: str, data: CrowdData, cal: CrowdCalibration, ctx: Context
+    ) -> dict[str, Any]:
         """Every policy of the config on the runs of (part, scene): per policy its
         BatchResult (chunks concatenated), its peers' metrics and its wall time."""
         from cpjax.data.crowds import crowd_episodes
@@ -292,7 +297,17 @@ class CrowdsStudy(Study):
             out[name] = (r, pm, mpc, tasks, drawn)
         return out
 
-    def record(self, part, scene, name, r, table, mpc, drawn, ctx) -> None:
+    def record(
+        self,
+        part: str,
+        scene: str,
+        name: str,
+        r: Any,
+        table: RegionTable,
+        mpc: Any,
+        drawn: Any,
+        ctx: Context,
+    ) -> None:
         """The cell's per-episode records for the report (:func:`record_cell`): the
         numbers of every run and, for the first policy where its runs were one chunk (the
         protocol's), the scene at the closest approach of its two worst runs and an
@@ -389,7 +404,7 @@ def cell_fields(cfg: CrowdsConfig, part: str) -> dict[str, Any]:
 ROBOT_FIELDS = ("dt", "eps", "v_min", "v_max", "phi_max", "a_max", "box", "r_goal")
 
 
-def table_summary(table) -> dict[str, Any]:
+def table_summary(table: RegionTable) -> dict[str, Any]:
     """The table's size and radii per horizon (the mean over t of C[t, κ])."""
     C = np.where(np.isfinite(table.C), table.C, np.nan)
     return {
@@ -401,7 +416,15 @@ def table_summary(table) -> dict[str, Any]:
     }
 
 
-def cell_row(part, scene, policy, r, pm, table, tasks) -> dict[str, Any]:
+def cell_row(
+    part: str,
+    scene: str,
+    policy: str,
+    r: Any,
+    pm: dict[str, np.ndarray],
+    table: RegionTable,
+    tasks: Any,
+) -> dict[str, Any]:
     """One cell's row: cpjax's summary (violations with the continuous margin, the
     verdict), the peers' metrics (means and per run) and the per-run vectors."""
     from cpjax.episodes.metrics import summarize
@@ -460,7 +483,7 @@ def _nanmean(a) -> float | None:
     return float(np.nanmean(a)) if np.isfinite(a).any() else None
 
 
-def paired_cells(cfg: CrowdsConfig, cells) -> dict[str, Any]:
+def paired_cells(cfg: CrowdsConfig, cells: list[dict[str, Any]]) -> dict[str, Any]:
     """Per part and scene, each policy against the config's first on the same runs."""
     ref = cfg.policies[0]
     by = {(c["part"], c["scene"], c["policy"]): c for c in cells}
@@ -473,7 +496,13 @@ def paired_cells(cfg: CrowdsConfig, cells) -> dict[str, Any]:
     return out
 
 
-def markdown(cfg: CrowdsConfig, cells, paired, cal, wall_s: float) -> str:
+def markdown(
+    cfg: CrowdsConfig,
+    cells: list[dict[str, Any]],
+    paired: dict[str, Any],
+    cal: CrowdCalibration,
+    wall_s: float,
+) -> str:
     """The study's table.md: the nine protocol runs, then the at-scale cells."""
     from cpjax.episodes.metrics import fmt_rate
 

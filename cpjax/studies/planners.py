@@ -31,7 +31,7 @@ def sign_test(wins: int, losses: int) -> float:
     return float(binomtest(wins, n, 0.5).pvalue) if n else 1.0
 
 
-def paired(ref, other) -> dict[str, Any]:
+def paired(ref: Any, other: Any) -> dict[str, Any]:  # two BatchResults
     """Sign tests of ``other`` against ``ref`` (two BatchResults of the same episodes)."""
     if ref.B != other.B:
         raise ValueError(f"paired results must hold the same episodes; got {ref.B}, {other.B}.")

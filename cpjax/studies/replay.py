@@ -134,7 +134,16 @@ def replay(
     return Replayed(row, k, files, recomputed)
 
 
-def check_cell(path: Path, row, result, ids, table, sc, jsonl: Path, recomputed: bool) -> None:
+def check_cell(
+    path: Path,
+    row: dict[str, Any],
+    result: Any,
+    ids: np.ndarray,
+    table: Any,
+    sc: Any,
+    jsonl: Path,
+    recomputed: bool,
+) -> None:
     """Refuse a cell's per-episode file that is not the one its row was written from:
     its digest (``episodes_digest``, rows since issue #30; the recomputed file of a
     cell without one is ours and only logged), its episode count, x0 (every episode's

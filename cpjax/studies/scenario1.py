@@ -27,6 +27,10 @@ import numpy as np
 
 from cpjax.conformal import calibration_scores, min_calibration_size, table_from_scores
 from cpjax.conformal.quantile import bonferroni_delta, conformal_quantile
+from cpjax.conformal.table import RegionTable
+from cpjax.data.trajectories import Trajectories
+from cpjax.planning.config import MPCConfig
+from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
 from cpjax.studies.cache import PredictorSpec, cache_key
@@ -43,7 +47,9 @@ PAPER = {
 }
 
 
-def scene_run_fields(cfg: Scenario1Config, prep, test, mpc=None) -> dict[str, str]:
+def scene_run_fields(
+    cfg: Scenario1Config, prep: Prepared, test: Trajectories, mpc: MPCConfig | None = None
+) -> dict[str, str]:
     """The digests of what determines a cell on ``test`` besides the study's config
     (:func:`cpjax.episodes.sweep.run_fields`: the planner, the predictor's parameters,
     the calibration and test recordings, start, goal, T, solver, version), for cell ids
@@ -63,7 +69,16 @@ def scene_run_fields(cfg: Scenario1Config, prep, test, mpc=None) -> dict[str, st
     )
 
 
-def run_controller(cfg: Scenario1Config, mode: str, mpc, predictor, table, test, preds, **kw):
+def run_controller(
+    cfg: Scenario1Config,
+    mode: str,
+    mpc: MPCConfig,
+    predictor: Predictor,
+    table: RegionTable,
+    test: Trajectories,
+    preds: Any,
+    **kw: Any,
+) -> Any:  # a BatchResult
     """One controller ("open" or "closed") on scenario 1's test episodes: ``cfg``'s
     planner (:class:`~cpjax.studies.config.PlannerConfig`) built for ``mpc``, the robot's
     start and goal, solver, threads and processes of ``cfg``."""
@@ -138,7 +153,7 @@ class Scenario1Study(Study):
             identity=(cfg.recordings, cfg.split, cfg.seed, cfg.predictor),
         )
 
-    def calibrate(self, predictor, data: Data) -> Calibration:
+    def calibrate(self, predictor: Predictor, data: Data) -> Calibration:
         """Theorem 1's table from one sweep of the calibration set, with the scores
         Fig. 2 draws."""
         cfg = self.scenario

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.conformal import RegionTable, calibrate
+from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
 from cpjax.studies.cache import PredictorSpec, cache_key
@@ -118,7 +119,7 @@ class Scenario2Study(Study):
             identity=(cfg.recordings_path or cfg.recordings, cfg.split, cfg.seed),
         )
 
-    def calibrate(self, predictor, data: Data) -> Calibration:
+    def calibrate(self, predictor: Predictor, data: Data) -> Calibration:
         cfg = self.config
         return Calibration(calibrate(predictor, data.cal, cfg.delta, cfg.T_cal, cfg.H))
 

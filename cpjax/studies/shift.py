@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.data.trajectories import Trajectories
 from cpjax.studies.base import Context, Prepared, Report
 from cpjax.studies.cache import StudyCache, cache_key
 from cpjax.studies.config import LEVELS, PlannerConfig, Scenario1Config, ShiftConfig, ShiftLevel
@@ -46,7 +47,9 @@ CONTROLLERS = (
 )
 
 
-def level_data(cfg: ShiftConfig, level: ShiftLevel, cache: StudyCache, progress: bool = False):
+def level_data(
+    cfg: ShiftConfig, level: ShiftLevel, cache: StudyCache, progress: bool = False
+) -> tuple[Trajectories, Any]:
     """The test recordings of one level (cached by the simulator config and seed), and
     the simulator config that made them."""
     from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
@@ -252,7 +255,13 @@ LABELS = {
 }
 
 
-def markdown(cfg: ShiftConfig, cells, pinfo, wall, computed: int | None = None) -> str:
+def markdown(
+    cfg: ShiftConfig,
+    cells: list[dict[str, Any]],
+    pinfo: dict[str, Any],
+    wall: float,
+    computed: int | None = None,
+) -> str:
     from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
 
     b = cfg.base

@@ -6,11 +6,13 @@ The markdown table and the plot are written from all cells at the end."""
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from cpjax.studies.base import Context, Prepared, Report
+from cpjax.predictors.base import Predictor
+from cpjax.studies.base import Context, Data, Prepared, Report
 from cpjax.studies.config import Scenario1Config, SweepConfig
 from cpjax.studies.scenario1 import Scenario1Study
 from cpjax.types import Mode
@@ -43,7 +45,7 @@ class SweepStudy(Scenario1Study):
     def scenario(self) -> Scenario1Config:
         return self.config.scenario
 
-    def calibrate(self, predictor, data) -> None:
+    def calibrate(self, predictor: Predictor, data: Data) -> None:
         """None: run_sweep makes every δ's table from one score sweep, and only for the
         cells it still has to run."""
         return None
@@ -127,7 +129,9 @@ class SweepStudy(Scenario1Study):
         return Report(doc, {"scenario1_delta_H.md": text})
 
 
-def markdown(rows, cfg, ablation=()) -> str:
+def markdown(
+    rows: list[dict[str, Any]], cfg: SweepConfig, ablation: Sequence[dict[str, Any]] = ()
+) -> str:
     from cpjax.episodes.metrics import fmt_rate, guarantee_text, legend_md, reason_line
     from cpjax.episodes.safety import episodes_to_certify
 
