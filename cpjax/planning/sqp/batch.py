@@ -99,7 +99,16 @@ def sqp_batch(
     return done
 
 
-def _sqp_group(start, cfg, problems, preps, backends, rollout, model, cold) -> list[Solution]:
+def _sqp_group(
+    start: float,
+    cfg: MPCConfig,
+    problems: list[MPCProblem],
+    preps: list,
+    backends: list,
+    rollout: Any,
+    model: Any,
+    cold: bool,
+) -> list[Solution]:
     """The SQP of problems of one shape (M, n_r, N) and one ``cold`` flag."""
     g = _Group.of(cfg, preps, rollout, model)
     s = _Rows.start(g, problems, preps, cold)
@@ -190,12 +199,14 @@ class _Group:
         STEP_TIMES.add("judge", now() - t)
         return xs_, reg_, np.asarray(gv_, np.float64).reshape(len(rows)), J_
 
-    def merit_of(self, J_, reg_, gv_, mg) -> np.ndarray:
+    def merit_of(
+        self, J_: np.ndarray, reg_: np.ndarray, gv_: np.ndarray, mg: np.ndarray
+    ) -> np.ndarray:
         dead = self.dead
         pen_r = np.sum(np.maximum(reg_ - dead, 0.0), axis=(1, 2))
         return J_ + self.mu * pen_r + mg * np.maximum(gv_ - dead, 0.0)
 
-    def feasible(self, reg_, gv_) -> np.ndarray:
+    def feasible(self, reg_: np.ndarray, gv_: np.ndarray) -> np.ndarray:
         cfg = self.cfg
         ok = gv_ <= cfg.feas_tol
         if not cfg.slack:

@@ -395,7 +395,16 @@ class _Iterate:
     converged: bool = False
     rti_done: bool = False
 
-    def take(self, xs, us, J, reg, gv, merit) -> None:
+    def take(
+        self,
+        xs: np.ndarray,
+        us: np.ndarray,
+        J: float,
+        reg: np.ndarray,
+        gv: float,
+        merit: float,
+    ) -> None:
+        """Move to the iterate us (its rollout xs, J, misses and merit)."""
         self.us, self.xs, self.J, self.reg, self.gv, self.merit = us, xs, J, reg, gv, merit
 
 
