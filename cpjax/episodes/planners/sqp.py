@@ -118,17 +118,19 @@ class SQPPlanner:
         N = step.present.shape[1]
         open_loop = state.open_loop
         M = step.M if open_loop or self.horizon is None else min(step.M, self.horizon)
-        cols = self._columns(step) if state.cols is not None else None
+        known = state.cols  # the agent columns each episode's last problem had (screen)
+        cols = self._columns(step) if known is not None else None
         problems = []
         for b in range(B):
             prev = state.plans[b]
             u_init, warm = None, state.qps[b]
             Y, present, Y0 = step.Y[b], np.broadcast_to(step.present[b], (n_r, N)), step.observed[b]
-            if cols is not None:
+            if cols is not None and known is not None:
                 Y, present, Y0 = _columns_of(cols[b], Y, present, Y0)
-                if warm is not None and state.cols[b] is not None:
-                    warm = _followed(warm, state.cols[b], cols[b])
-                state.cols[b] = cols[b]
+                kb = known[b]
+                if warm is not None and kb is not None:
+                    warm = _followed(warm, kb, cols[b])
+                known[b] = cols[b]
             if prev is not None:
                 u_init = prev[1 : M + 1]
                 if len(u_init) < M:  # a receding horizon: coast one step further
@@ -192,7 +194,9 @@ class SQPPlanner:
         return PLANTS.get(self.cfg).rollout(state.x, state.last)[:, 1:, :2]
 
 
-def _columns_of(cols: np.ndarray, Y, present, Y0) -> tuple[np.ndarray, ...]:
+def _columns_of(
+    cols: np.ndarray, Y: np.ndarray, present: np.ndarray, Y0: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """One problem's Ŷ f64[n_r, W, 2], present bool[n_r, W] and observed positions
     f64[W, 2] on agent columns ``cols`` int[W] (−1: an absent column)."""
     have = cols >= 0

@@ -279,9 +279,9 @@ def assemble_arrays(
     outside |= (p_nom_all[..., 1] < cfg.box[2]) | (p_nom_all[..., 1] > cfg.box[3])
     if outside.any():
         x_lo, x_hi = np.tile(x_lo, (b, 1)), np.tile(x_hi, (b, 1))
-        pos = np.zeros((b, M, 4), bool)
-        pos[..., :2] = True
-        pos = pos.reshape(b, -1)
+        at = np.zeros((b, M, 4), bool)
+        at[..., :2] = True
+        pos = at.reshape(b, -1)
         flat = np.concatenate([p_nom_all, np.zeros((b, M, 2))], axis=2).reshape(b, -1)
         x_lo = np.where(pos, np.minimum(x_lo, flat - BOX_CUSHION), x_lo)
         x_hi = np.where(pos, np.maximum(x_hi, flat + BOX_CUSHION), x_hi)
