@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.coverage import coverage_from_scores
+from cpjax.conformal.coverage import CoverageReport, coverage_from_scores
 from cpjax.conformal.table import RegionTable, planned_cells, regions_used  # noqa: F401
 from cpjax.episodes.result import SLACK_TOL, BatchResult
 from cpjax.episodes.safety import RateCheck, SafetyVerdict, Verdict, safety_verdict
@@ -416,7 +416,7 @@ def verdict_of(
         delta=table.delta,
         eps=result.eps,
         violated=result.violated,
-        covered_event=result.covered[:, cells].all(axis=1),
+        covered_event=np.asarray(result.covered[:, cells].all(axis=1)),
         # a policy's radii (ACI, a constant) carry no theorem's level: at best CERTIFIED
         guaranteed=None if policy else table.event_level(cells),
         regions_used=radii_planned(result, table)
@@ -424,13 +424,13 @@ def verdict_of(
         else regions_used(table, result.mode, result.H),
         margin=result.margin_cont,
         fallback_episodes=result.failed,
-        slack_episodes=result.slack_solves(slack_tol).any(axis=1),
+        slack_episodes=np.asarray(result.slack_solves(slack_tol).any(axis=1)),
         method=f"{result.policy} policy" if policy else table.method,
         planner_eps=result.planner_eps,
         L=result.L,
         violated_at_samples=result.violated_at_samples,
         planner_safety=getattr(result, "safety", None),
-        slack_unknown_episodes=result.slack_unknown().any(axis=1),
+        slack_unknown_episodes=np.asarray(result.slack_unknown().any(axis=1)),
     )
 
 
@@ -540,7 +540,7 @@ def _check_table(result: BatchResult, table: RegionTable) -> None:
         )
 
 
-def coverage_of_used(result: BatchResult, table: RegionTable):
+def coverage_of_used(result: BatchResult, table: RegionTable) -> CoverageReport:
     """The coverage report of the radii the episodes planned with: the table's
     (:func:`~cpjax.conformal.coverage.coverage_from_scores`) for the fixed table, else
     the same events of ``result.covered`` (scores against ``C_used``) with no theorem's

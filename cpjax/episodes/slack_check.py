@@ -19,7 +19,8 @@ proof). Needs CasADi (the test and bench extras).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from collections.abc import Mapping
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -107,9 +108,13 @@ def check_slack(
     N = episodes.num_agents
     plant = PLANTS.get(cfg)
     mpcs: dict[tuple[int, int], Any] = {}
-    free, none, steps, n_starts = [], [], 0, 0
+    free: list[int] = []
+    none: list[int] = []
+    steps, n_starts = 0, 0
     C_used = result.C_used
     for b in eps_ids:
+        if C_used is None:
+            raise ValueError("check_slack needs the radii the run planned with (C_used).")
         found = False
         for j in np.nonzero(used[b])[0]:
             t = 0 if result.mode == Mode.OPEN else int(j)
@@ -164,7 +169,23 @@ def slack_split(
     }
 
 
-def slack_text(m) -> str:
+class _Count(Protocol):
+    @property
+    def count(self) -> int: ...
+
+
+class _SlackCounts(Protocol):
+    """What :func:`slack_text` reads of a :class:`~cpjax.episodes.metrics.Metrics` (a
+    structural type: this module is imported by that one)."""
+
+    @property
+    def episodes_with_slack(self) -> _Count: ...
+
+    @property
+    def slack_check(self) -> Mapping[str, Any] | None: ...
+
+
+def slack_text(m: _SlackCounts) -> str:
     """The slack-episode count of a :class:`~cpjax.episodes.metrics.Metrics` with its
     split, for a table cell."""
     n = m.episodes_with_slack.count

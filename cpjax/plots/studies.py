@@ -5,20 +5,24 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cpjax.types import Mode
 
+if TYPE_CHECKING:
+    from cpjax.episodes.metrics import Metrics
 
-def _m(row):
+
+def _m(row: Mapping[str, Any]) -> Metrics:
     """A study row's metrics, typed (:class:`~cpjax.episodes.metrics.Metrics`)."""
     from cpjax.episodes.metrics import Metrics
 
     return Metrics.from_json(row["metrics"])
 
 
-def sweep_panels(rows, path: Path) -> None:
+def sweep_panels(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     """The δ × H sweep's three panels against δ, one line per (mode, H): the violation
     rate, the coverage of the theorem's event and the mean cost, with 95 % bands (rows:
     the sweep's cells, each with mode, H, delta and metrics)."""
@@ -90,7 +94,7 @@ def shift_panels(
     label_of: Callable[[str], str],
     delta: float,
     eps: float,
-    cells,
+    cells: Any,
     path: Path,
 ) -> None:
     """The shift study's two panels per test distribution (``levels``, in order): the
@@ -146,7 +150,7 @@ def adaptive_bars(
     labels: Mapping[str, str],
     delta: float,
     T: int,
-    cells,
+    cells: Any,
     path: Path,
 ) -> None:
     """Violation rate, one-step miscoverage and cost per region policy across conditions
@@ -181,8 +185,9 @@ def adaptive_bars(
     axes[1].set_title("one-step miscoverage of the radii used")
     axes[1].set_yscale("symlog", linthresh=1e-3)
     axes[2].set_title("mean cost J = Σ v²")
-    lo = min(_m(r).cost.all.mean for r in cells)
-    axes[2].set_ylim(0.95 * lo, None)
+    # every episode's J: a mean wherever the cell has episodes (None only where n = 0)
+    costs = [c for c in (_m(r).cost.all.mean for r in cells) if c is not None]
+    axes[2].set_ylim(0.95 * min(costs), None)
     for ax in axes:
         ax.set_xticks(x, conds, fontsize=8)
     axes[0].legend(fontsize=7)

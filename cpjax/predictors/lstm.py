@@ -44,6 +44,13 @@ from cpjax.predictors.base import Predictor
 MODELS = ("lstm", "social_lstm")
 
 
+def _apply(module: nn.Module, params: Any, *args: Any) -> Any:
+    """``module.apply(params, *args)``: the module's output (flax types ``apply``'s
+    result as the output or (output, variables), as its ``mutable`` argument asks; none
+    is passed here)."""
+    return module.apply(params, *args)
+
+
 @dataclasses.dataclass(frozen=True)
 class LSTMConfig:
     """Architecture of the recurrent predictors (see the module docstring)."""
@@ -126,7 +133,7 @@ class RecurrentCore(nn.Module):
         return new_carry, out
 
 
-def zero_carry(cfg: LSTMConfig, N: int):
+def zero_carry(cfg: LSTMConfig, N: int) -> tuple[jax.Array, jax.Array]:
     z = jnp.zeros((N, cfg.hidden), jnp.float32)
     return (z, z)
 
@@ -145,13 +152,15 @@ class LSTMPredictor(Predictor):
         self._params = params
         self.core = RecurrentCore(cfg)
         self.name = cfg.model
+        #: the metadata of the checkpoint it was loaded from (checkpoint.load); else empty
+        self.checkpoint_meta: dict[str, Any] = {}
 
     @property
-    def params(self):
+    def params(self) -> Any:
         return self._params
 
     @staticmethod
-    def init_params(config: LSTMConfig, key: jax.Array, num_agents: int = 3):
+    def init_params(config: LSTMConfig, key: jax.Array, num_agents: int = 3) -> Any:
         core = RecurrentCore(config)
         N = num_agents
         return core.init(
@@ -162,7 +171,9 @@ class LSTMPredictor(Predictor):
         return {"name": self.name, **self.cfg.to_dict()}
 
     # --- pure pieces ---------------------------------------------------------------------
-    def encode(self, params, pos, valid, upto=None):
+    def encode(
+        self, params: Any, pos: jax.Array, valid: jax.Array, upto: jax.Array | None = None
+    ) -> Any:
         """Run the core along a recording from step 0 (whose increment is 0).
 
         Args:
@@ -182,7 +193,7 @@ class LSTMPredictor(Predictor):
         def step(carry_out, xs):
             carry, out = carry_out
             inc_s, pos_s, valid_s, s = xs
-            new_carry, new_out = self.core.apply(params, carry, inc_s, pos_s, valid_s)
+            new_carry, new_out = _apply(self.core, params, carry, inc_s, pos_s, valid_s)
             if upto is not None:
                 live = s <= upto
                 new_carry = jax.tree.map(lambda a, b: jnp.where(live, a, b), new_carry, carry)
@@ -193,7 +204,15 @@ class LSTMPredictor(Predictor):
         last, (carries, outs) = jax.lax.scan(step, init, (inc, pos, valid, steps))
         return (carries, outs) if upto is None else last
 
-    def rollout(self, params, carry, out, pos, present, horizon: int):
+    def rollout(
+        self,
+        params: Any,
+        carry: tuple[jax.Array, jax.Array],
+        out: jax.Array,
+        pos: jax.Array,
+        present: jax.Array,
+        horizon: int,
+    ) -> jax.Array:
         """Recursive H-step prediction from one state.
 
         Args:
@@ -211,7 +230,7 @@ class LSTMPredictor(Predictor):
 
         def step(c, _):
             carry, out, p = c
-            carry, out = self.core.apply(params, carry, out, p, present)
+            carry, out = _apply(self.core, params, carry, out, p, present)
             p = p + scale * out
             return (carry, out, p), p
 
@@ -219,12 +238,23 @@ class LSTMPredictor(Predictor):
         return jnp.concatenate([p1[None], rest])
 
     # --- the predictor protocol ----------------------------------------------------------
-    def predict(self, params, pos, valid, t, horizon):
+    def predict(
+        self, params: Any, pos: jax.Array, valid: jax.Array, t: jax.Array, horizon: int
+    ) -> jax.Array:
         t = jnp.asarray(t)
         carry, out = self.encode(params, pos, valid, upto=t)
         return self.rollout(params, carry, out, pos[t], valid[t], horizon)
 
-    def sweep(self, params, pos, valid, t0, T, horizon, limit=None):
+    def sweep(
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
+    ) -> jax.Array:
         """Encode once, then branch a rollout from every t (see the protocol).
 
         ``limit``: optional static length of the real recording; predictions of steps
@@ -247,7 +277,7 @@ class LSTMPredictor(Predictor):
         if sched.width == 0:  # horizon 1 or nothing past κ = 1 inside the recordings
             rest = jnp.zeros((T, horizon - 1) + p1.shape[1:], p1.dtype)
             return jnp.concatenate([p1[:, None], rest], axis=1)
-        step = jax.vmap(lambda c, o, q, v: self.core.apply(params, c, o, q, v))
+        step = jax.vmap(lambda c, o, q, v: _apply(self.core, params, c, o, q, v))
 
         def body(state, xs):
             start, load = xs  # bool[R]: a branch starts here; i32[R]: which one
@@ -272,7 +302,16 @@ class LSTMPredictor(Predictor):
         rest = flat[jnp.asarray(sched.cell)]  # [T, H - 1, N, 2]; undefined cells -> 0
         return jnp.concatenate([p1[:, None], rest], axis=1)
 
-    def sweep_batch(self, params, pos, valid, t0, T, horizon, limit=None):
+    def sweep_batch(
+        self,
+        params: Any,
+        pos: jax.Array,
+        valid: jax.Array,
+        t0: int,
+        T: int,
+        horizon: int,
+        limit: int | None = None,
+    ) -> jax.Array:
         # The recurrent kernel wants recordings on a leading axis; chunks of recordings
         # (lax.map) sized so one step's gate tensors (about ROWS rows) stay in cache.
         p = jnp.moveaxis(pos, -1, 0)
@@ -345,6 +384,7 @@ def branch_schedule(T: int, horizon: int, t0: int, limit: int | None) -> BranchS
             fill[r] += int(calls[b])
         if best is None or W * len(fill) < best[0] * len(best[1]):
             best = (W, fill, place)
+    assert best is not None  # the loop tries at least one width
     W, fill, place = best
     R = len(fill)
     start = np.zeros((W, R), bool)

@@ -196,16 +196,17 @@ def _figure(svg: str | None, caption: str) -> str:
 def _worst_table(study: Study) -> str:
     picked = []
     for c in study.cells:
-        if c.records is None or c.metrics.eps <= 0:  # at ε = 0 a margin is a distance
+        rec = c.records
+        if rec is None or c.metrics.eps <= 0:  # at ε = 0 a margin is a distance
             continue
-        for e in c.records["worst"]:
-            picked.append((float(c.records["margin"][e]), c, int(e)))
+        for e in rec["worst"]:
+            picked.append((float(rec["margin"][e]), float(rec["eps"]), c, int(e)))
     picked.sort(key=lambda p: p[0])
     rows = [
         f'<tr><td><a href="#ep-{c.slug}-{e}">{_e(c.name)}</a></td><td class="n">{e}</td>'
         f'<td class="n{" bad" if m < 0 else ""}">{m:+.3f}</td>'
-        f'<td class="n">{m + float(c.records["eps"]):.3f}</td><td>{_badge(c.verdict)}</td></tr>'
-        for m, c, e in picked[:WORST_TABLE]
+        f'<td class="n">{m + eps:.3f}</td><td>{_badge(c.verdict)}</td></tr>'
+        for m, eps, c, e in picked[:WORST_TABLE]
     ]
     return (
         "<table><thead><tr><th>cell</th><th>episode</th><th>min margin (m)</th>"
@@ -219,8 +220,15 @@ def _yes(x: bool, bad: bool = True) -> str:
     return f'<span class="{"bad" if bad else "ok"}">yes</span>' if x else "no"
 
 
+def _records(c: Cell) -> dict[str, Any]:
+    """The per-episode records of a cell the report lists (one that has them)."""
+    if c.records is None:
+        raise ValueError(f"cell {c.name!r} has no per-episode records to list")
+    return c.records
+
+
 def _cell_episodes(c: Cell, dt: float | None) -> str:
-    rec = c.records
+    rec = _records(c)
     eps = float(rec["eps"])
     figs = {f["episode"]: f for f in rec["figures"]}
     rows, tiles, names = [], [], []
@@ -287,7 +295,7 @@ def _worst_section(study: Study, dt: float | None) -> str:
         # the cells judged at ε > 0 first, each by its smallest margin
         order = sorted(
             recorded,
-            key=lambda c: (c.metrics.eps <= 0, float(np.min(c.records["margin"]))),
+            key=lambda c: (c.metrics.eps <= 0, float(np.min(_records(c)["margin"]))),
         )
         out += [_cell_episodes(c, dt) for c in order]
     if missing:

@@ -548,6 +548,9 @@ def sweep_document(
     }
     if "records" not in fields and any("record" in r for r in rows):
         fields["records"] = dict(sorted(records.items()))
+    ablation_cells: dict[str, Any] = (
+        {"ablation_cells": [sweep_cell(a, planner).to_json() for a in ablation]} if ablation else {}
+    )
     return document(
         "sweep",
         [sweep_cell(r, planner) for r in rows],
@@ -565,11 +568,7 @@ def sweep_document(
             "δ: " + ", ".join(f"{d:g}" for d in deltas),
             "H: " + ", ".join(str(h) for h in sorted({r["H"] for r in rows})),
         ],
-        **(
-            {"ablation_cells": [sweep_cell(a, planner).to_json() for a in ablation]}
-            if ablation
-            else {}
-        ),
+        **ablation_cells,
         **fields,
     )
 

@@ -96,7 +96,7 @@ class SQPPlanner:
     def safety(self) -> str:
         return self.cfg.safety
 
-    def init(self, B: int, x0, goal, T: int, spec: PlanSpec) -> SQPState:
+    def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> SQPState:
         if self.solver in ("piqp", "condensed") and self.workers <= 1:
             # PIQP takes no warm start, so the episodes' QPs (solved one after another)
             # share one backend: one workspace set up per step's QP shape; the condensed
@@ -118,17 +118,19 @@ class SQPPlanner:
         N = step.present.shape[1]
         open_loop = state.open_loop
         M = step.M if open_loop or self.horizon is None else min(step.M, self.horizon)
-        cols = self._columns(step) if state.cols is not None else None
+        known = state.cols  # the agent columns each episode's last problem had (screen)
+        cols = self._columns(step) if known is not None else None
         problems = []
         for b in range(B):
             prev = state.plans[b]
             u_init, warm = None, state.qps[b]
             Y, present, Y0 = step.Y[b], np.broadcast_to(step.present[b], (n_r, N)), step.observed[b]
-            if cols is not None:
+            if cols is not None and known is not None:
                 Y, present, Y0 = _columns_of(cols[b], Y, present, Y0)
-                if warm is not None and state.cols[b] is not None:
-                    warm = _followed(warm, state.cols[b], cols[b])
-                state.cols[b] = cols[b]
+                kb = known[b]
+                if warm is not None and kb is not None:
+                    warm = _followed(warm, kb, cols[b])
+                known[b] = cols[b]
             if prev is not None:
                 u_init = prev[1 : M + 1]
                 if len(u_init) < M:  # a receding horizon: coast one step further
@@ -165,7 +167,9 @@ class SQPPlanner:
                 state.qps[b] = None
                 fallback[b] = True
                 state.plans[b] = shifted if shifted is not None else braking(cfg, M, step.x[b, 3])
-            plans[b] = state.plans[b][:M]
+            plan = state.plans[b]
+            assert plan is not None  # set in both branches above
+            plans[b] = plan[:M]
         report = PlanReport(status, slack, fallback, iters, qp_iters, secs)
         state.x, state.last = np.array(step.x, np.float64), plans
         u = plans if open_loop else plans[:, 0]
@@ -185,12 +189,14 @@ class SQPPlanner:
         """f64[B, M, 2]: the positions x_{t+1..t+M|t} the last step's plans reach (their
         rollout on the bicycle the SQP plans with; a fallback's plan where the solve
         failed)."""
-        if state.last is None:
+        if state.last is None or state.x is None:
             raise ValueError("SQPPlanner.planned: no step has been planned yet.")
         return PLANTS.get(self.cfg).rollout(state.x, state.last)[:, 1:, :2]
 
 
-def _columns_of(cols: np.ndarray, Y, present, Y0) -> tuple[np.ndarray, ...]:
+def _columns_of(
+    cols: np.ndarray, Y: np.ndarray, present: np.ndarray, Y0: np.ndarray | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """One problem's Ŷ f64[n_r, W, 2], present bool[n_r, W] and observed positions
     f64[W, 2] on agent columns ``cols`` int[W] (−1: an absent column)."""
     have = cols >= 0

@@ -136,11 +136,11 @@ def assemble_batch(cfg: MPCConfig, st: QPStructure, inputs: list[QPInputs]) -> l
     Y0 = np.stack(
         [np.full((N, 2), np.nan) if i.Y0 is None else np.asarray(i.Y0, np.float64) for i in inputs]
     )
-    curved = [k for k, i in enumerate(inputs) if i.blocks is not None]
+    curved = {k: i.blocks for k, i in enumerate(inputs) if i.blocks is not None}
     blocks = None
     if curved:
         blocks = np.zeros((len(inputs), st.M, 6, 6))
-        blocks[curved] = np.stack([inputs[k].blocks for k in curved])
+        blocks[list(curved)] = np.stack(list(curved.values()))
     arrays = assemble_arrays(
         cfg,
         st,
@@ -279,9 +279,9 @@ def assemble_arrays(
     outside |= (p_nom_all[..., 1] < cfg.box[2]) | (p_nom_all[..., 1] > cfg.box[3])
     if outside.any():
         x_lo, x_hi = np.tile(x_lo, (b, 1)), np.tile(x_hi, (b, 1))
-        pos = np.zeros((b, M, 4), bool)
-        pos[..., :2] = True
-        pos = pos.reshape(b, -1)
+        at = np.zeros((b, M, 4), bool)
+        at[..., :2] = True
+        pos = at.reshape(b, -1)
         flat = np.concatenate([p_nom_all, np.zeros((b, M, 2))], axis=2).reshape(b, -1)
         x_lo = np.where(pos, np.minimum(x_lo, flat - BOX_CUSHION), x_lo)
         x_hi = np.where(pos, np.maximum(x_hi, flat + BOX_CUSHION), x_hi)
@@ -295,6 +295,7 @@ def assemble_arrays(
     const = np.zeros(b)
     curved = np.nonzero(have)[0]
     if len(curved):
+        assert blocks is not None, "curvature blocks flagged in `have` but none given"
         blk = blocks[curved]  # [k, M, 6, 6]
         zbar = np.concatenate([xs[curved, :-1], us[curved]], axis=2)  # (x_k, u_k) [k, M, 6]
         Bz = np.einsum("bkij,bkj->bki", blk, zbar)
