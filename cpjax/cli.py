@@ -560,6 +560,10 @@ def _cmd_report(args: argparse.Namespace) -> int:
         page = check_page(path, args.screenshot, width=args.width, height=args.height)
         if page.errors:
             raise RuntimeError(f"{path} logged errors in Chromium: {page.errors}")
+        from cpjax.report.stamp import metrics_digest, stamp_screenshot
+
+        if (Path(args.results_dir) / "metrics.json").exists():  # the numbers it shows
+            stamp_screenshot(args.screenshot, metrics_digest(args.results_dir))
         print(f"wrote {args.screenshot} (the page loaded in Chromium without errors)")
     return 0
 
