@@ -90,7 +90,7 @@ def tiny(tmp_path_factory):
     scene = figs.Scene(test, preds, table, GOAL, mpc.r_goal)
     for m, r in results.items():
         record.record_cell(out, {"controller": m}, r, table, scene)
-    return {"out": out, "results": results, "metrics": metrics, "test": test}
+    return {"out": out, "results": results, "metrics": metrics, "test": test, "table": table}
 
 
 def _check_page(path, **kw):
@@ -194,6 +194,24 @@ def test_records_hold_every_episode_and_the_worst_by_margin(tiny):
         np.testing.assert_allclose(rec["worst_margin"], r.margin_cont[order], rtol=1e-6)
         for f in rec["figures"]:
             assert (rec["folder"] / f["png"]).stat().st_size > 0
+
+
+def test_a_cell_recorded_again_leaves_no_drawings_of_the_earlier_run(tiny, tmp_path):
+    out = tmp_path / "again"
+    shutil.copytree(tiny["out"], out)
+    folder = out / record.RECORDS_DIR
+    closed, opened = (
+        record.cell_slug({"controller": "closed"}),
+        record.cell_slug({"controller": "open"}),
+    )
+    (folder / f"{closed}_e999.png").write_bytes(b"stale")  # an earlier run's worst episode
+    (folder / f"{closed}_e998.gif").write_bytes(b"stale")
+    before_open = sorted(p.name for p in folder.glob(f"{opened}_e*"))
+    assert before_open  # the other cell has drawings, and keeps them
+    r = tiny["results"]["closed"]
+    record.record_cell(out, {"controller": "closed"}, r, tiny["table"], None)  # numbers only
+    assert not list(folder.glob(f"{closed}_e*"))  # stale and earlier drawings gone
+    assert sorted(p.name for p in folder.glob(f"{opened}_e*")) == before_open
 
 
 def test_report_without_records_lists_the_closest_approach_per_cell(tiny, tmp_path):

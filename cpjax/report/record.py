@@ -107,7 +107,8 @@ def record_cell(
     gif_dpi: int = 64,
 ) -> Path:
     """Save one cell's per-episode numbers (and, with a ``scene``, the figures of its
-    ``worst`` episodes by margin) under ``out/episodes/``; returns the npz's path.
+    ``worst`` episodes by margin) under ``out/episodes/``; returns the npz's path. The
+    cell's drawings from an earlier run into the same folder are removed.
 
     Args:
       out: the study's results folder.
@@ -134,6 +135,11 @@ def record_cell(
             if anim:
                 figs.episode_animation(scene, result, int(e), folder / anim, dpi=gif_dpi)
             figures.append({"episode": int(e), "png": png, "gif": anim})
+    # an earlier run's drawings of this cell (other worst episodes) would stay behind
+    kept = {f[k] for f in figures for k in ("png", "gif") if f[k]}
+    for old in [*folder.glob(f"{slug}_e*.png"), *folder.glob(f"{slug}_e*.gif")]:
+        if old.name not in kept:
+            old.unlink()
     dt = float(scene.test.dt) if scene is not None else float("nan")
     path = folder / f"{slug}.npz"
     members = dict(
