@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from cpjax._version import __version__
 
@@ -980,6 +981,34 @@ def _configure_logging(quiet: bool) -> None:
     logger.setLevel(logging.WARNING if quiet else logging.INFO)
 
 
+def redeliver_swallowed_interrupts() -> None:
+    """Deliver a Ctrl-C again where a callback swallowed it.
+
+    Python raises KeyboardInterrupt wherever the main thread is when the signal is
+    handled. Inside a garbage-collector callback (JAX registers one, ``_xla_gc_callback``)
+    the exception is only reported ("Exception ignored in ...") and the run went on to
+    its end with exit 0 (measured: one Ctrl-C in seven during an ORCA run). This hook
+    turns such a swallowed KeyboardInterrupt into a new interrupt of the main thread,
+    50 ms later."""
+    import _thread
+    import threading
+
+    previous = sys.unraisablehook
+    if getattr(previous, "cpjax_redelivers", False):
+        return
+
+    def hook(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt):
+            # from another thread, a little later: an interrupt raised here, or before
+            # the callback has returned, would be swallowed the same way
+            threading.Timer(0.05, _thread.interrupt_main).start()
+            return
+        previous(unraisable)
+
+    hook.cpjax_redelivers = True  # type: ignore[attr-defined]  # a marker, set once
+    sys.unraisablehook = hook
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``cpjax`` command; returns the exit code (see ``EXIT_*``).
 
@@ -988,6 +1017,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     from cpjax.io import OutputLock, check_dir_target, check_file_target
 
+    process = argv is None  # main() is the process (the console script, python -m)
+    if process:
+        redeliver_swallowed_interrupts()
     argv = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in argv
     argv = [a for a in argv if a != "--debug"]
@@ -1018,6 +1050,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             "atomic), the one in progress was discarded.",
             file=sys.stderr,
         )
+        if process:
+            # a Ctrl-C during an XLA compile leaves its threads running, and the
+            # interpreter's teardown then crashed now and then (exit -11 measured, after
+            # this message): the outputs are closed and the locks released above, so
+            # leave without the teardown
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(EXIT_INTERRUPTED)
         return EXIT_INTERRUPTED
     except Exception as e:
         if debug:

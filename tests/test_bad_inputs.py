@@ -1428,3 +1428,28 @@ def test_the_reports_json_errors_name_the_file(tmp_path, capsys, name, text, mat
     err = capsys.readouterr().err.strip()
     assert re.search(re.escape(str(tmp_path)) + "/" + match, err), err
     assert not (tmp_path / "report.html").exists()
+
+
+_SWALLOWED = (
+    "import signal, sys, time; signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+    "from cpjax.cli import redeliver_swallowed_interrupts\n"
+    "if sys.argv[1] == 'hook': redeliver_swallowed_interrupts()\n"
+    "class Callback:\n"
+    "    def __del__(self): raise KeyboardInterrupt  # as a GC callback that meets Ctrl-C\n"
+    "try:\n"
+    "    c = Callback(); del c\n"
+    "    for _ in range(100): time.sleep(0.01)\n"
+    "    print('lost')\n"
+    "except KeyboardInterrupt:\n"
+    "    print('interrupted')\n"
+)
+
+
+@pytest.mark.parametrize("hooked, expect", [("hook", "interrupted"), ("none", "lost")])
+def test_a_ctrl_c_swallowed_by_a_callback_is_delivered_again(hooked, expect):
+    # without the hook the interrupt is lost (the run would go on and exit 0)
+    r = subprocess.run(
+        [sys.executable, "-c", _SWALLOWED, hooked], capture_output=True, text=True,
+        env=_env(), timeout=60,
+    )  # fmt: skip
+    assert r.stdout.strip() == expect, r.stderr
