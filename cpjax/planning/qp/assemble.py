@@ -274,17 +274,13 @@ def assemble_arrays(
     # leaves the box (by a linearisation error, a fallback step) made every QP
     # infeasible for the rest of its run. The nominal (δu = 0, inside the trust region)
     # then stays feasible, and no iterate goes farther out than the one before.
-    p_nom_all = xs[:, 1 : M + 1, :2]  # [b, M, 2]
-    outside = (p_nom_all[..., 0] < cfg.box[0]) | (p_nom_all[..., 0] > cfg.box[1])
-    outside |= (p_nom_all[..., 1] < cfg.box[2]) | (p_nom_all[..., 1] > cfg.box[3])
-    if outside.any():
-        x_lo, x_hi = np.tile(x_lo, (b, 1)), np.tile(x_hi, (b, 1))
-        at = np.zeros((b, M, 4), bool)
-        at[..., :2] = True
-        pos = at.reshape(b, -1)
-        flat = np.concatenate([p_nom_all, np.zeros((b, M, 2))], axis=2).reshape(b, -1)
-        x_lo = np.where(pos, np.minimum(x_lo, flat - BOX_CUSHION), x_lo)
-        x_hi = np.where(pos, np.maximum(x_hi, flat + BOX_CUSHION), x_hi)
+    p_all = xs[:, 1 : M + 1, :2]  # [b, M, 2]
+    box_lo, box_hi = np.array(cfg.box[0::2]), np.array(cfg.box[1::2])  # (x, y) each
+    if np.any((p_all < box_lo) | (p_all > box_hi)):
+        lo3, hi3 = np.tile(x_lo.reshape(M, 4), (b, 1, 1)), np.tile(x_hi.reshape(M, 4), (b, 1, 1))
+        lo3[..., :2] = np.minimum(lo3[..., :2], p_all - BOX_CUSHION)
+        hi3[..., :2] = np.maximum(hi3[..., :2], p_all + BOX_CUSHION)
+        x_lo, x_hi = lo3.reshape(b, -1), hi3.reshape(b, -1)
     nx, nu = st.n_x, st.n_u
     lo[:, bounds.start : bounds.start + nx] = x_lo
     hi[:, bounds.start : bounds.start + nx] = x_hi
