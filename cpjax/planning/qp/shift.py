@@ -55,10 +55,7 @@ def shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndar
     if new.swept:
         S0n, S0o = new.rows_region_starts.start, old.rows_region_starts.start
         ys[(S0n + (kr[ok][:, None] - 1) * N + j).ravel()] = (S0o + kr[ok][:, None] * N + j).ravel()
-    g = np.arange(new.goal_rows)
-    ys[new.rows_goal.start + g] = old.rows_goal.start + g
-    has = zs >= 0
-    ys[new.rows_bounds.start + np.arange(new.n)[has]] = old.rows_bounds.start + zs[has]
+    _goal_and_bound_rows(old, new, zs, ys)
     return zs, ys
 
 
@@ -68,9 +65,7 @@ def shift_qp(
     """A primal-dual warm start f64[n], f64[m] for ``st`` from the previous step's QP
     solution (``x``, ``y`` of structure ``old``), shifted one stage (new entries 0)."""
     zs, ys = shift_index(old, st)
-    return np.where(zs >= 0, x[np.maximum(zs, 0)], 0.0), np.where(
-        ys >= 0, y[np.maximum(ys, 0)], 0.0
-    )
+    return _gather(x, zs), _gather(y, ys)
 
 
 def agent_index(old: QPStructure, cols: np.ndarray) -> tuple[QPStructure, np.ndarray, np.ndarray]:
@@ -108,10 +103,7 @@ def agent_index(old: QPStructure, cols: np.ndarray) -> tuple[QPStructure, np.nda
     if new.swept:
         S0n, S0o = new.rows_region_starts.start, old.rows_region_starts.start
         ys[(S0n + region).ravel()] = np.where(region_old >= 0, S0o + region_old, -1).ravel()
-    g = np.arange(new.goal_rows)
-    ys[new.rows_goal.start + g] = old.rows_goal.start + g
-    has = zs >= 0
-    ys[new.rows_bounds.start + np.arange(new.n)[has]] = old.rows_bounds.start + zs[has]
+    _goal_and_bound_rows(old, new, zs, ys)
     return new, zs, ys
 
 
@@ -121,8 +113,20 @@ def select_agents(
     """A warm start (structure, x f64[n], y f64[m]) on agent columns ``cols`` of the QP
     solution (``x``, ``y``) of ``old`` (:func:`agent_index`; new entries 0)."""
     new, zs, ys = agent_index(old, cols)
-    return (
-        new,
-        np.where(zs >= 0, x[np.maximum(zs, 0)], 0.0),
-        np.where(ys >= 0, y[np.maximum(ys, 0)], 0.0),
-    )
+    return new, _gather(x, zs), _gather(y, ys)
+
+
+def _goal_and_bound_rows(
+    old: QPStructure, new: QPStructure, zs: np.ndarray, ys: np.ndarray
+) -> None:
+    """Fill ``ys`` for ``new``'s goal rows (in order) and its bound rows (one per variable,
+    following the variables' map ``zs``)."""
+    g = np.arange(new.goal_rows)
+    ys[new.rows_goal.start + g] = old.rows_goal.start + g
+    has = zs >= 0
+    ys[new.rows_bounds.start + np.arange(new.n)[has]] = old.rows_bounds.start + zs[has]
+
+
+def _gather(v: np.ndarray, index: np.ndarray) -> np.ndarray:
+    """v at ``index`` (−1: a new entry, 0)."""
+    return np.where(index >= 0, v[np.maximum(index, 0)], 0.0)
