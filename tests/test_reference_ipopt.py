@@ -69,17 +69,20 @@ def test_soft_regions_agree_with_the_sqp_on_cost_and_clearance(safety):
         cfg = dataclasses.replace(cfg, adaptive_penalty=True, soc_steps=3)
     x0, goal, Y, C = _crossing(T, cfg)
     present = np.ones((T, 3), bool)
-    # on a fresh install (jax 0.10.2, numpy 2.4.6, osqp 1.1.3; 2026-12-21) one QP of the
-    # continuous solve needs more than the default 20 000 OSQP iterations: with them the
-    # SQP ends SOLVER_ERROR, with 100 000 it is SOLVED within 6 % of Ipopt's J (PIQP and
-    # the condensed backend end INFEASIBLE on it: docs/mpc.md, known fragilities)
-    backend = OSQPBackend(OSQPSettings(max_iter=100_000))
-    s = solve_mpc(cfg, x0, Y, present, C, goal, backend=backend)
+    # OSQP hits its iteration cap on some QPs of the continuous solve, and which ones
+    # depends on the install (docs/mpc.md, known fragilities): on 2026-12-21 the default
+    # 20 000 iterations ended SOLVER_ERROR, on 2026-12-22's fresh install 100 000 did,
+    # with the SQP giving up after 2 such failures. It retries 5 now
+    # (sqp.core.QP_ERROR_RETRIES), and the solve is SOLVED at both caps.
     u0 = initial_inputs(cfg, x0, goal, T)
     r = IpoptMPC(cfg, T, T, 3).solve(x0, Y, present, C, goal, u0, _rollout(cfg, x0, u0))
-    assert s.status is Status.SOLVED and r.outcome is Status.SOLVED and r.success
+    assert r.outcome is Status.SOLVED and r.success
     rel = 0.01 if safety == "samples" else 0.06  # measured 4.7-5.3 % (continuous)
-    assert r.cost == pytest.approx(s.cost, rel=rel)
+    for cap in (20_000, 100_000):
+        backend = OSQPBackend(OSQPSettings(max_iter=cap))
+        s = solve_mpc(cfg, x0, Y, present, C, goal, backend=backend)
+        assert s.status is Status.SOLVED, cap
+        assert r.cost == pytest.approx(s.cost, rel=rel)
     assert r.slack == pytest.approx(s.slack, abs=2e-3) and r.slack > 0.1
     radius = cfg.eps + cfg.L * C
     reg_s, _ = violations(cfg, s.x, Y, present, radius, goal, False)

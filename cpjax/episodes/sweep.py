@@ -90,14 +90,12 @@ def run_fields(
     planner, the predictor (its type, the row's ``extra`` and its parameters, if it has
     any), the calibration and test recordings, start, goal, T, the QP solver and the
     package version. Every row carries them; a rerun whose fields differ is refused."""
-    import dataclasses
-
     import jax
 
     from cpjax import __version__
 
     params = jax.tree_util.tree_leaves(getattr(predictor, "params", None))
-    planner = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
+    planner = json.dumps(cfg.to_dict(), sort_keys=True, default=str)
     return {
         "planner": hashlib.sha1(planner.encode()).hexdigest()[:12],
         "predictor": f"{type(predictor).__name__}:{(extra or {}).get('predictor', '')}:"

@@ -30,6 +30,13 @@ class MPCConfig:
       goal_mode: "terminal" (‖p_T − g‖ ≤ r_goal as a polygon, scenario 1) or "cost"
         (w_goal ‖p_T − g‖² in J, scenario 2). goal_sides: polygon sides.
       slack: slack variables on the region constraints with L1 penalty rho.
+      slack_decay: with slack on, the price of region slack at the plan's step k
+        (k = 1..n_r) is rho · slack_decay^(k−1), in the QPs, the SQP's merit and the
+        Ipopt reference alike. Below 1, regions far ahead yield to the cost (the goal)
+        before near ones, while the first step's region, the one the closed loop's
+        guarantee rests on (Theorem 3's one-step regions), keeps the full price. In
+        (0, 1]; 1 (the default): one price for every step. Ignored with hard regions
+        (their elastic penalty mu_hard is one price).
       mu_hard: without slack, the SQP still solves elastic QPs with this penalty and
         reports INFEASIBLE when the converged solution needs slack.
       w_prox: proximal weight of the SQP: w_prox Σ ((u − ū) / u_max)² in each QP, which
@@ -120,6 +127,7 @@ class MPCConfig:
     trust_init: float = 0.5
     trust_max: float = 2.0
     feas_tol: float = 1e-3
+    slack_decay: float = 1.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -156,6 +164,11 @@ class MPCConfig:
                 f"MPCConfig.soc_steps and cold_funnel must be >= 0; got {self.soc_steps}, "
                 f"{self.cold_funnel}."
             )
+        if not 0.0 < self.slack_decay <= 1.0:
+            raise ValueError(
+                f"MPCConfig.slack_decay must be in (0, 1] (the region slack's price falls by "
+                f"this factor per plan step; 1: one price); got {self.slack_decay}."
+            )
         if not 0.1 < self.rti_ratio <= 1.0:
             raise ValueError(f"MPCConfig.rti_ratio must be in (0.1, 1]; got {self.rti_ratio}.")
         bx = self.box
@@ -185,10 +198,24 @@ class MPCConfig:
         corrections per step; ``kw`` sets any other field."""
         return cls(**{**REALTIME, **kw})
 
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as a dict (config files, provenance and cell ids hash it). A field
+        added after results were first written (:data:`LATER_FIELDS`) is left out at its
+        default, so runs that predate it keep their ids; at another value it is kept."""
+        d = dataclasses.asdict(self)
+        for name, default in LATER_FIELDS.items():
+            if d[name] == default:
+                del d[name]
+        return d
+
     @property
     def input_scale(self) -> np.ndarray:
         return np.array([self.phi_max, self.a_max])
 
+
+#: the fields added after cell ids were first written, with their defaults
+#: (:meth:`MPCConfig.to_dict` leaves them out at these values)
+LATER_FIELDS: dict[str, Any] = {"slack_decay": 1.0}
 
 #: the planner's safety modes (:attr:`MPCConfig.safety`)
 SAFETY_MODES = ("continuous", "samples")

@@ -88,8 +88,27 @@ def qp_cost_terms(
             P[..., st.xi(M, dim)] += 2 * cfg.w_goal
             q[..., st.xi(M, dim)] += -2 * cfg.w_goal * goal[..., dim]
     if st.slack:
-        q[..., st.n_x + st.n_u :] = cfg.rho
+        w = np.repeat(region_weights(cfg, st.n_r), st.N)  # row (k−1)·N + j's weight
+        q[..., st.n_x + st.n_u :] = cfg.rho * np.tile(w, 2 if st.swept else 1)
     return P, q
+
+
+def region_weights(cfg: MPCConfig, n_r: int) -> np.ndarray:
+    """f64[n_r]: the relative price of the region slack at the plan's steps k = 1..n_r,
+    slack_decay^(k−1) with soft regions, ones with hard ones (their elastic penalty is one
+    price, :attr:`MPCConfig.slack_decay`). The QPs' slack costs, the SQP's merit and the
+    Ipopt reference all price a region's miss at ρ times this weight."""
+    if not cfg.slack or cfg.slack_decay == 1.0:
+        return np.ones(n_r)
+    return cfg.slack_decay ** np.arange(n_r, dtype=np.float64)
+
+
+def weighted_misses(cfg: MPCConfig, reg: np.ndarray, dead: float) -> np.ndarray:
+    """The region misses reg f64[..., n_r, N] beyond the dead zone, each weighted by its
+    step's :func:`region_weights` (unsummed; with one price the weights are ones, and the
+    product is exact)."""
+    w = region_weights(cfg, reg.shape[-2])
+    return np.maximum(reg - dead, 0.0) * w[:, None]
 
 
 def cost_constant(cfg: MPCConfig, goal: np.ndarray) -> float:

@@ -302,7 +302,11 @@ class IpoptMPC:
                 )
         # the planner's J, the same expression the SQP evaluates (objective.mpc_cost)
         J = objective.mpc_cost(cfg, X[3, :], U, X[0:2, M - 1], g, sumsq=ca.sumsqr)
-        f = J + cfg.rho * ca.sum1(ca.vec(S)) if lay.slack else J
+        if lay.slack and cfg.slack_decay != 1.0:  # step k's slack priced ρ·w_k
+            w_k = ca.DM(objective.region_weights(cfg, S.shape[1]))
+            f = J + cfg.rho * ca.mtimes(ca.sum1(S), w_k)
+        else:
+            f = J + cfg.rho * ca.sum1(ca.vec(S)) if lay.slack else J
         self._J = ca.Function("J", [U, X, g], [J])
         w = ca.vertcat(
             ca.vec(U),

@@ -117,7 +117,7 @@ class Scenario1Config:
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["mpc"] = dataclasses.asdict(self.mpc)
+        d["mpc"] = self.mpc.to_dict()
         if self.planner == PlannerConfig():
             # the default planner is left out: the ids (cache keys, study cells) of runs
             # from before the planner protocol stay theirs, so committed studies resume
@@ -229,7 +229,7 @@ class Scenario2Config:
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        d["mpc"] = dataclasses.asdict(self.mpc)
+        d["mpc"] = self.mpc.to_dict()
         return d
 
 
@@ -684,9 +684,10 @@ class CrowdsConfig:
 
     @classmethod
     def quick(cls, forecasts: str = "") -> CrowdsConfig:
-        """The nine protocol runs with both policies, no run at scale (about 4 minutes
-        on 2 cores: the SQP among crowds takes 7–16 s per run and policy)."""
+        """The nine protocol runs with every policy, no run at scale (about 4 minutes
+        on 2 cores: the calibration takes 1.5–2.5 of them, the receding-horizon SQP about
+        3 s per protocol run and policy)."""
         return cls(forecasts=forecasts, episodes=0)
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return {**dataclasses.asdict(self), "mpc": self.mpc.to_dict()}

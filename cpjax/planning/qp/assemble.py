@@ -235,8 +235,10 @@ def assemble_arrays(
             # price is ρ·(violation), and moving p_k (p_{k-1}) changes it at s* (1 − s*)
             # times the rate, Danskin's gradient of min_s f; a floor keeps both rows hard
             # in practice where one end is the closest point
-            w_end = np.maximum(s_star, SLACK_PRICE_FLOOR).reshape(b, -1)
-            w_start = np.maximum(1.0 - s_star, SLACK_PRICE_FLOOR).reshape(b, -1)
+            # (times the step's weight, objective.region_weights: ones at one price)
+            w_k = objective.region_weights(cfg, n_r)[None, :, None]
+            w_end = (np.maximum(s_star, SLACK_PRICE_FLOOR) * w_k).reshape(b, -1)
+            w_start = (np.maximum(1.0 - s_star, SLACK_PRICE_FLOOR) * w_k).reshape(b, -1)
             sl = st.n_x + st.n_u
             q[:, sl : sl + n_r * N] = cfg.rho * w_end
             q[:, sl + n_r * N : sl + 2 * n_r * N] = cfg.rho * w_start

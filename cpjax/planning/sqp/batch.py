@@ -33,6 +33,7 @@ from cpjax.planning.qp.assemble import assemble_arrays, qp_datas
 from cpjax.planning.qp.layout import qp_structure, structure_for
 from cpjax.planning.qp.shift import shift_qp
 from cpjax.planning.sqp.core import (
+    QP_ERROR_RETRIES,
     curvature,
     elastic_view,
     prepare_many,
@@ -203,7 +204,7 @@ class _Group:
         self, J_: np.ndarray, reg_: np.ndarray, gv_: np.ndarray, mg: np.ndarray
     ) -> np.ndarray:
         dead = self.dead
-        pen_r = np.sum(np.maximum(reg_ - dead, 0.0), axis=(1, 2))
+        pen_r = np.sum(objective.weighted_misses(self.cfg, reg_, dead), axis=(1, 2))
         return J_ + self.mu * pen_r + mg * np.maximum(gv_ - dead, 0.0)
 
     def feasible(self, reg_: np.ndarray, gv_: np.ndarray) -> np.ndarray:
@@ -352,7 +353,7 @@ def _after_failures(g: _Group, s: _Rows, act: np.ndarray, status: list) -> np.nd
             continue
         if status[j] is QPStatus.ERROR:
             s.qp_errors[i] += 1
-            if s.it[i] > 1 and s.qp_errors[i] <= 2:
+            if s.it[i] > 1 and s.qp_errors[i] <= QP_ERROR_RETRIES:
                 s.trust[i] *= 0.5
                 s.has_warm[i] = False
                 continue
@@ -411,7 +412,7 @@ def _predicted(
     bias = np.zeros(len(rows))
     if st.swept:
         A_d, l_d = arrays["A_vals"][sj], arrays["l"][sj]
-        reg_now = g.mu * np.sum(np.maximum(s.reg[rows] - dead, 0.0), axis=(1, 2))
+        reg_now = g.mu * np.sum(objective.weighted_misses(g.cfg, s.reg[rows], dead), axis=(1, 2))
         bias = slack_model_bias(st, A_d, l_d, q_d, s.xs[rows], s.us[rows], dead) - reg_now
     return u_new, s.merit[rows] + bias - model_v
 

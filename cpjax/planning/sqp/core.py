@@ -278,7 +278,10 @@ def slack_model_bias(
 def elastic_view(cfg: MPCConfig) -> MPCConfig:
     """The QP's view of ``cfg``: slack always on, priced at rho or mu_hard (cached: the
     SQP asks for it at every solve)."""
-    return dataclasses.replace(cfg, slack=True, rho=cfg.rho if cfg.slack else cfg.mu_hard)
+    if cfg.slack:
+        return dataclasses.replace(cfg, slack=True)
+    # hard regions: one elastic price, mu_hard, at every step
+    return dataclasses.replace(cfg, slack=True, rho=cfg.mu_hard, slack_decay=1.0)
 
 
 def _curvature(cfg: MPCConfig, M: int, Hf: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -377,12 +380,14 @@ class _Context:
         # a descent the QP predicted and never delivered (it stalled the SQP at tiny trust
         # radii). SOLVED still needs the full misses within feas_tol.
         dead = 0.5 * cfg.feas_tol
-        pen_r = float(np.maximum(reg - dead, 0.0).sum())
+        pen_r = float(objective.weighted_misses(cfg, reg, dead).sum())
         pen_g = max(gv - dead, 0.0)
         return J, reg, gv, J + self.mu * pen_r + mu_goal * pen_g
 
     def merit_of_reg(self, reg: np.ndarray) -> float:
-        return self.mu * float(np.maximum(reg - 0.5 * self.cfg.feas_tol, 0.0).sum())
+        return self.mu * float(
+            objective.weighted_misses(self.cfg, reg, 0.5 * self.cfg.feas_tol).sum()
+        )
 
 
 @dataclasses.dataclass
@@ -519,6 +524,14 @@ def _iteration(ctx: _Context, s: _Iterate) -> Generator[Request, Any, _Loop | So
     return _judge(ctx, s, trial, predicted, trust_qp, res.y)
 
 
+#: how many numerical QP failures (QPStatus.ERROR: OSQP at its iteration cap, say) a
+#: solve retries with a halved trust region before it gives up. It was 2 until
+#: 2026-12-22: on a fresh install the hard continuous crossing of
+#: tests/test_reference_ipopt.py had OSQP hit its cap on three subproblems in a row
+#: (SOLVER_ERROR), and with 5 it is SOLVED at both 20 000 and 100 000 OSQP iterations.
+QP_ERROR_RETRIES = 5
+
+
 def _qp_failed(ctx: _Context, s: _Iterate, status: QPStatus) -> _Loop | Solution:
     """After a QP that did not solve: a wider trust region (infeasible), a smaller step
     (a numerical failure), the last good iterate, or the failed Solution."""
@@ -528,7 +541,7 @@ def _qp_failed(ctx: _Context, s: _Iterate, status: QPStatus) -> _Loop | Solution
         return _Loop.NEXT
     if status is QPStatus.ERROR:
         s.qp_errors += 1
-        if s.it > 1 and s.qp_errors <= 2:
+        if s.it > 1 and s.qp_errors <= QP_ERROR_RETRIES:
             # a numerical failure of the QP solver on one subproblem: retry a
             # smaller step from the current iterate (and drop the warm start)
             s.trust *= 0.5

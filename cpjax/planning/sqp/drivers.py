@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from cpjax.planning import objective
 from cpjax.planning.backends import OSQPBackend, make_backend
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import violations
@@ -337,6 +338,7 @@ def _seed_merits(cfg: MPCConfig, library: tuple, problems: list) -> np.ndarray:
     room, _ = violations(cfg, X, radius=r + SEED_CLEARANCE, **args)
     mu = cfg.rho if cfg.slack else cfg.mu_hard
     cost = np.array([s.cost for s in library])[None, :]
+    short = objective.weighted_misses(cfg, short, 0.0)
     return cost + mu * short.sum(axis=(2, 3)) + SEED_CLEARANCE_PRICE * room.sum(axis=(2, 3))
 
 
