@@ -409,52 +409,58 @@ def render(study: Study) -> str:
     deltas = sorted({c.delta for c in study.cells})
     if len(deltas) == 1:
         verdicts += f"; δ = {deltas[0]:g}"
-    sections = [
-        (
-            "verdicts",
-            "Verdict per cell",
-            _verdict_table(study)
-            + '<p class="note">Violations count the continuous margin (robot and agents moving '
-            "linearly between samples); red where the 95 % lower bound exceeds δ, or the "
-            "coverage event's upper bound lies below its guarantee. Min margin: the smallest "
-            "distance − ε over all episodes; closest: that distance. Certify: violation-free "
-            "episodes needed to certify “rate ≤ δ” at 95 % and this cell's count (✓ when its "
-            "one-sided upper bound is ≤ δ).</p>" + _legend(),
-        ),
-        (
-            "violations",
-            "Violations against δ",
-            _figure(
-                charts.violations(study.cells),
-                "Violation rate per cell with its 95 % "
-                "Clopper–Pearson interval (colour: the cell's verdict), the rate at the "
-                "samples alone, and δ.",
-            )
-            + _figure(
-                charts.coverage_event(study.cells),
-                "Episodes inside the coverage event "
-                "their controller's theorem rests on (Theorem 2: every C_{τ|0}; Theorem 3: "
-                "every one-step C_{t+1|t}), against the level the theorem guarantees.",
+    sections = (
+        [
+            (
+                "verdicts",
+                "Verdict per cell",
+                _verdict_table(study)
+                + '<p class="note">Violations count the continuous margin (robot and agents moving '
+                "linearly between samples); red where the 95 % lower bound exceeds δ, or the "
+                "coverage event's upper bound lies below its guarantee. Min margin: the smallest "
+                "distance − ε over all episodes; closest: that distance. Certify: violation-free "
+                "episodes needed to certify “rate ≤ δ” at 95 % and this cell's count (✓ when its "
+                "one-sided upper bound is ≤ δ).</p>" + _legend(),
             ),
-        ),
-        (
-            "coverage",
-            "Coverage per horizon",
-            _figure(
-                charts.coverage_per_horizon(study.cells, dt),
-                "Coverage of each region κ "
-                "steps ahead: C_{κ|0} with its 95 % interval, and the mean over t of "
-                "C_{t+κ|t}, against the level every single region is guaranteed "
-                "(1 − δ/T for a Bonferroni table).",
+            (
+                "violations",
+                "Violations against δ",
+                _figure(
+                    charts.violations(study.cells),
+                    "Violation rate per cell with its 95 % "
+                    "Clopper–Pearson interval (colour: the cell's verdict), the rate at the "
+                    "samples alone, and δ.",
+                )
+                + _figure(
+                    charts.coverage_event(study.cells),
+                    "Episodes inside the coverage event "
+                    "their controller's theorem rests on (Theorem 2: every C_{τ|0}; Theorem 3: "
+                    "every one-step C_{t+1|t}), against the level the theorem guarantees.",
+                ),
             ),
-        ),
-        (
-            "cost",
-            "Cost",
-            _figure(
-                charts.costs(study.cells), "The paper's cost J = Σ v² per cell, over all episodes."
+            (
+                "coverage",
+                "Coverage per horizon",
+                _figure(
+                    charts.coverage_per_horizon(study.cells, dt),
+                    "Coverage of each region κ "
+                    "steps ahead: C_{κ|0} with its 95 % interval, and the mean over t of "
+                    "C_{t+κ|t}, against the level every single region is guaranteed "
+                    "(1 − δ/T for a Bonferroni table).",
+                ),
             ),
-        ),
+            (
+                "cost",
+                "Cost",
+                _figure(
+                    charts.costs(study.cells),
+                    "The paper's cost J = Σ v² per cell, over all episodes.",
+                ),
+            ),
+        ]
+        if study.cells
+        else []
+    ) + [
         (
             "regions",
             "Regions C_{τ|t}",
@@ -463,7 +469,11 @@ def render(study: Study) -> str:
                 for r in study.regions
             ),
         ),
-        ("worst", "Worst episodes by margin", _worst_section(study, dt)),
+        *(
+            [("worst", "Worst episodes by margin", _worst_section(study, dt))]
+            if study.cells
+            else []
+        ),
         ("figures", "The study's figures", _figures(study)),
         ("provenance", "Config and provenance", _provenance(study)),
     ]
@@ -475,6 +485,12 @@ def render(study: Study) -> str:
                 f"<details><summary>table.md</summary><pre>{_e(study.notes_md)}</pre></details>",
             )
         )
+    cells_line = (
+        f"{len(study.cells)} cells: {verdicts}. "
+        if study.cells
+        else "No episode cells: this study plans no robot (its numbers are its region maps, "
+        "figures and table). "
+    )
     now = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
     nav = "".join(f'<a href="#{k}">{_e(title)}</a>' for k, title, _ in sections)
     body = "".join(f'<h2 id="{k}">{_e(title)}</h2>{content}' for k, title, content in sections)
@@ -484,7 +500,7 @@ def render(study: Study) -> str:
         '<meta name="viewport" content="width=device-width, initial-scale=1">'
         f"<title>{_e(study.title)} · cpjax report</title><style>{CSS}</style></head><body>"
         f"<header><h1>{_e(study.title)}</h1>"
-        f'<div class="note">{len(study.cells)} cells: {verdicts}. '
+        f'<div class="note">{cells_line}'
         + _e("; ".join(study.summary))
         + f". Results folder <code>{_e(study.folder)}</code>; report written {now} by cpjax "
         f"{_e(__version__)}.</div></header><nav>{nav}</nav><main>{body}</main></body></html>\n"
