@@ -104,12 +104,37 @@ def _cmd_data_orca(args: argparse.Namespace) -> int:
     side = Path(args.out).with_suffix(".run.json")  # timings live here, not in the data
     prov = provenance(cfg.to_dict(), args.seed, r["wall_time_s"])
     write_json(side, {"report": r, "provenance": prov})
+    if args.stats:
+        _orca_stats(args, cfg, traj, report)
     print(
         f"wrote {traj} to {args.out}: {r['accepted']} kept of {r['simulated']} simulated "
         f"({r['rejected_goal']} never reached the goal, {r['rejected_smooth']} not smooth) "
         f"in {r['wall_time_s']:.1f} s"
     )
     return 0
+
+
+def _orca_stats(args: argparse.Namespace, cfg: Any, traj: Any, report: Any) -> None:
+    """``cpjax data orca --stats DIR``: the recordings' statistics (DIR/orca_stats.json)
+    and their first 20 scenes (DIR/orca_scenes.png)."""
+    from cpjax.plots.figures import orca_scenes
+    from cpjax.provenance import provenance, write_json
+    from cpjax.sim.statistics import scene_statistics
+
+    r = report.to_dict()
+    stats = scene_statistics(traj, r, report.goal_time, report.min_dist, cfg.orca.radius)
+    conf = {"num": args.num, "config": cfg.to_dict()}
+    stats["provenance"] = provenance(conf, args.seed, r["wall_time_s"])
+    out = Path(args.stats)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "orca_stats.json", stats)
+    orca_scenes(traj, cfg.orca.radius, out / "orca_scenes.png")
+    print(
+        f"wrote {out / 'orca_stats.json'} and {out / 'orca_scenes.png'}: speed median "
+        f"{stats['speed_m_per_s']['percentiles']['p50']:.2f} m/s, min pair distance "
+        f"{stats['min_pair_distance_whole_walk_m']['min']:.3f} m, rejected "
+        f"{100 * stats['rejected_fraction']:.2f} %"
+    )
 
 
 def _cmd_data_intersection(args: argparse.Namespace) -> int:
@@ -321,6 +346,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         return _reproduce_crowds(args)
     if args.scenario in BASED_STUDIES:
         return _reproduce_based(args)
+    if args.scenario in CALIBRATION_STUDIES:
+        return _reproduce_calibration(args)
     if args.data or args.episodes is not None:
         raise UsageError("--data and --episodes are for the crowds study.")
     if args.scenario == "scenario2":
@@ -378,6 +405,41 @@ def _reproduce_based(args: argparse.Namespace) -> int:
         cfg = dataclasses.replace(cfg, base=dataclasses.replace(cfg.base, predictor=args.predictor))
     if args.test_episodes:
         cfg = dataclasses.replace(cfg, test_episodes=args.test_episodes)
+    return _run_study(study_cls(cfg), args)
+
+
+#: the studies that calibrate and measure coverage on scenario 1's recordings and plan no
+#: robot (no episodes: their metrics.json has no cells), with whether --predictor and
+#: --data (regions: the ETH/UCY folder) are options of theirs
+CALIBRATION_STUDIES = {
+    "regions": ("RegionsConfig", "RegionsStudy", True),
+    "coverage": ("CoverageConfig", "CoverageStudy", False),
+}
+
+
+def _reproduce_calibration(args: argparse.Namespace) -> int:
+    """``cpjax reproduce regions|coverage``: a study of :data:`CALIBRATION_STUDIES`, its
+    config from ``--config`` or the full / ``--quick`` one; regions takes ``--predictor``
+    and ``--data ETHUCY_FOLDER`` (adds the ETH/UCY shifted setting)."""
+    import dataclasses
+
+    from cpjax import studies
+
+    cfg_name, study_name, options = CALIBRATION_STUDIES[args.scenario]
+    flags = ["planner", "solver", "test_episodes", "episodes", "recordings", "workers", "scheduler"]
+    for flag in flags + ([] if options else ["predictor", "data"]):
+        if getattr(args, flag) is not None:
+            raise UsageError(
+                f"--{flag.replace('_', '-')} is not an option of the {args.scenario} study "
+                "(it plans no robot)."
+            )
+    config_cls, study_cls = getattr(studies, cfg_name), getattr(studies, study_name)
+    if args.config:
+        cfg = _config_file(config_cls, args)
+    else:
+        cfg = config_cls.quick() if args.quick else config_cls()
+    over = {"predictor": args.predictor, "ethucy": args.data} if options else {}
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
     return _run_study(study_cls(cfg), args)
 
 
@@ -665,6 +727,13 @@ def add_data_parser(sub: argparse._SubParsersAction) -> None:
     orca.add_argument("--batch-size", type=_positive_int, default=1024)
     orca.add_argument("--quiet", action="store_true", help="no progress bar")
     orca.add_argument("--out", required=True, help="output .npz path")
+    orca.add_argument(
+        "--stats",
+        default=None,
+        metavar="DIR",
+        help="also write the recordings' statistics (DIR/orca_stats.json: speeds, path "
+        "lengths, closest distances, rejections) and 20 scenes (DIR/orca_scenes.png)",
+    )
     orca.set_defaults(func=_cmd_data_orca)
 
     inter = dsub.add_parser("intersection", help="scenario 2: pedestrians at an intersection")
@@ -745,7 +814,10 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
 def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """The ``reproduce`` command's arguments."""
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
-    rep.add_argument("scenario", choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES])
+    rep.add_argument(
+        "scenario",
+        choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES, *CALIBRATION_STUDIES],
+    )
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
     rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
@@ -761,7 +833,8 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     rep.add_argument(
         "--data",
         default=None,
-        help="crowds: the folder of the cached Trajectron++ forecasts (eth.npz, hotel.npz, ...)",
+        help="crowds: the folder of the cached Trajectron++ forecasts (eth.npz, hotel.npz, "
+        "...); regions: the ETH/UCY folder (with splits.json), adds its shifted setting",
     )
     rep.add_argument(
         "--episodes",
@@ -942,6 +1015,8 @@ def _outputs(args: argparse.Namespace) -> list[tuple[Path, str, bool]]:
         v = getattr(args, attr, None)
         if v:
             outs.append((Path(v), "file", True))
+    if getattr(args, "stats", None):  # cpjax data orca --stats DIR
+        outs.append((Path(args.stats), "dir", False))
     return outs
 
 

@@ -238,6 +238,54 @@ def test_the_study_scripts_are_the_command_line():
         assert f'main(["reproduce", "{name}", *sys.argv[1:]])' in text
 
 
+#: study scripts still written outside the Study skeleton (issue #29, left)
+NOT_YET_STUDIES = ("dense_crowds.py", "ethucy_coverage.py", "scenario2_planners.py")
+
+
+def _is_cli_call(source: str) -> bool:
+    """A script that only calls the command line: its docstring, ``from __future__``,
+    ``import sys``, ``from cpjax.cli import main`` and ``if __name__ == "__main__":
+    sys.exit(main([...]))``, nothing else."""
+    body = ast.parse(source).body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        body = body[1:]  # the docstring
+    allowed = {"from __future__ import annotations", "import sys", "from cpjax.cli import main"}
+    *imports, last = body or [ast.Pass()]
+    if not all(ast.unparse(node) in allowed for node in imports):
+        return False
+    if not (isinstance(last, ast.If) and ast.unparse(last.test) == "__name__ == '__main__'"):
+        return False
+    if len(last.body) != 1 or last.orelse:
+        return False
+    call = ast.unparse(last.body[0])
+    return call.startswith("sys.exit(main([") and call.endswith("]))")
+
+
+def test_every_experiment_is_a_benchmark_or_a_call_of_the_command_line():
+    """experiments/ keeps the benchmarks and scripts that only call the command line
+    (issue #29: one front door); a study lives in cpjax/studies/."""
+    scripts = sorted(EXPERIMENTS.glob("*.py"))
+    assert scripts
+    for path in scripts:
+        if path.name.startswith("bench_") or path.name in NOT_YET_STUDIES:
+            continue
+        assert _is_cli_call(path.read_text()), (
+            f"{path.name} is neither a benchmark (bench_*.py) nor a call of the command "
+            "line: move its study into cpjax/studies/ and call it as cpjax reproduce NAME"
+        )
+    for name in NOT_YET_STUDIES:  # the list shrinks as they move
+        assert (EXPERIMENTS / name).exists(), f"{name} is gone: take it off NOT_YET_STUDIES"
+
+
+def test_the_cli_call_check_passes_a_call_and_fails_a_study_script():
+    call = (EXPERIMENTS / "scenario1.py").read_text()
+    assert _is_cli_call(call)
+    assert not _is_cli_call(call + "\nprint(1)\n")  # code after the call
+    assert not _is_cli_call(call.replace("import sys", "import sys\nimport numpy"))
+    assert not _is_cli_call("import sys\n\ndef main():\n    return 0\n")
+    assert not _is_cli_call((EXPERIMENTS / "dense_crowds.py").read_text())
+
+
 # the god functions of issue #29: each at most this many lines, def line to last line of
 # the body (docstring included); split a longer one into named helpers
 MAX_LINES = 80

@@ -478,3 +478,40 @@ def animation(
     mission length, is the result's own: ``result.x`` holds T + 1 states)."""
     scene = Scene(test, preds, table, tuple(goal), r_goal, tuple(box), road)
     episode_animation(scene, result, e, path)
+
+
+def orca_scenes(traj: Trajectories, radius: float, path: Path, count: int = 20) -> None:
+    """The first ``count`` recordings (``pos f32[K, S, N, 2]``) of circle-crossing scenes
+    in a grid of 5 columns: each pedestrian's history dotted, its mission solid, its start
+    (o) and last sample (>) with its disc of ``radius``."""
+    plt = _plt()
+    count = min(count, traj.num_recordings)
+    rows = -(-count // 5)
+    fig, axes = plt.subplots(rows, 5, figsize=(15, 3 * rows), sharex=True, sharey=True)
+    colors = ["tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"]
+    pos = np.asarray(traj.pos)
+    for k, ax in enumerate(np.ravel(axes)):
+        if k >= count:
+            ax.set_visible(False)
+            continue
+        for j in range(traj.num_agents):
+            c = colors[j % len(colors)]
+            p = pos[k, :, j]
+            ax.plot(p[: traj.t0 + 1, 0], p[: traj.t0 + 1, 1], color=c, lw=1, ls=":")
+            ax.plot(p[traj.t0 :, 0], p[traj.t0 :, 1], color=c, lw=1.5)
+            ax.plot(*p[0], "o", color=c, ms=4)
+            ax.plot(*p[-1], ">", color=c, ms=5)
+            ax.add_patch(plt.Circle(p[-1], radius, color=c, alpha=0.2))
+        ax.set_aspect("equal")
+        ax.set_xlim(-5, 5)
+        ax.set_ylim(-5, 5)
+        ax.set_title(f"scene {k}", fontsize=9)
+        ax.grid(alpha=0.3)
+    fig.suptitle(
+        f"ORCA circle crossing (scenario 1): dotted = {traj.t0} history samples, solid = "
+        f"mission t = 0..{traj.num_steps - 1 - traj.t0}, Δ = {traj.dt:g} s; o start, > last "
+        f"sample, disc = radius {radius:g} m"
+    )
+    fig.tight_layout()
+    save_figure(fig, path, dpi=80)
+    plt.close(fig)

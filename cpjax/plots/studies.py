@@ -195,3 +195,88 @@ def adaptive_bars(
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
+
+
+def regions_radii(
+    bonferroni: np.ndarray,
+    joint: Mapping[str, tuple[np.ndarray, np.ndarray]],
+    reps: int,
+    delta: float,
+    path: Path,
+) -> None:
+    """The regions study's radii: C_{τ|0} against τ (left) and the one-step C_{t+1|t}
+    against t (right), Bonferroni's (``bonferroni``: its table's C f64[T, H]) beside each
+    joint method's (``joint``: name → (C_{τ|0} f64[reps, H], C_{t+1|t} f64[reps, T]) of
+    its ``reps`` partitions, drawn as their mean)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    T, H = bonferroni.shape
+    styles = ("b-s", "r-^", "g-v", "m-d")
+    fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+    ax[0].plot(np.arange(1, H + 1), bonferroni[0], "k-o", ms=3, label="Bonferroni (δ/T per τ)")
+    for (name, (c0, _)), style in zip(joint.items(), styles, strict=False):
+        ax[0].plot(
+            np.arange(1, H + 1),
+            np.nanmean(np.asarray(c0, float), 0),
+            style,
+            ms=3,
+            label=f"{name.replace('_', ' ')} (mean of {reps} partitions)",
+        )
+    ax[0].set(
+        xlabel="τ (steps of 1/8 s)",
+        ylabel="C_{τ|0} (m)",
+        title=f"regions at t = 0, δ = {delta}, T = {T}",
+    )
+    ax[0].legend()
+    ax[0].grid(alpha=0.3)
+    ax[1].plot(np.arange(T), bonferroni[:, 0], "k-o", ms=3, label="Bonferroni")
+    for (name, (_, c1)), style in zip(joint.items(), styles, strict=False):
+        ax[1].plot(
+            np.arange(T),
+            np.nanmean(np.asarray(c1, float), 0),
+            style,
+            ms=3,
+            label=name.replace("_", " "),
+        )
+    ax[1].set(xlabel="t", ylabel="C_{t+1|t} (m)", title="one-step regions")
+    ax[1].legend()
+    ax[1].grid(alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=90)
+    plt.close(fig)
+
+
+def regions_shift(
+    fixed: np.ndarray, aci: np.ndarray, target: float, speed: float, path: Path
+) -> None:
+    """The regions study's shift: the per-τ miscoverage f64[H] of the fixed Bonferroni
+    regions (``fixed``) and of ACI (``aci``) on the shifted episodes, against the per-τ
+    ``target`` δ/T (``speed``: the shift's factor on the pedestrians' speed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    tau = np.arange(1, len(fixed) + 1)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(tau, fixed, "k-o", ms=3, label="fixed Bonferroni regions")
+    ax.plot(tau, aci, "g-s", ms=3, label="ACI")
+    ax.axhline(target, color="gray", ls="--", label=f"target δ/T = {target:g}")
+    ax.set(
+        xlabel="τ",
+        ylabel="miscoverage",
+        yscale="log",
+        title=f"under shift: pedestrians {speed:g}x faster",
+    )
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=90)
+    plt.close(fig)

@@ -1,4 +1,5 @@
-"""The studies: the paper's scenarios 1 and 2, the δ × H sweep and the shift study, each a
+"""The studies: the paper's scenarios 1 and 2, the δ × H sweep, the shift, adaptive,
+planners and crowds studies, and the regions and coverage studies (calibration only), each a
 frozen config (:mod:`cpjax.studies.config`) plus hooks on one skeleton
 (:class:`~cpjax.studies.base.Study`: config → data → predictor → calibrate → episodes →
 report, with the cache of :mod:`cpjax.studies.cache`).
@@ -17,18 +18,22 @@ from cpjax.studies.cache import PredictorSpec, StudyCache
 from cpjax.studies.config import (
     AdaptiveCondition,
     AdaptiveConfig,
+    CoverageConfig,
     CrowdsConfig,
     EvaluateConfig,
     PlannerConfig,
     PlannersConfig,
+    RegionsConfig,
     Scenario1Config,
     Scenario2Config,
     ShiftConfig,
     ShiftLevel,
     SweepConfig,
 )
+from cpjax.studies.coverage import CoverageStudy
 from cpjax.studies.crowds import CrowdsStudy
 from cpjax.studies.planners import PlannersStudy
+from cpjax.studies.regions import RegionsStudy
 from cpjax.studies.scenario1 import Scenario1Study
 from cpjax.studies.scenario2 import Scenario2Study
 from cpjax.studies.shift import ShiftStudy
@@ -40,6 +45,8 @@ __all__ = [
     "AdaptiveStudy",
     "Calibration",
     "Context",
+    "CoverageConfig",
+    "CoverageStudy",
     "CrowdsConfig",
     "CrowdsStudy",
     "Data",
@@ -49,6 +56,8 @@ __all__ = [
     "PlannersStudy",
     "PredictorSpec",
     "Prepared",
+    "RegionsConfig",
+    "RegionsStudy",
     "Report",
     "Scenario1Config",
     "Scenario1Study",

@@ -690,3 +690,149 @@ class CrowdsConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class RegionsConfig:
+    """The regions study (:mod:`cpjax.studies.regions`): regions beyond the union bound
+    on scenario 1's recordings, and ACI under a distribution shift (defaults: the
+    committed ``results/regions``).
+
+    Attributes:
+      recordings, split: ORCA recordings and their train/cal/test split (scenario 1's;
+        the train part only trains an LSTM predictor, constant velocity leaves it unused).
+      predictor, epochs: the predictor; "lstm" and "social_lstm" are trained on the train
+        part as scenario 1 trains them (the same checkpoint in the cache).
+      delta, T: failure probability and mission length, with H = T.
+      joint_fit: calibration recordings the joint regions fit their normalisers σ on; the
+        other ``split[1] − joint_fit`` calibrate their quantile q.
+      reps: seeded fit/calibration partitions of the calibration recordings, the
+        partition ``rep`` drawn with seed ``partition_seed + rep``.
+      seed: the recordings' and the split's seed.
+      shift_speed: the shifted test pedestrians' preferred and maximum speed, as a factor
+        on the calibration data's (1.5: 1.5 m/s instead of 1.0 m/s).
+      shift_episodes, shift_seed: the shifted recordings and their seed (≠ ``seed``).
+      aci_gamma, aci_window: ACI's step size and window over the shifted episodes.
+      ethucy: an ETH/UCY folder (with splits.json): adds its shifted setting, fixed
+        regions calibrated on each benchmark's train scenes against ACI over its
+        held-out scene ("": none; cpjax never assumes where the data live).
+      ethucy_gamma, ethucy_window: ACI's step size and window there.
+    """
+
+    recordings: int = 4500
+    split: tuple[int, int, int] = (2000, 2000, 500)
+    predictor: PredictorName = "cv"
+    epochs: int = 30
+    delta: float = 0.05
+    T: int = 20
+    joint_fit: int = 1000
+    reps: int = 10
+    partition_seed: int = 1000
+    seed: int = 0
+    shift_speed: float = 1.5
+    shift_episodes: int = 600
+    shift_seed: int = 7
+    aci_gamma: float = 0.002
+    aci_window: int = 300
+    ethucy: str = ""
+    ethucy_gamma: float = 0.005
+    ethucy_window: int = 500
+
+    def __post_init__(self):
+        n = "RegionsConfig."
+        check_int(n + "recordings", self.recordings, 1)
+        if len(self.split) != 3:
+            raise ValueError(f"{n}split must be (train, cal, test) counts; got {self.split!r}.")
+        for name, c in zip(("train", "cal", "test"), self.split, strict=True):
+            check_int(f"{n}split[{name}]", c, 1)
+        if sum(self.split) > self.recordings:
+            raise ValueError(
+                f"{n}split {tuple(self.split)} needs {sum(self.split)} recordings; "
+                f"recordings={self.recordings}."
+            )
+        check_choice(n + "predictor", self.predictor, ("social_lstm", "lstm", "cv"))
+        check_int(n + "epochs", self.epochs, 1)
+        check_probability(n + "delta", self.delta)
+        check_int(n + "T", self.T, 1)
+        check_int(
+            n + "joint_fit (fit recordings; the rest of split[cal] calibrate)",
+            self.joint_fit,
+            1,
+            self.split[1] - 1,
+        )
+        check_int(n + "reps", self.reps, 1)
+        check_seed(n + "partition_seed", self.partition_seed)
+        check_seed(n + "seed", self.seed)
+        check_real(n + "shift_speed", self.shift_speed, 0.0, lo_open=True)
+        check_int(n + "shift_episodes", self.shift_episodes, 1)
+        check_seed(n + "shift_seed", self.shift_seed)
+        if self.shift_seed == self.seed:
+            raise ValueError(
+                f"{n}shift_seed must differ from the calibration seed {self.seed} (the "
+                f"shifted scenes are fresh draws); got {self.shift_seed}."
+            )
+        check_real(n + "aci_gamma", self.aci_gamma, 0.0, lo_open=True)
+        check_int(n + "aci_window", self.aci_window, 1)
+        check_real(n + "ethucy_gamma", self.ethucy_gamma, 0.0, lo_open=True)
+        check_int(n + "ethucy_window", self.ethucy_window, 1)
+
+    @classmethod
+    def quick(cls) -> RegionsConfig:
+        """Scenario 1's quick data (1200 recordings split 400/600/200; K = 600 still
+        gives finite Bonferroni regions at δ/T = 0.0025), 3 partitions of 300 + 300,
+        200 shifted episodes."""
+        return cls(
+            recordings=1200, split=(400, 600, 200), joint_fit=300, reps=3, shift_episodes=200
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class CoverageConfig:
+    """The coverage study (:mod:`cpjax.studies.coverage`): Theorem 1's regions with the
+    constant-velocity predictor, their coverage on held-out recordings over repeated
+    calibration/test splits of the same recordings (defaults: the committed
+    ``results/coverage``).
+
+    Attributes:
+      recordings: ORCA recordings (scenario 1's simulator at mission length T).
+      cal, test: calibration and test recordings of each split.
+      reps: splits, the split ``rep`` drawn with seed ``seed + rep`` (they overlap, so
+        the standard error over them is optimistic).
+      delta, T: failure probability and mission length, with H = T.
+      seed: the recordings' seed and the first split's.
+    """
+
+    recordings: int = 2500
+    cal: int = 2000
+    test: int = 500
+    reps: int = 20
+    delta: float = 0.05
+    T: int = 20
+    seed: int = 0
+
+    def __post_init__(self):
+        n = "CoverageConfig."
+        check_int(n + "recordings", self.recordings, 1)
+        check_int(n + "cal", self.cal, 1)
+        check_int(n + "test", self.test, 1)
+        if self.cal + self.test > self.recordings:
+            raise ValueError(
+                f"{n}cal + test = {self.cal + self.test} needs that many recordings; "
+                f"recordings={self.recordings}."
+            )
+        check_int(n + "reps (at least 2 for a standard error)", self.reps, 2)
+        check_probability(n + "delta", self.delta)
+        check_int(n + "T", self.T, 1)
+        check_seed(n + "seed", self.seed)
+
+    @classmethod
+    def quick(cls) -> CoverageConfig:
+        """1200 recordings split 600/600 five times (K = 600 gives finite regions at
+        δ/T = 0.0025)."""
+        return cls(recordings=1200, cal=600, test=600, reps=5)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
