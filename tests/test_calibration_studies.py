@@ -199,3 +199,19 @@ def test_the_quick_configs_calibrate_finite_regions():
         assert K >= min_calibration_size(cfg.delta, cfg.T)
     q = RegionsConfig.quick()
     assert q.split[1] - q.joint_fit >= min_calibration_size(q.delta, 1)
+
+
+@pytest.mark.parametrize(
+    "name, legacy", [("regions", "regions.json"), ("coverage", "coverage.json")]
+)
+def test_committed_results_of_the_calibration_studies_read_in_the_schema(name, legacy):
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "results" / name
+    d = read_file(folder / "metrics.json")
+    assert d.study == name and d.cells == () and d.regions and d.summary
+    old = read_json(folder / legacy)  # the scripts' layout, the same numbers
+    fields = {"regions": ("methods", "shift", "ethucy_shift"), "coverage": ("splits",)}[name]
+    for key in fields:
+        assert old[key] == d.fields[key], key
+    assert (folder / "config.toml").exists() and (folder / "table.md").exists()
