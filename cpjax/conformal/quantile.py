@@ -19,6 +19,8 @@ from numbers import Rational
 import jax
 import numpy as np
 
+from cpjax.compile import ThreadPool
+
 Number = float | int | Fraction
 
 
@@ -245,7 +247,7 @@ def _order_statistic(scores: np.ndarray | jax.Array, p: int, axis: int = 0) -> n
     rows = np.ascontiguousarray(s.reshape(-1, K))  # cells x K; no copy when cells-major
     if rows.size >= 400_000 and rows.shape[0] >= 2:
         half = rows.shape[0] // 2
-        parts = list(_pool().map(_select, [rows[:half], rows[half:]], [p - 1, p - 1]))
+        parts = list(SELECT_POOL.map(_select, [rows[:half], rows[half:]], [p - 1, p - 1]))
         out = np.concatenate(parts)
     else:
         out = _select(rows, p - 1)
@@ -256,13 +258,6 @@ def _select(rows: np.ndarray, k: int) -> np.ndarray:
     return np.partition(rows, k, axis=1)[:, k]
 
 
-_POOL = None
-
-
-def _pool():
-    global _POOL
-    if _POOL is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOL = ThreadPoolExecutor(max_workers=2, thread_name_prefix="cpjax-select")
-    return _POOL
+#: the two threads a large selection is split over (numpy's partition releases the GIL),
+#: started on first use; ``cpjax.compile.clear_all()`` and the exit shut them down
+SELECT_POOL = ThreadPool("conformal.quantile.select", workers=2)

@@ -27,12 +27,11 @@ recordings as they are produced.
 
 from __future__ import annotations
 
-import functools
-
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cpjax.compile import jit_cached
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.crowd_policies import egocentric_revealed
 from cpjax.episodes.policies import revealed_cells
@@ -114,7 +113,7 @@ def step_predictions(
     return np.asarray(fn(predictor.params, jnp.asarray(pos), jnp.asarray(valid), jnp.int32(t)))
 
 
-@functools.lru_cache(maxsize=16)
+@jit_cached("episodes.interactive.score_fn", maxsize=16)
 def _score_fn(t0: int, score: str):
     """Scores f32[B, T, H] of predictions f32[T, H, N, 2, B] against batch-last
     recordings (the sweep's score function)."""
@@ -122,7 +121,7 @@ def _score_fn(t0: int, score: str):
     def fn(pred, pos, valid):
         return jnp.moveaxis(episode_scores(pred, pos, valid, t0, score), -1, 0)
 
-    return jax.jit(fn)
+    return fn
 
 
 class ReactiveAgents:

@@ -4,20 +4,23 @@ never reaches into the planner's internals."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import jax
 import numpy as np
 
-from cpjax.compile import CountedJit
+from cpjax.compile import Cache, CountedJit
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.dynamics import Bicycle
 
 
 class Plant:
     """rollout(x0 f64[B, 4], u f64[B, M, 2]) -> states f64[B, M+1, 4] (x0 first), in
-    float32 inside XLA like the planner's model. ``compiles`` counts compiled shapes."""
+    float32 inside XLA like the planner's model. ``compiles`` counts compiled shapes;
+    ``on_trace`` is called on each trace (a :class:`~cpjax.compile.Cache` counting them)."""
 
-    def __init__(self, cfg: MPCConfig):
-        self._fn = CountedJit(jax.vmap(Bicycle(cfg.dt, cfg.length).rollout))
+    def __init__(self, cfg: MPCConfig, on_trace: Callable[[], None] | None = None):
+        self._fn = CountedJit(jax.vmap(Bicycle(cfg.dt, cfg.length).rollout), on_trace)
 
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         f32 = np.float32
@@ -29,23 +32,21 @@ class Plant:
 
 
 class PlantCache:
-    """One :class:`Plant` per (Δ, l), so repeated runs reuse the compiled rollout."""
+    """One :class:`Plant` per (Δ, l), so repeated runs reuse the compiled rollout; on a
+    named :class:`~cpjax.compile.Cache` of at most ``maxsize`` plants."""
 
-    def __init__(self):
-        self._plants: dict[tuple[float, float], Plant] = {}
+    def __init__(self, name: str = "episodes.plant.plants", maxsize: int = 16):
+        self.cache: Cache[Plant] = Cache(name, maxsize, kind="jit")
 
     def get(self, cfg: MPCConfig) -> Plant:
-        key = (cfg.dt, cfg.length)
-        if key not in self._plants:
-            self._plants[key] = Plant(cfg)
-        return self._plants[key]
+        return self.cache.get((cfg.dt, cfg.length), lambda: Plant(cfg, self.cache.count_trace))
 
     @property
     def compiles(self) -> int:
-        return sum(p.compiles for p in self._plants.values())
+        return sum(p.compiles for p in self.cache.values())
 
     def clear(self) -> None:
-        self._plants.clear()
+        self.cache.clear()
 
 
 #: the plants the runner uses unless given others

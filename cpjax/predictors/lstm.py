@@ -31,7 +31,6 @@ zero increment at s; absent agents are never pooled.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import Any
 
 import flax.linen as nn
@@ -39,6 +38,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cpjax.compile import cached
 from cpjax.predictors.base import Predictor
 
 MODELS = ("lstm", "social_lstm")
@@ -351,7 +351,7 @@ class BranchSchedule:
     cell: np.ndarray
 
 
-@functools.lru_cache(maxsize=64)
+@cached("predictors.lstm.branch_schedule", maxsize=64)
 def branch_schedule(T: int, horizon: int, t0: int, limit: int | None) -> BranchSchedule:
     """Pack the rollout branches of a sweep into rows of equal length.
 

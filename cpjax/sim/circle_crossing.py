@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from cpjax.compile import jit_cached
 from cpjax.data.trajectories import Trajectories
 from cpjax.sim.orca import OrcaParams, orca_step
 from cpjax.validate import check_int, check_real, check_seed
@@ -271,26 +272,19 @@ def simulate_episode(start: jax.Array, goal: jax.Array, cfg: CircleCrossingConfi
     return finalize(out)
 
 
-_FNS: dict = {}
-
-
-def _cached(key, build):
-    if key not in _FNS:
-        _FNS[key] = build()
-    return _FNS[key]
-
-
+# the jitted simulators, kept per config (and chunk): a study uses one or two configs, a
+# test module a few; 16 keeps them all (an evicted one is rebuilt, the same program)
+@jit_cached("sim.circle_crossing.episode_simulator", maxsize=16)
 def episode_simulator(cfg: CircleCrossingConfig) -> Callable[..., Any]:
     """The jitted simulator of a single scene (the unbatched baseline)."""
-    return _cached(("episode", cfg), lambda: jax.jit(lambda s, g: simulate_episode(s, g, cfg)))
+    return lambda s, g: simulate_episode(s, g, cfg)
 
 
+@jit_cached("sim.circle_crossing.batch_simulator", maxsize=16)
 def batch_simulator(cfg: CircleCrossingConfig) -> Callable[..., Any]:
     """The jitted simulator of a batch of scenes f32[B, N, 2], each run to its end (the
     batch runs until its slowest scene ends)."""
-    return _cached(
-        ("batch", cfg), lambda: jax.jit(jax.vmap(lambda s, g: simulate_episode(s, g, cfg)))
-    )
+    return jax.vmap(lambda s, g: simulate_episode(s, g, cfg))
 
 
 #: scenes computed side by side by one compiled kernel. XLA on CPU emits different code
@@ -316,6 +310,7 @@ def _lanes(fn):
     return wrapped
 
 
+@jit_cached("sim.circle_crossing.slot_fns", maxsize=16)
 def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
     """Jitted pieces of continuous batching: advance every running slot by ``chunk``
     samples; put fresh scenes into chosen slots (both in blocks of :data:`LANES`)."""
@@ -339,7 +334,7 @@ def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
 
         return jax.tree.map(pick, fresh, state)
 
-    return _cached(("slots", cfg, chunk), lambda: (jax.jit(run_chunk), jax.jit(refill)))
+    return run_chunk, refill
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

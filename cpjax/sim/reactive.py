@@ -26,7 +26,6 @@ tests/test_reactive.py, docs/adaptive.md).
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -34,6 +33,7 @@ import numpy as np
 from jax.typing import ArrayLike
 
 from cpjax.bodies import ROBOT_RADIUS
+from cpjax.compile import jit_cached
 from cpjax.data.trajectories import Trajectories
 from cpjax.sim.circle_crossing import (
     CircleCrossingConfig,
@@ -115,13 +115,13 @@ class Scenes:
     goal: np.ndarray
 
 
-@functools.lru_cache(maxsize=8)
+@jit_cached("sim.reactive.history_fn", maxsize=8)
 def _history_fn(sim: CircleCrossingConfig, t0: int):
     def one(start, goal):
         st = jax.lax.fori_loop(0, t0, lambda _, c: advance(c, sim), init_state(start, goal, sim))
         return st["pos"], st["vel"], st["buf"][: t0 + 1]
 
-    return jax.jit(jax.vmap(one))
+    return jax.vmap(one)
 
 
 def scenes_at_start(traj: Trajectories, sim: CircleCrossingConfig) -> tuple[Scenes, np.ndarray]:
@@ -178,13 +178,11 @@ def step_period(
     return jax.lax.fori_loop(0, n, substep, (pos, vel))
 
 
-@functools.lru_cache(maxsize=8)
+@jit_cached("sim.reactive.period_fn", maxsize=8)
 def _period_fn(sim: CircleCrossingConfig):
-    return jax.jit(
-        jax.vmap(
-            lambda p, v, g, r0, r1, rr, vis: step_period(p, v, g, r0, r1, sim, rr, vis),
-            in_axes=(0, 0, 0, 0, 0, None, None),
-        )
+    return jax.vmap(
+        lambda p, v, g, r0, r1, rr, vis: step_period(p, v, g, r0, r1, sim, rr, vis),
+        in_axes=(0, 0, 0, 0, 0, None, None),
     )
 
 

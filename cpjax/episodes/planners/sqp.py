@@ -14,12 +14,12 @@ largest region violation of the applied plan.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
 
+from cpjax.compile import cached
 from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
 from cpjax.episodes.plant import PLANTS
 from cpjax.planning.backends import OSQPSettings, make_backend
@@ -31,7 +31,7 @@ from cpjax.types import STATUS_DTYPE, USABLE, Mode
 from cpjax.validate import check_int
 
 
-@functools.lru_cache(maxsize=16)
+@cached("episodes.planners.sqp.converged", maxsize=16)
 def converged(cfg: MPCConfig) -> MPCConfig:
     """``cfg`` without real-time iterations (the open loop's one plan is applied whole)."""
     return dataclasses.replace(cfg, rti=False)

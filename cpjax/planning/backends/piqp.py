@@ -4,12 +4,12 @@
 from __future__ import annotations
 
 import dataclasses
-import functools
 import time
 
 import numpy as np
 import scipy.sparse as sp
 
+from cpjax.compile import cached
 from cpjax.planning.backends.base import QPResult, Workspaces, checked, invalid, status_of
 from cpjax.planning.backends.osqp import OSQPBackend
 from cpjax.planning.qp.assemble import QPData
@@ -24,7 +24,7 @@ class PIQPSettings:
     max_iter: int = 250
 
 
-@functools.lru_cache(maxsize=256)
+@cached("planning.backends.piqp.row_split", maxsize=256)
 def row_split(st: QPStructure) -> list[tuple[sp.csc_matrix, np.ndarray]]:
     """A's rows as PIQP takes them: the dynamics equalities (A x = b), the region and goal
     inequalities (h_l ≤ G x ≤ h_u), and the bounds (native x_l ≤ x ≤ x_u). Returns the

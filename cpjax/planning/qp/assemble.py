@@ -8,10 +8,10 @@ pass (the lock-step driver hands it every problem of a round that shares a patte
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import numpy as np
 
+from cpjax.compile import cached
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.geometry import closest_of_ends, interval_ends
@@ -64,7 +64,7 @@ class QPInputs:
     Y0: np.ndarray | None = None  # f64[N, 2] agents' observed positions (NaN: unknown)
 
 
-@functools.lru_cache(maxsize=16)
+@cached("planning.qp.assemble.goal_polygon", maxsize=16)
 def goal_polygon(sides: int) -> tuple[np.ndarray, float]:
     """Outward normals f64[G, 2] (read-only, cached) and the apothem factor cos(π/G) of
     the inscribed G-gon."""

@@ -24,10 +24,10 @@ sparse KKT conditions), so the SQP reads it as it reads any backend's.
 from __future__ import annotations
 
 import dataclasses
-import functools
 
 import numpy as np
 
+from cpjax.compile import cached
 from cpjax.planning.qp.layout import QPStructure
 
 #: a bound beyond this is no bound (the condensed rows are passed to solvers with finite
@@ -48,7 +48,7 @@ class _Index:
     ineq_slack: np.ndarray  # int[R]: its slack variable (−1: none)
 
 
-@functools.lru_cache(maxsize=128)
+@cached("planning.qp.condense.index_of", maxsize=128)
 def index_of(st: QPStructure) -> _Index:
     """The entry positions of ``st``'s pattern the condensing reads (cached)."""
     r, c = st.coo

@@ -34,7 +34,6 @@ caches one structure (and its patterns) per shape.
 from __future__ import annotations
 
 import dataclasses
-import functools
 from functools import cached_property
 from typing import TYPE_CHECKING, Any
 
@@ -42,6 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike
 
+from cpjax.compile import cached
 from cpjax.planning.config import MPCConfig
 
 if TYPE_CHECKING:
@@ -262,7 +262,7 @@ class QPStructure:
         return out
 
 
-@functools.lru_cache(maxsize=256)
+@cached("planning.qp.layout.qp_structure", maxsize=256)
 def qp_structure(
     M: int, n_r: int, N: int, slack: bool, goal_rows: int, swept: bool = False
 ) -> QPStructure:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
+from cpjax.compile import cached
 from cpjax.planning.qp.layout import QPStructure
 
 
-@functools.lru_cache(maxsize=256)
+@cached("planning.qp.shift.shift_index", maxsize=256)
 def shift_index(old: QPStructure, new: QPStructure) -> tuple[np.ndarray, np.ndarray]:
     """Where each variable and row of ``new`` sits in ``old`` one stage earlier (-1: new).
 

@@ -25,13 +25,13 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import functools
 import time
 from collections.abc import Generator
 from typing import Any
 
 import numpy as np
 
+from cpjax.compile import cached
 from cpjax.planning import objective
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import feasible
@@ -274,7 +274,7 @@ def slack_model_bias(
     return np.sum(prices * miss, axis=1)
 
 
-@functools.lru_cache(maxsize=64)
+@cached("planning.sqp.core.elastic_view", maxsize=64)
 def elastic_view(cfg: MPCConfig) -> MPCConfig:
     """The QP's view of ``cfg``: slack always on, priced at rho or mu_hard (cached: the
     SQP asks for it at every solve)."""
@@ -678,7 +678,7 @@ def rescue_guesses(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> 
     return out
 
 
-@functools.lru_cache(maxsize=64)
+@cached("planning.sqp.core.hard", maxsize=64)
 def _hard(cfg: MPCConfig) -> MPCConfig:
     """``cfg`` with hard regions (the slack rescue's view: elastic QPs priced at mu_hard,
     INFEASIBLE unless the plan keeps every region)."""

@@ -9,46 +9,49 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from cpjax.compile import CountedJit
+from cpjax.compile import Cache, CountedJit
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.dynamics import Bicycle
 
 
 class ModelCache:
-    """Jitted (rollout, model) pairs of the bicycle, one per (Δ, l).
+    """Jitted (rollout, model) pairs of the bicycle, one per (Δ, l), on a named
+    :class:`~cpjax.compile.Cache` of at most ``maxsize`` pairs (listed by
+    :func:`cpjax.compile.caches`, which also counts their traces).
 
     rollout(x0 f32[b, 4], us f32[b, M, 2]) -> xs f32[b, M+1, 4];
     model(x f32[n, 4], u f32[n, 2]) -> (A [n, 4, 4], B [n, 4, 2], c [n, 4],
     Hf [n, 4, 6, 6]): per stage, the linearisation and ∇²_{(x,u)} f_d, d = 0..3.
 
-    ``compiles`` counts the XLA programs compiled so far (one per function and input
-    shape); the drivers pad shapes to powers of two so it stays small.
+    ``compiles`` counts the XLA programs compiled so far by the pairs kept (one per
+    function and input shape); the drivers pad shapes to powers of two so it stays small.
     """
 
-    def __init__(self):
-        self._fns: dict[tuple[float, float], tuple] = {}
+    def __init__(self, name: str = "planning.sqp.model.models", maxsize: int = 16):
+        self.cache: Cache[tuple[CountedJit, CountedJit]] = Cache(name, maxsize, kind="jit")
 
     def get(self, cfg: MPCConfig) -> tuple:
-        key = (cfg.dt, cfg.length)
-        if key not in self._fns:
-            bike = Bicycle(cfg.dt, cfg.length)
+        return self.cache.get((cfg.dt, cfg.length), lambda: self._build(cfg.dt, cfg.length))
 
-            def stage_hessian(x, u):  # ∇²_{(x,u)} f_d, d = 0..3: f32[4, 6, 6]
-                return jax.hessian(lambda xu: bike.step(xu[:4], xu[4:]))(jnp.concatenate([x, u]))
+    def _build(self, dt: float, length: float) -> tuple[CountedJit, CountedJit]:
+        bike = Bicycle(dt, length)
 
-            def model(xs, us):
-                A, B, c = bike.linearize(xs, us)
-                return A, B, c, jax.vmap(stage_hessian)(xs, us)
+        def stage_hessian(x, u):  # ∇²_{(x,u)} f_d, d = 0..3: f32[4, 6, 6]
+            return jax.hessian(lambda xu: bike.step(xu[:4], xu[4:]))(jnp.concatenate([x, u]))
 
-            self._fns[key] = (CountedJit(jax.vmap(bike.rollout)), CountedJit(model))
-        return self._fns[key]
+        def model(xs, us):
+            A, B, c = bike.linearize(xs, us)
+            return A, B, c, jax.vmap(stage_hessian)(xs, us)
+
+        count = self.cache.count_trace
+        return CountedJit(jax.vmap(bike.rollout), count), CountedJit(model, count)
 
     @property
     def compiles(self) -> int:
-        return sum(f.compiles for pair in self._fns.values() for f in pair)
+        return sum(f.compiles for pair in self.cache.values() for f in pair)
 
     def clear(self) -> None:
-        self._fns.clear()
+        self.cache.clear()
 
 
 #: the cache the drivers use unless given another
