@@ -3,13 +3,13 @@ peers' protocol as a planner config, the calibration scores of a scene's runs in
 chunks, fixed-width padding of a batch of runs, and the peers' metrics of a
 :class:`~cpjax.episodes.runner.BatchResult`.
 
-* :func:`crowd_mpc` — the SQP's bicycle with the protocol's limits: Δ = the protocol's
-  step, speed in [v_min, v_max], the steering bound that gives the unicycle's largest
-  turn rate at full speed (ω = v tan φ / l), an acceleration bound that reaches either
-  speed limit in one step (the unicycle commands its speed directly), ε = the collision
-  distance (robot radius + pedestrian radius) and a workspace box around the scene.
-  The runner's plant is the bicycle (:mod:`cpjax.episodes.plant`): the SQP's model has
-  no unicycle yet (docs/crowds.md, what remains).
+* :func:`crowd_mpc` — the SQP's robot with the protocol's limits: Δ = the protocol's
+  step, speed in [v_min, v_max], ε = the collision distance (robot radius + pedestrian
+  radius) and a workspace box around the scene; for the bicycle the steering bound that
+  gives the unicycle's largest turn rate at full speed (ω = v tan φ / l) and an
+  acceleration bound that reaches either speed limit in one step, for the peers'
+  unicycle (``robot="unicycle"``, planning.dynamics.Unicycle) its turn-rate bound. The
+  runner's plant is the model the SQP plans with (:mod:`cpjax.episodes.plant`).
 * :func:`pad_agents` — a batch of runs with ``N`` agent columns (extra ones never
   valid), so that chunks of one scene share their compiled shapes.
 * :func:`scene_scores` — the position scores R f32[K, T, H] of the cached forecasts on
@@ -57,9 +57,14 @@ def scene_box(
 
 
 def crowd_mpc(
-    base: MPCConfig, protocol: CrowdProtocol, box: tuple[float, float, float, float]
+    base: MPCConfig,
+    protocol: CrowdProtocol,
+    box: tuple[float, float, float, float],
+    robot: str = "bicycle",
 ) -> MPCConfig:
-    """``base`` with the protocol's robot (see the module docstring) in workspace ``box``.
+    """``base`` with the protocol's robot (see the module docstring) in workspace ``box``:
+    the bicycle set to the protocol's limits, or (``robot="unicycle"``) the peers'
+    unicycle itself.
 
     The goal radius must leave the peers' goal tolerance reachable one step before the
     mission's end (r_goal + v_max·Δ ≤ tolerance), so a run that meets its terminal goal
@@ -75,15 +80,23 @@ def crowd_mpc(
             f"({p.v_max * p.dt:g} m) exceeds the protocol's goal tolerance "
             f"{p.goal_tolerance} m; lower r_goal to at most {p.goal_tolerance - p.v_max * p.dt:g}."
         )
+    if robot not in ("bicycle", "unicycle"):
+        raise ValueError(f"robot must be 'bicycle' or 'unicycle'; got {robot!r}.")
+    if robot == "unicycle" and p.w_min != -p.w_max:
+        raise ValueError(
+            f"the planner's unicycle turns within ±phi_max; the protocol's turn rates "
+            f"[{p.w_min}, {p.w_max}] rad/s are not symmetric."
+        )
     return dataclasses.replace(
         base,
         dt=p.dt,
         eps=p.collision_distance,
         v_min=p.v_min,
         v_max=p.v_max,
-        phi_max=phi,
+        phi_max=p.w_max if robot == "unicycle" else phi,
         a_max=(p.v_max - p.v_min) / p.dt,
         box=box,
+        model=robot,
     )
 
 

@@ -1,4 +1,5 @@
-"""The true plant of an episode: the nonlinear bicycle, stepped for the whole batch in one
+"""The true plant of an episode: the nonlinear robot model (the bicycle or the unicycle
+the planner's config names), stepped for the whole batch in one
 jitted call. Its own compiled function (not the SQP's model cache), so the episode layer
 never reaches into the planner's internals."""
 
@@ -11,7 +12,7 @@ import numpy as np
 
 from cpjax.compile import Cache, CountedJit
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.dynamics import Bicycle
+from cpjax.planning.dynamics import model_of
 
 
 class Plant:
@@ -20,7 +21,7 @@ class Plant:
     ``on_trace`` is called on each trace (a :class:`~cpjax.compile.Cache` counting them)."""
 
     def __init__(self, cfg: MPCConfig, on_trace: Callable[[], None] | None = None):
-        self._fn = CountedJit(jax.vmap(Bicycle(cfg.dt, cfg.length).rollout), on_trace)
+        self._fn = CountedJit(jax.vmap(model_of(cfg).rollout), on_trace)
 
     def rollout(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         f32 = np.float32
@@ -32,14 +33,15 @@ class Plant:
 
 
 class PlantCache:
-    """One :class:`Plant` per (Δ, l), so repeated runs reuse the compiled rollout; on a
+    """One :class:`Plant` per (model, Δ, l), so repeated runs reuse the compiled rollout; on a
     named :class:`~cpjax.compile.Cache` of at most ``maxsize`` plants."""
 
     def __init__(self, name: str = "episodes.plant.plants", maxsize: int = 16):
         self.cache: Cache[Plant] = Cache(name, maxsize, kind="jit")
 
     def get(self, cfg: MPCConfig) -> Plant:
-        return self.cache.get((cfg.dt, cfg.length), lambda: Plant(cfg, self.cache.count_trace))
+        key = (cfg.dt, cfg.length) if cfg.model == "bicycle" else (cfg.model, cfg.dt)
+        return self.cache.get(key, lambda: Plant(cfg, self.cache.count_trace))
 
     @property
     def compiles(self) -> int:

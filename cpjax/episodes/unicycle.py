@@ -25,6 +25,7 @@ import numpy as np
 
 from cpjax.compile import CountedJit
 from cpjax.data.crowds import CrowdProtocol
+from cpjax.planning.dynamics import Unicycle as PlanningUnicycle
 from cpjax.validate import check_real
 
 
@@ -52,12 +53,12 @@ class Unicycle:
         return cls(p.dt, p.v_min, p.v_max, p.w_min, p.w_max)
 
     def step(self, x: jax.Array, u: jax.Array) -> jax.Array:
-        """x f32[4], u f32[2] -> next state f32[4]."""
-        px, py, th = x[0], x[1], x[2]
+        """x f32[4], u f32[2] = (v_cmd, ω), the peers' order -> next state f32[4]: the
+        commands clipped to the limits, then the planner's unicycle
+        (:class:`cpjax.planning.dynamics.Unicycle`, inputs (ω, v_cmd)) steps them."""
         v = jnp.clip(u[0], self.v_min, self.v_max)
         w = jnp.clip(u[1], self.w_min, self.w_max)
-        d = self.dt
-        return jnp.stack([px + d * v * jnp.cos(th), py + d * v * jnp.sin(th), th + d * w, v])
+        return PlanningUnicycle(self.dt).step(x, jnp.stack([w, v]))
 
     def jacobians(self, x: jax.Array, u: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(A f32[4, 4], B f32[4, 2]) = (∂f/∂x, ∂f/∂u) at (x, u); ∂/∂u is 0 in a

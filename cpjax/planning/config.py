@@ -24,7 +24,13 @@ class MPCConfig:
         agent that stays inside its regions (planning.feasibility; docs/safety.md).
         "samples": at the sample times only (the paper's planner, kept for the ablation;
         the robot can cut corners, or tunnel through an agent, between samples).
-      phi_max, a_max: steering (rad) and acceleration (m/s²) bounds.
+      model: the robot the planner plans for (planning.dynamics): "bicycle" (the
+        paper's kinematic bicycle, inputs (φ, a)) or "unicycle" (the conformal-MPC
+        peers' robot, inputs (ω, v_cmd): the speed command moves the robot along the
+        old heading; issue #28).
+      phi_max, a_max: steering (rad) and acceleration (m/s²) bounds of the bicycle. The
+        unicycle reads phi_max as its turn-rate bound |ω| (rad/s) and has no a_max (its
+        speed command is bounded by [v_min, v_max]).
       v_min, v_max: speed bounds (m/s). box: workspace (x_min, x_max, y_min, y_max).
       w_v: weight of Σ v² (the paper's J). w_u: small input regularisation.
       goal_mode: "terminal" (‖p_T − g‖ ≤ r_goal as a polygon, scenario 1) or "cost"
@@ -128,6 +134,7 @@ class MPCConfig:
     trust_max: float = 2.0
     feas_tol: float = 1e-3
     slack_decay: float = 1.0
+    model: str = "bicycle"
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -176,6 +183,10 @@ class MPCConfig:
             raise ValueError(
                 f"MPCConfig.box must be (x_min, x_max, y_min, y_max) with min < max; got {bx}."
             )
+        if self.model not in ("bicycle", "unicycle"):
+            raise ValueError(
+                f"MPCConfig.model must be 'bicycle' or 'unicycle'; got {self.model!r}."
+            )
         if self.safety not in SAFETY_MODES:
             raise ValueError(
                 f"MPCConfig.safety must be one of {SAFETY_MODES}; got {self.safety!r} "
@@ -210,12 +221,16 @@ class MPCConfig:
 
     @property
     def input_scale(self) -> np.ndarray:
+        """The inputs' symmetric bounds f64[2]: (φ, a) of the bicycle, (ω, v_cmd) of the
+        unicycle (its speed command's asymmetric bounds are the speed rows)."""
+        if self.model == "unicycle":
+            return np.array([self.phi_max, max(abs(self.v_min), abs(self.v_max))])
         return np.array([self.phi_max, self.a_max])
 
 
 #: the fields added after cell ids were first written, with their defaults
 #: (:meth:`MPCConfig.to_dict` leaves them out at these values)
-LATER_FIELDS: dict[str, Any] = {"slack_decay": 1.0}
+LATER_FIELDS: dict[str, Any] = {"slack_decay": 1.0, "model": "bicycle"}
 
 #: the planner's safety modes (:attr:`MPCConfig.safety`)
 SAFETY_MODES = ("continuous", "samples")

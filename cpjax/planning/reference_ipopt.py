@@ -258,13 +258,17 @@ class IpoptMPC:
         prev = x0
         for k in range(M):
             px, py, th, v = prev[0], prev[1], prev[2], prev[3]
-            phi, a = U[0, k], U[1, k]
-            nxt = ca.vertcat(
-                px + d * v * ca.cos(th),
-                py + d * v * ca.sin(th),
-                th + d * v / ell * ca.tan(phi),
-                v + d * a,
-            )
+            if cfg.model == "unicycle":  # planning.dynamics.Unicycle: u = (ω, v_cmd)
+                w, vc = U[0, k], U[1, k]
+                nxt = ca.vertcat(px + d * vc * ca.cos(th), py + d * vc * ca.sin(th), th + d * w, vc)
+            else:
+                phi, a = U[0, k], U[1, k]
+                nxt = ca.vertcat(
+                    px + d * v * ca.cos(th),
+                    py + d * v * ca.sin(th),
+                    th + d * v / ell * ca.tan(phi),
+                    v + d * a,
+                )
             dyn.append(X[:, k] - nxt)
             prev = X[:, k]
         reg, reg_start = [], []
@@ -332,7 +336,7 @@ class IpoptMPC:
         )
         # bounds: u, x_1..x_M (box on p, speed on v), s >= 0; g: dynamics = 0,
         # regions >= 0, goal <= 0. w's blocks are column-major over (dim, stage).
-        lo_u = np.tile([-cfg.phi_max, -cfg.a_max], M)
+        lo_u = np.tile(-cfg.input_scale, M)
         hi_u = -lo_u
         lo_x = np.tile([cfg.box[0], cfg.box[2], -np.inf, cfg.v_min], M)
         hi_x = np.tile([cfg.box[1], cfg.box[3], np.inf, cfg.v_max], M)

@@ -59,6 +59,7 @@ def reachable_agents(
     dt: float,
     v_bar: float,
     margin: float = SCREEN_MARGIN,
+    first_speed: np.ndarray | None = None,
 ) -> np.ndarray:
     """bool[B, N]: the agents whose regions a plan of the robot can reach (see the module
     docstring); the others cannot bind.
@@ -70,6 +71,9 @@ def reachable_agents(
         agent). Y0: f[B, N, 2] the agents' observed positions now (NaN: unknown) or
         None. dt: the step Δ (s). v_bar: the speed bound max(|v_min|, |v_max|) (m/s).
       margin: metres added to the bound (≥ 0).
+      first_speed: f[B] the largest speed of the first step (m/s); None: |v_0|, the bicycle's,
+        whose first step its state fixes (the unicycle's is its first command,
+        :func:`cpjax.planning.dynamics.first_step_reach`).
     """
     x0 = np.asarray(x0, np.float64)
     Y = np.asarray(Y, np.float64)
@@ -89,7 +93,12 @@ def reachable_agents(
     start[:, 0] = np.where(np.isfinite(first), first, Y[:, 0])
     dist = _segment_distance(x0[:, None, None, :2], start, Y)  # [B, n_r, N]
     k = np.arange(1, n_r + 1)
-    reach = dt * (np.abs(x0[:, 3:4]) + (k - 1)[None, :] * v_bar)  # [B, n_r]
+    v1 = (
+        np.abs(x0[:, 3:4])
+        if first_speed is None
+        else np.asarray(first_speed, np.float64).reshape(B, 1)
+    )
+    reach = dt * (v1 + (k - 1)[None, :] * v_bar)  # [B, n_r]
     r_prev = np.concatenate([radius[:, :1], radius[:, :-1]], axis=1)
     bound = reach + np.maximum(radius, r_prev) + margin
     # NaN distances (a present agent without a prediction) are kept: never drop blindly

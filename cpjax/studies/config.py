@@ -599,6 +599,9 @@ class CrowdsConfig:
       solver: the QP backend ("condensed": the batched SQP of issue #26).
       processes: worker processes a chunk's runs are split over.
       box_margin: the workspace box around the scene's tracks and the tasks (m).
+      robot: "bicycle" (the paper's robot set to the protocol's limits) or "unicycle"
+        (the peers' robot: speed and turn-rate commands, planned and driven as such,
+        planning.dynamics.Unicycle).
     """
 
     forecasts: str = ""
@@ -633,6 +636,7 @@ class CrowdsConfig:
     solver: Solver = "condensed"
     processes: int = 2
     box_margin: float = 2.0
+    robot: Literal["bicycle", "unicycle"] = "bicycle"
 
     def __post_init__(self):
         for name in ("scenes", "calibration_scenes", "scale_scenes", "policies"):
@@ -641,6 +645,7 @@ class CrowdsConfig:
         if not self.scenes:
             raise ValueError("scenes must name at least one scene.")
         check_choice("predictor", self.predictor, ("trajectron++", "cv"))
+        check_choice("robot", self.robot, ("bicycle", "unicycle"))
         for name in ("scenes", "calibration_scenes", "scale_scenes"):
             for s in getattr(self, name):
                 check_choice(name, s, CROWD_SCENES)

@@ -21,12 +21,11 @@ Per scene of the config:
   aligned forecasts fit in memory.
 
 Every run is cpjax's SQP (the ``condensed`` batch backend by default) on the bicycle
-with the protocol's speed limits (:func:`~cpjax.episodes.crowd_runs.crowd_mpc`; the SQP
-has no unicycle model yet) under each region policy of the config: the fixed Bonferroni
-table, and ACI (ACP-MPC). ECP-MPC's egocentric policy
-(:class:`~cpjax.episodes.crowd_policies.EgocentricACI`) does not fit the runner's
-policy interface: its scores need the robot's planned positions, and the runner's
-``update`` passes the position scores only.
+with the protocol's speed limits, or on the peers' unicycle (``robot = "unicycle"``;
+:func:`~cpjax.episodes.crowd_runs.crowd_mpc`) under each region policy of the config:
+Bonferroni's fixed table, the joint LP table, ACI (ACP-MPC), ECP-MPC's egocentric ACI
+on the robot's planned positions (:class:`~cpjax.episodes.crowd_policies.EgocentricACI`)
+and the conformal controller (docs/crowds.md).
 
 Each finished (part, scene, policy) cell is appended to ``cells.jsonl`` as it
 completes (with the per-run vectors the paired tests need) and a rerun of the same
@@ -262,7 +261,7 @@ class CrowdsStudy(Study):
         table = cal.tables[scene]
         tasks = self._tasks(part, scene, data)
         pts = np.array([t.start[:2] for t in tasks] + [t.goal for t in tasks])
-        mpc = crowd_mpc(cfg.mpc, p, scene_box(tracks, pts, cfg.box_margin))
+        mpc = crowd_mpc(cfg.mpc, p, scene_box(tracks, pts, cfg.box_margin), cfg.robot)
         planner = SQPPlanner(
             mpc, solver=cfg.solver, horizon=cfg.plan_steps, screen=cfg.screen_agents
         )
@@ -409,6 +408,8 @@ def cell_fields(cfg: CrowdsConfig, part: str) -> dict[str, Any]:
         del d["predictor"]  # the default: cells from before the option keep their ids
     if not d["screen_agents"]:
         del d["screen_agents"]  # the runs before the option planned among every pedestrian
+    if d["robot"] == "bicycle":
+        del d["robot"]  # the default: the runs before the option drove the bicycle
     if part == "protocol":
         for k in SCALE_FIELDS:
             d.pop(k)
@@ -525,9 +526,8 @@ def markdown(
     lines = [
         "# A robot among real crowds (ETH/UCY, cached Trajectron++ forecasts)",
         "",
-        f"cpjax's SQP ({cfg.solver}) on the bicycle with the protocol's limits (speed in "
-        f"[{p.v_min}, {p.v_max}] m/s, the steering that gives |ω| ≤ {p.w_max} rad/s at full "
-        f"speed), Δ = {p.dt} s, horizon {p.horizon}, ε = {p.collision_distance:.4f} m "
+        f"cpjax's SQP ({cfg.solver}) on the {_robot_words(cfg)}, Δ = {p.dt} s, "
+        f"horizon {p.horizon}, ε = {p.collision_distance:.4f} m "
         f"(robot {p.robot_radius} m + pedestrian {p.ped_radius:.4f} m); missions of "
         f"T = {cfg.T} steps after the {p.warmup}-step warm-up; δ = {cfg.delta} over T "
         "(Bonferroni, δ̄ = δ/T). Each scene's table is calibrated on the other scenes' "
@@ -612,6 +612,20 @@ def markdown(
         )
     lines.append("")
     return "\n".join(lines)
+
+
+def _robot_words(cfg: CrowdsConfig) -> str:
+    """The robot the table's header describes."""
+    p = cfg.protocol
+    if cfg.robot == "unicycle":
+        return (
+            f"peers' unicycle (speed commands in [{p.v_min}, {p.v_max}] m/s, turn rate "
+            f"|ω| ≤ {p.w_max} rad/s)"
+        )
+    return (
+        f"bicycle with the protocol's limits (speed in [{p.v_min}, {p.v_max}] m/s, the "
+        f"steering that gives |ω| ≤ {p.w_max} rad/s at full speed)"
+    )
 
 
 def _fmt(x, digits: int = 3) -> str:

@@ -39,6 +39,7 @@ from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from cpjax.planning import dynamics
 from cpjax.planning.config import MPCConfig
 from cpjax.types import FAILED_VALUES, STATUS_DTYPE, Mode, Status
 
@@ -182,14 +183,9 @@ def is_planner(obj: Any) -> bool:
 
 def braking(cfg: MPCConfig, M: int, v0: float) -> np.ndarray:
     """Inputs f64[M, 2] that brake from speed v0 to a stop (never reversing: from a
-    negative speed, the robot driving backwards, they brake towards 0 too)."""
-    u = np.zeros((M, 2))
-    v = float(v0)
-    for k in range(M):
-        a = float(np.clip(-v / cfg.dt, -cfg.a_max, cfg.a_max))
-        u[k, 1] = a
-        v += cfg.dt * a
-    return u
+    negative speed, the robot driving backwards, they brake towards 0 too; the unicycle
+    stops at once): :func:`cpjax.planning.dynamics.braking`."""
+    return dynamics.braking(cfg, M, v0)
 
 
 VALID_STATUS = tuple(s.value for s in Status)
@@ -246,11 +242,12 @@ def checked_plan(
     u3 = u.reshape(B, -1, 2)
     bad = ~np.all(np.isfinite(u3), axis=(1, 2))
     with np.errstate(invalid="ignore"):
-        out_of_bounds = (np.abs(u3[..., 0]) > cfg.phi_max + BOUND_TOL) | (
-            np.abs(u3[..., 1]) > cfg.a_max + BOUND_TOL
+        scale = cfg.input_scale
+        out_of_bounds = (np.abs(u3[..., 0]) > scale[0] + BOUND_TOL) | (
+            np.abs(u3[..., 1]) > scale[1] + BOUND_TOL
         )
         v_was = np.asarray(step.x, np.float64)[:, 3:4]
-        v = v_was + cfg.dt * np.cumsum(u3[..., 1], axis=1)  # the speeds the inputs reach
+        v = dynamics.speeds(cfg, v_was[:, 0], u3)  # the speeds the inputs reach
         v_was = np.concatenate([v_was, v[:, :-1]], axis=1)
         too_fast = ((v > cfg.v_max + SPEED_TOL) & (v > v_was)) | (
             (v < cfg.v_min - SPEED_TOL) & (v < v_was)

@@ -63,6 +63,12 @@ class CBFPlanner:
     safety: str = "samples"
 
     def __post_init__(self):
+        if self.cfg.model != "bicycle":
+            raise ValueError(
+                f"CBFPlanner steers the bicycle (its nominal and its filter read the inputs "
+                f"as (φ, a)); got MPCConfig.model = {self.cfg.model!r}. Use SQPPlanner or "
+                "IpoptPlanner for the unicycle."
+            )
         if not 0 < self.gamma <= 1:
             raise ValueError(f"gamma must lie in (0, 1]; got {self.gamma}.")
         if int(self.horizon) != self.horizon or self.horizon < 2:

@@ -116,6 +116,12 @@ class SamplingPlanner:
     name: str = "sampling"
 
     def __post_init__(self):
+        if self.cfg.model != "bicycle":
+            raise ValueError(
+                f"SamplingPlanner's lattice steers the bicycle (inputs (φ, a)); got "
+                f"MPCConfig.model = {self.cfg.model!r}. Use SQPPlanner or IpoptPlanner for "
+                "the unicycle."
+            )
         if not (self.offsets and self.fractions and self.accels):
             raise ValueError("SamplingPlanner needs at least one offset, fraction and accel.")
         if any(not 0 < f < 1 for f in self.fractions):

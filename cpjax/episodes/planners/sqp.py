@@ -24,6 +24,7 @@ from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
 from cpjax.episodes.plant import PLANTS
 from cpjax.planning.backends import OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
+from cpjax.planning.dynamics import first_step_reach
 from cpjax.planning.qp.shift import select_agents, shift_qp
 from cpjax.planning.screen import agent_columns, reachable_agents
 from cpjax.planning.sqp import MPCProblem, QPWarmStart, seed_first_solves, solve_mpc_batch
@@ -70,7 +71,8 @@ class SQPPlanner:
         plan among crowds (h = 12); the goal should then be a cost
         (``MPCConfig.goal_mode = "cost"``), since a far goal cannot be reached in h
         steps. Each step's plan starts from the previous one shifted one step and
-        extended by a coasting input (no steering, no acceleration), and its QP warm
+        extended by a coasting input (no steering, no acceleration; the unicycle: no
+        turn, its last speed command), and its QP warm
         start is shifted the same way. The open loop always plans the whole mission.
       screen: build each episode's problem from only the agents a plan of the robot can
         reach (:mod:`cpjax.planning.screen`: the same feasible set and cost; the far
@@ -134,7 +136,7 @@ class SQPPlanner:
             if prev is not None:
                 u_init = prev[1 : M + 1]
                 if len(u_init) < M:  # a receding horizon: coast one step further
-                    u_init = np.concatenate([u_init, np.zeros((M - len(u_init), 2))])
+                    u_init = np.concatenate([u_init, coasting(cfg, u_init, M - len(u_init))])
                     warm = _shifted(warm)
             problems.append(
                 MPCProblem(
@@ -182,16 +184,27 @@ class SQPPlanner:
         keep = reachable_agents(
             step.x, step.Y, step.present, radius, step.observed, cfg.dt,
             max(abs(cfg.v_min), abs(cfg.v_max)),
+            first_speed=first_step_reach(cfg, np.asarray(step.x, np.float64)[:, 3]),
         )  # fmt: skip
         return [agent_columns(k) for k in keep]
 
     def planned(self, state: SQPState) -> np.ndarray:
         """f64[B, M, 2]: the positions x_{t+1..t+M|t} the last step's plans reach (their
-        rollout on the bicycle the SQP plans with; a fallback's plan where the solve
+        rollout on the model the SQP plans with; a fallback's plan where the solve
         failed)."""
         if state.last is None or state.x is None:
             raise ValueError("SQPPlanner.planned: no step has been planned yet.")
         return PLANTS.get(self.cfg).rollout(state.x, state.last)[:, 1:, :2]
+
+
+def coasting(cfg: MPCConfig, u: np.ndarray, n: int) -> np.ndarray:
+    """n coasting inputs f64[n, 2] after inputs u f64[M, 2]: the bicycle's keep its speed
+    (no steering, no acceleration), the unicycle's repeat its last speed command (no
+    turn; 0 after no input)."""
+    out = np.zeros((n, 2))
+    if cfg.model == "unicycle" and len(u):
+        out[:, 1] = u[-1, 1]
+    return out
 
 
 def _columns_of(

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.compile import cached
-from cpjax.planning import objective
+from cpjax.planning import dynamics, objective
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import feasible
 from cpjax.planning.qp.assemble import QPInputs
@@ -80,9 +80,16 @@ def initial_inputs(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> 
     The guess must keep the speed bounds: the SQP's merit prices regions and the goal,
     not the state bounds (its QPs keep those exactly), so a first iterate beyond them
     whose QP predicts no descent was returned as the plan (issue #28: the peers' robot,
-    0.8 m/s, was driven at up to 6 m/s among the crowds)."""
+    0.8 m/s, was driven at up to 6 m/s among the crowds).
+
+    The unicycle's guess commands the speed that covers the distance in M steps, within
+    [v_min, v_max], and no turn."""
     d = float(np.linalg.norm(np.asarray(goal) - x0[:2]))
     Tm = M * cfg.dt
+    if cfg.model == "unicycle":
+        u = np.zeros((M, 2))
+        u[:, 1] = float(np.clip(d / Tm, max(cfg.v_min, 0.0), cfg.v_max))
+        return u
     a = float(np.clip(2 * (d - x0[3] * Tm) / Tm**2, -cfg.a_max, cfg.a_max))
     u = np.zeros((M, 2))
     v = float(x0[3])
@@ -682,6 +689,9 @@ def rescue_guesses(cfg: MPCConfig, x0: np.ndarray, goal: np.ndarray, M: int) -> 
         guess[: M // 2, 0] = phi
         guess[M // 2 :, 0] = -phi
         out.append(guess)
+    if cfg.model == "unicycle":
+        out.append(dynamics.braking(cfg, M, float(x0[3])))
+        return out
     brake = np.zeros((M, 2))
     v = max(float(x0[3]), 0.0)
     for k in range(M):

@@ -1,4 +1,5 @@
-"""The jitted batched bicycle functions the SQP asks for, in an explicit cache."""
+"""The jitted batched model functions (the bicycle or the unicycle, ``cfg.model``) the
+SQP asks for, in an explicit cache."""
 
 from __future__ import annotations
 
@@ -11,11 +12,11 @@ import numpy as np
 
 from cpjax.compile import Cache, CountedJit
 from cpjax.planning.config import MPCConfig
-from cpjax.planning.dynamics import Bicycle
+from cpjax.planning.dynamics import model_of
 
 
 class ModelCache:
-    """Jitted (rollout, model) pairs of the bicycle, one per (Δ, l), on a named
+    """Jitted (rollout, model) pairs of the robot's model, one per (model, Δ, l), on a named
     :class:`~cpjax.compile.Cache` of at most ``maxsize`` pairs (listed by
     :func:`cpjax.compile.caches`, which also counts their traces).
 
@@ -31,10 +32,11 @@ class ModelCache:
         self.cache: Cache[tuple[CountedJit, CountedJit]] = Cache(name, maxsize, kind="jit")
 
     def get(self, cfg: MPCConfig) -> tuple:
-        return self.cache.get((cfg.dt, cfg.length), lambda: self._build(cfg.dt, cfg.length))
+        key = (cfg.dt, cfg.length) if cfg.model == "bicycle" else (cfg.model, cfg.dt)
+        return self.cache.get(key, lambda: self._build(cfg))
 
-    def _build(self, dt: float, length: float) -> tuple[CountedJit, CountedJit]:
-        bike = Bicycle(dt, length)
+    def _build(self, cfg: MPCConfig) -> tuple[CountedJit, CountedJit]:
+        bike = model_of(cfg)
 
         def stage_hessian(x, u):  # ∇²_{(x,u)} f_d, d = 0..3: f32[4, 6, 6]
             return jax.hessian(lambda xu: bike.step(xu[:4], xu[4:]))(jnp.concatenate([x, u]))
