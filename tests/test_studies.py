@@ -3,6 +3,7 @@ the metrics; the skeleton runs any config plus hooks; the cache trains once."""
 
 import dataclasses
 import json
+from typing import Any
 
 import pytest
 
@@ -21,8 +22,8 @@ from cpjax.studies import (
     ShiftConfig,
     ShiftLevel,
     ShiftStudy,
-    Study,
     StudyCache,
+    TrainedStudy,
 )
 
 VERDICTS = {v.value for v in Verdict}
@@ -187,9 +188,13 @@ class _CoverageConfig:
 
 
 @dataclasses.dataclass(frozen=True)
-class _CoverageStudy(Study):
+class _CoverageStudy(TrainedStudy[_CoverageConfig, Calibration, Any]):
     config: _CoverageConfig = _CoverageConfig()
     name = "coverage"
+
+    @property
+    def seed(self):
+        return self.config.seed
 
     def data(self, ctx):
         from cpjax.sim.synthetic import WalkerConfig, random_walkers

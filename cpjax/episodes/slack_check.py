@@ -23,6 +23,7 @@ from collections.abc import Mapping
 from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.interactive import observed_at
@@ -77,7 +78,7 @@ def check_slack(
     result: BatchResult,
     episodes: Trajectories,
     predictions: Predictions,
-    goal: np.ndarray,
+    goal: ArrayLike,
     *,
     tol: float = SLACK_TOL,
     limit: int | None = None,
@@ -148,7 +149,7 @@ def slack_split(
     result: BatchResult,
     episodes: Trajectories,
     predictions: Predictions,
-    goal: np.ndarray,
+    goal: ArrayLike,
     limit: int | None = 100,
 ) -> dict[str, Any]:
     """:func:`check_slack`'s split as a metrics.json block, checking at most ``limit``

@@ -12,7 +12,16 @@ the hooks, so importing this package stays cheap for the command line.
 """
 
 from cpjax.studies.adaptive import AdaptiveStudy
-from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.base import (
+    Calibration,
+    Context,
+    Data,
+    Prepared,
+    Report,
+    ScoredCalibration,
+    Study,
+    TrainedStudy,
+)
 from cpjax.studies.cache import PredictorSpec, StudyCache
 from cpjax.studies.config import (
     AdaptiveCondition,
@@ -54,6 +63,7 @@ __all__ = [
     "Scenario1Study",
     "Scenario2Config",
     "Scenario2Study",
+    "ScoredCalibration",
     "ShiftConfig",
     "ShiftLevel",
     "ShiftStudy",
@@ -61,4 +71,5 @@ __all__ = [
     "StudyCache",
     "SweepConfig",
     "SweepStudy",
+    "TrainedStudy",
 ]

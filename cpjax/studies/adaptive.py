@@ -33,10 +33,15 @@ from typing import Any
 import numpy as np
 
 from cpjax.results.schema import POLICY_LABELS, upgrade
-from cpjax.studies.base import Calibration, Context, Prepared, Report
+from cpjax.studies.base import Context, Report, ScoredCalibration
 from cpjax.studies.cache import cache_key
 from cpjax.studies.config import AdaptiveCondition, AdaptiveConfig, Scenario1Config
-from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
+from cpjax.studies.scenario1 import (
+    Scenario1Prepared,
+    Scenario1TableBase,
+    run_controller,
+    scene_run_fields,
+)
 
 #: the region policies' labels (one map, the schema's: :data:`cpjax.results.schema.POLICY_LABELS`)
 LABELS = POLICY_LABELS
@@ -97,7 +102,7 @@ def paired_violations(cfg: AdaptiveConfig, out: Path) -> list[dict[str, Any]]:
 
 
 @dataclasses.dataclass(frozen=True)
-class AdaptiveStudy(Scenario1Study):
+class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
     """Region policies × test conditions on scenario 1's calibration (its ``base``)."""
 
     config: AdaptiveConfig = AdaptiveConfig()
@@ -107,7 +112,7 @@ class AdaptiveStudy(Scenario1Study):
     def scenario(self) -> Scenario1Config:
         return self.config.base
 
-    def policies(self, calibration: Calibration) -> dict[str, Any]:
+    def policies(self, calibration: ScoredCalibration) -> dict[str, Any]:
         """The policy of every planner of the config (None: the Bonferroni table)."""
         from cpjax.conformal.joint import joint_table
         from cpjax.episodes.policies import AdaptiveACI, ConstantInflation, FixedTable
@@ -134,7 +139,7 @@ class AdaptiveStudy(Scenario1Study):
                 out[p] = ConstantInflation.matching(table)
         return out
 
-    def episodes(self, prep: Prepared, ctx: Context) -> AdaptiveCells:
+    def episodes(self, prep: Scenario1Prepared, ctx: Context) -> AdaptiveCells:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
@@ -186,7 +191,8 @@ class AdaptiveStudy(Scenario1Study):
                     )
                     used_table = policy.table if p == "joint_lp" else table
                     m = summarize(r, used_table)
-                    if cond.reactive:  # their recordings and predictions are the run's own
+                    if preds is None:  # reactive agents: their recordings and predictions
+                        # are the run's own
                         sc = {"checked": False, "why": "reactive agents"}
                     else:
                         sc = slack_split(mpc, r, test, preds, b.goal)
@@ -209,7 +215,7 @@ class AdaptiveStudy(Scenario1Study):
         cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.planners]
         return AdaptiveCells(cells, computed, described, paired_violations(cfg, ctx.out))
 
-    def figures(self, prep: Prepared, cells: AdaptiveCells, ctx: Context) -> None:
+    def figures(self, prep: Scenario1Prepared, cells: AdaptiveCells, ctx: Context) -> None:
         from cpjax.plots.studies import adaptive_bars
 
         cfg = self.config
@@ -219,7 +225,7 @@ class AdaptiveStudy(Scenario1Study):
             ctx.out / "adaptive.png",
         )  # fmt: skip
 
-    def report(self, prep: Prepared, cells: AdaptiveCells, wall_s: float) -> Report:
+    def report(self, prep: Scenario1Prepared, cells: AdaptiveCells, wall_s: float) -> Report:
         cfg = self.config
         doc = {
             "study": "adaptive",

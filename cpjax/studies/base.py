@@ -19,6 +19,16 @@ report's text files), each atomically. The hooks hold the study's own choices:
 
 A study object holds only its config; what a run computes travels between the hooks
 as typed values (:class:`Prepared`, the study's results), never as state on the study.
+
+:class:`Study` is generic in what its hooks hand on, ``Study[ConfigT, DataT,
+PredictorT, CalT, ResultsT]``: its config, its data (:class:`Data` for the studies on
+recordings), its predictor (a :class:`~cpjax.predictors.base.Predictor`, or None where a
+study reads cached forecasts), its calibration (:class:`Calibration`, a study's own, or
+None when the episodes calibrate per cell) and the results of its episodes. A study
+names them once in its base class (``class Scenario1Study(Scenario1Base[Scenario1Config,
+Calibration, Scenario1Runs])``) and its hooks are checked against them (mypy).
+:class:`TrainedStudy` is the study on :class:`Data` whose predictor is trained on
+``data.train`` (or read back) by the cache from its ``predictor_spec``.
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -42,6 +52,25 @@ from cpjax.provenance import provenance, write_json
 from cpjax.studies.cache import PredictorSpec, StudyCache
 
 log = logging.getLogger(__name__)
+
+
+class StudyConfig(Protocol):
+    """What the skeleton reads of a study's config (a frozen dataclass): its fields as a
+    dict, for the provenance (``config.toml`` is written from the dataclass itself)."""
+
+    def to_dict(self) -> dict[str, Any]: ...
+
+
+#: a study's config (``study.config``)
+ConfigT = TypeVar("ConfigT", bound=StudyConfig)
+#: what the ``data`` hook returns (:class:`Data` for the studies on recordings)
+DataT = TypeVar("DataT")
+#: the predictor the ``predictor`` hook returns (None: the study reads cached forecasts)
+PredictorT = TypeVar("PredictorT")
+#: what the ``calibrate`` hook returns (None: the episodes calibrate per cell)
+CalT = TypeVar("CalT")
+#: what the ``episodes`` hook returns, and ``figures`` and ``report`` read
+ResultsT = TypeVar("ResultsT")
 
 
 class Laps:
@@ -92,13 +121,23 @@ class Calibration:
 
 
 @dataclasses.dataclass(frozen=True)
-class Prepared:
-    """What the first three stages give the episodes and the report."""
+class ScoredCalibration(Calibration):
+    """A :class:`Calibration` that keeps its scores f32[K, T, H] and ``defined``
+    bool[T, H] (scenario 1's: Fig. 2, the joint table and ACI read them)."""
 
-    data: Data
-    predictor: Predictor
+    scores: np.ndarray
+    defined: np.ndarray
+
+
+@dataclasses.dataclass(frozen=True)
+class Prepared(Generic[DataT, PredictorT, CalT]):
+    """What the first three stages give the episodes and the report: the ``data`` hook's
+    value, the predictor and what the cache says of it, and the calibration."""
+
+    data: DataT
+    predictor: PredictorT
     predictor_info: dict[str, Any]  # name, training log, whether read from the cache
-    calibration: Calibration | None
+    calibration: CalT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -130,50 +169,51 @@ class Context:
             log.info("[%s] " + msg, self.laps.tag, *args)
 
 
-class Study(abc.ABC):
+class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
     """A study: a frozen ``config`` plus the hooks :meth:`run` calls in order.
 
-    Subclasses are frozen dataclasses with one field, ``config``, and set ``name`` (the
+    Subclasses are frozen dataclasses with one field, ``config``, name the five types
+    their hooks hand on (module docstring) in their base class, and set ``name`` (the
     tag of log lines) and, if not "metrics.json", ``metrics_file``.
     """
 
     name: ClassVar[str]
     metrics_file: ClassVar[str] = "metrics.json"
-    config: Any
+    config: ConfigT
 
     @property
+    @abc.abstractmethod
     def seed(self) -> int:
         """The seed the provenance records."""
-        return self.config.seed
 
     # -- the hooks, in the order run() calls them ---------------------------------------
 
     @abc.abstractmethod
-    def data(self, ctx: Context) -> Data:
+    def data(self, ctx: Context) -> DataT:
         """The recordings, split."""
 
     @abc.abstractmethod
-    def predictor_spec(self) -> PredictorSpec:
-        """Which predictor to train (or read back)."""
-
-    def predictor(self, data: Data, ctx: Context) -> tuple[Predictor, dict[str, Any]]:
-        """The predictor, trained on ``data.train`` or read from the cache."""
-        return ctx.cache.predictor(self.predictor_spec(), data.train, ctx.progress)
+    def predictor(self, data: DataT, ctx: Context) -> tuple[PredictorT, dict[str, Any]]:
+        """The predictor and what to record of it (its name, training log, ...)."""
 
     @abc.abstractmethod
-    def calibrate(self, predictor: Predictor, data: Data) -> Calibration | None:
-        """The region table from ``data.cal``."""
+    def calibrate(self, predictor: PredictorT, data: DataT) -> CalT:
+        """The regions from the calibration data."""
 
     @abc.abstractmethod
-    def episodes(self, prep: Prepared, ctx: Context) -> Any:
+    def episodes(self, prep: Prepared[DataT, PredictorT, CalT], ctx: Context) -> ResultsT:
         """The controllers on the test episodes; the results ``report`` reads."""
 
     @abc.abstractmethod
-    def figures(self, prep: Prepared, results: Any, ctx: Context) -> None:
+    def figures(
+        self, prep: Prepared[DataT, PredictorT, CalT], results: ResultsT, ctx: Context
+    ) -> None:
         """Draw the figures into ``ctx.out``."""
 
     @abc.abstractmethod
-    def report(self, prep: Prepared, results: Any, wall_s: float) -> Report:
+    def report(
+        self, prep: Prepared[DataT, PredictorT, CalT], results: ResultsT, wall_s: float
+    ) -> Report:
         """The metrics document and the text files (``wall_s``: the run so far)."""
 
     # -- the skeleton ---------------------------------------------------------------------
@@ -241,3 +281,16 @@ class Study(abc.ABC):
             for name, text in report.texts.items():
                 atomic_write_text(out / name, text)
         return doc
+
+
+class TrainedStudy(Study[ConfigT, Data, Predictor, CalT, ResultsT]):
+    """A study on recordings (:class:`Data`) whose predictor the cache trains on
+    ``data.train`` from :meth:`predictor_spec`, or reads back."""
+
+    @abc.abstractmethod
+    def predictor_spec(self) -> PredictorSpec:
+        """Which predictor to train (or read back)."""
+
+    def predictor(self, data: Data, ctx: Context) -> tuple[Predictor, dict[str, Any]]:
+        """The predictor, trained on ``data.train`` or read from the cache."""
+        return ctx.cache.predictor(self.predictor_spec(), data.train, ctx.progress)

@@ -45,7 +45,7 @@ import numpy as np
 from cpjax.conformal.table import RegionTable
 from cpjax.results.schema import upgrade
 from cpjax.studies.base import Calibration, Context, Prepared, Report, Study
-from cpjax.studies.cache import PredictorSpec, cache_key
+from cpjax.studies.cache import cache_key
 from cpjax.studies.config import CrowdsConfig
 
 __all__ = ["CrowdsConfig", "CrowdsStudy", "paired_runs", "scene_seed"]
@@ -121,11 +121,15 @@ def paired_runs(ref: dict[str, list], other: dict[str, list]) -> dict[str, Any]:
 
 
 @dataclasses.dataclass(frozen=True)
-class CrowdsStudy(Study):
+class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCells]):
     """The peers' protocol runs and the at-scale runs (see the module docstring)."""
 
     config: CrowdsConfig = CrowdsConfig()
     name = "crowds"
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
 
     # -- data, predictor, calibration ---------------------------------------------------
 
@@ -147,12 +151,9 @@ class CrowdsStudy(Study):
             tracks[s] = scene_tracks(fcs[s])
         return CrowdData(fcs, tracks)
 
-    def predictor_spec(
-        self,
-    ) -> PredictorSpec:  # pragma: no cover - the forecasts are read, not trained
-        raise NotImplementedError("the crowds study serves cached forecasts")
-
     def predictor(self, data: CrowdData, ctx: Context) -> tuple[None, dict[str, Any]]:
+        """No predictor object: the forecasts are read from the cache (or, for "cv", made
+        from the replayed tracks in each cell); what the report records of them."""
         if self.config.predictor == "cv":
             return None, {"name": "constant velocity (on the replayed tracks)"}
         info = {
@@ -162,7 +163,7 @@ class CrowdsStudy(Study):
         }
         return None, info
 
-    def calibrate(self, predictor: Any, data: CrowdData) -> CrowdCalibration:
+    def calibrate(self, predictor: None, data: CrowdData) -> CrowdCalibration:
         from cpjax.conformal import table_from_scores
         from cpjax.data.crowds import calibration_tasks
         from cpjax.episodes.crowd_runs import scene_scores
@@ -254,7 +255,7 @@ class CrowdsStudy(Study):
             width,
         )
         from cpjax.episodes.planners import SQPPlanner
-        from cpjax.episodes.runner import Predictions, concatenate, run_episodes
+        from cpjax.episodes.runner import BatchResult, Predictions, concatenate, run_episodes
         from cpjax.episodes.unicycle import pose_state
 
         cfg, p = self.config, self.config.protocol
@@ -267,8 +268,8 @@ class CrowdsStudy(Study):
             mpc, solver=cfg.solver, horizon=cfg.plan_steps, screen=cfg.screen_agents
         )
         offset = p.warmup if part == "protocol" else 0
-        parts = {name: [] for name in cfg.policies}
-        peers = {name: [] for name in cfg.policies}
+        parts: dict[str, list[BatchResult]] = {name: [] for name in cfg.policies}
+        peers: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in cfg.policies}
         walls = dict.fromkeys(cfg.policies, 0.0)
         policies = {name: self._policy(name, scene, cal) for name in cfg.policies}
         for i in range(0, len(tasks), cfg.chunk):
@@ -330,7 +331,9 @@ class CrowdsStudy(Study):
         label = {"part": part, "scene": scene, "policy": name}
         record_cell(ctx.out, label, r, table, scene_obj, worst=2, gif=first, gif_dpi=48)
 
-    def episodes(self, prep: Prepared, ctx: Context) -> CrowdCells:
+    def episodes(
+        self, prep: Prepared[CrowdData, None, CrowdCalibration], ctx: Context
+    ) -> CrowdCells:
         from cpjax.episodes.metrics import Metrics
         from cpjax.io import append_jsonl, read_jsonl
 
@@ -372,10 +375,14 @@ class CrowdsStudy(Study):
         cells = [done[ids[k]] for k in ids]
         return CrowdCells(cells, computed)
 
-    def figures(self, prep: Prepared, results: CrowdCells, ctx: Context) -> None:
+    def figures(
+        self, prep: Prepared[CrowdData, None, CrowdCalibration], results: CrowdCells, ctx: Context
+    ) -> None:
         pass  # the table is the result; each cell's runs are drawn by record()
 
-    def report(self, prep: Prepared, results: CrowdCells, wall_s: float) -> Report:
+    def report(
+        self, prep: Prepared[CrowdData, None, CrowdCalibration], results: CrowdCells, wall_s: float
+    ) -> Report:
         cfg, cal = self.config, prep.calibration
         cells = results.cells
         paired = paired_cells(cfg, cells)

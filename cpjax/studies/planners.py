@@ -14,13 +14,16 @@ scenario 1's (:class:`~cpjax.studies.scenario1.Scenario1Study`).
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from cpjax.studies.base import Context, Prepared, Report
+from cpjax.studies.base import Context, Report
 from cpjax.studies.config import PlannerConfig, PlannersConfig, Scenario1Config
-from cpjax.studies.scenario1 import Scenario1Study, run_controller
+from cpjax.studies.scenario1 import Scenario1Prepared, Scenario1TableBase, run_controller
+
+if TYPE_CHECKING:  # the episodes are imported inside the hooks (a cheap import)
+    from cpjax.episodes.metrics import Metrics
 
 
 def sign_test(wins: int, losses: int) -> float:
@@ -66,12 +69,12 @@ def paired(ref: Any, other: Any) -> dict[str, Any]:  # two BatchResults
 class PlannerRuns:
     """Per "planner/mode": its metrics (with episodes_per_s) and the paired tests."""
 
-    metrics: dict[str, dict[str, Any]]
+    metrics: dict[str, Metrics]
     paired: dict[str, dict[str, Any]]
 
 
 @dataclasses.dataclass(frozen=True)
-class PlannersStudy(Scenario1Study):
+class PlannersStudy(Scenario1TableBase[PlannersConfig, PlannerRuns]):
     """Every planner of the config on scenario 1's episodes (see the module docstring)."""
 
     config: PlannersConfig = PlannersConfig()
@@ -81,7 +84,7 @@ class PlannersStudy(Scenario1Study):
     def scenario(self) -> Scenario1Config:
         return self.config.scenario
 
-    def episodes(self, prep: Prepared, ctx: Context) -> PlannerRuns:
+    def episodes(self, prep: Scenario1Prepared, ctx: Context) -> PlannerRuns:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.report.record import record_cell
@@ -113,10 +116,10 @@ class PlannersStudy(Scenario1Study):
                 ctx.log("%s: %s", key, m.verdict_line)
         return PlannerRuns(metrics, paired_rows)
 
-    def figures(self, prep: Prepared, runs: PlannerRuns, ctx: Context) -> None:
+    def figures(self, prep: Scenario1Prepared, runs: PlannerRuns, ctx: Context) -> None:
         pass  # the per-episode records (record_cell) are the report's figures
 
-    def report(self, prep: Prepared, runs: PlannerRuns, wall_s: float) -> Report:
+    def report(self, prep: Scenario1Prepared, runs: PlannerRuns, wall_s: float) -> Report:
         from cpjax.report.record import cell_slug
         from cpjax.results import schema
 

@@ -20,8 +20,9 @@ predictor and calibration (their ``scenario`` is a :class:`Scenario1Config`).
 
 from __future__ import annotations
 
+import abc
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -32,10 +33,23 @@ from cpjax.data.trajectories import Trajectories
 from cpjax.planning.config import MPCConfig
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
-from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.base import (
+    CalT,
+    ConfigT,
+    Context,
+    Data,
+    Prepared,
+    Report,
+    ResultsT,
+    ScoredCalibration,
+    TrainedStudy,
+)
 from cpjax.studies.cache import PredictorSpec, cache_key
 from cpjax.studies.config import Scenario1Config
 from cpjax.types import MODES, Mode
+
+if TYPE_CHECKING:  # the episodes are imported inside the hooks (a cheap import)
+    from cpjax.episodes.metrics import Metrics
 
 PAPER = {
     "coverage_t0": "498/500",
@@ -48,7 +62,10 @@ PAPER = {
 
 
 def scene_run_fields(
-    cfg: Scenario1Config, prep: Prepared, test: Trajectories, mpc: MPCConfig | None = None
+    cfg: Scenario1Config,
+    prep: Prepared[Data, Predictor, Any],
+    test: Trajectories,
+    mpc: MPCConfig | None = None,
 ) -> dict[str, str]:
     """The digests of what determines a cell on ``test`` besides the study's config
     (:func:`cpjax.episodes.sweep.run_fields`: the planner, the predictor's parameters,
@@ -106,23 +123,25 @@ class Scenario1Runs:
     and at the paper's ε = 0 "open_eps0", "closed_eps0") its BatchResult and metrics."""
 
     preds: Any  # cpjax.episodes.Predictions
-    results: dict[str, Any]
-    metrics: dict[str, Any]  # key → cpjax.episodes.metrics.Metrics
+    results: dict[str, Any]  # key → cpjax.episodes.BatchResult
+    metrics: dict[str, Metrics]
 
 
-@dataclasses.dataclass(frozen=True)
-class Scenario1Study(Study):
-    """Scenario 1: ORCA recordings, the trained predictor, Theorem 1's table at
-    (δ, T = H), both controllers at ε and (``paper_eps0``) at the paper's ε = 0."""
+#: what the first stages give a study on scenario 1's data, predictor and Theorem 1's table
+Scenario1Prepared = Prepared[Data, Predictor, ScoredCalibration]
 
-    config: Scenario1Config = Scenario1Config()
-    name = "scenario1"
+
+class Scenario1Base(TrainedStudy[ConfigT, CalT, ResultsT]):
+    """A study on scenario 1's data and predictor (its :attr:`scenario`, a
+    :class:`Scenario1Config`): the ORCA recordings split, the predictor trained on them.
+    The paper's scenario 1, the δ × H sweep, the shift, adaptive and planners studies
+    are its subclasses."""
 
     @property
+    @abc.abstractmethod
     def scenario(self) -> Scenario1Config:
         """The scenario-1 settings of the data, predictor and calibration (the sweep and
-        the shift study hold theirs inside their own config)."""
-        return self.config
+        the other studies hold theirs inside their own config)."""
 
     @property
     def seed(self) -> int:
@@ -153,16 +172,35 @@ class Scenario1Study(Study):
             identity=(cfg.recordings, cfg.split, cfg.seed, cfg.predictor),
         )
 
-    def calibrate(self, predictor: Predictor, data: Data) -> Calibration:
+
+class Scenario1TableBase(Scenario1Base[ConfigT, ScoredCalibration, ResultsT]):
+    """A study on scenario 1's data, predictor and Theorem 1's table at (δ, T = H) with
+    its calibration scores (all of :class:`Scenario1Base`'s but the sweep, which
+    calibrates per cell)."""
+
+    def calibrate(self, predictor: Predictor, data: Data) -> ScoredCalibration:
         """Theorem 1's table from one sweep of the calibration set, with the scores
         Fig. 2 draws."""
         cfg = self.scenario
         scores, defined = calibration_scores(predictor, data.cal, cfg.T, cfg.T)
-        scores = np.asarray(scores)
-        table = table_from_scores(scores, cfg.delta, cfg.T, defined=defined)
-        return Calibration(table, scores, defined)
+        R = np.asarray(scores)
+        table = table_from_scores(R, cfg.delta, cfg.T, defined=defined)
+        return ScoredCalibration(table, R, defined)
 
-    def episodes(self, prep: Prepared, ctx: Context) -> Scenario1Runs:
+
+@dataclasses.dataclass(frozen=True)
+class Scenario1Study(Scenario1TableBase[Scenario1Config, Scenario1Runs]):
+    """Scenario 1: ORCA recordings, the trained predictor, Theorem 1's table at
+    (δ, T = H), both controllers at ε and (``paper_eps0``) at the paper's ε = 0."""
+
+    config: Scenario1Config = Scenario1Config()
+    name = "scenario1"
+
+    @property
+    def scenario(self) -> Scenario1Config:
+        return self.config
+
+    def episodes(self, prep: Scenario1Prepared, ctx: Context) -> Scenario1Runs:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
@@ -170,14 +208,15 @@ class Scenario1Study(Study):
         cfg, table, test = self.config, prep.calibration.table, prep.data.test
         with ctx.lap("predictions"):
             preds = Predictions.of(prep.predictor, test, cfg.T, cfg.T)
-        runs = [(mode, mode, cfg.mpc) for mode in Mode]
+        runs: list[tuple[str, Mode, MPCConfig]] = [(mode, mode, cfg.mpc) for mode in Mode]
         if cfg.mpc.safety != "samples":  # the ablation: the paper's sample-time planner
             samples = dataclasses.replace(cfg.mpc, safety="samples")
             runs += [(f"{m}_samples", m, samples) for m in Mode]
         if cfg.paper_eps0:  # the paper's ε = 0, for its cost comparison only
             eps0 = dataclasses.replace(cfg.mpc, eps=0.0)
             runs += [(f"{m}_eps0", m, eps0) for m in Mode]
-        results, metrics = {}, {}
+        results: dict[str, Any] = {}
+        metrics: dict[str, Metrics] = {}
         for key, mode, mpc in runs:
             with ctx.lap(f"{key}_loop"):
                 r = run_controller(
@@ -200,7 +239,7 @@ class Scenario1Study(Study):
             ctx.log("%s loop: %s", key, metrics[key].verdict_line)
         return Scenario1Runs(preds, results, metrics)
 
-    def figures(self, prep: Prepared, runs: Scenario1Runs, ctx: Context) -> None:
+    def figures(self, prep: Scenario1Prepared, runs: Scenario1Runs, ctx: Context) -> None:
         """Fig. 2 (score histograms with C lines), Fig. 3 (snapshots) and the GIF."""
         from cpjax.plots import figures as figs
 
@@ -235,7 +274,7 @@ class Scenario1Study(Study):
             drawn = scene if key in MODES else None
             record_cell(out, {"controller": key}, r, table, drawn)
 
-    def report(self, prep: Prepared, runs: Scenario1Runs, wall_s: float) -> Report:
+    def report(self, prep: Scenario1Prepared, runs: Scenario1Runs, wall_s: float) -> Report:
         from cpjax.episodes.metrics import table_rows
         from cpjax.report.record import cell_slug
         from cpjax.results import schema

@@ -16,16 +16,20 @@ own recordings): 4 pedestrians, a car driving through the intersection.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from cpjax.conformal import RegionTable, calibrate
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
-from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, TrainedStudy
 from cpjax.studies.cache import PredictorSpec, cache_key
 from cpjax.studies.config import Scenario2Config
+from cpjax.types import Mode
+
+if TYPE_CHECKING:  # the episodes are imported inside the hooks (a cheap import)
+    from cpjax.episodes.metrics import Metrics
 
 PAPER = {
     "violations": "1/100",
@@ -91,8 +95,8 @@ class Scenario2Run:
     mission: RegionTable
     preds: Any  # cpjax.episodes.Predictions
     result: Any  # cpjax.episodes.BatchResult
-    metrics: dict
-    ablation: Any = None  # Metrics | None: the sample-time planner's metrics on the same episodes
+    metrics: Metrics
+    ablation: Metrics | None = None  # the sample-time planner's, on the same episodes
 
 
 def _pooled_rate(inside: np.ndarray) -> dict[str, Any]:
@@ -100,12 +104,16 @@ def _pooled_rate(inside: np.ndarray) -> dict[str, Any]:
 
 
 @dataclasses.dataclass(frozen=True)
-class Scenario2Study(Study):
+class Scenario2Study(TrainedStudy[Scenario2Config, Calibration, Scenario2Run]):
     """Scenario 2: intersection scenes (or the user's), the LSTM, Theorem 1's table at
     T_cal with the κ-step regions min_t C[t, κ], the closed loop over the mission."""
 
     config: Scenario2Config = Scenario2Config()
     name = "scenario2"
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
 
     def data(self, ctx: Context) -> Data:
         return load_data(self.config, ctx)
@@ -123,7 +131,7 @@ class Scenario2Study(Study):
         cfg = self.config
         return Calibration(calibrate(predictor, data.cal, cfg.delta, cfg.T_cal, cfg.H))
 
-    def episodes(self, prep: Prepared, ctx: Context) -> Scenario2Run:
+    def episodes(self, prep: Prepared[Data, Predictor, Calibration], ctx: Context) -> Scenario2Run:
         from cpjax.episodes import Predictions, run_episodes
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
@@ -177,7 +185,9 @@ class Scenario2Study(Study):
         ctx.log("%s", m.verdict_line)
         return Scenario2Run(kappa, mission, preds, r, m, ablation)
 
-    def figures(self, prep: Prepared, run: Scenario2Run, ctx: Context) -> None:
+    def figures(
+        self, prep: Prepared[Data, Predictor, Calibration], run: Scenario2Run, ctx: Context
+    ) -> None:
         """Fig. 5: snapshots of the closed loop."""
         from cpjax.plots import figures as figs
 
@@ -194,7 +204,7 @@ class Scenario2Study(Study):
             ctx.out / "fig5_snapshots.png",
             times=(4, 8, 36),
             box=(-25, 25, -35, 45),
-            modes=("closed",),
+            modes=(Mode.CLOSED,),
         )
         from cpjax.report.record import record_cell
 
@@ -203,7 +213,9 @@ class Scenario2Study(Study):
         )
         record_cell(ctx.out, RECORD_LABEL, run.result, run.mission, scene)
 
-    def report(self, prep: Prepared, run: Scenario2Run, wall_s: float) -> Report:
+    def report(
+        self, prep: Prepared[Data, Predictor, Calibration], run: Scenario2Run, wall_s: float
+    ) -> Report:
         from cpjax.episodes.metrics import table_rows
         from cpjax.report.record import cell_slug
         from cpjax.results import schema

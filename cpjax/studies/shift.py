@@ -30,11 +30,16 @@ import numpy as np
 
 from cpjax.data.trajectories import Trajectories
 from cpjax.results.schema import PLANNER_CELL, controller_label, upgrade
-from cpjax.studies.base import Context, Prepared, Report
+from cpjax.studies.base import Context, Report
 from cpjax.studies.cache import StudyCache, cache_key
 from cpjax.studies.config import LEVELS, PlannerConfig, Scenario1Config, ShiftConfig, ShiftLevel
 from cpjax.studies.planners import paired
-from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
+from cpjax.studies.scenario1 import (
+    Scenario1Prepared,
+    Scenario1TableBase,
+    run_controller,
+    scene_run_fields,
+)
 from cpjax.types import MODES, Mode
 
 __all__ = ["CONTROLLERS", "LEVELS", "ShiftConfig", "ShiftLevel", "ShiftStudy", "level_data"]
@@ -121,7 +126,7 @@ class ShiftCells:
 
 
 @dataclasses.dataclass(frozen=True)
-class ShiftStudy(Scenario1Study):
+class ShiftStudy(Scenario1TableBase[ShiftConfig, ShiftCells]):
     """The shift study: scenario 1's calibration (its ``base``), each level's own test
     scenes, the controllers of :data:`CONTROLLERS` per level, resumable by cell."""
 
@@ -136,7 +141,7 @@ class ShiftStudy(Scenario1Study):
         base = CONTROLLERS if self.config.ablations else CONTROLLERS[:3]
         return base + tuple(PLANNER_CELL + p for p in self.config.planners)
 
-    def episodes(self, prep: Prepared, ctx: Context) -> ShiftCells:
+    def episodes(self, prep: Scenario1Prepared, ctx: Context) -> ShiftCells:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
@@ -220,7 +225,7 @@ class ShiftStudy(Scenario1Study):
                 row["paired_with_closed"] = paired(ref, mine)
         return ShiftCells(cells, computed)
 
-    def figures(self, prep: Prepared, cells: ShiftCells, ctx: Context) -> None:
+    def figures(self, prep: Scenario1Prepared, cells: ShiftCells, ctx: Context) -> None:
         from cpjax.plots.studies import shift_panels
 
         cfg = self.config
@@ -230,7 +235,7 @@ class ShiftStudy(Scenario1Study):
             ctx.out / "shift.png",
         )  # fmt: skip
 
-    def report(self, prep: Prepared, cells: ShiftCells, wall_s: float) -> Report:
+    def report(self, prep: Scenario1Prepared, cells: ShiftCells, wall_s: float) -> Report:
         cfg, pinfo = self.config, prep.predictor_info
         doc = {
             "study": "shift",

@@ -14,7 +14,7 @@ import numpy as np
 from cpjax.predictors.base import Predictor
 from cpjax.studies.base import Context, Data, Prepared, Report
 from cpjax.studies.config import Scenario1Config, SweepConfig
-from cpjax.studies.scenario1 import Scenario1Study
+from cpjax.studies.scenario1 import Scenario1Base
 from cpjax.types import Mode
 
 JSONL = "scenario1_delta_H.jsonl"
@@ -35,7 +35,7 @@ class SweepCells:
 
 
 @dataclasses.dataclass(frozen=True)
-class SweepStudy(Scenario1Study):
+class SweepStudy(Scenario1Base[SweepConfig, None, SweepCells]):
     """The δ × H sweep: scenario 1's data and predictor; each cell calibrates its own δ
     (one sorted score sweep shared by all, in :func:`~cpjax.episodes.sweep.run_sweep`)."""
 
@@ -54,7 +54,7 @@ class SweepStudy(Scenario1Study):
         cells it still has to run."""
         return None
 
-    def episodes(self, prep: Prepared, ctx: Context) -> SweepCells:
+    def episodes(self, prep: Prepared[Data, Predictor, None], ctx: Context) -> SweepCells:
         from cpjax.episodes.sweep import read_cells, run_sweep
         from cpjax.plots import figures as figs
         from cpjax.report.record import record_cell, record_ref
@@ -116,12 +116,16 @@ class SweepStudy(Scenario1Study):
             )
         return SweepCells(rows, resumed, ablation)
 
-    def figures(self, prep: Prepared, cells: SweepCells, ctx: Context) -> None:
+    def figures(
+        self, prep: Prepared[Data, Predictor, None], cells: SweepCells, ctx: Context
+    ) -> None:
         from cpjax.plots.studies import sweep_panels
 
         sweep_panels(cells.rows, ctx.out / "scenario1_delta_H.png")
 
-    def report(self, prep: Prepared, cells: SweepCells, wall_s: float) -> Report:
+    def report(
+        self, prep: Prepared[Data, Predictor, None], cells: SweepCells, wall_s: float
+    ) -> Report:
         from cpjax.results import schema
 
         doc = schema.sweep_document(
@@ -140,7 +144,7 @@ class SweepStudy(Scenario1Study):
 
 
 def markdown(
-    rows: list[dict[str, Any]], cfg: SweepConfig, ablation: Sequence[dict[str, Any]] = ()
+    rows: list[dict[str, Any]], cfg: Scenario1Config, ablation: Sequence[dict[str, Any]] = ()
 ) -> str:
     from cpjax.episodes.metrics import Metrics, fmt_rate, guarantee_text, legend_md, reason_line
     from cpjax.episodes.safety import episodes_to_certify
