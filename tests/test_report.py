@@ -315,8 +315,8 @@ def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_
     seen = []
 
     def on_cell(cell, result, table, preds):
-        seen.append((cell["delta"], cell["H"], cell["mode"]))
-        label = {k: cell[k] for k in ("mode", "delta", "H")}
+        seen.append((cell.delta, cell.H, cell.mode))
+        label = {"mode": cell.mode.value, "delta": cell.delta, "H": cell.H}
         scene = Scene(test, preds, table, GOAL, 0.25)
         record.record_cell(out, label, result, table, scene, worst=1, gif=False)
 

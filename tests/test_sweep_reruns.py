@@ -9,6 +9,7 @@ are saved and logged. Every test reruns it on a copy."""
 
 import dataclasses
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ from scaling_case import CFG, GOAL, X0, T
 
 import cpjax
 from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells, run_sweep
-from cpjax.io import read_jsonl
+from cpjax.io import dumps_strict, read_jsonl
 from cpjax.predictors import ConstantVelocity
 
 B = 5
@@ -167,3 +168,33 @@ def test_an_unchanged_rerun_with_another_planner_copy_still_resumes(sweep):
     rows = _sweep(sweep.cells, cfg=dataclasses.replace(CFG))
     assert [r["delta"] for r in rows] == [0.5, 0.9]
     assert len(read_jsonl(sweep.chunks)) == 6
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name", ["scenario1_delta_H.jsonl", "scenario1_delta_H_samples.jsonl"])
+def test_the_committed_sweep_rows_keep_their_cell_ids(name):
+    """The typed Cell hashes to the ids results/sweeps holds: a resumed sweep finds its
+    committed cells (an id computed otherwise would redo them all)."""
+    from cpjax.episodes.sweep import Cell, cell_id
+
+    path = ROOT / "results" / "sweeps" / name
+    rows = read_cells(path)
+    assert rows
+    for row, line in zip(rows, path.read_text().splitlines(), strict=True):
+        cell = Cell.of(row)
+        assert cell_id(cell, row["run"]) == row["cell_id"]
+        # the row's first fields, as a fresh row writes them (Cell.to_dict, then its id)
+        head = dumps_strict({**cell.to_dict(), "cell_id": row["cell_id"]})[:-1]
+        assert line.startswith(head + ", ")
+
+
+def test_a_row_with_an_unknown_mode_is_refused_naming_the_line(tmp_path):
+    from cpjax.io import append_jsonl
+
+    path = tmp_path / "sweep.jsonl"
+    append_jsonl(path, {"delta": 0.1, "H": 3, "mode": "closed"})
+    append_jsonl(path, {"delta": 0.1, "H": 3, "mode": "sideways"})
+    with pytest.raises(ValueError, match=r"sweep.jsonl:2: mode 'sideways' is not a mode"):
+        read_cells(path)

@@ -28,7 +28,7 @@ import dataclasses
 import hashlib
 import json
 import logging
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
@@ -71,8 +71,45 @@ from cpjax.types import Mode
 log = logging.getLogger(__name__)
 
 
-def cell_key(cell: dict[str, Any]) -> str:
-    return json.dumps({k: cell[k] for k in ("delta", "H", "mode")}, sort_keys=True)
+def _mode(value: Any, where: str) -> Mode:
+    """``value`` as a :class:`~cpjax.types.Mode`, or a ValueError naming it and ``where``."""
+    try:
+        return Mode(value)
+    except ValueError:
+        raise ValueError(
+            f"{where}: mode {value!r} is not a mode; use one of "
+            + ", ".join(repr(m.value) for m in Mode)
+            + "."
+        ) from None
+
+
+@dataclasses.dataclass(frozen=True)
+class Cell:
+    """One cell of a sweep: its region level ``delta`` (δ), the steps planned ahead ``H``
+    and the ``mode`` (open or closed loop). Hashable: the driver keys its cells by it.
+    Its row in the JSON lines holds the same three fields (:meth:`to_dict`), and its id
+    (:func:`cell_id`) hashes them."""
+
+    delta: float
+    H: int
+    mode: Mode
+
+    @classmethod
+    def of(cls, row: Mapping[str, Any], where: str = "a sweep cell") -> Cell:
+        """The cell of a sweep row (any mapping with ``delta``, ``H`` and ``mode``)."""
+        return cls(row["delta"], row["H"], _mode(row["mode"], where))
+
+    def to_dict(self) -> dict[str, Any]:
+        """{"delta", "H", "mode"} as the cell's row holds them (the mode as its value)."""
+        return {"delta": self.delta, "H": self.H, "mode": self.mode.value}
+
+    def key(self) -> str:
+        """The cell's fields as canonical JSON (sorted keys): what :func:`cell_id` hashes."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def label(self) -> str:
+        """ "δ=0.05 H=5 closed", for progress lines."""
+        return f"δ={self.delta} H={self.H} {self.mode.value}"
 
 
 def run_fields(
@@ -146,6 +183,7 @@ def read_cells(path: Path) -> list[dict[str, Any]]:
             raise ValueError(
                 f"{path}:{i}: not a sweep cell (needs delta, H and mode); is this the right file?"
             )
+        _mode(row["mode"], f"{path}:{i}")
     return rows
 
 
@@ -154,11 +192,11 @@ def _append(path: Path, row: dict[str, Any]) -> None:
     append_jsonl(path, row)
 
 
-def cell_id(cell: dict[str, Any], fields: dict[str, str]) -> str:
+def cell_id(cell: Cell, fields: dict[str, str]) -> str:
     """The key of a cell: a hash of its (δ, H, mode) and of everything else that
     determines it (the run fields: planner, predictor, data, start, goal, T, solver,
     version)."""
-    text = json.dumps({"cell": json.loads(cell_key(cell)), "run": fields}, sort_keys=True)
+    text = json.dumps({"cell": cell.to_dict(), "run": fields}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
 
@@ -244,7 +282,7 @@ def run_sweep(
     chunk: int | None = None,
     progress: bool = True,
     extra: dict[str, Any] | None = None,
-    on_cell: Callable[[dict[str, Any], Any, Any, Predictions], None] | None = None,
+    on_cell: Callable[[Cell, BatchResult, RegionTable, Predictions], Any] | None = None,
     lock: bool = True,
 ) -> list[dict[str, Any]]:
     """Run every (δ, H, mode) cell not yet in ``out`` and return all cells' rows.
@@ -260,7 +298,7 @@ def run_sweep(
     (:class:`SweepFiles`) as it completes, so a killed run redoes only the chunks it had
     not logged; a cell's row is appended once all its chunks are in. ``on_cell(cell,
     result, table, preds)``, if given, sees each cell computed in this run (its
-    {δ, H, mode}, BatchResult, RegionTable and the shared Predictions) before its row is
+    :class:`Cell`, BatchResult, RegionTable and the shared Predictions) before its row is
     appended: e.g. to save per-episode records for the report
     (:func:`cpjax.report.record.record_cell`); a dict it returns is merged into the
     row (the sweep study's ``record``: the digest of that record).
@@ -279,7 +317,8 @@ def run_sweep(
     run = _Sweep(
         cfg=cfg, predictor=predictor, cal=cal, test=test, x0=x0, goal=goal, T=T,
         deltas=list(dict.fromkeys(deltas)), horizons=horizons,
-        modes=list(dict.fromkeys(modes)), files=SweepFiles(out), solver=solver,
+        modes=[_mode(m, "run_sweep") for m in dict.fromkeys(modes)], files=SweepFiles(out),
+        solver=solver,
         workers=workers, processes=processes, executor=executor, chunk=chunk,
         progress=progress, extra=extra, on_cell=on_cell,
     )  # fmt: skip
@@ -301,7 +340,7 @@ class _Sweep:
     T: int
     deltas: list[float]
     horizons: list[int]
-    modes: list[str]
+    modes: list[Mode]
     files: SweepFiles
     solver: str
     workers: int
@@ -310,23 +349,23 @@ class _Sweep:
     chunk: int | None
     progress: bool
     extra: dict[str, Any] | None
-    on_cell: Callable[[dict[str, Any], Any, Any, Predictions], Any] | None
+    on_cell: Callable[[Cell, BatchResult, RegionTable, Predictions], Any] | None
 
-    def cells(self) -> list[dict[str, Any]]:
+    def cells(self) -> list[Cell]:
         """Every (δ, H, mode) cell in the order of the returned rows; the open loop once
         per δ at H = T."""
         cells = []
         for mode in self.modes:
             for d in self.deltas:
                 for H in [self.T] if mode == Mode.OPEN else self.horizons:
-                    cells.append({"delta": d, "H": H, "mode": mode})
+                    cells.append(Cell(d, H, mode))
         return cells
 
-    def check_calibration_size(self, todo: list[dict[str, Any]]) -> None:
+    def check_calibration_size(self, todo: list[Cell]) -> None:
         """Refuse, before the first cell rather than midway, a δ whose regions the
         calibration recordings cannot make finite."""
         K = self.cal.num_recordings
-        for d in sorted({c["delta"] for c in todo}):
+        for d in sorted({c.delta for c in todo}):
             need = min_calibration_size(d, self.T)
             if K < need:
                 raise InsufficientCalibrationData(
@@ -338,15 +377,15 @@ class _Sweep:
 @dataclasses.dataclass
 class _Cells:
     """The cells a sweep computes in this run, as their chunks come in: each cell's
-    (cell, table) and finished chunks, the chunk ranges, and the rows so far."""
+    (cell, table) and finished chunks, the chunk ranges, and the rows so far (by cell)."""
 
     run: _Sweep
     fields: dict[str, str]
-    done: dict[str, dict[str, Any]]
+    done: dict[Cell, dict[str, Any]]
     ranges: list[range]
     preds: Predictions
     goal: np.ndarray  # f64[B, 2]
-    tables: dict[str, tuple[dict[str, Any], RegionTable]] = dataclasses.field(default_factory=dict)
+    tables: dict[str, tuple[Cell, RegionTable]] = dataclasses.field(default_factory=dict)
     parts: dict[str, dict[int, BatchResult]] = dataclasses.field(default_factory=dict)
     bar: Any = None
 
@@ -359,13 +398,19 @@ class _Cells:
         r = concatenate([self.parts[cid][j] for j in range(len(ranges))])
         more = None
         if run.on_cell is not None:
-            more = run.on_cell({k: c[k] for k in ("delta", "H", "mode")}, r, table, self.preds)
+            more = run.on_cell(c, r, table, self.preds)
         B = run.test.num_recordings
         r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
         # did its slack episodes have a slack-free plan? (Ipopt, at most 20 checked a cell)
         sc = slack_split(run.cfg, r, run.test, self.preds, self.goal, limit=20)
         m = dataclasses.replace(summarize(r, table), slack_check=sc).to_json()
-        row = {**c, **(run.extra or {}), "metrics": m, "C_t0": table.C[0].tolist()}
+        row = {
+            **c.to_dict(),
+            "cell_id": cid,
+            **(run.extra or {}),
+            "metrics": m,
+            "C_t0": table.C[0].tolist(),
+        }
         row.update(more if isinstance(more, dict) else {})
         # binds the per-episode file to this row: cpjax replay refuses one that differs
         row["episodes_digest"] = cell_digest(read_npz(files.cell(cid)))
@@ -373,14 +418,14 @@ class _Cells:
         _append(files.cells, row)
         # the row as it reads back from the file (strict JSON: NaN -> null, inf ->
         # "inf"), so fresh and resumed rows look the same
-        self.done[cell_key(c)] = loads_strict(dumps_strict(row))
+        self.done[c] = loads_strict(dumps_strict(row))
         for rng in ranges:
             with contextlib.suppress(FileNotFoundError):
                 files.chunk(cid, rng).unlink()
         del self.parts[cid]
         if self.bar is not None:
             self.bar.update(1)
-            self.bar.set_postfix_str(f"δ={c['delta']} H={c['H']} {c['mode']}")
+            self.bar.set_postfix_str(c.label())
 
 
 def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
@@ -393,12 +438,12 @@ def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
     _check_run(files.cells, rows, fields)
     logged = read_jsonl(files.chunks)
     _check_run(files.chunks, logged, fields)
-    done = {cell_key(c): c for c in rows}
+    done = {Cell.of(row): row for row in rows}
     cells = run.cells()
-    todo = [c for c in cells if cell_key(c) not in done]
+    todo = [c for c in cells if c not in done]
     run.check_calibration_size(todo)
     if not todo:
-        return [done[cell_key(c)] for c in cells]
+        return [done[c] for c in cells]
     executor = run.executor
     if executor is None and run.processes > 1:
         from cpjax.episodes.executors import local_pool
@@ -407,7 +452,7 @@ def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
     B = run.test.num_recordings
     x0 = np.broadcast_to(np.asarray(run.x0, np.float64), (B, 4)).copy()
     goal = np.broadcast_to(np.asarray(run.goal, np.float64), (B, 2)).copy()
-    H_max = max(c["H"] for c in cells)
+    H_max = max(c.H for c in cells)
     scores, defined = calibration_scores(run.predictor, run.cal, run.T, H_max)
     sorted_scores = np.sort(np.asarray(scores), axis=0)
     preds = Predictions.of(run.predictor, run.test, run.T, H_max)
@@ -421,7 +466,9 @@ def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
     for cid in list(state.tables):  # cells whose every chunk a previous run finished
         state.finish_ready(cid)
     shared = SharedEpisodes.of(run.test, x0, goal, preds)
-    labels = ["cell δ={delta}, H={H}, {mode}".format(**state.tables[t[0]][0]) for t in tasks]
+    labels = [
+        "cell δ={delta}, H={H}, {mode}".format(**state.tables[t[0]][0].to_dict()) for t in tasks
+    ]
     for i, r in iter_chunks(executor, shared, [(t[2], t[3]) for t in tasks], labels):
         cid, j, _, rng = tasks[i]
         files.chunk(cid, rng).parent.mkdir(parents=True, exist_ok=True)
@@ -432,12 +479,12 @@ def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
         state.finish_ready(cid)
     if state.bar is not None:
         state.bar.close()
-    return [done[cell_key(c)] for c in cells]
+    return [done[c] for c in cells]
 
 
 def _plan_cells(
     state: _Cells,
-    todo: list[dict[str, Any]],
+    todo: list[Cell],
     logged: list[Any],
     sorted_scores: np.ndarray,
     defined: np.ndarray,
@@ -452,14 +499,11 @@ def _plan_cells(
     tasks = []
     for c in todo:
         cid = cell_id(c, state.fields)
-        c = {**c, "cell_id": cid}
-        H = c["H"]
-        table = table_from_scores(
-            sorted_scores[:, :, :H], c["delta"], run.T, defined=defined[:, :H]
-        )
+        H = c.H
+        table = table_from_scores(sorted_scores[:, :, :H], c.delta, run.T, defined=defined[:, :H])
         state.tables[cid] = (c, table)
         state.parts[cid] = {}
-        spec = ChunkSpec(run.cfg, table, c["mode"], H, run.workers, run.solver)
+        spec = ChunkSpec(run.cfg, table, c.mode, H, run.workers, run.solver)
         for j, rng in enumerate(state.ranges):
             path = run.files.chunk(cid, rng)
             if (cid, rng.start, rng.stop) in have and path.exists():

@@ -95,7 +95,7 @@ class SweepStudy(Scenario1Base[SweepConfig, None, SweepCells]):
                     ctx.out,
                     record_cell(
                         ctx.out,
-                        {k: c[k] for k in ("mode", "delta", "H")},
+                        {"mode": c.mode.value, "delta": c.delta, "H": c.H},
                         r,
                         t,
                         figs.Scene(prep.data.test, p, t, cfg.goal, cfg.mpc.r_goal),
