@@ -3,7 +3,7 @@
 Scenario-1 episodes (ORCA recordings, seed 0; 1000 of the 2000 train recordings serve as
 test episodes, the calibration split gives the table), the constant-velocity predictor,
 δ = 0.05, T = H = 20, ε = 0.5 m, the studies' planner (``SOFT_REGION_PLANNER``), PIQP.
-The cell runs through :func:`cpjax.episodes.sweep.run_sweep` as (cell × chunk) tasks,
+The cell runs through :func:`cpjax.studies.cells.run_sweep` as (cell × chunk) tasks,
 each finished chunk saved and logged by the driver. Measured in one run:
 
 * ``cold_start``: a fresh local cluster's start-up, and its first chunk on a cold worker
@@ -52,11 +52,12 @@ from cpjax.episodes.executors import (
 from cpjax.episodes.metrics import Metrics
 from cpjax.episodes.planners.ipopt import IpoptPlanner
 from cpjax.episodes.runner import ChunkSpec, SharedEpisodes, iter_chunks
-from cpjax.episodes.sweep import SweepFiles, load_cell, run_sweep
+from cpjax.episodes.sweep import SweepFiles, load_cell
 from cpjax.io import append_jsonl
 from cpjax.predictors import ConstantVelocity
 from cpjax.provenance import provenance, write_json
 from cpjax.studies.cache import StudyCache
+from cpjax.studies.cells import run_sweep
 from cpjax.studies.config import SOFT_REGION_PLANNER
 
 ROOT = Path(__file__).resolve().parents[1]

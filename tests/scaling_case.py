@@ -38,7 +38,7 @@ def tiny_scenario1(**kw):
 
 
 def sweep(out, executor=None, chunk=2, B=8, deltas=(0.5, 0.9), horizons=(4, 8), **kw):
-    from cpjax.episodes.sweep import run_sweep
+    from cpjax.studies.cells import run_sweep
 
     return run_sweep(
         CFG,

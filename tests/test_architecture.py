@@ -246,7 +246,7 @@ BOUNDED = {
     "cpjax/cli.py": ("build_parser",),
     "cpjax/planning/sqp/core.py": ("sqp",),
     "cpjax/planning/sqp/batch.py": ("_sqp_group",),
-    "cpjax/episodes/sweep.py": ("_run_sweep",),
+    "cpjax/episodes/sweep.py": ("_run_cells",),
 }
 
 

@@ -138,7 +138,8 @@ def test_piqp_backend_matches_osqp_with_the_same_duals():
 def test_sweep_appends_cells_and_resumes_after_a_torn_line(tmp_path):
     import json
 
-    from cpjax.episodes.sweep import read_cells, run_sweep
+    from cpjax.episodes.sweep import read_cells
+    from cpjax.studies.cells import run_sweep
 
     cal = _episodes(60, seed=3)
     test = _episodes(2, seed=4)
@@ -164,7 +165,8 @@ def test_a_sweep_rerun_with_other_settings_is_refused_naming_them(tmp_path):
     the difference instead of resuming from stale cells."""
     import dataclasses
 
-    from cpjax.episodes.sweep import read_cells, run_sweep
+    from cpjax.episodes.sweep import read_cells
+    from cpjax.studies.cells import run_sweep
 
     cal, test = _episodes(60, seed=3), _episodes(2, seed=4)
     out = tmp_path / "sweep.jsonl"

@@ -303,11 +303,11 @@ def test_committed_reports_are_small_and_self_contained(name):
 
 
 def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_path):
-    from cpjax.episodes.sweep import run_sweep
     from cpjax.planning.config import MPCConfig
     from cpjax.plots.figures import Scene
     from cpjax.predictors import ConstantVelocity
     from cpjax.sim.synthetic import WalkerConfig, random_walkers
+    from cpjax.studies.cells import run_sweep
 
     walkers = WalkerConfig(num_agents=2, num_steps=10 + T + 1, t0=10, arena=4.0)
     cal, test = random_walkers(42, 8, walkers).split([40, 2], seed=0)

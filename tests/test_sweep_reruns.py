@@ -17,9 +17,10 @@ import scaling_case
 from scaling_case import CFG, GOAL, X0, T
 
 import cpjax
-from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells, run_sweep
+from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells
 from cpjax.io import dumps_strict, read_jsonl
 from cpjax.predictors import ConstantVelocity
+from cpjax.studies.cells import run_sweep
 
 B = 5
 
@@ -148,7 +149,7 @@ def test_a_changed_rerun_is_refused_naming_the_field(sweep, monkeypatch, field, 
     ],
 )
 def test_a_predictor_is_told_apart_by_its_class_parameters_and_name(a, b):
-    from cpjax.episodes.sweep import run_fields
+    from cpjax.studies.cells import run_fields
 
     def fields(predictor, extra=None):
         return run_fields(CFG, predictor, _cal(), _test(), X0, GOAL, T, "osqp", extra)
@@ -196,5 +197,47 @@ def test_a_row_with_an_unknown_mode_is_refused_naming_the_line(tmp_path):
     path = tmp_path / "sweep.jsonl"
     append_jsonl(path, {"delta": 0.1, "H": 3, "mode": "closed"})
     append_jsonl(path, {"delta": 0.1, "H": 3, "mode": "sideways"})
-    with pytest.raises(ValueError, match=r"sweep.jsonl:2: mode 'sideways' is not a mode"):
+    with pytest.raises(
+        ValueError, match=r"sweep.jsonl:2: mode must be one of \['open', 'closed'\]; got 'sideways'"
+    ):
         read_cells(path)
+
+
+def test_every_cells_table_is_its_own_delta_and_horizons_calibration():
+    """The per-δ tables of one sorted score sweep (studies.cells.delta_tables) are the
+    conformal API's calibration of each (δ, H) on its own."""
+    from cpjax.conformal import calibrate
+    from cpjax.studies.cells import delta_tables, sweep_cells
+
+    cells = sweep_cells([0.5, 0.9, 0.5], [2, 4, 2], ["closed", "open"], T)
+    assert [(c.delta, c.H, c.mode.value) for c in cells] == [
+        (0.5, 2, "closed"), (0.5, 4, "closed"), (0.9, 2, "closed"), (0.9, 4, "closed"),
+        (0.5, T, "open"), (0.9, T, "open"),
+    ]  # fmt: skip
+    tables = delta_tables(ConstantVelocity(), _cal(), T, max(c.H for c in cells), cells)
+    for c in cells:
+        alone = calibrate(ConstantVelocity(), _cal(), c.delta, T, c.H)
+        np.testing.assert_array_equal(tables[c].C, alone.C)
+        assert (tables[c].delta, tables[c].K, tables[c].p) == (alone.delta, alone.K, alone.p)
+
+
+def test_the_study_calibrates_only_the_cells_left_to_run(sweep):
+    """run_cells asks the study's calibration for the cells it still has to run (the
+    interrupted sweep's second), and not at all once every cell is in."""
+    from cpjax.episodes.sweep import Cell, run_cells
+    from cpjax.studies.cells import delta_tables, run_fields
+
+    asked = []
+
+    def calibrate(todo):
+        asked.append(list(todo))
+        return delta_tables(ConstantVelocity(), _cal(), T, 4, todo)
+
+    cells = [Cell(0.5, 4, cpjax.types.Mode.CLOSED), Cell(0.9, 4, cpjax.types.Mode.CLOSED)]
+    fields = run_fields(CFG, ConstantVelocity(), _cal(), _test(), X0, GOAL, T, "osqp", None)
+    kw = dict(T=T, cells=cells, calibrate=calibrate, fields=fields, out=sweep.cells)
+    kw.update(solver="osqp", workers=1, chunk=2, progress=False)
+    rows = run_cells(CFG, ConstantVelocity(), _test(), X0, GOAL, **kw)
+    assert asked == [[cells[1]]] and [r["delta"] for r in rows] == [0.5, 0.9]
+    assert run_cells(CFG, ConstantVelocity(), _test(), X0, GOAL, **kw) == rows
+    assert asked == [[cells[1]]]

@@ -1,10 +1,12 @@
-"""δ × H (× controller) sweeps with shared work, on any executor, resumable.
+"""A sweep's cells (:class:`Cell`: δ, H, mode) run resumably, on any executor.
 
-Shared across cells: the calibration scores (one sweep, sorted once; every δ's table is
-an order statistic of the same sorted scores) and the test predictions (one sweep at the
-largest H; a cell with a smaller H reads the first H steps; on Dask they are scattered to
-the workers once). The work is (cell × chunk) tasks on a ``concurrent.futures``
-executor (:mod:`cpjax.episodes.executors`); the driver is the only writer:
+The study says which cells, with which tables, and what else determines them
+(:mod:`cpjax.studies.cells`: the δ × H × mode grid, every δ's table from one sorted
+score sweep, the run fields); :func:`run_cells` runs them. Shared across cells: the test
+predictions (one sweep at the largest H; a cell with a smaller H reads the first H
+steps; on Dask they are scattered to the workers once). The work is (cell × chunk)
+tasks on a ``concurrent.futures`` executor (:mod:`cpjax.episodes.executors`); the
+driver is the only writer:
 
 * each finished chunk is saved (npz) and logged as one fsynced JSON line, so a killed
   run (driver or worker) redoes only the chunks it had not logged;
@@ -15,9 +17,10 @@ executor (:mod:`cpjax.episodes.executors`); the driver is the only writer:
 * each row carries ``episodes_digest``, :func:`cell_digest` of its cell's per-episode
   file (timings aside), which ``cpjax replay`` checks before drawing from the file;
 * each row carries its ``cell_id``, a hash of (δ, H, mode) and of the digests of
-  everything else that determines it (:func:`run_fields`); a rerun with another planner,
-  predictor, data, start, goal, T, solver or version into the same file is refused with
-  the fields that differ, never resumed from stale cells;
+  everything else that determines it (the run fields the study passes in,
+  :func:`cpjax.studies.cells.run_fields`); a rerun with another planner, predictor,
+  data, start, goal, T, solver or version into the same file is refused with the fields
+  that differ, never resumed from stale cells;
 * a lock on the file makes a second concurrent run into it stop at once.
 """
 
@@ -28,20 +31,14 @@ import dataclasses
 import hashlib
 import json
 import logging
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Executor
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.quantile import InsufficientCalibrationData, min_calibration_size
-from cpjax.conformal.table import (
-    RegionTable,
-    calibration_scores,
-    check_horizon,
-    table_from_scores,
-)
+from cpjax.conformal.table import RegionTable, check_horizon
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
 from cpjax.episodes.metrics import summarize
@@ -57,7 +54,6 @@ from cpjax.episodes.slack_check import slack_split
 from cpjax.io import (
     OutputLock,
     append_jsonl,
-    array_digest,
     dumps_strict,
     loads_strict,
     npz_digest,
@@ -74,13 +70,9 @@ log = logging.getLogger(__name__)
 def _mode(value: Any, where: str) -> Mode:
     """``value`` as a :class:`~cpjax.types.Mode`, or a ValueError naming it and ``where``."""
     try:
-        return Mode(value)
-    except ValueError:
-        raise ValueError(
-            f"{where}: mode {value!r} is not a mode; use one of "
-            + ", ".join(repr(m.value) for m in Mode)
-            + "."
-        ) from None
+        return Mode.of(value)
+    except ValueError as e:
+        raise ValueError(f"{where}: {e}") from None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,43 +102,6 @@ class Cell:
     def label(self) -> str:
         """ "δ=0.05 H=5 closed", for progress lines."""
         return f"δ={self.delta} H={self.H} {self.mode.value}"
-
-
-def run_fields(
-    cfg: MPCConfig,
-    predictor: Predictor,
-    cal: Trajectories,
-    test: Trajectories,
-    x0: np.ndarray,
-    goal: np.ndarray,
-    T: int,
-    solver: str,
-    extra: dict[str, Any] | None,
-) -> dict[str, str]:
-    """What determines a sweep's cells besides (δ, H, mode), each as a short digest: the
-    planner, the predictor (its type, the row's ``extra`` and its parameters, if it has
-    any), the calibration and test recordings, start, goal, T, the QP solver and the
-    package version. Every row carries them; a rerun whose fields differ is refused."""
-    import dataclasses
-
-    import jax
-
-    from cpjax import __version__
-
-    params = jax.tree_util.tree_leaves(getattr(predictor, "params", None))
-    planner = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
-    return {
-        "planner": hashlib.sha1(planner.encode()).hexdigest()[:12],
-        "predictor": f"{type(predictor).__name__}:{(extra or {}).get('predictor', '')}:"
-        f"{array_digest(*params) if params else '-'}",
-        "calibration_data": cal.digest(),
-        "test_data": test.digest(),
-        "x0": array_digest(np.asarray(x0, np.float64)),
-        "goal": array_digest(np.asarray(goal, np.float64)),
-        "T": str(int(T)),
-        "solver": str(solver),
-        "version": __version__,
-    }
 
 
 def _check_run(path: Path, rows: list[dict[str, Any]], fields: dict[str, str]) -> None:
@@ -262,18 +217,22 @@ def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, RegionTable]:
         raise ValueError(f"{path}: its table is not a cpjax RegionTable ({e}).") from None
 
 
-def run_sweep(
+#: ``calibrate(todo)``: the table of each cell still to run (the study's calibration;
+#: :func:`cpjax.studies.cells.delta_tables` for a δ × H sweep)
+Calibrate = Callable[[Sequence[Cell]], Mapping[Cell, RegionTable]]
+
+
+def run_cells(
     cfg: MPCConfig,
     predictor: Predictor,
-    cal: Trajectories,
     test: Trajectories,
     x0: np.ndarray,
     goal: np.ndarray,
     *,
     T: int,
-    deltas: Iterable[float],
-    horizons: Iterable[int],
-    modes: Iterable[str] = ("closed",),
+    cells: Sequence[Cell],
+    calibrate: Calibrate,
+    fields: dict[str, str],
     out: str | Path,
     solver: str = "condensed",
     workers: int = 2,
@@ -285,12 +244,16 @@ def run_sweep(
     on_cell: Callable[[Cell, BatchResult, RegionTable, Predictions], Any] | None = None,
     lock: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run every (δ, H, mode) cell not yet in ``out`` and return all cells' rows.
+    """Run every cell of ``cells`` not yet in ``out`` and return all their rows, in the
+    order of ``cells``.
 
-    The open loop uses H = T whatever ``horizons`` says (Theorem 2), so it runs once per
-    δ. Each row holds δ, H, mode, its ``cell_id``, the metrics of
-    :func:`~cpjax.episodes.metrics.summarize`, ``extra`` (e.g. the predictor's name) and
-    the run fields.
+    What the cells are, how each is calibrated and what else determines them is the
+    study's (:func:`cpjax.studies.cells.run_sweep`: the δ × H × mode grid, the tables
+    per δ from one sorted score sweep, the run fields); this runs them, resumably. Each
+    row holds the cell's fields (:meth:`Cell.to_dict`), its ``cell_id``, ``extra``
+    (e.g. the predictor's name), the metrics of
+    :func:`~cpjax.episodes.metrics.summarize`, the table's C[0], the digest of its
+    per-episode file and ``fields``.
 
     The work is (cell × chunk) tasks on ``executor`` (any ``concurrent.futures``
     executor, e.g. a Dask cluster's; default: ``processes`` local workers, or this
@@ -304,43 +267,46 @@ def run_sweep(
     row (the sweep study's ``record``: the digest of that record).
 
     Args:
+      cells: the cells (each H ≤ T), in the order of the returned rows.
+      calibrate: ``calibrate(todo)`` gives the table of each cell still to run; called
+        once, before the first cell runs, and only if some cell is left.
+      fields: the digests of what determines the cells besides their own fields
+        (:func:`cpjax.studies.cells.run_fields`): every cell id hashes them, and a file
+        whose rows or chunks hold other fields is refused, naming those that differ.
       chunk: episodes per task (default: B / the executor's width; all B in-process).
         Chunks logged with another size are recomputed.
       lock: hold a lock on ``out`` for the run: a second run into the same file stops at
         once (:class:`~cpjax.io.OutputLocked`).
     """
-    horizons = sorted(set(horizons))
-    for H in horizons:  # before any file: a row labelled H > T would hold H = T's results
-        check_horizon(H, T, "the sweep's H")
+    cells = list(dict.fromkeys(cells))
+    for c in cells:  # before any file: a row labelled H > T would hold H = T's results
+        check_horizon(c.H, T, "the sweep's H")
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     run = _Sweep(
-        cfg=cfg, predictor=predictor, cal=cal, test=test, x0=x0, goal=goal, T=T,
-        deltas=list(dict.fromkeys(deltas)), horizons=horizons,
-        modes=[_mode(m, "run_sweep") for m in dict.fromkeys(modes)], files=SweepFiles(out),
-        solver=solver,
+        cfg=cfg, predictor=predictor, test=test, x0=x0, goal=goal, T=T, cells=cells,
+        calibrate=calibrate, fields=fields, files=SweepFiles(out), solver=solver,
         workers=workers, processes=processes, executor=executor, chunk=chunk,
         progress=progress, extra=extra, on_cell=on_cell,
     )  # fmt: skip
     with OutputLock(out, kind="file") if lock else contextlib.nullcontext():
-        return _run_sweep(run)
+        return _run_cells(run)
 
 
 @dataclasses.dataclass(frozen=True)
 class _Sweep:
-    """One :func:`run_sweep` call's arguments, checked (δs and modes deduplicated in
-    order, horizons sorted) and with its files."""
+    """One :func:`run_cells` call's arguments (the cells deduplicated in order) and its
+    files."""
 
     cfg: MPCConfig
     predictor: Any
-    cal: Trajectories
     test: Trajectories
     x0: np.ndarray
     goal: np.ndarray
     T: int
-    deltas: list[float]
-    horizons: list[int]
-    modes: list[Mode]
+    cells: list[Cell]
+    calibrate: Calibrate
+    fields: dict[str, str]
     files: SweepFiles
     solver: str
     workers: int
@@ -350,28 +316,6 @@ class _Sweep:
     progress: bool
     extra: dict[str, Any] | None
     on_cell: Callable[[Cell, BatchResult, RegionTable, Predictions], Any] | None
-
-    def cells(self) -> list[Cell]:
-        """Every (δ, H, mode) cell in the order of the returned rows; the open loop once
-        per δ at H = T."""
-        cells = []
-        for mode in self.modes:
-            for d in self.deltas:
-                for H in [self.T] if mode == Mode.OPEN else self.horizons:
-                    cells.append(Cell(d, H, mode))
-        return cells
-
-    def check_calibration_size(self, todo: list[Cell]) -> None:
-        """Refuse, before the first cell rather than midway, a δ whose regions the
-        calibration recordings cannot make finite."""
-        K = self.cal.num_recordings
-        for d in sorted({c.delta for c in todo}):
-            need = min_calibration_size(d, self.T)
-            if K < need:
-                raise InsufficientCalibrationData(
-                    f"δ={d:g} over T={self.T} needs at least K={need} calibration recordings "
-                    f"for finite regions; the sweep has K={K}. Drop that δ or add recordings."
-                )
 
 
 @dataclasses.dataclass
@@ -428,22 +372,18 @@ class _Cells:
             self.bar.set_postfix_str(c.label())
 
 
-def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
-    """:func:`run_sweep` inside its lock."""
-    files = run.files
-    fields = run_fields(
-        run.cfg, run.predictor, run.cal, run.test, run.x0, run.goal, run.T, run.solver, run.extra
-    )
+def _run_cells(run: _Sweep) -> list[dict[str, Any]]:
+    """:func:`run_cells` inside its lock."""
+    files, fields, cells = run.files, run.fields, run.cells
     rows = read_cells(files.cells)
     _check_run(files.cells, rows, fields)
     logged = read_jsonl(files.chunks)
     _check_run(files.chunks, logged, fields)
     done = {Cell.of(row): row for row in rows}
-    cells = run.cells()
     todo = [c for c in cells if c not in done]
-    run.check_calibration_size(todo)
     if not todo:
         return [done[c] for c in cells]
+    tables = run.calibrate(todo)  # before the first cell: a δ it cannot calibrate stops here
     executor = run.executor
     if executor is None and run.processes > 1:
         from cpjax.episodes.executors import local_pool
@@ -452,13 +392,10 @@ def _run_sweep(run: _Sweep) -> list[dict[str, Any]]:
     B = run.test.num_recordings
     x0 = np.broadcast_to(np.asarray(run.x0, np.float64), (B, 4)).copy()
     goal = np.broadcast_to(np.asarray(run.goal, np.float64), (B, 2)).copy()
-    H_max = max(c.H for c in cells)
-    scores, defined = calibration_scores(run.predictor, run.cal, run.T, H_max)
-    sorted_scores = np.sort(np.asarray(scores), axis=0)
-    preds = Predictions.of(run.predictor, run.test, run.T, H_max)
+    preds = Predictions.of(run.predictor, run.test, run.T, max(c.H for c in cells))
     ranges = chunks(B, run.chunk if executor is not None or run.chunk else B, executor)
     state = _Cells(run, fields, done, ranges, preds, goal)
-    tasks = _plan_cells(state, todo, logged, sorted_scores, defined)
+    tasks = _plan_cells(state, todo, logged, tables)
     if run.progress:
         from tqdm import tqdm
 
@@ -486,24 +423,21 @@ def _plan_cells(
     state: _Cells,
     todo: list[Cell],
     logged: list[Any],
-    sorted_scores: np.ndarray,
-    defined: np.ndarray,
+    tables: Mapping[Cell, RegionTable],
 ) -> list[tuple[str, int, ChunkSpec, range]]:
-    """Each cell's table (every δ an order statistic of the same ``sorted_scores``
-    f32[K, T, H_max], ``defined`` bool[T, H_max]), the chunks a previous run finished
-    (read back into ``state.parts``), and the (cell id, chunk index, spec, range) tasks
-    left to run."""
+    """Each cell's id and table (from ``tables``, the study's calibration), the chunks
+    a previous run finished (read back into ``state.parts``), and the (cell id, chunk
+    index, spec, range) tasks left to run."""
     run = state.run
     # the chunks a previous run finished (a chunk's line is written after its file)
     have = {(r["cell_id"], r["start"], r["stop"]) for r in logged if isinstance(r, dict)}
     tasks = []
     for c in todo:
         cid = cell_id(c, state.fields)
-        H = c.H
-        table = table_from_scores(sorted_scores[:, :, :H], c.delta, run.T, defined=defined[:, :H])
+        table = tables[c]
         state.tables[cid] = (c, table)
         state.parts[cid] = {}
-        spec = ChunkSpec(run.cfg, table, c.mode, H, run.workers, run.solver)
+        spec = ChunkSpec(run.cfg, table, c.mode, c.H, run.workers, run.solver)
         for j, rng in enumerate(state.ranges):
             path = run.files.chunk(cid, rng)
             if (cid, rng.start, rng.stop) in have and path.exists():

@@ -500,7 +500,7 @@ def _up_crowds(doc: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def sweep_cell(row: Mapping[str, Any], planner: str = "sqp") -> Cell:
-    """A δ × H sweep's JSON line (:func:`cpjax.episodes.sweep.run_sweep`) as a cell
+    """A δ × H sweep's JSON line (:func:`cpjax.episodes.sweep.run_cells`) as a cell
     (``planner``: the sweep's, its config's ``[planner]``)."""
     label = {"mode": row["mode"], "delta": row["delta"], "H": row["H"]}
     keys = {**label, "planner": planner, "policy": "bonferroni"}

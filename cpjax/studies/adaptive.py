@@ -50,7 +50,7 @@ LABELS = POLICY_LABELS
 def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str, run: dict) -> str:
     """A cell's key: the config, the condition, the planner and the run fields (digests
     of the predictor's parameters, the calibration and test recordings, the planner, the
-    package version: :func:`cpjax.episodes.sweep.run_fields`), so a retrained predictor
+    package version: :func:`cpjax.studies.cells.run_fields`), so a retrained predictor
     or regenerated data never resumes from stale rows."""
     return cache_key([cfg.to_dict(), dataclasses.asdict(cond), planner, run])
 

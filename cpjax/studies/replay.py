@@ -1,7 +1,7 @@
 """Replay one episode of a sweep: the robot, the agents, the predictions and the regions.
 
 A sweep keeps every episode of every cell (``<stem>_episodes/<cell id>.npz``, written by
-:func:`cpjax.episodes.sweep.run_sweep`) but not the agents or the predictions, which are
+:func:`cpjax.episodes.sweep.run_cells`) but not the agents or the predictions, which are
 large: they are rebuilt from the study's config (``config.toml`` beside the results),
 the cached recordings and the cached predictor, and checked against the digests the
 cell's row carries, so a replay never draws an episode against the wrong data.
@@ -217,7 +217,8 @@ def _recompute_cell(study, row, data, predictor, path: Path, progress: bool) -> 
     import tempfile
 
     from cpjax.episodes.metrics import without_timings
-    from cpjax.episodes.sweep import SweepFiles, run_sweep
+    from cpjax.episodes.sweep import SweepFiles
+    from cpjax.studies.cells import run_sweep
 
     sc = study.scenario
     log.warning("cell %s has no per-episode file; recomputing its episodes", row["cell_id"])

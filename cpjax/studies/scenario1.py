@@ -68,10 +68,10 @@ def scene_run_fields(
     mpc: MPCConfig | None = None,
 ) -> dict[str, str]:
     """The digests of what determines a cell on ``test`` besides the study's config
-    (:func:`cpjax.episodes.sweep.run_fields`: the planner, the predictor's parameters,
+    (:func:`cpjax.studies.cells.run_fields`: the planner, the predictor's parameters,
     the calibration and test recordings, start, goal, T, solver, version), for cell ids
     that a retrained predictor or regenerated data cannot match."""
-    from cpjax.episodes.sweep import run_fields
+    from cpjax.studies.cells import run_fields
 
     return run_fields(
         cfg.mpc if mpc is None else mpc,

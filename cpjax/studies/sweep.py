@@ -1,6 +1,7 @@
 """The δ × H sweep on scenario 1 (data and predictor as in :mod:`.scenario1`): every
 (δ, H) cell of the closed loop and every δ of the open loop (H = T), appended to
-``scenario1_delta_H.jsonl`` as it finishes; a rerun resumes (:mod:`cpjax.episodes.sweep`).
+``scenario1_delta_H.jsonl`` as it finishes; a rerun resumes (:mod:`cpjax.studies.cells`
+builds the cells and their tables, :mod:`cpjax.episodes.sweep` runs them).
 The markdown table and the plot are written from all cells at the end."""
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ class SweepCells:
 @dataclasses.dataclass(frozen=True)
 class SweepStudy(Scenario1Base[SweepConfig, None, SweepCells]):
     """The δ × H sweep: scenario 1's data and predictor; each cell calibrates its own δ
-    (one sorted score sweep shared by all, in :func:`~cpjax.episodes.sweep.run_sweep`)."""
+    (one sorted score sweep shared by all, :func:`~cpjax.studies.cells.delta_tables`)."""
 
     config: SweepConfig = SweepConfig()
     name = "sweep"
@@ -50,14 +51,15 @@ class SweepStudy(Scenario1Base[SweepConfig, None, SweepCells]):
         return self.config.scenario
 
     def calibrate(self, predictor: Predictor, data: Data) -> None:
-        """None: run_sweep makes every δ's table from one score sweep, and only for the
-        cells it still has to run."""
+        """None: :func:`~cpjax.studies.cells.run_sweep` makes every δ's table from one
+        score sweep, and only for the cells it still has to run."""
         return None
 
     def episodes(self, prep: Prepared[Data, Predictor, None], ctx: Context) -> SweepCells:
-        from cpjax.episodes.sweep import read_cells, run_sweep
+        from cpjax.episodes.sweep import read_cells
         from cpjax.plots import figures as figs
         from cpjax.report.record import record_cell, record_ref
+        from cpjax.studies.cells import run_sweep
 
         cfg = self.scenario
         jsonl = ctx.out / JSONL
