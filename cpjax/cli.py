@@ -478,66 +478,21 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     import dataclasses
-    import json
 
-    import numpy as np
-
-    from cpjax.conformal import calibrate
-    from cpjax.data import Trajectories
-    from cpjax.episodes import run_episodes
-    from cpjax.episodes.metrics import summarize, table_rows
-    from cpjax.episodes.safety import verdict_legend
-    from cpjax.predictors import load_predictor
-    from cpjax.provenance import provenance, write_json
     from cpjax.studies.config import EvaluateConfig
+    from cpjax.studies.evaluate import EvaluateStudy, summary_lines
 
     _check_horizon(args)
-    start = time.perf_counter()
-    cal, test = Trajectories.load(args.cal), Trajectories.load(args.test)
-    predictor = load_predictor(args.predictor, cal.num_agents)
-    table = calibrate(predictor, cal, args.delta, args.T, args.H)
-    cfg = dataclasses.replace(
-        EvaluateConfig().mpc, dt=test.dt, eps=args.eps, slack=args.slack, rho=args.rho
-    )
-    x0, goal = np.array(args.x0), np.array(args.goal)
-    metrics = {}
-    for mode in args.modes:
-        r = run_episodes(
-            cfg,
-            predictor,
-            table,
-            test,
-            x0,
-            goal,
-            mode=mode,
-            solver=args.solver,
-            processes=args.processes,
-            progress=not args.quiet,
-        )
-        metrics[mode] = summarize(r, table)
-        print(f"{mode} loop: {metrics[mode].verdict_line}")
-    print("\n".join(table_rows(metrics)))
-    print("verdicts: " + verdict_legend())
+    mpc = dataclasses.replace(EvaluateConfig().mpc, eps=args.eps, slack=args.slack, rho=args.rho)
+    given = ("predictor", "delta", "solver", "processes", "cal", "test", "T", "H")
+    cfg = EvaluateConfig(
+        mpc=mpc, modes=tuple(args.modes), x0=tuple(args.x0), goal=tuple(args.goal),
+        **{k: getattr(args, k) for k in given},
+    )  # fmt: skip
+    # main() holds the lock on the --out file already
+    doc = EvaluateStudy(cfg).run(args.out, progress=not args.quiet, lock=False)
+    print("\n".join(summary_lines(doc)))
     if args.out:
-        conf = {k: v for k, v in vars(args).items() if k != "func"}
-        from cpjax.results import schema
-
-        cells = [
-            schema.Cell(
-                {"mode": mode, "planner": "sqp", "policy": table.method},
-                schema.controller_label(mode),
-                m,
-            )
-            for mode, m in metrics.items()
-        ]
-        doc = schema.document(
-            "evaluate",
-            cells,
-            title="cpjax evaluate",
-            table=table.to_dict(),
-            provenance=provenance(conf, None, time.perf_counter() - start),
-        )
-        write_json(args.out, json.loads(json.dumps(doc, default=str)))
         print(f"wrote {args.out}")
     return 0
 

@@ -102,6 +102,39 @@ def test_evaluate_runs_episodes_and_writes_metrics(tmp_path, capsys):
     assert "verdicts: HELD: " in printed and "CERTIFIED: " in printed
 
 
+def test_evaluate_writes_its_one_file_and_nothing_else(tmp_path, monkeypatch, capsys):
+    """The evaluate study writes the --out file only (no config.toml, no cache folder,
+    no records), the schema's document with the skeleton's timings and provenance; and
+    the library's EvaluateStudy gives the document the command line wrote."""
+    from cpjax.studies.config import EvaluateConfig
+    from cpjax.studies.evaluate import EvaluateStudy
+
+    monkeypatch.chdir(tmp_path)
+    common = ["--agents", "2", "--steps", "12", "--t0", "3", "--dt", "0.25"]
+    for num, seed, path in ((60, 1, "c.npz"), (2, 2, "t.npz")):
+        argv = ["data", "synthetic", "--num", str(num), "--seed", str(seed), "--out", path]
+        assert main([*argv, *common]) == 0
+    (tmp_path / "out").mkdir()
+    argv = ["evaluate", "--cal", "c.npz", "--test", "t.npz", "--delta", "0.9", "--T", "6"]
+    argv += ["--x0=-3,0,0,0", "--goal", "3,0", "--out", "out/m.json", "--quiet"]
+    assert main([*argv, "--solver", "osqp", "--modes", "closed"]) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.npz", "out", "t.npz"]
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["m.json"]
+    doc = json.loads((tmp_path / "out" / "m.json").read_text())
+    assert set(doc["timings_s"]) >= {"data", "calibration", "closed_loop"}
+    assert doc["provenance"]["config"]["cal"] == "c.npz" and "records" not in doc
+    cfg = EvaluateConfig(
+        cal="c.npz", test="t.npz", delta=0.9, T=6, x0=(-3, 0, 0, 0), goal=(3, 0),
+        modes=("closed",), solver="osqp",
+    )  # fmt: skip
+    again = EvaluateStudy(cfg).run(None, progress=False)  # None: nothing written
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.npz", "out", "t.npz"]
+    mine, theirs = again["cells"][0]["metrics"], doc["cells"][0]["metrics"]
+    for m in (mine, theirs):
+        m.pop("solve_time_s"), m.pop("wall_s", None)
+    assert again["table"] == doc["table"] and mine == theirs
+
+
 def test_data_intersection_and_import(tmp_path, capsys):
     out, rec, back = tmp_path / "i.npz", tmp_path / "rec.csv", tmp_path / "b.npz"
     argv = ["data", "intersection", "--num", "3", "--duration", "6", "--history", "2"]

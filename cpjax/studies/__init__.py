@@ -37,6 +37,7 @@ from cpjax.studies.config import (
     SweepConfig,
 )
 from cpjax.studies.crowds import CrowdsStudy
+from cpjax.studies.evaluate import EvaluateStudy
 from cpjax.studies.planners import PlannersStudy
 from cpjax.studies.scenario1 import Scenario1Study
 from cpjax.studies.scenario2 import Scenario2Study
@@ -53,6 +54,7 @@ __all__ = [
     "CrowdsStudy",
     "Data",
     "EvaluateConfig",
+    "EvaluateStudy",
     "PlannerConfig",
     "PlannersConfig",
     "PlannersStudy",

@@ -39,7 +39,7 @@ import dataclasses
 import logging
 import time
 from pathlib import Path
-from typing import Any, ClassVar, Generic, Protocol, TypeVar
+from typing import Any, ClassVar, Generic, Literal, Protocol, TypeVar
 
 import numpy as np
 
@@ -175,16 +175,23 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
     Subclasses are frozen dataclasses with one field, ``config``, name the five types
     their hooks hand on (module docstring) in their base class, and set ``name`` (the
     tag of log lines) and, if not "metrics.json", ``metrics_file``.
+
+    ``output`` says what :meth:`run` writes: "folder" (the default: ``out`` is the
+    results folder, with the metrics file, ``config.toml``, the report's texts and the
+    per-episode records' digests) or "file" (``out`` is the metrics file itself, or
+    None to write nothing: the study keeps no cache, records or texts and draws
+    nothing; ``cpjax evaluate --out FILE``).
     """
 
     name: ClassVar[str]
     metrics_file: ClassVar[str] = "metrics.json"
+    output: ClassVar[Literal["folder", "file"]] = "folder"
     config: ConfigT
 
     @property
     @abc.abstractmethod
-    def seed(self) -> int:
-        """The seed the provenance records."""
+    def seed(self) -> int | None:
+        """The seed the provenance records (None: the study draws nothing at random)."""
 
     # -- the hooks, in the order run() calls them ---------------------------------------
 
@@ -220,7 +227,7 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
 
     def run(
         self,
-        out: str | Path,
+        out: str | Path | None,
         cache_dir: str | Path = "cache",
         *,
         progress: bool = True,
@@ -230,7 +237,9 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
         """Run the study; write its results to ``out`` and return the metrics document.
 
         Args:
-          out: the results folder (created). cache_dir: recordings and checkpoints.
+          out: the results folder (created); for a study whose ``output`` is "file", the
+            metrics file, or None to write nothing. cache_dir: recordings and
+            checkpoints (not made by a "file" study).
           progress: log a line per stage (logger "cpjax").
           lock: hold :class:`~cpjax.io.OutputLock` on ``out`` for the run (False when the
             caller already holds it, as the command line does).
@@ -239,22 +248,16 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
             config's local processes; the results are the same.
         """
         start = time.perf_counter()
+        if self.output == "file":
+            path = None if out is None else Path(out)
+            return self._run_file(path, cache_dir, progress, lock, start)
+        if out is None:
+            raise ValueError(f"the {self.name} study writes a results folder: pass its path.")
         out = Path(out)
         with OutputLock(out) if lock else contextlib.nullcontext():
             out.mkdir(parents=True, exist_ok=True)
             ctx = Context(out, StudyCache(cache_dir), Laps(self.name, progress), progress, executor)
-            with ctx.lap("data"):
-                data = self.data(ctx)
-            with ctx.lap("predictor"):
-                predictor, info = self.predictor(data, ctx)
-            with ctx.lap("calibration"):
-                calibration = self.calibrate(predictor, data)
-            prep = Prepared(data, predictor, info, calibration)
-            results = self.episodes(prep, ctx)
-            with ctx.lap("figures"):
-                self.figures(prep, results, ctx)
-            wall = time.perf_counter() - start
-            report = self.report(prep, results, wall)
+            report, wall = self._stages(ctx, start)
             from cpjax.report.record import carried_records, written_records
 
             # the records of cells read back from an earlier run stay listed beside the
@@ -270,8 +273,7 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
                 # {slug: digest} of the cell records written above: the report refuses a
                 # record under episodes/ that is not one of them (cpjax.report.record)
                 "records": dict(sorted(records.items())),
-                "timings_s": ctx.laps.timings,
-                "provenance": provenance(self.config.to_dict(), self.seed, wall),
+                **self._stamp(ctx, wall),
             }
             from cpjax.results.schema import read
 
@@ -280,6 +282,53 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
             atomic_write_text(out / "config.toml", configfile.dumps(self.config))
             for name, text in report.texts.items():
                 atomic_write_text(out / name, text)
+        return doc
+
+    def _stages(self, ctx: Context, start: float) -> tuple[Report, float]:
+        """The hooks in order, each stage timed; the report and the wall time at it."""
+        with ctx.lap("data"):
+            data = self.data(ctx)
+        with ctx.lap("predictor"):
+            predictor, info = self.predictor(data, ctx)
+        with ctx.lap("calibration"):
+            calibration = self.calibrate(predictor, data)
+        prep = Prepared(data, predictor, info, calibration)
+        results = self.episodes(prep, ctx)
+        with ctx.lap("figures"):
+            self.figures(prep, results, ctx)
+        wall = time.perf_counter() - start
+        return self.report(prep, results, wall), wall
+
+    def _stamp(self, ctx: Context, wall: float) -> dict[str, Any]:
+        """What the skeleton adds to every metrics document: the stage timings and the
+        provenance (the config, the seed, the wall time)."""
+        return {
+            "timings_s": ctx.laps.timings,
+            "provenance": provenance(self.config.to_dict(), self.seed, wall),
+        }
+
+    def _run_file(
+        self, path: Path | None, cache_dir: str | Path, progress: bool, lock: bool, start: float
+    ) -> dict[str, Any]:
+        """:meth:`run` of a study whose results are one metrics file (``path``; None:
+        none written): the same stages and document, without records, texts or a
+        config file; the lock is on the file."""
+        with OutputLock(path, "file") if lock and path is not None else contextlib.nullcontext():
+            folder = Path.cwd() if path is None else path.parent
+            cache = StudyCache(cache_dir, create=False)
+            ctx = Context(folder, cache, Laps(self.name, progress), progress)
+            report, wall = self._stages(ctx, start)
+            if report.texts:
+                raise ValueError(
+                    f"the {self.name} study writes one metrics file; its report has texts "
+                    f"({', '.join(report.texts)}): make it a folder study."
+                )
+            doc = {**report.doc, **self._stamp(ctx, wall)}
+            from cpjax.results.schema import read
+
+            read(doc, path or Path(self.metrics_file), old=False)
+            if path is not None:
+                write_json(path, doc)
         return doc
 
 

@@ -54,9 +54,12 @@ class StudyCache:
     """The cache folder of the studies (a thin shell: it holds the folder; what to build
     comes from the caller)."""
 
-    def __init__(self, root: str | Path):
+    def __init__(self, root: str | Path, create: bool = True):
+        """``create``: make the folder now (False: a study that caches nothing, one
+        writing a single metrics file, leaves no folder behind)."""
         self.root = Path(root)
-        self.root.mkdir(parents=True, exist_ok=True)
+        if create:
+            self.root.mkdir(parents=True, exist_ok=True)
 
     def orca(
         self, num: int, seed: int, cfg: Any = None, progress: bool = True

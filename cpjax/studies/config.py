@@ -366,14 +366,20 @@ class ShiftConfig:
 
 @dataclasses.dataclass(frozen=True)
 class EvaluateConfig:
-    """The defaults of ``cpjax evaluate`` (calibrate on the user's recordings, then run
-    the controllers on the user's test recordings); the command line overrides them.
+    """``cpjax evaluate``'s study (:class:`~cpjax.studies.evaluate.EvaluateStudy`):
+    calibrate on the user's recordings, then run the controllers on the user's test
+    recordings. The command line reads its defaults from here and fills in the rest.
 
     Attributes:
       predictor: "cv" or a checkpoint directory. delta: failure probability δ.
       mpc: the planner (:data:`SOFT_REGION_PLANNER`; Δ is taken from the test data).
       modes: the controllers ("open", "closed"). solver: QP backend. processes: worker
         processes the batch is split over.
+      cal, test: the calibration and test recordings (.npz; one test episode per
+        recording). T: mission steps; H: the horizon (None: T).
+      x0: the robot's start (x, y, θ, v); goal: its goal (x, y). The study needs cal,
+        test, T, x0 and goal (the command line requires them; None is only the
+        parser's default).
     """
 
     predictor: str = "cv"
@@ -382,6 +388,15 @@ class EvaluateConfig:
     modes: tuple[str, ...] = ("open", "closed")
     solver: Solver = "condensed"
     processes: int = 1
+    cal: str | None = None
+    test: str | None = None
+    T: int | None = None
+    H: int | None = None
+    x0: tuple[float, ...] | None = None
+    goal: tuple[float, ...] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
 
 
 @dataclasses.dataclass(frozen=True)
