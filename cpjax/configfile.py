@@ -2,8 +2,9 @@
 
 :func:`load` reads a TOML file into a config class: nested dataclasses are tables
 (``[mpc]``, ``[base.mpc]``), tuples of dataclasses arrays of tables (``[[levels]]``),
-tuples arrays. Every key must be a field: an unknown key is an error naming it and the
-known ones. Every value is checked against its field's annotation before the dataclass
+tuples arrays. Every key must be a field (or a field's historical name, which the
+class's ``RENAMED`` maps to the current one): an unknown key is an error naming it and
+the known ones. Every value is checked against its field's annotation before the dataclass
 sees it (:func:`describe` says what each type takes): a bool field takes only true or
 false (not the string "false"), an int field only an integer (not 2.5, nor 2.0, nor
 true), a float field any finite number (an integer is fine; nan and inf are refused), a
@@ -64,6 +65,7 @@ def from_dict(
             f"{where}: {key or 'the file'} = {_show(data)} is {_kind(data)}; "
             f"{cls.__name__} must be a table of its keys."
         )
+    data = _renamed(cls, data, where, key)
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.init]
     names = [f.name for f in fields]
@@ -95,6 +97,18 @@ def from_dict(
         if isinstance(e, ConfigError):
             raise
         raise ConfigError(f"{where}: {e}") from None
+
+
+def _renamed(cls: type, data: dict[str, Any], where: str, key: str) -> dict[str, Any]:
+    """``data`` with a field's historical key under its current name (the class's
+    ``RENAMED``: {historical: current}, e.g. AdaptiveConfig's ``planners``, now
+    ``policies``); both given is an error naming them."""
+    renamed: dict[str, str] = getattr(cls, "RENAMED", {})
+    for old, new in renamed.items():
+        if old in data and new in data:
+            at = f" in [{key}]" if key else ""
+            raise ConfigError(f"{where}: {old} is the older name of {new}{at}; give one of them.")
+    return {renamed.get(k, k): v for k, v in data.items()}
 
 
 def _required(f: dataclasses.Field) -> bool:

@@ -294,14 +294,14 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
     from scaling_case import tiny_scenario1
 
     from cpjax.studies import AdaptiveConfig, AdaptiveStudy
-    from cpjax.studies.config import PLANNERS
+    from cpjax.studies.config import POLICIES
 
     base = tiny_scenario1()
     cfg = AdaptiveConfig(base=base, test_episodes=3)
     out = tmp_path / "adaptive"
     doc = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
-    n = len(PLANNERS)  # four region policies and the sample-time planner's ablation
-    assert n == 5 and "bonferroni_samples" in PLANNERS
+    n = len(POLICIES)  # four region policies and the sample-time planner's ablation
+    assert n == 5 and "bonferroni_samples" in POLICIES
     assert len(doc["cells"]) == 4 * n and doc["cells_computed_this_run"] == 4 * n
     for f in ("table.md", "metrics.json", "adaptive.png", "cells.jsonl", "config.toml"):
         assert (out / f).stat().st_size > 0, f
@@ -334,7 +334,7 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
     study = load(out)
     assert study.kind == "adaptive" and len(study.cells) == 4 * n
     assert all(c.records is not None for c in study.cells)
-    assert set(PLANNERS) == {c.label["policy"] for c in study.cells}
+    assert set(POLICIES) == {c.label["policy"] for c in study.cells}
     # each policy paired with the Bonferroni row on the same scenes, from the records
     paired = doc["paired_violations_vs_bonferroni"]
     assert len(paired) == 4 * (n - 1)
@@ -346,3 +346,36 @@ def test_adaptive_study_writes_every_cell_judged_by_the_radii_it_used(tmp_path):
         assert 0 <= q["p_value"] <= 1
     again = AdaptiveStudy(cfg).run(out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0 and again["cells"] == doc["cells"]
+
+
+def test_the_adaptive_policies_keep_their_committed_cell_ids_and_config_file(tmp_path):
+    """AdaptiveConfig.policies was called planners: the committed config.toml (which says
+    planners) loads into it, and every committed cell's id is still its id (the id
+    hashes the config under the historical name), so results/adaptive resumes."""
+    from pathlib import Path
+
+    from cpjax import configfile
+    from cpjax.io import read_jsonl
+    from cpjax.studies import AdaptiveConfig
+    from cpjax.studies.adaptive import cell_id
+
+    root = Path(__file__).resolve().parents[1] / "results" / "adaptive"
+    assert "planners = [" in (root / "config.toml").read_text()
+    cfg = configfile.load(AdaptiveConfig, root / "config.toml")
+    rows = read_jsonl(root / "cells.jsonl")
+    assert cfg.policies == tuple(dict.fromkeys(r["planner"] for r in rows))
+    conditions = {c.name: c for c in cfg.conditions}
+    for r in rows:
+        assert cell_id(cfg, conditions[r["condition"]], r["planner"], r["run"]) == r["id"]
+    # the historical names, in to_dict's order, only where a field was renamed
+    back = {v: k for k, v in AdaptiveConfig.RENAMED.items()}
+    assert list(cfg.id_dict()) == [back.get(k, k) for k in cfg.to_dict()]
+    assert list(cfg.id_dict().values()) == list(cfg.to_dict().values())
+    # a config written now says policies and reads back; both names at once are refused
+    text = configfile.dumps(cfg)
+    assert "policies = [" in text and "planners" not in text.split("[base]")[0]
+    (tmp_path / "now.toml").write_text(text)
+    assert configfile.load(AdaptiveConfig, tmp_path / "now.toml") == cfg
+    (tmp_path / "both.toml").write_text('planners = ["aci"]\npolicies = ["aci"]\n')
+    with pytest.raises(configfile.ConfigError, match="planners is the older name of policies"):
+        configfile.load(AdaptiveConfig, tmp_path / "both.toml")

@@ -47,12 +47,13 @@ from cpjax.studies.scenario1 import (
 LABELS = POLICY_LABELS
 
 
-def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str, run: dict) -> str:
-    """A cell's key: the config, the condition, the planner and the run fields (digests
-    of the predictor's parameters, the calibration and test recordings, the planner, the
-    package version: :func:`cpjax.studies.cells.run_fields`), so a retrained predictor
-    or regenerated data never resumes from stale rows."""
-    return cache_key([cfg.to_dict(), dataclasses.asdict(cond), planner, run])
+def cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, policy: str, run: dict) -> str:
+    """A cell's key: the config (under its fields' historical names,
+    :meth:`AdaptiveConfig.id_dict`), the condition, the region policy and the run fields
+    (digests of the predictor's parameters, the calibration and test recordings, the
+    planner, the package version: :func:`cpjax.studies.cells.run_fields`), so a
+    retrained predictor or regenerated data never resumes from stale rows."""
+    return cache_key([cfg.id_dict(), dataclasses.asdict(cond), policy, run])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,13 +76,13 @@ def paired_violations(cfg: AdaptiveConfig, out: Path) -> list[dict[str, Any]]:
 
     from cpjax.report.record import label_json, read_records
 
-    if "bonferroni" not in cfg.planners:
+    if "bonferroni" not in cfg.policies:
         return []
     records = read_records(out)
     rows = []
     for c in cfg.conditions:
         ref = records.get(label_json({"condition": c.name, "planner": "bonferroni"}))
-        for p in cfg.planners:
+        for p in cfg.policies:
             other = records.get(label_json({"condition": c.name, "planner": p}))
             if p == "bonferroni" or ref is None or other is None:
                 continue
@@ -120,7 +121,7 @@ class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
         cfg, table = self.config, calibration.table
         finite = table.C[np.isfinite(table.C)]
         out: dict[str, Any] = {}
-        for p in cfg.planners:
+        for p in cfg.policies:
             if p in ("bonferroni", "bonferroni_samples"):
                 out[p] = None
             elif p == "joint_lp":
@@ -161,9 +162,9 @@ class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
             with ctx.lap(f"{cond.name}: data"):
                 test, sim = level_data(cfg.shift(), cond.level(), ctx.cache, ctx.progress)
             run = scene_run_fields(b, prep, test)
-            for p in cfg.planners:
-                ids[cond.name, p] = _cell_id(cfg, cond, p, run)
-            todo = [p for p in cfg.planners if ids[cond.name, p] not in done]
+            for p in cfg.policies:
+                ids[cond.name, p] = cell_id(cfg, cond, p, run)
+            todo = [p for p in cfg.policies if ids[cond.name, p] not in done]
             if not todo:
                 continue
             with ctx.lap(f"{cond.name}: predictions"):
@@ -212,7 +213,7 @@ class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
                 done[row["id"]] = row
                 computed += 1
                 ctx.log("%s / %s: %s", cond.name, p, m.verdict_line)
-        cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.planners]
+        cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.policies]
         return AdaptiveCells(cells, computed, described, paired_violations(cfg, ctx.out))
 
     def figures(self, prep: Scenario1Prepared, cells: AdaptiveCells, ctx: Context) -> None:
@@ -221,7 +222,7 @@ class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
         cfg = self.config
         conditions = [c.name for c in cfg.conditions]
         adaptive_bars(
-            conditions, cfg.planners, LABELS, cfg.base.delta, cfg.base.T, cells.cells,
+            conditions, cfg.policies, LABELS, cfg.base.delta, cfg.base.T, cells.cells,
             ctx.out / "adaptive.png",
         )  # fmt: skip
 
@@ -232,8 +233,10 @@ class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
             "predictor": prep.predictor_info,
             "table": prep.calibration.table.to_dict(),
             "conditions": [dataclasses.asdict(c) for c in cfg.conditions],
-            "planners": list(cfg.planners),
-            "labels": {p: LABELS[p] for p in cfg.planners},
+            # the study's document before the schema named the region policies
+            # "planners"; upgrade() below reads them from there
+            "planners": list(cfg.policies),
+            "labels": {p: LABELS[p] for p in cfg.policies},
             "policies": cells.policies,
             "cells": cells.cells,
             "cells_computed_this_run": cells.computed,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.data.crowds import CrowdProtocol
@@ -429,7 +429,7 @@ CONDITIONS = (
 )
 #: the adaptive study's rows: region policies, and the Bonferroni table planned with the
 #: paper's sample-time planner (the ablation of continuous-time safety)
-PLANNERS = ("bonferroni", "joint_lp", "aci", "constant", "bonferroni_samples")
+POLICIES = ("bonferroni", "joint_lp", "aci", "constant", "bonferroni_samples")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -439,10 +439,9 @@ class AdaptiveConfig:
 
     Attributes:
       base: scenario 1 (calibration data, predictor, δ, T, the planner).
-      conditions: the columns. planners: the rows, region policies (the field keeps
-        its older name so that committed config.toml files and cells.jsonl ids still
-        resume; metrics.json keys each cell by ``policy``, the planner by ``planner``),
-        any of :data:`PLANNERS`:
+      conditions: the columns. policies: the rows, region policies (metrics.json keys
+        each cell by ``policy``, the planner by ``planner``; the field was called
+        ``planners``, see :attr:`RENAMED`), any of :data:`POLICIES`:
         "bonferroni" (Theorem 1's table), "joint_lp" (a joint table with the LP
         normaliser fitted on half the calibration recordings, the other half
         calibrating), "aci" (ACP-MPC: per-episode, per-horizon ACI from the Bonferroni
@@ -456,7 +455,7 @@ class AdaptiveConfig:
 
     base: Scenario1Config = Scenario1Config()
     conditions: tuple[AdaptiveCondition, ...] = CONDITIONS
-    planners: tuple[str, ...] = PLANNERS
+    policies: tuple[str, ...] = POLICIES
     test_episodes: int = 500
     test_seed: int = 1
     gamma: float = 0.005
@@ -470,10 +469,10 @@ class AdaptiveConfig:
                 f"AdaptiveConfig.test_seed must differ from the calibration seed "
                 f"{self.base.seed}; got {self.test_seed}."
             )
-        for p in self.planners:
-            check_choice("AdaptiveConfig.planners", p, PLANNERS)
-        if not self.planners or len(set(self.planners)) != len(self.planners):
-            raise ValueError("AdaptiveConfig.planners must be non-empty and distinct.")
+        for p in self.policies:
+            check_choice("AdaptiveConfig.policies", p, POLICIES)
+        if not self.policies or len(set(self.policies)) != len(self.policies):
+            raise ValueError("AdaptiveConfig.policies must be non-empty and distinct.")
         names = [c.name for c in self.conditions]
         if not names or len(set(names)) != len(names):
             raise ValueError("AdaptiveConfig.conditions must be non-empty with distinct names.")
@@ -493,10 +492,22 @@ class AdaptiveConfig:
             test_seed=self.test_seed,
         )
 
+    #: the fields' historical names (historical → current name): a config file that
+    #: says ``planners`` still loads (:func:`cpjax.configfile.from_dict`), and a cell id
+    #: hashes the config under the historical names (:meth:`id_dict`), so the cells of
+    #: results/adaptive keep their ids and resume
+    RENAMED: ClassVar[dict[str, str]] = {"planners": "policies"}
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["base"] = self.base.to_dict()
         return d
+
+    def id_dict(self) -> dict[str, Any]:
+        """:meth:`to_dict` under the fields' historical names (:attr:`RENAMED`), in the
+        same order: what a cell id hashes."""
+        back = {new: old for old, new in self.RENAMED.items()}
+        return {back.get(k, k): v for k, v in self.to_dict().items()}
 
     @classmethod
     def quick(cls) -> AdaptiveConfig:
