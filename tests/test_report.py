@@ -303,11 +303,11 @@ def test_committed_reports_are_small_and_self_contained(name):
 
 
 def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_path):
-    from cpjax.episodes.sweep import run_sweep
     from cpjax.planning.config import MPCConfig
     from cpjax.plots.figures import Scene
     from cpjax.predictors import ConstantVelocity
     from cpjax.sim.synthetic import WalkerConfig, random_walkers
+    from cpjax.studies.cells import run_sweep
 
     walkers = WalkerConfig(num_agents=2, num_steps=10 + T + 1, t0=10, arena=4.0)
     cal, test = random_walkers(42, 8, walkers).split([40, 2], seed=0)
@@ -315,8 +315,8 @@ def test_a_sweep_records_its_cells_through_on_cell_and_its_report_drills_in(tmp_
     seen = []
 
     def on_cell(cell, result, table, preds):
-        seen.append((cell["delta"], cell["H"], cell["mode"]))
-        label = {k: cell[k] for k in ("mode", "delta", "H")}
+        seen.append((cell.delta, cell.H, cell.mode))
+        label = {"mode": cell.mode.value, "delta": cell.delta, "H": cell.H}
         scene = Scene(test, preds, table, GOAL, 0.25)
         record.record_cell(out, label, result, table, scene, worst=1, gif=False)
 

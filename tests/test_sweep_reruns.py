@@ -9,6 +9,7 @@ are saved and logged. Every test reruns it on a copy."""
 
 import dataclasses
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +17,10 @@ import scaling_case
 from scaling_case import CFG, GOAL, X0, T
 
 import cpjax
-from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells, run_sweep
-from cpjax.io import read_jsonl
+from cpjax.episodes.sweep import SweepFiles, load_cell, read_cells
+from cpjax.io import dumps_strict, read_jsonl
 from cpjax.predictors import ConstantVelocity
+from cpjax.studies.cells import run_sweep
 
 B = 5
 
@@ -147,7 +149,7 @@ def test_a_changed_rerun_is_refused_naming_the_field(sweep, monkeypatch, field, 
     ],
 )
 def test_a_predictor_is_told_apart_by_its_class_parameters_and_name(a, b):
-    from cpjax.episodes.sweep import run_fields
+    from cpjax.studies.cells import run_fields
 
     def fields(predictor, extra=None):
         return run_fields(CFG, predictor, _cal(), _test(), X0, GOAL, T, "osqp", extra)
@@ -167,3 +169,75 @@ def test_an_unchanged_rerun_with_another_planner_copy_still_resumes(sweep):
     rows = _sweep(sweep.cells, cfg=dataclasses.replace(CFG))
     assert [r["delta"] for r in rows] == [0.5, 0.9]
     assert len(read_jsonl(sweep.chunks)) == 6
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("name", ["scenario1_delta_H.jsonl", "scenario1_delta_H_samples.jsonl"])
+def test_the_committed_sweep_rows_keep_their_cell_ids(name):
+    """The typed Cell hashes to the ids results/sweeps holds: a resumed sweep finds its
+    committed cells (an id computed otherwise would redo them all)."""
+    from cpjax.episodes.sweep import Cell, cell_id
+
+    path = ROOT / "results" / "sweeps" / name
+    rows = read_cells(path)
+    assert rows
+    for row, line in zip(rows, path.read_text().splitlines(), strict=True):
+        cell = Cell.of(row)
+        assert cell_id(cell, row["run"]) == row["cell_id"]
+        # the row's first fields, as a fresh row writes them (Cell.to_dict, then its id)
+        head = dumps_strict({**cell.to_dict(), "cell_id": row["cell_id"]})[:-1]
+        assert line.startswith(head + ", ")
+
+
+def test_a_row_with_an_unknown_mode_is_refused_naming_the_line(tmp_path):
+    from cpjax.io import append_jsonl
+
+    path = tmp_path / "sweep.jsonl"
+    append_jsonl(path, {"delta": 0.1, "H": 3, "mode": "closed"})
+    append_jsonl(path, {"delta": 0.1, "H": 3, "mode": "sideways"})
+    with pytest.raises(
+        ValueError, match=r"sweep.jsonl:2: mode must be one of \['open', 'closed'\]; got 'sideways'"
+    ):
+        read_cells(path)
+
+
+def test_every_cells_table_is_its_own_delta_and_horizons_calibration():
+    """The per-δ tables of one sorted score sweep (studies.cells.delta_tables) are the
+    conformal API's calibration of each (δ, H) on its own."""
+    from cpjax.conformal import calibrate
+    from cpjax.studies.cells import delta_tables, sweep_cells
+
+    cells = sweep_cells([0.5, 0.9, 0.5], [2, 4, 2], ["closed", "open"], T)
+    assert [(c.delta, c.H, c.mode.value) for c in cells] == [
+        (0.5, 2, "closed"), (0.5, 4, "closed"), (0.9, 2, "closed"), (0.9, 4, "closed"),
+        (0.5, T, "open"), (0.9, T, "open"),
+    ]  # fmt: skip
+    tables = delta_tables(ConstantVelocity(), _cal(), T, max(c.H for c in cells), cells)
+    for c in cells:
+        alone = calibrate(ConstantVelocity(), _cal(), c.delta, T, c.H)
+        np.testing.assert_array_equal(tables[c].C, alone.C)
+        assert (tables[c].delta, tables[c].K, tables[c].p) == (alone.delta, alone.K, alone.p)
+
+
+def test_the_study_calibrates_only_the_cells_left_to_run(sweep):
+    """run_cells asks the study's calibration for the cells it still has to run (the
+    interrupted sweep's second), and not at all once every cell is in."""
+    from cpjax.episodes.sweep import Cell, run_cells
+    from cpjax.studies.cells import delta_tables, run_fields
+
+    asked = []
+
+    def calibrate(todo):
+        asked.append(list(todo))
+        return delta_tables(ConstantVelocity(), _cal(), T, 4, todo)
+
+    cells = [Cell(0.5, 4, cpjax.types.Mode.CLOSED), Cell(0.9, 4, cpjax.types.Mode.CLOSED)]
+    fields = run_fields(CFG, ConstantVelocity(), _cal(), _test(), X0, GOAL, T, "osqp", None)
+    kw = dict(T=T, cells=cells, calibrate=calibrate, fields=fields, out=sweep.cells)
+    kw.update(solver="osqp", workers=1, chunk=2, progress=False)
+    rows = run_cells(CFG, ConstantVelocity(), _test(), X0, GOAL, **kw)
+    assert asked == [[cells[1]]] and [r["delta"] for r in rows] == [0.5, 0.9]
+    assert run_cells(CFG, ConstantVelocity(), _test(), X0, GOAL, **kw) == rows
+    assert asked == [[cells[1]]]

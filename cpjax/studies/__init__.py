@@ -13,7 +13,16 @@ the hooks, so importing this package stays cheap for the command line.
 """
 
 from cpjax.studies.adaptive import AdaptiveStudy
-from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.base import (
+    Calibration,
+    Context,
+    Data,
+    Prepared,
+    Report,
+    ScoredCalibration,
+    Study,
+    TrainedStudy,
+)
 from cpjax.studies.cache import PredictorSpec, StudyCache
 from cpjax.studies.config import (
     AdaptiveCondition,
@@ -32,6 +41,7 @@ from cpjax.studies.config import (
 )
 from cpjax.studies.coverage import CoverageStudy
 from cpjax.studies.crowds import CrowdsStudy
+from cpjax.studies.evaluate import EvaluateStudy
 from cpjax.studies.planners import PlannersStudy
 from cpjax.studies.regions import RegionsStudy
 from cpjax.studies.scenario1 import Scenario1Study
@@ -51,6 +61,7 @@ __all__ = [
     "CrowdsStudy",
     "Data",
     "EvaluateConfig",
+    "EvaluateStudy",
     "PlannerConfig",
     "PlannersConfig",
     "PlannersStudy",
@@ -63,6 +74,7 @@ __all__ = [
     "Scenario1Study",
     "Scenario2Config",
     "Scenario2Study",
+    "ScoredCalibration",
     "ShiftConfig",
     "ShiftLevel",
     "ShiftStudy",
@@ -70,4 +82,5 @@ __all__ = [
     "StudyCache",
     "SweepConfig",
     "SweepStudy",
+    "TrainedStudy",
 ]

@@ -33,21 +33,27 @@ from typing import Any
 import numpy as np
 
 from cpjax.results.schema import POLICY_LABELS, upgrade
-from cpjax.studies.base import Calibration, Context, Prepared, Report
+from cpjax.studies.base import Context, Report, ScoredCalibration
 from cpjax.studies.cache import cache_key
 from cpjax.studies.config import AdaptiveCondition, AdaptiveConfig, Scenario1Config
-from cpjax.studies.scenario1 import Scenario1Study, run_controller, scene_run_fields
+from cpjax.studies.scenario1 import (
+    Scenario1Prepared,
+    Scenario1TableBase,
+    run_controller,
+    scene_run_fields,
+)
 
 #: the region policies' labels (one map, the schema's: :data:`cpjax.results.schema.POLICY_LABELS`)
 LABELS = POLICY_LABELS
 
 
-def _cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, planner: str, run: dict) -> str:
-    """A cell's key: the config, the condition, the planner and the run fields (digests
-    of the predictor's parameters, the calibration and test recordings, the planner, the
-    package version: :func:`cpjax.episodes.sweep.run_fields`), so a retrained predictor
-    or regenerated data never resumes from stale rows."""
-    return cache_key([cfg.to_dict(), dataclasses.asdict(cond), planner, run])
+def cell_id(cfg: AdaptiveConfig, cond: AdaptiveCondition, policy: str, run: dict) -> str:
+    """A cell's key: the config (under its fields' historical names,
+    :meth:`AdaptiveConfig.id_dict`), the condition, the region policy and the run fields
+    (digests of the predictor's parameters, the calibration and test recordings, the
+    planner, the package version: :func:`cpjax.studies.cells.run_fields`), so a
+    retrained predictor or regenerated data never resumes from stale rows."""
+    return cache_key([cfg.id_dict(), dataclasses.asdict(cond), policy, run])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,13 +76,13 @@ def paired_violations(cfg: AdaptiveConfig, out: Path) -> list[dict[str, Any]]:
 
     from cpjax.report.record import label_json, read_records
 
-    if "bonferroni" not in cfg.planners:
+    if "bonferroni" not in cfg.policies:
         return []
     records = read_records(out)
     rows = []
     for c in cfg.conditions:
         ref = records.get(label_json({"condition": c.name, "planner": "bonferroni"}))
-        for p in cfg.planners:
+        for p in cfg.policies:
             other = records.get(label_json({"condition": c.name, "planner": p}))
             if p == "bonferroni" or ref is None or other is None:
                 continue
@@ -97,7 +103,7 @@ def paired_violations(cfg: AdaptiveConfig, out: Path) -> list[dict[str, Any]]:
 
 
 @dataclasses.dataclass(frozen=True)
-class AdaptiveStudy(Scenario1Study):
+class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
     """Region policies × test conditions on scenario 1's calibration (its ``base``)."""
 
     config: AdaptiveConfig = AdaptiveConfig()
@@ -107,7 +113,7 @@ class AdaptiveStudy(Scenario1Study):
     def scenario(self) -> Scenario1Config:
         return self.config.base
 
-    def policies(self, calibration: Calibration) -> dict[str, Any]:
+    def policies(self, calibration: ScoredCalibration) -> dict[str, Any]:
         """The policy of every planner of the config (None: the Bonferroni table)."""
         from cpjax.conformal.joint import joint_table
         from cpjax.episodes.policies import AdaptiveACI, ConstantInflation, FixedTable
@@ -115,7 +121,7 @@ class AdaptiveStudy(Scenario1Study):
         cfg, table = self.config, calibration.table
         finite = table.C[np.isfinite(table.C)]
         out: dict[str, Any] = {}
-        for p in cfg.planners:
+        for p in cfg.policies:
             if p in ("bonferroni", "bonferroni_samples"):
                 out[p] = None
             elif p == "joint_lp":
@@ -134,7 +140,7 @@ class AdaptiveStudy(Scenario1Study):
                 out[p] = ConstantInflation.matching(table)
         return out
 
-    def episodes(self, prep: Prepared, ctx: Context) -> AdaptiveCells:
+    def episodes(self, prep: Scenario1Prepared, ctx: Context) -> AdaptiveCells:
         from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
@@ -156,9 +162,9 @@ class AdaptiveStudy(Scenario1Study):
             with ctx.lap(f"{cond.name}: data"):
                 test, sim = level_data(cfg.shift(), cond.level(), ctx.cache, ctx.progress)
             run = scene_run_fields(b, prep, test)
-            for p in cfg.planners:
-                ids[cond.name, p] = _cell_id(cfg, cond, p, run)
-            todo = [p for p in cfg.planners if ids[cond.name, p] not in done]
+            for p in cfg.policies:
+                ids[cond.name, p] = cell_id(cfg, cond, p, run)
+            todo = [p for p in cfg.policies if ids[cond.name, p] not in done]
             if not todo:
                 continue
             with ctx.lap(f"{cond.name}: predictions"):
@@ -186,7 +192,8 @@ class AdaptiveStudy(Scenario1Study):
                     )
                     used_table = policy.table if p == "joint_lp" else table
                     m = summarize(r, used_table)
-                    if cond.reactive:  # their recordings and predictions are the run's own
+                    if preds is None:  # reactive agents: their recordings and predictions
+                        # are the run's own
                         sc = {"checked": False, "why": "reactive agents"}
                     else:
                         sc = slack_split(mpc, r, test, preds, b.goal)
@@ -206,28 +213,30 @@ class AdaptiveStudy(Scenario1Study):
                 done[row["id"]] = row
                 computed += 1
                 ctx.log("%s / %s: %s", cond.name, p, m.verdict_line)
-        cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.planners]
+        cells = [done[ids[c.name, p]] for c in cfg.conditions for p in cfg.policies]
         return AdaptiveCells(cells, computed, described, paired_violations(cfg, ctx.out))
 
-    def figures(self, prep: Prepared, cells: AdaptiveCells, ctx: Context) -> None:
+    def figures(self, prep: Scenario1Prepared, cells: AdaptiveCells, ctx: Context) -> None:
         from cpjax.plots.studies import adaptive_bars
 
         cfg = self.config
         conditions = [c.name for c in cfg.conditions]
         adaptive_bars(
-            conditions, cfg.planners, LABELS, cfg.base.delta, cfg.base.T, cells.cells,
+            conditions, cfg.policies, LABELS, cfg.base.delta, cfg.base.T, cells.cells,
             ctx.out / "adaptive.png",
         )  # fmt: skip
 
-    def report(self, prep: Prepared, cells: AdaptiveCells, wall_s: float) -> Report:
+    def report(self, prep: Scenario1Prepared, cells: AdaptiveCells, wall_s: float) -> Report:
         cfg = self.config
         doc = {
             "study": "adaptive",
             "predictor": prep.predictor_info,
             "table": prep.calibration.table.to_dict(),
             "conditions": [dataclasses.asdict(c) for c in cfg.conditions],
-            "planners": list(cfg.planners),
-            "labels": {p: LABELS[p] for p in cfg.planners},
+            # the study's document before the schema named the region policies
+            # "planners"; upgrade() below reads them from there
+            "planners": list(cfg.policies),
+            "labels": {p: LABELS[p] for p in cfg.policies},
             "policies": cells.policies,
             "cells": cells.cells,
             "cells_computed_this_run": cells.computed,

@@ -1,6 +1,7 @@
 """The δ × H sweep on scenario 1 (data and predictor as in :mod:`.scenario1`): every
 (δ, H) cell of the closed loop and every δ of the open loop (H = T), appended to
-``scenario1_delta_H.jsonl`` as it finishes; a rerun resumes (:mod:`cpjax.episodes.sweep`).
+``scenario1_delta_H.jsonl`` as it finishes; a rerun resumes (:mod:`cpjax.studies.cells`
+builds the cells and their tables, :mod:`cpjax.episodes.sweep` runs them).
 The markdown table and the plot are written from all cells at the end."""
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 from cpjax.predictors.base import Predictor
 from cpjax.studies.base import Context, Data, Prepared, Report
 from cpjax.studies.config import Scenario1Config, SweepConfig
-from cpjax.studies.scenario1 import Scenario1Study
+from cpjax.studies.scenario1 import Scenario1Base
 from cpjax.types import Mode
 
 JSONL = "scenario1_delta_H.jsonl"
@@ -35,9 +36,9 @@ class SweepCells:
 
 
 @dataclasses.dataclass(frozen=True)
-class SweepStudy(Scenario1Study):
+class SweepStudy(Scenario1Base[SweepConfig, None, SweepCells]):
     """The δ × H sweep: scenario 1's data and predictor; each cell calibrates its own δ
-    (one sorted score sweep shared by all, in :func:`~cpjax.episodes.sweep.run_sweep`)."""
+    (one sorted score sweep shared by all, :func:`~cpjax.studies.cells.delta_tables`)."""
 
     config: SweepConfig = SweepConfig()
     name = "sweep"
@@ -50,14 +51,15 @@ class SweepStudy(Scenario1Study):
         return self.config.scenario
 
     def calibrate(self, predictor: Predictor, data: Data) -> None:
-        """None: run_sweep makes every δ's table from one score sweep, and only for the
-        cells it still has to run."""
+        """None: :func:`~cpjax.studies.cells.run_sweep` makes every δ's table from one
+        score sweep, and only for the cells it still has to run."""
         return None
 
-    def episodes(self, prep: Prepared, ctx: Context) -> SweepCells:
-        from cpjax.episodes.sweep import read_cells, run_sweep
+    def episodes(self, prep: Prepared[Data, Predictor, None], ctx: Context) -> SweepCells:
+        from cpjax.episodes.sweep import read_cells
         from cpjax.plots import figures as figs
         from cpjax.report.record import record_cell, record_ref
+        from cpjax.studies.cells import run_sweep
 
         cfg = self.scenario
         jsonl = ctx.out / JSONL
@@ -95,7 +97,7 @@ class SweepStudy(Scenario1Study):
                     ctx.out,
                     record_cell(
                         ctx.out,
-                        {k: c[k] for k in ("mode", "delta", "H")},
+                        {"mode": c.mode.value, "delta": c.delta, "H": c.H},
                         r,
                         t,
                         figs.Scene(prep.data.test, p, t, cfg.goal, cfg.mpc.r_goal),
@@ -116,12 +118,16 @@ class SweepStudy(Scenario1Study):
             )
         return SweepCells(rows, resumed, ablation)
 
-    def figures(self, prep: Prepared, cells: SweepCells, ctx: Context) -> None:
+    def figures(
+        self, prep: Prepared[Data, Predictor, None], cells: SweepCells, ctx: Context
+    ) -> None:
         from cpjax.plots.studies import sweep_panels
 
         sweep_panels(cells.rows, ctx.out / "scenario1_delta_H.png")
 
-    def report(self, prep: Prepared, cells: SweepCells, wall_s: float) -> Report:
+    def report(
+        self, prep: Prepared[Data, Predictor, None], cells: SweepCells, wall_s: float
+    ) -> Report:
         from cpjax.results import schema
 
         doc = schema.sweep_document(
@@ -140,7 +146,7 @@ class SweepStudy(Scenario1Study):
 
 
 def markdown(
-    rows: list[dict[str, Any]], cfg: SweepConfig, ablation: Sequence[dict[str, Any]] = ()
+    rows: list[dict[str, Any]], cfg: Scenario1Config, ablation: Sequence[dict[str, Any]] = ()
 ) -> str:
     from cpjax.episodes.metrics import Metrics, fmt_rate, guarantee_text, legend_md, reason_line
     from cpjax.episodes.safety import episodes_to_certify
