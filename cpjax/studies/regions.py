@@ -51,7 +51,9 @@ TITLE = "Regions beyond the union bound (scenario 1)"
 JOINT = {"joint_simple": "quantile", "joint_lp": "lp"}
 #: the ETH/UCY setting: 8 observed → 12 predicted samples (Δ = 0.4 s), 3 pedestrians per
 #: window, the train scenes' windows at stride 2; a window's frames are 10 apart
-ETHUCY = {"obs": 8, "pred": 12, "agents": 3, "train_stride": 2, "frames_per_sample": 10.0}
+ETHUCY: dict[str, int] = {"obs": 8, "pred": 12, "agents": 3, "train_stride": 2}
+#: the raw files' frames per 0.4 s sample
+FRAMES_PER_SAMPLE = 10.0
 
 
 def ethucy_shift(
@@ -71,20 +73,21 @@ def ethucy_shift(
     for b in BENCHMARKS:
         tr = load_benchmark(root, b, "train", num_agents=e["agents"], stride=e["train_stride"])
         R_tr = np.asarray(calibration_scores(pred, tr, T, T)[0], np.float64)[:, 0, :]
-        R_te, query = [], []
+        R_parts: list[np.ndarray] = []
+        q_parts: list[np.ndarray] = []
         for f in splits[b]["test"]:
             p, v, info = windows(scene_grid(read_scene(root / f)), e["obs"], T, e["agents"])
             te = Trajectories(p, v, dt=0.4, t0=e["obs"] - 1)
-            R_te.append(np.asarray(calibration_scores(pred, te, T, T)[0], np.float64)[:, 0, :])
+            R_parts.append(np.asarray(calibration_scores(pred, te, T, T)[0], np.float64)[:, 0, :])
             # one file after the other: offset the frames so time keeps increasing
-            off = 0.0 if not query else float(np.max(query[-1])) + 1000.0
-            query.append(np.array([i["split_frame"] for i in info]) + off)
-        R_te, query = np.concatenate(R_te), np.concatenate(query)
+            off = 0.0 if not q_parts else float(np.max(q_parts[-1])) + 1000.0
+            q_parts.append(np.array([i["split_frame"] for i in info]) + off)
+        R_te, query = np.concatenate(R_parts), np.concatenate(q_parts)
         order = np.argsort(query, kind="stable")
         R_te, query = R_te[order], query[order]
         level = delta / T
         fixed = table_from_scores(R_tr[:, None, :], level, 1).C[0]  # per-τ 1 - δ/T quantile
-        reveal = query[:, None] + e["frames_per_sample"] * np.arange(1, T + 1)[None, :]
+        reveal = query[:, None] + FRAMES_PER_SAMPLE * np.arange(1, T + 1)[None, :]
         res = aci_stream(R_te, query, reveal, level, gamma, window, warmup=R_tr)
         out[b] = {
             "windows": int(len(R_te)),
@@ -155,8 +158,8 @@ class RegionsStudy(Study):
         """Theorem 1's table from every calibration recording, with the scores
         f64[K, T, H] the joint regions are fitted and calibrated on."""
         cfg = self.config
-        scores, defined = calibration_scores(predictor, data.cal, cfg.T, cfg.T)
-        scores = np.asarray(scores, np.float64)
+        raw, defined = calibration_scores(predictor, data.cal, cfg.T, cfg.T)
+        scores = np.asarray(raw, np.float64)
         table = table_from_scores(scores, cfg.delta, cfg.T, defined=defined)
         return Calibration(table, scores, defined)
 
@@ -245,8 +248,8 @@ class RegionsStudy(Study):
             orca=dataclasses.replace(base.orca, max_speed=base.orca.max_speed * cfg.shift_speed),
         )
         shifted, _ = ctx.cache.orca(cfg.shift_episodes, cfg.shift_seed, sim, ctx.progress)
-        R_shift = calibration_scores(prep.predictor, shifted, T, T)[0]
-        R_shift = np.asarray(R_shift, np.float64)[:, 0, :]  # τ-step scores at t = 0: [M, T]
+        raw = calibration_scores(prep.predictor, shifted, T, T)[0]
+        R_shift = np.asarray(raw, np.float64)[:, 0, :]  # τ-step scores at t = 0: [M, T]
         fixed_mis = (R_shift > bonf.C[0][None]).mean(axis=0)
         fixed_joint = float((R_shift > bonf.C[0][None]).any(axis=1).mean())
         # a stream of episodes: each episode's τ-step score is revealed after the episode,
