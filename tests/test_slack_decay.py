@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from cpjax.planning import MPCConfig, Status, objective, solve_mpc
+from cpjax.planning.config import LATER_FIELDS
 from cpjax.planning.feasibility import violations
 from cpjax.planning.qp.layout import qp_structure
 
@@ -32,8 +33,8 @@ def test_the_config_refuses_a_decay_outside_0_1_and_ids_keep_the_old_fields():
             MPCConfig(slack_decay=bad)
     one = MPCConfig(slack=True)
     assert "slack_decay" not in one.to_dict()  # the ids of runs before the field stay
-    assert {**one.to_dict()} == {
-        k: v for k, v in dataclasses.asdict(one).items() if k != "slack_decay"
+    assert one.to_dict() == {
+        k: v for k, v in dataclasses.asdict(one).items() if k not in LATER_FIELDS
     }
     assert MPCConfig(slack_decay=0.5).to_dict()["slack_decay"] == 0.5
 

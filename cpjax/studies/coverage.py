@@ -26,7 +26,7 @@ import numpy as np
 from cpjax.conformal import calibrate, evaluate_coverage, min_calibration_size
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
-from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, TrainedStudy
 from cpjax.studies.cache import PredictorSpec
 from cpjax.studies.config import CoverageConfig
 
@@ -53,12 +53,16 @@ class CoverageResults:
 
 
 @dataclasses.dataclass(frozen=True)
-class CoverageStudy(Study):
+class CoverageStudy(TrainedStudy[CoverageConfig, Calibration | None, CoverageResults]):
     """The coverage study: one set of ORCA recordings, ``reps`` calibration/test splits
     of it, Theorem 1's table and its coverage per split."""
 
     config: CoverageConfig = CoverageConfig()
     name = "coverage"
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
 
     def data(self, ctx: Context) -> Data:
         """The ORCA recordings (the cache's). Every split draws its calibration and test

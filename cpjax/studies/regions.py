@@ -40,7 +40,7 @@ from cpjax.conformal import (
 from cpjax.data import Trajectories, split_indices
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
-from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, Study
+from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, TrainedStudy
 from cpjax.studies.cache import PredictorSpec
 from cpjax.studies.config import RegionsConfig
 
@@ -126,12 +126,16 @@ class RegionsResults:
 
 
 @dataclasses.dataclass(frozen=True)
-class RegionsStudy(Study):
+class RegionsStudy(TrainedStudy[RegionsConfig, Calibration, RegionsResults]):
     """The regions study: scenario 1's recordings and predictor, Bonferroni against
     joint regions on the test recordings, fixed regions against ACI under a shift."""
 
     config: RegionsConfig = RegionsConfig()
     name = "regions"
+
+    @property
+    def seed(self) -> int:
+        return self.config.seed
 
     def data(self, ctx: Context) -> Data:
         """Scenario 1's ORCA recordings (the cache's) and their train/cal/test split."""
