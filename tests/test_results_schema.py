@@ -25,6 +25,7 @@ RESULTS = ROOT / "results"
 OLD = ROOT / "tests" / "data" / "old_results"
 #: every committed study folder (the sweep's included)
 COMMITTED = ("scenario1", "scenario2", "shift", "adaptive", "planners", "crowds", "crowds_step",
+             "crowds_unicycle",
              "sweeps")  # fmt: skip
 
 
