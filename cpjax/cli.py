@@ -408,26 +408,28 @@ def _reproduce_based(args: argparse.Namespace) -> int:
     return _run_study(study_cls(cfg), args)
 
 
-#: the studies that calibrate and measure coverage on scenario 1's recordings and plan no
-#: robot (no episodes: their metrics.json has no cells), with whether --predictor and
-#: --data (regions: the ETH/UCY folder) are options of theirs
+#: the studies that calibrate and measure coverage and plan no robot (no episodes: their
+#: metrics.json has no cells), with the options of theirs: flag → the config field it
+#: sets (regions: --predictor and --data, the ETH/UCY folder that adds its shifted
+#: setting; ethucy: --data, the ETH/UCY folder it requires)
 CALIBRATION_STUDIES = {
-    "regions": ("RegionsConfig", "RegionsStudy", True),
-    "coverage": ("CoverageConfig", "CoverageStudy", False),
+    "regions": ("RegionsConfig", "RegionsStudy", {"predictor": "predictor", "data": "ethucy"}),
+    "coverage": ("CoverageConfig", "CoverageStudy", {}),
+    "ethucy": ("EthucyConfig", "EthucyStudy", {"data": "data"}),
 }
 
 
 def _reproduce_calibration(args: argparse.Namespace) -> int:
-    """``cpjax reproduce regions|coverage``: a study of :data:`CALIBRATION_STUDIES`, its
-    config from ``--config`` or the full / ``--quick`` one; regions takes ``--predictor``
-    and ``--data ETHUCY_FOLDER`` (adds the ETH/UCY shifted setting)."""
+    """``cpjax reproduce regions|coverage|ethucy``: a study of :data:`CALIBRATION_STUDIES`,
+    its config from ``--config`` or the full / ``--quick`` one, with its options; ethucy
+    needs the ETH/UCY folder (``--data`` or the config file's ``data``)."""
     import dataclasses
 
     from cpjax import studies
 
     cfg_name, study_name, options = CALIBRATION_STUDIES[args.scenario]
     flags = ["planner", "solver", "test_episodes", "episodes", "recordings", "workers", "scheduler"]
-    for flag in flags + ([] if options else ["predictor", "data"]):
+    for flag in flags + [f for f in ("predictor", "data") if f not in options]:
         if getattr(args, flag) is not None:
             raise UsageError(
                 f"--{flag.replace('_', '-')} is not an option of the {args.scenario} study "
@@ -438,8 +440,13 @@ def _reproduce_calibration(args: argparse.Namespace) -> int:
         cfg = _config_file(config_cls, args)
     else:
         cfg = config_cls.quick() if args.quick else config_cls()
-    over = {"predictor": args.predictor, "ethucy": args.data} if options else {}
+    over = {field: getattr(args, flag) for flag, field in options.items()}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
+    if args.scenario == "ethucy" and not cfg.data:
+        raise UsageError(
+            "the ethucy study reads the ETH/UCY folder: pass --data PATH (the folder with "
+            "splits.json; `cpjax data ethucy` writes one)."
+        )
     return _run_study(study_cls(cfg), args)
 
 
@@ -816,7 +823,13 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
     rep.add_argument(
         "scenario",
-        choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES, *CALIBRATION_STUDIES],
+        choices=[
+            "scenario1",
+            "scenario2",
+            "crowds",
+            *BASED_STUDIES,
+            *CALIBRATION_STUDIES,
+        ],
     )
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
@@ -834,7 +847,8 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "--data",
         default=None,
         help="crowds: the folder of the cached Trajectron++ forecasts (eth.npz, hotel.npz, "
-        "...); regions: the ETH/UCY folder (with splits.json), adds its shifted setting",
+        "...); regions: the ETH/UCY folder (with splits.json), adds its shifted setting; "
+        "ethucy: the ETH/UCY folder (required)",
     )
     rep.add_argument(
         "--episodes",
@@ -843,7 +857,9 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         help="crowds: random runs per scene at scale (0: the protocol runs only)",
     )
     rep.add_argument(
-        "--recordings", default=None, help="scenario2: your own CSV/npz recordings (data.recorded)"
+        "--recordings",
+        default=None,
+        help="scenario2: your own CSV/npz recordings (data.recorded)",
     )
     rep.add_argument(
         "--config",

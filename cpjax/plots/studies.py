@@ -280,3 +280,36 @@ def regions_shift(
     fig.tight_layout()
     save_figure(fig, path, dpi=90)
     plt.close(fig)
+
+
+def ethucy_radii(
+    curves: Mapping[str, Mapping[str, tuple[np.ndarray, np.ndarray]]],
+    delta: float,
+    path: Path,
+) -> None:
+    """The ETH/UCY study's radii C_{τ|0} against τ, one panel per benchmark (``curves``:
+    benchmark → predictor → (the exchangeable halves' mean C_{τ|0} f64[H], the shifted
+    C_{τ|0} f64[H]), H = the predicted samples), each predictor's exchangeable radii
+    solid and its shifted radii dotted."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cpjax.io import save_figure
+
+    benches = list(curves)
+    fig, axes = plt.subplots(1, len(benches), figsize=(4 * len(benches), 3.6), sharey=True)
+    axes = np.atleast_1d(axes)
+    colours = ("k", "b", "r", "g", "m")
+    for ax, b in zip(axes, benches, strict=True):
+        for (name, (ex, sh)), c in zip(curves[b].items(), colours, strict=False):
+            tau = np.arange(1, len(ex) + 1)
+            ax.plot(tau, ex, c + "-", label=f"{name} (exch.)")
+            ax.plot(tau, sh, c + ":", label=f"{name} (shifted)")
+        ax.set(title=b, xlabel="τ (0.4 s steps)")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel(f"C_{{τ|0}} (m), δ = {delta}")
+    axes[-1].legend(fontsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=80)

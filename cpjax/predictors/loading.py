@@ -36,10 +36,13 @@ def train_or_load(
     config: TrainConfig,
     directory: str | Path | None,
     progress: bool = True,
+    val: Trajectories | None = None,
 ) -> tuple[Predictor, dict[str, Any]]:
     """A study's predictor: constant velocity ("cv", nothing to train), or an LSTM /
     social LSTM read from the checkpoint in ``directory`` when one is there, else trained
     on ``train_set`` with ``config`` and saved there (with its training log and config).
+    ``val``: the recordings early stopping watches (None: ``config.val_fraction`` of
+    ``train_set``, :func:`cpjax.predictors.train.train`).
 
     The caller names ``directory`` by everything that made the model (the studies key it
     by the training data's content too, so regenerated data retrain it). Returns
@@ -63,7 +66,7 @@ def train_or_load(
     from cpjax.predictors.checkpoint import save
     from cpjax.predictors.train import train
 
-    pred, log = train(train_set, model, config=config, progress=progress)
+    pred, log = train(train_set, model, config=config, val=val, progress=progress)
     # no timings in the checkpoint: the same training gives the same bytes (the wall
     # time goes to the study's metrics.json through info, beside the log)
     log_dict = log.to_dict(timings=False)

@@ -37,8 +37,10 @@ FIGURES = {
     "shift.png": "Coverage and violations per shift level (the study's own figure).",
     "adaptive.png": "Violation rate, one-step miscoverage of the radii used and cost per "
     "region policy across the test conditions (the study's own figure).",
-    "radius_vs_horizon.png": "Radii of the Bonferroni and the joint regions: C_{τ|0} against "
-    "τ and the one-step C_{t+1|t} against t (the regions study's own figure).",
+    "radius_vs_horizon.png": "Radii against the horizon (the study's own figure): the "
+    "regions study's Bonferroni and joint regions, C_{τ|0} against τ and the one-step "
+    "C_{t+1|t} against t; the ETH/UCY study's C_{τ|0} per benchmark and predictor, "
+    "exchangeable (solid) and shifted (dotted).",
     "aci.png": "Per-τ miscoverage under the shift: the fixed Bonferroni regions against ACI, "
     "and the target δ/T (the regions study's own figure).",
 }

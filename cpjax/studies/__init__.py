@@ -1,6 +1,6 @@
 """The studies: the paper's scenarios 1 and 2, the δ × H sweep, the shift, adaptive,
-planners and crowds studies, and the regions and coverage studies (calibration only), each a
-frozen config (:mod:`cpjax.studies.config`) plus hooks on one skeleton
+planners and crowds studies, and the regions, coverage and ETH/UCY studies (calibration
+only), each a frozen config (:mod:`cpjax.studies.config`) plus hooks on one skeleton
 (:class:`~cpjax.studies.base.Study`: config → data → predictor → calibrate → episodes →
 report, with the cache of :mod:`cpjax.studies.cache`).
 
@@ -20,6 +20,7 @@ from cpjax.studies.config import (
     AdaptiveConfig,
     CoverageConfig,
     CrowdsConfig,
+    EthucyConfig,
     EvaluateConfig,
     PlannerConfig,
     PlannersConfig,
@@ -32,6 +33,7 @@ from cpjax.studies.config import (
 )
 from cpjax.studies.coverage import CoverageStudy
 from cpjax.studies.crowds import CrowdsStudy
+from cpjax.studies.ethucy import EthucyStudy
 from cpjax.studies.planners import PlannersStudy
 from cpjax.studies.regions import RegionsStudy
 from cpjax.studies.scenario1 import Scenario1Study
@@ -50,6 +52,8 @@ __all__ = [
     "CrowdsConfig",
     "CrowdsStudy",
     "Data",
+    "EthucyConfig",
+    "EthucyStudy",
     "EvaluateConfig",
     "PlannerConfig",
     "PlannersConfig",

@@ -99,15 +99,27 @@ class StudyCache:
         traj.save(path)
         return traj
 
-    def checkpoint_dir(self, spec: PredictorSpec, train_set: Trajectories) -> Path:
-        """The checkpoint folder of ``spec`` trained on ``train_set``."""
-        key = cache_key([*spec.identity, spec.train.to_dict(), data_digest(train_set)])
+    def checkpoint_dir(
+        self, spec: PredictorSpec, train_set: Trajectories, val: Trajectories | None = None
+    ) -> Path:
+        """The checkpoint folder of ``spec`` trained on ``train_set`` (early stopping on
+        ``val``; None: on a part of ``train_set``, the key of the studies before it)."""
+        parts = [*spec.identity, spec.train.to_dict(), data_digest(train_set)]
+        key = cache_key(parts if val is None else [*parts, data_digest(val)])
         return self.root / "models" / f"{spec.tag}_{key}"
 
     def predictor(
-        self, spec: PredictorSpec, train_set: Trajectories, progress: bool = True
+        self,
+        spec: PredictorSpec,
+        train_set: Trajectories,
+        progress: bool = True,
+        val: Trajectories | None = None,
     ) -> tuple[Predictor, dict[str, Any]]:
-        """The study's predictor, trained on ``train_set`` or read from its checkpoint
-        (:func:`cpjax.predictors.train_or_load`). Returns (predictor, info)."""
-        d = None if spec.model == "cv" else self.checkpoint_dir(spec, train_set)
-        return train_or_load(spec.model, train_set, spec.train, d, progress)
+        """The study's predictor, trained on ``train_set`` (early stopping on ``val``
+        when given, else on a part of ``train_set``) or read from its checkpoint
+        (:func:`cpjax.predictors.train_or_load`). Returns (predictor, info).
+
+        A ``val`` set is part of the checkpoint's name (its content's digest), beside
+        ``spec.identity`` and the training data's."""
+        d = None if spec.model == "cv" else self.checkpoint_dir(spec, train_set, val)
+        return train_or_load(spec.model, train_set, spec.train, d, progress, val=val)

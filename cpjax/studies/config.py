@@ -837,3 +837,89 @@ class CoverageConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+#: the leave-one-out benchmarks of ETH/UCY (the names of :data:`cpjax.data.ethucy.BENCHMARKS`)
+ETHUCY_BENCHMARKS = ("eth", "hotel", "univ", "zara1", "zara2")
+
+
+@dataclasses.dataclass(frozen=True)
+class EthucyConfig:
+    """The ETH/UCY study (:mod:`cpjax.studies.ethucy`): per leave-one-out benchmark, the
+    accuracy of constant velocity, the LSTM and the social LSTM, and the joint coverage
+    of Theorem 1's regions C_{τ|0} on real pedestrians (defaults: the committed
+    ``results/ethucy``).
+
+    Attributes:
+      data: the ETH/UCY folder (with splits.json; ``cpjax data ethucy`` writes one). It
+        is required ("": none given; cpjax never assumes where the data live).
+      benchmarks: the benchmarks run, each once, in this order.
+      predictors: the predictors compared on each, in this order: "cv" (constant
+        velocity), "lstm" and "social_lstm" (trained on the benchmark's train scenes).
+      obs, pred: observed and predicted samples of a window (Δ = 0.4 s); T = H = pred.
+      agents: pedestrians per window (the focal one and its nearest neighbours).
+      train_stride, test_stride: the windows' stride in the train and val scenes and in
+        the held-out scene.
+      max_train, max_val: train and val windows kept per benchmark (a seeded subset when
+        there are more).
+      epochs, patience: the LSTMs' training epochs and early-stopping patience (on the
+        val scenes' windows).
+      reps: seeded random halves of the held-out scene (the exchangeable setting), the
+        half ``rep`` drawn with seed ``seed + rep``.
+      delta: failure probability over the τ = 1..pred regions at t = 0 (δ̄ = δ/pred).
+      seed: the subsets', the training's and the first half's seed.
+    """
+
+    data: str = ""
+    benchmarks: tuple[str, ...] = ETHUCY_BENCHMARKS
+    predictors: tuple[PredictorName, ...] = ("cv", "lstm", "social_lstm")
+    obs: int = 8
+    pred: int = 12
+    agents: int = 3
+    train_stride: int = 2
+    test_stride: int = 1
+    max_train: int = 3000
+    max_val: int = 600
+    epochs: int = 4
+    patience: int = 3
+    reps: int = 20
+    delta: float = 0.05
+    seed: int = 0
+
+    def __post_init__(self):
+        n = "EthucyConfig."
+        if not isinstance(self.data, str):
+            raise ValueError(f"{n}data must be a folder name (a string); got {self.data!r}.")
+        if not self.benchmarks:
+            raise ValueError(f"{n}benchmarks is empty; name some of {ETHUCY_BENCHMARKS}.")
+        for b in self.benchmarks:
+            check_choice(n + "benchmarks[...]", b, ETHUCY_BENCHMARKS)
+        if len(set(self.benchmarks)) != len(self.benchmarks):
+            raise ValueError(f"{n}benchmarks names one twice; got {tuple(self.benchmarks)}.")
+        if not self.predictors:
+            raise ValueError(f"{n}predictors is empty; name some of ('cv', 'lstm', 'social_lstm').")
+        for p in self.predictors:
+            check_choice(n + "predictors[...]", p, ("cv", "lstm", "social_lstm"))
+        if len(set(self.predictors)) != len(self.predictors):
+            raise ValueError(f"{n}predictors names one twice; got {tuple(self.predictors)}.")
+        check_int(n + "obs (at least 2 samples for a velocity)", self.obs, 2)
+        check_int(n + "pred", self.pred, 1)
+        check_int(n + "agents", self.agents, 1)
+        check_int(n + "train_stride", self.train_stride, 1)
+        check_int(n + "test_stride", self.test_stride, 1)
+        check_int(n + "max_train", self.max_train, 2)
+        check_int(n + "max_val", self.max_val, 1)
+        check_int(n + "epochs", self.epochs, 1)
+        check_int(n + "patience", self.patience, 1)
+        check_int(n + "reps (at least 2 for a standard error)", self.reps, 2)
+        check_probability(n + "delta", self.delta)
+        check_seed(n + "seed", self.seed)
+
+    @classmethod
+    def quick(cls, data: str = "") -> EthucyConfig:
+        """One benchmark (zara1: its 2356 held-out windows give halves of 1178 ≥ 239,
+        finite regions), the LSTMs trained 1 epoch on 500 windows, 5 halves."""
+        return cls(data=data, benchmarks=("zara1",), max_train=500, max_val=200, epochs=1, reps=5)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
