@@ -348,6 +348,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         return _reproduce_based(args)
     if args.scenario in CALIBRATION_STUDIES:
         return _reproduce_calibration(args)
+    if args.scenario == "scenario2-planners":
+        return _reproduce_scenario2_planners(args)
     if args.data or args.episodes is not None:
         raise UsageError("--data and --episodes are for the crowds study.")
     if args.scenario == "scenario2":
@@ -448,6 +450,31 @@ def _reproduce_calibration(args: argparse.Namespace) -> int:
             "splits.json; `cpjax data ethucy` writes one)."
         )
     return _run_study(study_cls(cfg), args)
+
+
+def _reproduce_scenario2_planners(args: argparse.Namespace) -> int:
+    """``cpjax reproduce scenario2-planners``: the converged SQP against the fast planner
+    on scenario 2's episodes (:mod:`cpjax.studies.scenario2_planners`), its config from
+    ``--config`` or the full / ``--quick`` one, with scenario 2's ``--recordings`` and
+    ``--solver``."""
+    import dataclasses
+
+    from cpjax.studies.config import Scenario2PlannersConfig
+    from cpjax.studies.scenario2_planners import Scenario2PlannersStudy
+
+    for flag in ("planner", "predictor", "data", "test_episodes", "episodes"):
+        if getattr(args, flag) is not None:
+            raise UsageError(
+                f"--{flag.replace('_', '-')} is not an option of the scenario2-planners study "
+                "(it runs scenario 2's LSTM and its two SQPs)."
+            )
+    if args.config:
+        cfg = _config_file(Scenario2PlannersConfig, args)
+    else:
+        cfg = Scenario2PlannersConfig.quick() if args.quick else Scenario2PlannersConfig()
+    over = {"recordings_path": args.recordings, "solver": args.solver}
+    base = dataclasses.replace(cfg.base, **{k: v for k, v in over.items() if v is not None})
+    return _run_study(Scenario2PlannersStudy(dataclasses.replace(cfg, base=base)), args)
 
 
 def _reproduce_crowds(args: argparse.Namespace) -> int:
@@ -826,6 +853,7 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         choices=[
             "scenario1",
             "scenario2",
+            "scenario2-planners",
             "crowds",
             *BASED_STUDIES,
             *CALIBRATION_STUDIES,
@@ -859,7 +887,7 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     rep.add_argument(
         "--recordings",
         default=None,
-        help="scenario2: your own CSV/npz recordings (data.recorded)",
+        help="scenario2, scenario2-planners: your own CSV/npz recordings (data.recorded)",
     )
     rep.add_argument(
         "--config",

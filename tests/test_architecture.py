@@ -239,7 +239,7 @@ def test_the_study_scripts_are_the_command_line():
 
 
 #: study scripts still written outside the Study skeleton (issue #29, left)
-NOT_YET_STUDIES = ("dense_crowds.py", "scenario2_planners.py")
+NOT_YET_STUDIES = ("dense_crowds.py",)
 
 
 def _is_cli_call(source: str) -> bool:

@@ -1,8 +1,8 @@
 """The studies: the paper's scenarios 1 and 2, the δ × H sweep, the shift, adaptive,
-planners and crowds studies, and the regions, coverage and ETH/UCY studies (calibration
-only), each a frozen config (:mod:`cpjax.studies.config`) plus hooks on one skeleton
-(:class:`~cpjax.studies.base.Study`: config → data → predictor → calibrate → episodes →
-report, with the cache of :mod:`cpjax.studies.cache`).
+planners (scenario 1's and scenario 2's) and crowds studies, and the regions, coverage
+and ETH/UCY studies (calibration only), each a frozen config (:mod:`cpjax.studies.config`)
+plus hooks on one skeleton (:class:`~cpjax.studies.base.Study`: config → data → predictor
+→ calibrate → episodes → report, with the cache of :mod:`cpjax.studies.cache`).
 
     from cpjax.studies import Scenario1Config, Scenario1Study
     doc = Scenario1Study(Scenario1Config.quick()).run("results/scenario1_quick")
@@ -27,6 +27,7 @@ from cpjax.studies.config import (
     RegionsConfig,
     Scenario1Config,
     Scenario2Config,
+    Scenario2PlannersConfig,
     ShiftConfig,
     ShiftLevel,
     SweepConfig,
@@ -38,6 +39,7 @@ from cpjax.studies.planners import PlannersStudy
 from cpjax.studies.regions import RegionsStudy
 from cpjax.studies.scenario1 import Scenario1Study
 from cpjax.studies.scenario2 import Scenario2Study
+from cpjax.studies.scenario2_planners import Scenario2PlannersStudy
 from cpjax.studies.shift import ShiftStudy
 from cpjax.studies.sweep import SweepStudy
 
@@ -66,6 +68,8 @@ __all__ = [
     "Scenario1Config",
     "Scenario1Study",
     "Scenario2Config",
+    "Scenario2PlannersConfig",
+    "Scenario2PlannersStudy",
     "Scenario2Study",
     "ShiftConfig",
     "ShiftLevel",

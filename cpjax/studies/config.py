@@ -185,7 +185,7 @@ class Scenario2Config:
         max_iter_warm=8,
         # the fast planner of issue #16, as scenario 1 (issue #25): with continuous-time
         # safety its per-episode cost is the converged planner's (median ratio 1.0003 on
-        # the 100 test episodes, mean 1.064, experiments/scenario2_planners.py); before,
+        # the 100 test episodes, mean 1.064, cpjax reproduce scenario2-planners); before,
         # with the sample-time rows, it raised the mean cost 364.1 → 420.9
     )
     solver: Solver = "condensed"
@@ -231,6 +231,34 @@ class Scenario2Config:
         d = dataclasses.asdict(self)
         d["mpc"] = self.mpc.to_dict()
         return d
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario2PlannersConfig:
+    """Scenario 2's planners compared (:mod:`cpjax.studies.scenario2_planners`): the
+    converged SQP (every step solved from rest, the study's planner until issue #25)
+    against ``MPCConfig.realtime``'s real-time iterations and shared cold start, both
+    with the base's continuous-time safety, on the same test episodes, predictions and
+    mission table (defaults: ``results/bench/scenario2_planners.json``).
+
+    Attributes:
+      base: scenario 2 (data, predictor, table, the car's MPCConfig; its ``rti`` and
+        ``shared_cold_start`` are what the two planners set).
+    """
+
+    base: Scenario2Config = Scenario2Config()
+
+    @property
+    def seed(self) -> int:
+        return self.base.seed
+
+    @classmethod
+    def quick(cls) -> Scenario2PlannersConfig:
+        """Scenario 2's quick data and predictor (40 test episodes)."""
+        return cls(base=Scenario2Config.quick())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"base": self.base.to_dict()}
 
 
 #: the quick sweep's δ list (see SweepConfig.quick)
