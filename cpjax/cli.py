@@ -350,6 +350,8 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         return _reproduce_calibration(args)
     if args.scenario == "scenario2-planners":
         return _reproduce_scenario2_planners(args)
+    if args.scenario == "dense-crowds":
+        return _reproduce_dense_crowds(args)
     if args.data or args.episodes is not None:
         raise UsageError("--data and --episodes are for the crowds study.")
     if args.scenario == "scenario2":
@@ -475,6 +477,31 @@ def _reproduce_scenario2_planners(args: argparse.Namespace) -> int:
     over = {"recordings_path": args.recordings, "solver": args.solver}
     base = dataclasses.replace(cfg.base, **{k: v for k, v in over.items() if v is not None})
     return _run_study(Scenario2PlannersStudy(dataclasses.replace(cfg, base=base)), args)
+
+
+def _reproduce_dense_crowds(args: argparse.Namespace) -> int:
+    """``cpjax reproduce dense-crowds``: scenario 1's closed loop among more pedestrians
+    (:mod:`cpjax.studies.dense_crowds`), its config from ``--config`` or the full /
+    ``--quick`` one, with ``--test-episodes`` (per density) and ``--solver``."""
+    import dataclasses
+
+    from cpjax.studies.config import DenseCrowdsConfig
+    from cpjax.studies.dense_crowds import DenseCrowdsStudy
+
+    for flag in ("planner", "predictor", "data", "recordings", "episodes"):
+        if getattr(args, flag) is not None:
+            hint = " (use --test-episodes)" if flag == "episodes" else ""
+            raise UsageError(
+                f"--{flag} is not an option of the dense-crowds study (it runs constant "
+                f"velocity and the studies' SQP){hint}."
+            )
+    if args.config:
+        cfg = _config_file(DenseCrowdsConfig, args)
+    else:
+        cfg = DenseCrowdsConfig.quick() if args.quick else DenseCrowdsConfig()
+    over = {"episodes": args.test_episodes, "solver": args.solver}
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
+    return _run_study(DenseCrowdsStudy(cfg), args)
 
 
 def _reproduce_crowds(args: argparse.Namespace) -> int:
@@ -855,6 +882,7 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
             "scenario2",
             "scenario2-planners",
             "crowds",
+            "dense-crowds",
             *BASED_STUDIES,
             *CALIBRATION_STUDIES,
         ],
@@ -868,7 +896,8 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "--test-episodes",
         type=_positive_int,
         default=None,
-        help="scenario1: test episodes; shift, adaptive, planners: episodes per cell",
+        help="scenario1: test episodes; shift, adaptive, planners: episodes per cell; "
+        "dense-crowds: episodes per density",
     )
     rep.add_argument("--planner", default=None, help=PLANNER_HELP)
     rep.add_argument(

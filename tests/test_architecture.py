@@ -238,8 +238,8 @@ def test_the_study_scripts_are_the_command_line():
         assert f'main(["reproduce", "{name}", *sys.argv[1:]])' in text
 
 
-#: study scripts still written outside the Study skeleton (issue #29, left)
-NOT_YET_STUDIES = ("dense_crowds.py",)
+#: study scripts still written outside the Study skeleton (issue #29: none left)
+NOT_YET_STUDIES: tuple[str, ...] = ()
 
 
 def _is_cli_call(source: str) -> bool:
@@ -283,7 +283,7 @@ def test_the_cli_call_check_passes_a_call_and_fails_a_study_script():
     assert not _is_cli_call(call + "\nprint(1)\n")  # code after the call
     assert not _is_cli_call(call.replace("import sys", "import sys\nimport numpy"))
     assert not _is_cli_call("import sys\n\ndef main():\n    return 0\n")
-    assert not _is_cli_call((EXPERIMENTS / "dense_crowds.py").read_text())
+    assert not _is_cli_call((EXPERIMENTS / "bench_mpc.py").read_text())
 
 
 # the god functions of issue #29: each at most this many lines, def line to last line of

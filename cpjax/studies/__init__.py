@@ -1,8 +1,9 @@
 """The studies: the paper's scenarios 1 and 2, the δ × H sweep, the shift, adaptive,
-planners (scenario 1's and scenario 2's) and crowds studies, and the regions, coverage
-and ETH/UCY studies (calibration only), each a frozen config (:mod:`cpjax.studies.config`)
-plus hooks on one skeleton (:class:`~cpjax.studies.base.Study`: config → data → predictor
-→ calibrate → episodes → report, with the cache of :mod:`cpjax.studies.cache`).
+planners (scenario 1's and scenario 2's), crowds and dense-crowds studies, and the
+regions, coverage and ETH/UCY studies (calibration only), each a frozen config
+(:mod:`cpjax.studies.config`) plus hooks on one skeleton
+(:class:`~cpjax.studies.base.Study`: config → data → predictor → calibrate → episodes →
+report, with the cache of :mod:`cpjax.studies.cache`).
 
     from cpjax.studies import Scenario1Config, Scenario1Study
     doc = Scenario1Study(Scenario1Config.quick()).run("results/scenario1_quick")
@@ -20,6 +21,7 @@ from cpjax.studies.config import (
     AdaptiveConfig,
     CoverageConfig,
     CrowdsConfig,
+    DenseCrowdsConfig,
     EthucyConfig,
     EvaluateConfig,
     PlannerConfig,
@@ -34,6 +36,7 @@ from cpjax.studies.config import (
 )
 from cpjax.studies.coverage import CoverageStudy
 from cpjax.studies.crowds import CrowdsStudy
+from cpjax.studies.dense_crowds import DenseCrowdsStudy
 from cpjax.studies.ethucy import EthucyStudy
 from cpjax.studies.planners import PlannersStudy
 from cpjax.studies.regions import RegionsStudy
@@ -54,6 +57,8 @@ __all__ = [
     "CrowdsConfig",
     "CrowdsStudy",
     "Data",
+    "DenseCrowdsConfig",
+    "DenseCrowdsStudy",
     "EthucyConfig",
     "EthucyStudy",
     "EvaluateConfig",

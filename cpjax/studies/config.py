@@ -261,6 +261,69 @@ class Scenario2PlannersConfig:
         return {"base": self.base.to_dict()}
 
 
+@dataclasses.dataclass(frozen=True)
+class DenseCrowdsConfig:
+    """Dense crowds (:mod:`cpjax.studies.dense_crowds`): scenario 1's closed loop among
+    more ORCA pedestrians, the constant-velocity predictor calibrated per density on
+    recordings of that density, the studies' planner and its sample-time ablation
+    (defaults: the script's; the committed ``results/bench/dense_crowds.json`` is the
+    run at ``densities = (12,)``).
+
+    Attributes:
+      densities: pedestrians per scene, one set of recordings and one table each.
+      episodes: test episodes per density. calibration: calibration recordings per
+        density (``calibration + episodes`` simulated with ``seed``, split with it).
+      delta, T, x0, goal, mpc, solver, processes: scenario 1's (:class:`Scenario1Config`);
+        the ablation is ``mpc`` with ``safety = "samples"``.
+      slack_check_limit: slack episodes per run that the reference Ipopt (hard regions)
+        checks for a slack-free plan.
+      seed: the recordings' and the split's seed.
+    """
+
+    densities: tuple[int, ...] = (3, 6, 12)
+    episodes: int = 100
+    calibration: int = 600
+    delta: float = Scenario1Config.delta
+    T: int = Scenario1Config.T
+    x0: tuple[float, float, float, float] = Scenario1Config.x0
+    goal: tuple[float, float] = Scenario1Config.goal
+    mpc: MPCConfig = Scenario1Config.mpc
+    solver: Solver = Scenario1Config.solver
+    processes: int = Scenario1Config.processes
+    slack_check_limit: int = 30
+    seed: int = 7
+
+    def __post_init__(self):
+        n = "DenseCrowdsConfig."
+        if not self.densities:
+            raise ValueError(f"{n}densities is empty; name pedestrians per scene, e.g. (3, 6, 12).")
+        for d in self.densities:
+            check_int(n + "densities[...]", d, 1)
+        if len(set(self.densities)) != len(self.densities):
+            raise ValueError(f"{n}densities names one twice; got {tuple(self.densities)}.")
+        check_int(n + "episodes", self.episodes, 1)
+        check_int(n + "calibration", self.calibration, 1)
+        check_probability(n + "delta", self.delta)
+        check_int(n + "T", self.T, 1)
+        for name, v, size in (("x0", self.x0, 4), ("goal", self.goal, 2)):
+            if len(v) != size:
+                raise ValueError(f"{n}{name} must have {size} numbers; got {v!r}.")
+            for i, x in enumerate(v):
+                check_real(f"{n}{name}[{i}]", x)
+        check_choice(n + "solver", self.solver, ("piqp", "osqp", "condensed"))
+        check_int(n + "processes", self.processes, 1)
+        check_int(n + "slack_check_limit", self.slack_check_limit, 0)
+        check_seed(n + "seed", self.seed)
+
+    @classmethod
+    def quick(cls) -> DenseCrowdsConfig:
+        """20 test episodes at 3 and 12 pedestrians."""
+        return cls(densities=(3, 12), episodes=20)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "mpc": self.mpc.to_dict()}
+
+
 #: the quick sweep's δ list (see SweepConfig.quick)
 QUICK_DELTAS = (0.05, 0.1, 0.2)
 
