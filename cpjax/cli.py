@@ -348,6 +348,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         return _reproduce_based(args)
     if args.scenario in CALIBRATION_STUDIES:
         return _reproduce_calibration(args)
+    if args.scenario == "scenario2-planners":
+        return _reproduce_scenario2_planners(args)
+    if args.scenario == "dense-crowds":
+        return _reproduce_dense_crowds(args)
     if args.data or args.episodes is not None:
         raise UsageError("--data and --episodes are for the crowds study.")
     if args.scenario == "scenario2":
@@ -408,26 +412,28 @@ def _reproduce_based(args: argparse.Namespace) -> int:
     return _run_study(study_cls(cfg), args)
 
 
-#: the studies that calibrate and measure coverage on scenario 1's recordings and plan no
-#: robot (no episodes: their metrics.json has no cells), with whether --predictor and
-#: --data (regions: the ETH/UCY folder) are options of theirs
+#: the studies that calibrate and measure coverage and plan no robot (no episodes: their
+#: metrics.json has no cells), with the options of theirs: flag → the config field it
+#: sets (regions: --predictor and --data, the ETH/UCY folder that adds its shifted
+#: setting; ethucy: --data, the ETH/UCY folder it requires)
 CALIBRATION_STUDIES = {
-    "regions": ("RegionsConfig", "RegionsStudy", True),
-    "coverage": ("CoverageConfig", "CoverageStudy", False),
+    "regions": ("RegionsConfig", "RegionsStudy", {"predictor": "predictor", "data": "ethucy"}),
+    "coverage": ("CoverageConfig", "CoverageStudy", {}),
+    "ethucy": ("EthucyConfig", "EthucyStudy", {"data": "data"}),
 }
 
 
 def _reproduce_calibration(args: argparse.Namespace) -> int:
-    """``cpjax reproduce regions|coverage``: a study of :data:`CALIBRATION_STUDIES`, its
-    config from ``--config`` or the full / ``--quick`` one; regions takes ``--predictor``
-    and ``--data ETHUCY_FOLDER`` (adds the ETH/UCY shifted setting)."""
+    """``cpjax reproduce regions|coverage|ethucy``: a study of :data:`CALIBRATION_STUDIES`,
+    its config from ``--config`` or the full / ``--quick`` one, with its options; ethucy
+    needs the ETH/UCY folder (``--data`` or the config file's ``data``)."""
     import dataclasses
 
     from cpjax import studies
 
     cfg_name, study_name, options = CALIBRATION_STUDIES[args.scenario]
     flags = ["planner", "solver", "test_episodes", "episodes", "recordings", "workers", "scheduler"]
-    for flag in flags + ([] if options else ["predictor", "data"]):
+    for flag in flags + [f for f in ("predictor", "data") if f not in options]:
         if getattr(args, flag) is not None:
             raise UsageError(
                 f"--{flag.replace('_', '-')} is not an option of the {args.scenario} study "
@@ -438,9 +444,64 @@ def _reproduce_calibration(args: argparse.Namespace) -> int:
         cfg = _config_file(config_cls, args)
     else:
         cfg = config_cls.quick() if args.quick else config_cls()
-    over = {"predictor": args.predictor, "ethucy": args.data} if options else {}
+    over = {field: getattr(args, flag) for flag, field in options.items()}
     cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
+    if args.scenario == "ethucy" and not cfg.data:
+        raise UsageError(
+            "the ethucy study reads the ETH/UCY folder: pass --data PATH (the folder with "
+            "splits.json; `cpjax data ethucy` writes one)."
+        )
     return _run_study(study_cls(cfg), args)
+
+
+def _reproduce_scenario2_planners(args: argparse.Namespace) -> int:
+    """``cpjax reproduce scenario2-planners``: the converged SQP against the fast planner
+    on scenario 2's episodes (:mod:`cpjax.studies.scenario2_planners`), its config from
+    ``--config`` or the full / ``--quick`` one, with scenario 2's ``--recordings`` and
+    ``--solver``."""
+    import dataclasses
+
+    from cpjax.studies.config import Scenario2PlannersConfig
+    from cpjax.studies.scenario2_planners import Scenario2PlannersStudy
+
+    for flag in ("planner", "predictor", "data", "test_episodes", "episodes"):
+        if getattr(args, flag) is not None:
+            raise UsageError(
+                f"--{flag.replace('_', '-')} is not an option of the scenario2-planners study "
+                "(it runs scenario 2's LSTM and its two SQPs)."
+            )
+    if args.config:
+        cfg = _config_file(Scenario2PlannersConfig, args)
+    else:
+        cfg = Scenario2PlannersConfig.quick() if args.quick else Scenario2PlannersConfig()
+    over = {"recordings_path": args.recordings, "solver": args.solver}
+    base = dataclasses.replace(cfg.base, **{k: v for k, v in over.items() if v is not None})
+    return _run_study(Scenario2PlannersStudy(dataclasses.replace(cfg, base=base)), args)
+
+
+def _reproduce_dense_crowds(args: argparse.Namespace) -> int:
+    """``cpjax reproduce dense-crowds``: scenario 1's closed loop among more pedestrians
+    (:mod:`cpjax.studies.dense_crowds`), its config from ``--config`` or the full /
+    ``--quick`` one, with ``--test-episodes`` (per density) and ``--solver``."""
+    import dataclasses
+
+    from cpjax.studies.config import DenseCrowdsConfig
+    from cpjax.studies.dense_crowds import DenseCrowdsStudy
+
+    for flag in ("planner", "predictor", "data", "recordings", "episodes"):
+        if getattr(args, flag) is not None:
+            hint = " (use --test-episodes)" if flag == "episodes" else ""
+            raise UsageError(
+                f"--{flag} is not an option of the dense-crowds study (it runs constant "
+                f"velocity and the studies' SQP){hint}."
+            )
+    if args.config:
+        cfg = _config_file(DenseCrowdsConfig, args)
+    else:
+        cfg = DenseCrowdsConfig.quick() if args.quick else DenseCrowdsConfig()
+    over = {"episodes": args.test_episodes, "solver": args.solver}
+    cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
+    return _run_study(DenseCrowdsStudy(cfg), args)
 
 
 def _reproduce_crowds(args: argparse.Namespace) -> int:
@@ -771,7 +832,15 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
     rep.add_argument(
         "scenario",
-        choices=["scenario1", "scenario2", "crowds", *BASED_STUDIES, *CALIBRATION_STUDIES],
+        choices=[
+            "scenario1",
+            "scenario2",
+            "scenario2-planners",
+            "crowds",
+            "dense-crowds",
+            *BASED_STUDIES,
+            *CALIBRATION_STUDIES,
+        ],
     )
     rep.add_argument("--quick", action="store_true", help="the reduced run (< 5 minutes)")
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
@@ -782,14 +851,16 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "--test-episodes",
         type=_positive_int,
         default=None,
-        help="scenario1: test episodes; shift, adaptive, planners: episodes per cell",
+        help="scenario1: test episodes; shift, adaptive, planners: episodes per cell; "
+        "dense-crowds: episodes per density",
     )
     rep.add_argument("--planner", default=None, help=PLANNER_HELP)
     rep.add_argument(
         "--data",
         default=None,
         help="crowds: the folder of the cached Trajectron++ forecasts (eth.npz, hotel.npz, "
-        "...); regions: the ETH/UCY folder (with splits.json), adds its shifted setting",
+        "...); regions: the ETH/UCY folder (with splits.json), adds its shifted setting; "
+        "ethucy: the ETH/UCY folder (required)",
     )
     rep.add_argument(
         "--episodes",
@@ -798,7 +869,9 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         help="crowds: random runs per scene at scale (0: the protocol runs only)",
     )
     rep.add_argument(
-        "--recordings", default=None, help="scenario2: your own CSV/npz recordings (data.recorded)"
+        "--recordings",
+        default=None,
+        help="scenario2, scenario2-planners: your own CSV/npz recordings (data.recorded)",
     )
     rep.add_argument(
         "--config",

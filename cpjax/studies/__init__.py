@@ -1,6 +1,7 @@
 """The studies: the paper's scenarios 1 and 2, the δ × H sweep, the shift, adaptive,
-planners and crowds studies, and the regions and coverage studies (calibration only), each a
-frozen config (:mod:`cpjax.studies.config`) plus hooks on one skeleton
+planners (scenario 1's and scenario 2's), crowds and dense-crowds studies, and the
+regions, coverage and ETH/UCY studies (calibration only), each a frozen config
+(:mod:`cpjax.studies.config`) plus hooks on one skeleton
 (:class:`~cpjax.studies.base.Study`: config → data → predictor → calibrate → episodes →
 report, with the cache of :mod:`cpjax.studies.cache`).
 
@@ -29,23 +30,29 @@ from cpjax.studies.config import (
     AdaptiveConfig,
     CoverageConfig,
     CrowdsConfig,
+    DenseCrowdsConfig,
+    EthucyConfig,
     EvaluateConfig,
     PlannerConfig,
     PlannersConfig,
     RegionsConfig,
     Scenario1Config,
     Scenario2Config,
+    Scenario2PlannersConfig,
     ShiftConfig,
     ShiftLevel,
     SweepConfig,
 )
 from cpjax.studies.coverage import CoverageStudy
 from cpjax.studies.crowds import CrowdsStudy
+from cpjax.studies.dense_crowds import DenseCrowdsStudy
+from cpjax.studies.ethucy import EthucyStudy
 from cpjax.studies.evaluate import EvaluateStudy
 from cpjax.studies.planners import PlannersStudy
 from cpjax.studies.regions import RegionsStudy
 from cpjax.studies.scenario1 import Scenario1Study
 from cpjax.studies.scenario2 import Scenario2Study
+from cpjax.studies.scenario2_planners import Scenario2PlannersStudy
 from cpjax.studies.shift import ShiftStudy
 from cpjax.studies.sweep import SweepStudy
 
@@ -60,6 +67,10 @@ __all__ = [
     "CrowdsConfig",
     "CrowdsStudy",
     "Data",
+    "DenseCrowdsConfig",
+    "DenseCrowdsStudy",
+    "EthucyConfig",
+    "EthucyStudy",
     "EvaluateConfig",
     "EvaluateStudy",
     "PlannerConfig",
@@ -73,6 +84,8 @@ __all__ = [
     "Scenario1Config",
     "Scenario1Study",
     "Scenario2Config",
+    "Scenario2PlannersConfig",
+    "Scenario2PlannersStudy",
     "Scenario2Study",
     "ScoredCalibration",
     "ShiftConfig",

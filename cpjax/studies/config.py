@@ -185,7 +185,7 @@ class Scenario2Config:
         max_iter_warm=8,
         # the fast planner of issue #16, as scenario 1 (issue #25): with continuous-time
         # safety its per-episode cost is the converged planner's (median ratio 1.0003 on
-        # the 100 test episodes, mean 1.064, experiments/scenario2_planners.py); before,
+        # the 100 test episodes, mean 1.064, cpjax reproduce scenario2-planners); before,
         # with the sample-time rows, it raised the mean cost 364.1 → 420.9
     )
     solver: Solver = "condensed"
@@ -231,6 +231,97 @@ class Scenario2Config:
         d = dataclasses.asdict(self)
         d["mpc"] = self.mpc.to_dict()
         return d
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario2PlannersConfig:
+    """Scenario 2's planners compared (:mod:`cpjax.studies.scenario2_planners`): the
+    converged SQP (every step solved from rest, the study's planner until issue #25)
+    against ``MPCConfig.realtime``'s real-time iterations and shared cold start, both
+    with the base's continuous-time safety, on the same test episodes, predictions and
+    mission table (defaults: ``results/bench/scenario2_planners.json``).
+
+    Attributes:
+      base: scenario 2 (data, predictor, table, the car's MPCConfig; its ``rti`` and
+        ``shared_cold_start`` are what the two planners set).
+    """
+
+    base: Scenario2Config = Scenario2Config()
+
+    @property
+    def seed(self) -> int:
+        return self.base.seed
+
+    @classmethod
+    def quick(cls) -> Scenario2PlannersConfig:
+        """Scenario 2's quick data and predictor (40 test episodes)."""
+        return cls(base=Scenario2Config.quick())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"base": self.base.to_dict()}
+
+
+@dataclasses.dataclass(frozen=True)
+class DenseCrowdsConfig:
+    """Dense crowds (:mod:`cpjax.studies.dense_crowds`): scenario 1's closed loop among
+    more ORCA pedestrians, the constant-velocity predictor calibrated per density on
+    recordings of that density, the studies' planner and its sample-time ablation
+    (defaults: the script's; the committed ``results/bench/dense_crowds.json`` is the
+    run at ``densities = (12,)``).
+
+    Attributes:
+      densities: pedestrians per scene, one set of recordings and one table each.
+      episodes: test episodes per density. calibration: calibration recordings per
+        density (``calibration + episodes`` simulated with ``seed``, split with it).
+      delta, T, x0, goal, mpc, solver, processes: scenario 1's (:class:`Scenario1Config`);
+        the ablation is ``mpc`` with ``safety = "samples"``.
+      slack_check_limit: slack episodes per run that the reference Ipopt (hard regions)
+        checks for a slack-free plan.
+      seed: the recordings' and the split's seed.
+    """
+
+    densities: tuple[int, ...] = (3, 6, 12)
+    episodes: int = 100
+    calibration: int = 600
+    delta: float = Scenario1Config.delta
+    T: int = Scenario1Config.T
+    x0: tuple[float, float, float, float] = Scenario1Config.x0
+    goal: tuple[float, float] = Scenario1Config.goal
+    mpc: MPCConfig = Scenario1Config.mpc
+    solver: Solver = Scenario1Config.solver
+    processes: int = Scenario1Config.processes
+    slack_check_limit: int = 30
+    seed: int = 7
+
+    def __post_init__(self):
+        n = "DenseCrowdsConfig."
+        if not self.densities:
+            raise ValueError(f"{n}densities is empty; name pedestrians per scene, e.g. (3, 6, 12).")
+        for d in self.densities:
+            check_int(n + "densities[...]", d, 1)
+        if len(set(self.densities)) != len(self.densities):
+            raise ValueError(f"{n}densities names one twice; got {tuple(self.densities)}.")
+        check_int(n + "episodes", self.episodes, 1)
+        check_int(n + "calibration", self.calibration, 1)
+        check_probability(n + "delta", self.delta)
+        check_int(n + "T", self.T, 1)
+        for name, v, size in (("x0", self.x0, 4), ("goal", self.goal, 2)):
+            if len(v) != size:
+                raise ValueError(f"{n}{name} must have {size} numbers; got {v!r}.")
+            for i, x in enumerate(v):
+                check_real(f"{n}{name}[{i}]", x)
+        check_choice(n + "solver", self.solver, ("piqp", "osqp", "condensed"))
+        check_int(n + "processes", self.processes, 1)
+        check_int(n + "slack_check_limit", self.slack_check_limit, 0)
+        check_seed(n + "seed", self.seed)
+
+    @classmethod
+    def quick(cls) -> DenseCrowdsConfig:
+        """20 test episodes at 3 and 12 pedestrians."""
+        return cls(densities=(3, 12), episodes=20)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**dataclasses.asdict(self), "mpc": self.mpc.to_dict()}
 
 
 #: the quick sweep's δ list (see SweepConfig.quick)
@@ -865,6 +956,92 @@ class CoverageConfig:
         """1200 recordings split 600/600 five times (K = 600 gives finite regions at
         δ/T = 0.0025)."""
         return cls(recordings=1200, cal=600, test=600, reps=5)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+#: the leave-one-out benchmarks of ETH/UCY (the names of :data:`cpjax.data.ethucy.BENCHMARKS`)
+ETHUCY_BENCHMARKS = ("eth", "hotel", "univ", "zara1", "zara2")
+
+
+@dataclasses.dataclass(frozen=True)
+class EthucyConfig:
+    """The ETH/UCY study (:mod:`cpjax.studies.ethucy`): per leave-one-out benchmark, the
+    accuracy of constant velocity, the LSTM and the social LSTM, and the joint coverage
+    of Theorem 1's regions C_{τ|0} on real pedestrians (defaults: the committed
+    ``results/ethucy``).
+
+    Attributes:
+      data: the ETH/UCY folder (with splits.json; ``cpjax data ethucy`` writes one). It
+        is required ("": none given; cpjax never assumes where the data live).
+      benchmarks: the benchmarks run, each once, in this order.
+      predictors: the predictors compared on each, in this order: "cv" (constant
+        velocity), "lstm" and "social_lstm" (trained on the benchmark's train scenes).
+      obs, pred: observed and predicted samples of a window (Δ = 0.4 s); T = H = pred.
+      agents: pedestrians per window (the focal one and its nearest neighbours).
+      train_stride, test_stride: the windows' stride in the train and val scenes and in
+        the held-out scene.
+      max_train, max_val: train and val windows kept per benchmark (a seeded subset when
+        there are more).
+      epochs, patience: the LSTMs' training epochs and early-stopping patience (on the
+        val scenes' windows).
+      reps: seeded random halves of the held-out scene (the exchangeable setting), the
+        half ``rep`` drawn with seed ``seed + rep``.
+      delta: failure probability over the τ = 1..pred regions at t = 0 (δ̄ = δ/pred).
+      seed: the subsets', the training's and the first half's seed.
+    """
+
+    data: str = ""
+    benchmarks: tuple[str, ...] = ETHUCY_BENCHMARKS
+    predictors: tuple[PredictorName, ...] = ("cv", "lstm", "social_lstm")
+    obs: int = 8
+    pred: int = 12
+    agents: int = 3
+    train_stride: int = 2
+    test_stride: int = 1
+    max_train: int = 3000
+    max_val: int = 600
+    epochs: int = 4
+    patience: int = 3
+    reps: int = 20
+    delta: float = 0.05
+    seed: int = 0
+
+    def __post_init__(self):
+        n = "EthucyConfig."
+        if not isinstance(self.data, str):
+            raise ValueError(f"{n}data must be a folder name (a string); got {self.data!r}.")
+        if not self.benchmarks:
+            raise ValueError(f"{n}benchmarks is empty; name some of {ETHUCY_BENCHMARKS}.")
+        for b in self.benchmarks:
+            check_choice(n + "benchmarks[...]", b, ETHUCY_BENCHMARKS)
+        if len(set(self.benchmarks)) != len(self.benchmarks):
+            raise ValueError(f"{n}benchmarks names one twice; got {tuple(self.benchmarks)}.")
+        if not self.predictors:
+            raise ValueError(f"{n}predictors is empty; name some of ('cv', 'lstm', 'social_lstm').")
+        for p in self.predictors:
+            check_choice(n + "predictors[...]", p, ("cv", "lstm", "social_lstm"))
+        if len(set(self.predictors)) != len(self.predictors):
+            raise ValueError(f"{n}predictors names one twice; got {tuple(self.predictors)}.")
+        check_int(n + "obs (at least 2 samples for a velocity)", self.obs, 2)
+        check_int(n + "pred", self.pred, 1)
+        check_int(n + "agents", self.agents, 1)
+        check_int(n + "train_stride", self.train_stride, 1)
+        check_int(n + "test_stride", self.test_stride, 1)
+        check_int(n + "max_train", self.max_train, 2)
+        check_int(n + "max_val", self.max_val, 1)
+        check_int(n + "epochs", self.epochs, 1)
+        check_int(n + "patience", self.patience, 1)
+        check_int(n + "reps (at least 2 for a standard error)", self.reps, 2)
+        check_probability(n + "delta", self.delta)
+        check_seed(n + "seed", self.seed)
+
+    @classmethod
+    def quick(cls, data: str = "") -> EthucyConfig:
+        """One benchmark (zara1: its 2356 held-out windows give halves of 1178 ≥ 239,
+        finite regions), the LSTMs trained 1 epoch on 500 windows, 5 halves."""
+        return cls(data=data, benchmarks=("zara1",), max_train=500, max_val=200, epochs=1, reps=5)
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
