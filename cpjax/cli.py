@@ -353,7 +353,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     if args.scenario == "dense-crowds":
         return _reproduce_dense_crowds(args)
     if args.data or args.episodes is not None:
-        raise UsageError("--data and --episodes are for the crowds study.")
+        raise UsageError(
+            f"--data and --episodes are not options of {args.scenario}: --data is for the "
+            "crowds, regions and ethucy studies, --episodes for the crowds study."
+        )
     if args.scenario == "scenario2":
         if args.planner:
             raise UsageError("--planner is for scenario1 and the sweep (scenario 2 runs the SQP).")

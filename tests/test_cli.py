@@ -232,3 +232,11 @@ def test_reproduce_runs_the_studies_on_scenario_1_and_refuses_their_wrong_option
         assert f"not an option of the {name} study" in capsys.readouterr().err
         assert main(["reproduce", name, "--episodes", "3", "--out", out]) == 2
         assert "--test-episodes" in capsys.readouterr().err
+
+
+def test_reproduce_refuses_the_crowds_options_for_another_study(tmp_path, capsys):
+    out = str(tmp_path / "out")
+    assert main(["reproduce", "scenario1", "--data", "x", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert "not options of scenario1" in err and "crowds, regions and ethucy" in err
+    assert not (tmp_path / "out").exists()
