@@ -396,3 +396,49 @@ def test_the_annotation_check_finds_what_is_missing():
     assert _public_module(PKG / "episodes" / "runner.py")
     assert _public_module(PKG / "episodes" / "__init__.py")
     assert not _public_module(PKG / "_version.py")
+
+
+#: the studies whose modules no other study may import (issue #29: a study does not reach
+#: sideways into another; what two share lives in studies.base, cache, config, cells,
+#: scenes, or the case studies' own bases, scenario1 and scenario2)
+LEAF_STUDIES = {
+    "adaptive", "coverage", "crowds", "dense_crowds", "ethucy", "evaluate", "planners",
+    "regions", "scenario2_planners", "shift", "sweep",
+}  # fmt: skip
+#: the one allowed reach: replay re-runs a sweep's cells
+SIDEWAYS_ALLOWED = {("replay", "sweep")}
+
+
+def _sideways(name: str, imports) -> list[str]:
+    """The leaf studies a study module ``name`` imports (itself and allowed pairs aside)."""
+    out = []
+    for module, names, line in imports:
+        if module == "cpjax.studies":
+            targets = [n for n in names if n in LEAF_STUDIES]
+        elif module.startswith("cpjax.studies."):
+            targets = [module.split(".")[2]]
+        else:
+            continue
+        for t in targets:
+            if t in LEAF_STUDIES and t != name and (name, t) not in SIDEWAYS_ALLOWED:
+                out.append(f"{t} (line {line})")
+    return out
+
+
+def test_no_study_reaches_into_another():
+    bad = {}
+    for path in sorted((PKG / "studies").glob("*.py")):
+        if path.stem == "__init__":
+            continue
+        found = _sideways(path.stem, _imports(path))
+        if found:
+            bad[path.stem] = found
+    assert not bad, f"studies importing other studies (share through studies.scenes etc.): {bad}"
+
+
+def test_the_sideways_check_finds_a_reach_and_passes_a_shared_module(tmp_path):
+    src = tmp_path / "adaptive.py"
+    src.write_text("from cpjax.studies.shift import level_data\nfrom cpjax.studies import scenes\n")
+    assert _sideways("adaptive", _imports(src)) == ["shift (line 1)"]
+    src.write_text("from cpjax.studies.scenes import level_data\n")
+    assert _sideways("adaptive", _imports(src)) == []

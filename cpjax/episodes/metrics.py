@@ -16,6 +16,7 @@ from cpjax.conformal.coverage import CoverageReport, coverage_from_scores
 from cpjax.conformal.table import RegionTable, planned_cells, regions_used  # noqa: F401
 from cpjax.episodes.result import SLACK_TOL, BatchResult
 from cpjax.episodes.safety import RateCheck, SafetyVerdict, Verdict, safety_verdict
+from cpjax.stats import sign_test
 from cpjax.types import Mode
 
 COST_HEADLINE = "all"  # the cost the tables lead with: J over every episode
@@ -694,3 +695,34 @@ __all__ = [
     "verdict_of",
     "violations_by_slack",
 ]
+
+
+def paired_tests(ref: Any, other: Any) -> dict[str, Any]:  # two BatchResults
+    """Sign tests of ``other`` against ``ref`` (two BatchResults of the same episodes)."""
+    if ref.B != other.B:
+        raise ValueError(f"paired results must hold the same episodes; got {ref.B}, {other.B}.")
+    va, vb = other.violated, ref.violated
+    ga, gb = other.goal_reached, ref.goal_reached
+    cheaper = int((other.cost < ref.cost).sum())
+    dearer = int((other.cost > ref.cost).sum())
+    return {
+        "violations": {
+            "only_planner": int((va & ~vb).sum()),
+            "only_reference": int((~va & vb).sum()),
+            "p_value": sign_test(int((va & ~vb).sum()), int((~va & vb).sum())),
+        },
+        "cost": {
+            "cheaper": cheaper,
+            "dearer": dearer,
+            "p_value": sign_test(cheaper, dearer),
+            # None where the reference's mean cost is 0 (it never moved)
+            "mean_ratio": float(np.mean(other.cost) / np.mean(ref.cost))
+            if np.mean(ref.cost) > 0
+            else None,
+        },
+        "goal": {
+            "only_planner": int((ga & ~gb).sum()),
+            "only_reference": int((~ga & gb).sum()),
+            "p_value": sign_test(int((ga & ~gb).sum()), int((~ga & gb).sum())),
+        },
+    }

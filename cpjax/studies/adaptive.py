@@ -15,7 +15,7 @@ the studies' planner). The rows are region policies of the closed loop
   Bonferroni table's mean planned radius.
 
 The columns are test conditions, each with fresh scenes from the scenario-1 simulator
-(the shift study's levels, :func:`cpjax.studies.shift.level_data`): exchangeable,
+(the shift study's levels, :func:`cpjax.studies.scenes.level_data`): exchangeable,
 pedestrian speed ×1.25 and ×1.5, and reactive (the exchangeable scenes, the pedestrians
 avoiding the robot, the predictor called each step: :mod:`cpjax.sim.reactive`). Each
 (condition, planner) cell is appended to ``cells.jsonl`` as it finishes and a rerun with
@@ -147,7 +147,7 @@ class AdaptiveStudy(Scenario1TableBase[AdaptiveConfig, AdaptiveCells]):
         from cpjax.io import append_jsonl, read_jsonl
         from cpjax.report.record import record_cell
         from cpjax.sim.reactive import ReactiveConfig
-        from cpjax.studies.shift import level_data
+        from cpjax.studies.scenes import level_data
 
         cfg, b, table = self.config, self.config.base, prep.calibration.table
         jsonl = ctx.out / "cells.jsonl"

@@ -103,7 +103,7 @@ def paired_runs(ref: dict[str, list], other: dict[str, list]) -> dict[str, Any]:
     """Exact two-sided sign tests of ``other`` against ``ref`` on the same runs (their
     per-run vectors ``violated``, ``collided``, ``reached``): the runs only one of the
     two violated / collided in / reached the goal in (McNemar's test)."""
-    from cpjax.studies.planners import sign_test
+    from cpjax.stats import sign_test
 
     out = {}
     for key in ("violated", "collided", "reached"):

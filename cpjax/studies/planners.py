@@ -16,53 +16,12 @@ from __future__ import annotations
 import dataclasses
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from cpjax.studies.base import Context, Report
 from cpjax.studies.config import PlannerConfig, PlannersConfig, Scenario1Config
 from cpjax.studies.scenario1 import Scenario1Prepared, Scenario1TableBase, run_controller
 
 if TYPE_CHECKING:  # the episodes are imported inside the hooks (a cheap import)
     from cpjax.episodes.metrics import Metrics
-
-
-def sign_test(wins: int, losses: int) -> float:
-    """The exact two-sided sign test's p-value of ``wins`` against ``losses`` (ties out)."""
-    from scipy.stats import binomtest
-
-    n = wins + losses
-    return float(binomtest(wins, n, 0.5).pvalue) if n else 1.0
-
-
-def paired(ref: Any, other: Any) -> dict[str, Any]:  # two BatchResults
-    """Sign tests of ``other`` against ``ref`` (two BatchResults of the same episodes)."""
-    if ref.B != other.B:
-        raise ValueError(f"paired results must hold the same episodes; got {ref.B}, {other.B}.")
-    va, vb = other.violated, ref.violated
-    ga, gb = other.goal_reached, ref.goal_reached
-    cheaper = int((other.cost < ref.cost).sum())
-    dearer = int((other.cost > ref.cost).sum())
-    return {
-        "violations": {
-            "only_planner": int((va & ~vb).sum()),
-            "only_reference": int((~va & vb).sum()),
-            "p_value": sign_test(int((va & ~vb).sum()), int((~va & vb).sum())),
-        },
-        "cost": {
-            "cheaper": cheaper,
-            "dearer": dearer,
-            "p_value": sign_test(cheaper, dearer),
-            # None where the reference's mean cost is 0 (it never moved)
-            "mean_ratio": float(np.mean(other.cost) / np.mean(ref.cost))
-            if np.mean(ref.cost) > 0
-            else None,
-        },
-        "goal": {
-            "only_planner": int((ga & ~gb).sum()),
-            "only_reference": int((~ga & gb).sum()),
-            "p_value": sign_test(int((ga & ~gb).sum()), int((~ga & gb).sum())),
-        },
-    }
 
 
 @dataclasses.dataclass(frozen=True)
@@ -86,7 +45,7 @@ class PlannersStudy(Scenario1TableBase[PlannersConfig, PlannerRuns]):
 
     def episodes(self, prep: Scenario1Prepared, ctx: Context) -> PlannerRuns:
         from cpjax.episodes import Predictions
-        from cpjax.episodes.metrics import summarize
+        from cpjax.episodes.metrics import paired_tests, summarize
         from cpjax.report.record import record_cell
 
         cfg, table, test = self.scenario, prep.calibration.table, prep.data.test
@@ -112,7 +71,7 @@ class PlannersStudy(Scenario1TableBase[PlannersConfig, PlannerRuns]):
                 record_cell(ctx.out, {"planner": name, "mode": mode}, r, table, None)
                 ref = f"{self.config.planners[0]}/{mode}"
                 if key != ref:
-                    paired_rows[key] = paired(results[ref], r)
+                    paired_rows[key] = paired_tests(results[ref], r)
                 ctx.log("%s: %s", key, m.verdict_line)
         return PlannerRuns(metrics, paired_rows)
 

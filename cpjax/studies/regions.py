@@ -43,6 +43,7 @@ from cpjax.predictors.config import TrainConfig
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, TrainedStudy
 from cpjax.studies.cache import PredictorSpec
 from cpjax.studies.config import RegionsConfig
+from cpjax.studies.scenes import shifted_sim
 
 __all__ = ["ETHUCY", "JOINT", "RegionsConfig", "RegionsResults", "RegionsStudy", "ethucy_shift"]
 
@@ -245,12 +246,8 @@ class RegionsStudy(TrainedStudy[RegionsConfig, Calibration, RegionsResults]):
 
         cfg, cal = self.config, prep.calibration
         T, delta, bonf = cfg.T, cfg.delta, cal.table
-        base = CircleCrossingConfig(T=T)
-        sim = dataclasses.replace(
-            base,
-            pref_speed=base.pref_speed * cfg.shift_speed,
-            orca=dataclasses.replace(base.orca, max_speed=base.orca.max_speed * cfg.shift_speed),
-        )
+        base = CircleCrossingConfig(T=T)  # the unshifted speeds, for the description
+        sim = shifted_sim(T, cfg.shift_speed)  # the shift study's kind of level (studies.scenes)
         shifted, _ = ctx.cache.orca(cfg.shift_episodes, cfg.shift_seed, sim, ctx.progress)
         raw = calibration_scores(prep.predictor, shifted, T, T)[0]
         R_shift = np.asarray(raw, np.float64)[:, 0, :]  # τ-step scores at t = 0: [M, T]

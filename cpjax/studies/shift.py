@@ -28,21 +28,23 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.data.trajectories import Trajectories
 from cpjax.results.schema import PLANNER_CELL, controller_label, upgrade
 from cpjax.studies.base import Context, Report
-from cpjax.studies.cache import StudyCache, cache_key
+from cpjax.studies.cache import cache_key
 from cpjax.studies.config import LEVELS, PlannerConfig, Scenario1Config, ShiftConfig, ShiftLevel
-from cpjax.studies.planners import paired
 from cpjax.studies.scenario1 import (
     Scenario1Prepared,
     Scenario1TableBase,
     run_controller,
     scene_run_fields,
 )
+from cpjax.studies.scenes import level_data
 from cpjax.types import MODES, Mode
 
 __all__ = ["CONTROLLERS", "LEVELS", "ShiftConfig", "ShiftLevel", "ShiftStudy", "level_data"]
+
+# level_data lives in studies.scenes (shared with the adaptive study); re-exported here
+# for the shift study's users
 
 CONTROLLERS = (
     "open",
@@ -51,28 +53,6 @@ CONTROLLERS = (
     "closed_planner_eps0",
     "closed_no_regions",
 )
-
-
-def level_data(
-    cfg: ShiftConfig, level: ShiftLevel, cache: StudyCache, progress: bool = False
-) -> tuple[Trajectories, Any]:
-    """The test recordings of one level (cached by the simulator config and seed), and
-    the simulator config that made them."""
-    from cpjax.sim.circle_crossing import CircleCrossingConfig, generate_circle_crossing
-
-    base = CircleCrossingConfig(T=cfg.base.T)
-    sim = dataclasses.replace(
-        base,
-        pref_speed=base.pref_speed * level.speed,
-        num_agents=level.num_agents or base.num_agents,
-        orca=dataclasses.replace(base.orca, max_speed=base.orca.max_speed * level.speed),
-    )
-
-    def simulate():
-        return generate_circle_crossing(cfg.test_episodes, cfg.test_seed, sim, progress=progress)[0]
-
-    name = f"orca_shift_{cfg.test_episodes}_{cfg.test_seed}_{cache_key(sim.to_dict())}"
-    return cache.trajectories(name, simulate), sim
 
 
 def _cell_id(cfg: ShiftConfig, level: ShiftLevel, controller: str, run: dict) -> str:
@@ -218,11 +198,13 @@ class ShiftStudy(Scenario1TableBase[ShiftConfig, ShiftCells]):
                 computed += 1
                 ctx.log("%s / %s: %s", level.name, c, m.verdict_line)
         cells = [done[ids[lv.name, c]] for lv in cfg.levels for c in names]
+        from cpjax.episodes.metrics import paired_tests
+
         for row in cells:  # the extra planners paired against the base planner's loop
             if planner_of(row["controller"]) is not None:
                 ref = _outcomes(ctx.out, {"level": row["level"], "controller": "closed"})
                 mine = _outcomes(ctx.out, {"level": row["level"], "controller": row["controller"]})
-                row["paired_with_closed"] = paired(ref, mine)
+                row["paired_with_closed"] = paired_tests(ref, mine)
         return ShiftCells(cells, computed)
 
     def figures(self, prep: Scenario1Prepared, cells: ShiftCells, ctx: Context) -> None:
