@@ -197,6 +197,13 @@ def region_map(
     }
 
 
+def table_caption(table: Any) -> str:
+    """A region table's map caption: C_{t+κ|t} with its δ, δ̄, K and method (``table`` a
+    :class:`~cpjax.conformal.RegionTable`)."""
+    t = table
+    return f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})"
+
+
 def table_region_map(table: Mapping[str, Any], title: str) -> dict[str, Any]:
     """The heat map of a region table's dict (:meth:`RegionTable.to_dict`), C[t, κ]."""
     return region_map(title, table["C"])

@@ -212,8 +212,7 @@ class DenseCrowdsStudy(Study[DenseCrowdsConfig, DenseData, Predictor, DenseCalib
         regions = [
             schema.table_region_map(
                 t.to_dict(),
-                f"{n} pedestrians: C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, "
-                f"K = {t.K}, {t.method})",
+                f"{n} pedestrians: {schema.table_caption(t)}",
             )
             for n, t in tables.items()
         ]

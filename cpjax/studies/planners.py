@@ -98,7 +98,7 @@ class PlannersStudy(Scenario1TableBase[PlannersConfig, PlannerRuns]):
             regions=[
                 schema.table_region_map(
                     t.to_dict(),
-                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                    schema.table_caption(t),
                 )
             ],
             summary=[

@@ -296,7 +296,7 @@ class Scenario1Study(Scenario1TableBase[Scenario1Config, Scenario1Runs]):
             regions=[
                 schema.table_region_map(
                     t.to_dict(),
-                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                    schema.table_caption(t),
                 )
             ],
             summary=[f"predictor: {pinfo['name']}"],

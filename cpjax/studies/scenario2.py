@@ -29,6 +29,7 @@ from cpjax.studies.config import Scenario2Config
 from cpjax.types import Mode
 
 if TYPE_CHECKING:  # the episodes are imported inside the hooks (a cheap import)
+    from cpjax.data import Trajectories
     from cpjax.episodes.metrics import Metrics
 
 PAPER = {
@@ -132,7 +133,7 @@ class Scenario2Study(TrainedStudy[Scenario2Config, Calibration, Scenario2Run]):
         return Calibration(calibrate(predictor, data.cal, cfg.delta, cfg.T_cal, cfg.H))
 
     def episodes(self, prep: Prepared[Data, Predictor, Calibration], ctx: Context) -> Scenario2Run:
-        from cpjax.episodes import Predictions, run_episodes
+        from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
         from cpjax.episodes.slack_check import slack_split
 
@@ -142,22 +143,7 @@ class Scenario2Study(TrainedStudy[Scenario2Config, Calibration, Scenario2Run]):
             preds = Predictions.of(prep.predictor, test, cfg.mission_steps, cfg.H)
 
         def closed_loop(mpc):
-            return run_episodes(
-                mpc,
-                prep.predictor,
-                mission,
-                test,
-                np.array(cfg.x0),
-                np.array(cfg.goal),
-                mode="closed",
-                H=cfg.H,
-                workers=1,
-                processes=cfg.processes,
-                executor=ctx.executor,
-                predictions=preds,
-                solver=cfg.solver,
-                progress=ctx.progress,
-            )
+            return run_closed_loop(cfg, mpc, prep.predictor, mission, test, preds, ctx)
 
         with ctx.lap("closed_loop"):
             r = closed_loop(cfg.mpc)
@@ -230,7 +216,7 @@ class Scenario2Study(TrainedStudy[Scenario2Config, Calibration, Scenario2Run]):
             regions=[
                 schema.table_region_map(
                     t.to_dict(),
-                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                    schema.table_caption(t),
                 ),
                 schema.region_map(
                     "mission regions min_t C[t, κ] (used at every step)",
@@ -302,4 +288,36 @@ def _table_md(cfg, m, rows, wall) -> str:
             "by the reference Ipopt with hard regions.",
             "",
         ]
+    )
+
+
+def run_closed_loop(
+    cfg: Scenario2Config,
+    mpc: Any,
+    predictor: Predictor,
+    mission: RegionTable,
+    test: Trajectories,
+    preds: Any,
+    ctx: Context,
+) -> Any:
+    """Scenario 2's closed loop of planner ``mpc`` on the test episodes with the mission
+    table and the predictions made once (a BatchResult; the scenario-2 planners study runs
+    its two planners through this too)."""
+    from cpjax.episodes import run_episodes
+
+    return run_episodes(
+        mpc,
+        predictor,
+        mission,
+        test,
+        np.array(cfg.x0),
+        np.array(cfg.goal),
+        mode="closed",
+        H=cfg.H,
+        workers=1,
+        processes=cfg.processes,
+        executor=ctx.executor,
+        predictions=preds,
+        solver=cfg.solver,
+        progress=ctx.progress,
     )

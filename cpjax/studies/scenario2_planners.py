@@ -30,7 +30,7 @@ from cpjax.predictors.base import Predictor
 from cpjax.studies.base import Calibration, Context, Data, Prepared, Report, TrainedStudy
 from cpjax.studies.cache import PredictorSpec
 from cpjax.studies.config import Scenario2PlannersConfig
-from cpjax.studies.scenario2 import Scenario2Study, mission_table
+from cpjax.studies.scenario2 import Scenario2Study, mission_table, run_closed_loop
 
 __all__ = ["PLANNERS", "Scenario2PlannerRuns", "Scenario2PlannersStudy", "planner_pair"]
 
@@ -90,7 +90,7 @@ class Scenario2PlannersStudy(
         return self.scenario.calibrate(predictor, data)
 
     def episodes(self, prep: Prepared, ctx: Context) -> Scenario2PlannerRuns:
-        from cpjax.episodes import Predictions, run_episodes
+        from cpjax.episodes import Predictions
         from cpjax.episodes.metrics import summarize
 
         cfg, test = self.config.base, prep.data.test
@@ -103,22 +103,7 @@ class Scenario2PlannersStudy(
         for name, mpc in planner_pair(cfg.mpc).items():
             start = time.perf_counter()
             with ctx.lap(name):
-                r = run_episodes(
-                    mpc,
-                    prep.predictor,
-                    mission,
-                    test,
-                    np.array(cfg.x0),
-                    np.array(cfg.goal),
-                    mode="closed",
-                    H=cfg.H,
-                    workers=1,
-                    processes=cfg.processes,
-                    executor=ctx.executor,
-                    predictions=preds,
-                    solver=cfg.solver,
-                    progress=ctx.progress,
-                )
+                r = run_closed_loop(cfg, mpc, prep.predictor, mission, test, preds, ctx)
             m = summarize(r, mission)
             runs[name], metrics[name] = r, m
             rows[name] = {
@@ -173,7 +158,7 @@ class Scenario2PlannersStudy(
             regions=[
                 schema.table_region_map(
                     t.to_dict(),
-                    f"C_{{t+κ|t}} (δ = {t.delta:g}, δ̄ = {t.delta_bar:.4g}, K = {t.K}, {t.method})",
+                    schema.table_caption(t),
                 )
             ],
             summary=[
