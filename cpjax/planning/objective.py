@@ -105,10 +105,11 @@ def region_weights(cfg: MPCConfig, n_r: int) -> np.ndarray:
 
 def weighted_misses(cfg: MPCConfig, reg: np.ndarray, dead: float) -> np.ndarray:
     """The region misses reg f64[..., n_r, N] beyond the dead zone, each weighted by its
-    step's :func:`region_weights` (unsummed; with one price the weights are ones, and the
-    product is exact)."""
-    w = region_weights(cfg, reg.shape[-2])
-    return np.maximum(reg - dead, 0.0) * w[:, None]
+    step's :func:`region_weights` (unsummed; with one price they are returned as they are)."""
+    miss = np.maximum(reg - dead, 0.0)
+    if not cfg.slack or cfg.slack_decay == 1.0:
+        return miss  # one price: no weights to apply (the merit's hot path)
+    return miss * region_weights(cfg, reg.shape[-2])[:, None]
 
 
 def cost_constant(cfg: MPCConfig, goal: np.ndarray) -> float:
