@@ -225,3 +225,34 @@ def test_vectorised_seed_choice_equals_the_per_problem_minimum():
         np.testing.assert_array_equal(o.u_init, library[k].u)
         picks.add(k)
     assert len(picks) >= 2  # the choice depends on the problem: the test can tell them apart
+
+
+@pytest.mark.parametrize("solver", ["piqp", "condensed"])
+def test_seed_libraries_of_many_starts_are_solved_in_one_batch(solver):
+    """Episodes with their own starts and goals (the crowds' at-scale runs) get their
+    libraries from one batched solve: the same plans as each library solved alone
+    (to the solvers' tolerance), one library per distinct (start, goal), none solved
+    twice."""
+    cfg = FAST
+    rng = np.random.default_rng(3)
+    Y = rng.uniform(-1.0, 1.0, (T, 2, 2))
+    present = np.ones((T, 2), bool)
+    starts = [X0, X0 + np.array([0.0, 0.5, 0.0, 0.0]), X0 + np.array([0.3, -0.4, 0.1, 0.0])]
+    problems = [MPCProblem(x, Y, present, np.full(T, 0.3), GOAL) for x in starts]
+    problems.append(problems[1])  # a repeated start: the same library, solved once
+    seeds = SeedCache()
+    many = seeds.get_many(cfg, problems, solver)
+    per_library = len(many[0])
+    assert per_library >= 3
+    assert seeds.solves == 3 * (1 + 4)  # three distinct starts, five plans each
+    assert many[3] is many[1]
+    for p, lib in zip(problems[:3], many[:3], strict=True):
+        alone = SeedCache().get(cfg, p, solver)
+        assert len(alone) == len(lib)
+        for a, b in zip(alone, lib, strict=True):
+            # the batch differs from a lone solve in float rounding only (the QP solvers'
+            # tolerances, 1e-6 relative): accelerations of up to 8 m/s² agree to 1e-4
+            np.testing.assert_allclose(a.u, b.u, rtol=1e-4, atol=1e-4)
+            assert abs(a.cost - b.cost) <= 1e-5 * max(1.0, abs(a.cost))
+    assert seeds.get_many(cfg, problems, solver)[0] is many[0]  # kept: nothing solved again
+    assert seeds.solves == 15

@@ -237,25 +237,53 @@ class SeedCache:
         self._items: dict = {}
         self.solves = 0
 
-    def get(
-        self, cfg: MPCConfig, problem: MPCProblem, solver: str, osqp: Any = None
-    ) -> tuple[Solution, ...]:
-        """The usable library plans for ``problem``'s start, goal and shape, each solved
-        on a fresh ``make_backend(solver, osqp)`` (empty when none is usable)."""
+    def _key(self, cfg: MPCConfig, problem: MPCProblem, solver: str, osqp: Any) -> tuple:
         x0 = np.asarray(problem.x0, np.float64)
         goal = np.asarray(problem.goal, np.float64)
         shape = np.asarray(problem.Y).shape
-        key = (cfg, x0.tobytes(), goal.tobytes(), shape, problem.steps, solver, osqp)
-        if key not in self._items:
-            library = _library_problems(cfg, x0, goal, shape, problem.steps)
+        return (cfg, x0.tobytes(), goal.tobytes(), shape, problem.steps, solver, osqp)
+
+    def get(
+        self, cfg: MPCConfig, problem: MPCProblem, solver: str, osqp: Any = None
+    ) -> tuple[Solution, ...]:
+        """The usable library plans for ``problem``'s start, goal and shape (empty when
+        none is usable)."""
+        return self.get_many(cfg, [problem], solver, osqp)[0]
+
+    def get_many(
+        self, cfg: MPCConfig, problems: list[MPCProblem], solver: str, osqp: Any = None
+    ) -> list[tuple[Solution, ...]]:
+        """The libraries of ``problems`` (one per problem, in order). The libraries not
+        kept yet are solved together, in one lock-step :func:`solve_mpc_batch` (a batch
+        of episodes with their own starts and goals, the at-scale runs, pays one batched
+        solve, not one per episode); each library plan on its own backend, or on one
+        shared backend where the solver keeps no per-problem warm start (PIQP, the
+        condensed backend), as the episode runner does."""
+        keys = [self._key(cfg, p, solver, osqp) for p in problems]
+        missing: dict[tuple, list[MPCProblem]] = {}
+        for k, p in zip(keys, problems, strict=True):
+            if k not in self._items and k not in missing:
+                x0 = np.asarray(p.x0, np.float64)
+                goal = np.asarray(p.goal, np.float64)
+                missing[k] = _library_problems(cfg, x0, goal, np.asarray(p.Y).shape, p.steps)
+        if missing:
+            flat = [q for lib in missing.values() for q in lib]
             converged = dataclasses.replace(cfg, rti=False)  # library plans are converged
-            backends = [make_backend(solver, osqp) for _ in library]
-            sols = solve_mpc_batch(converged, library, backends)
-            self.solves += len(library)
-            self._items[key] = tuple(s for s in sols if s.status in USABLE and s.u is not None)
-            if len(self._items) > self.limit:
-                del self._items[next(iter(self._items))]
-        return self._items[key]
+            if solver in ("piqp", "condensed"):
+                backends = [make_backend(solver, osqp, max_workspaces=4)] * len(flat)
+            else:
+                backends = [make_backend(solver, osqp) for _ in flat]
+            sols = solve_mpc_batch(converged, flat, backends)
+            self.solves += len(flat)
+            at = 0
+            for k, lib in missing.items():
+                part = sols[at : at + len(lib)]
+                at += len(lib)
+                self._items[k] = tuple(s for s in part if s.status in USABLE and s.u is not None)
+        out = [self._items[k] for k in keys]
+        while len(self._items) > max(self.limit, len(set(keys))):
+            del self._items[next(iter(self._items))]
+        return out
 
     def clear(self) -> None:
         self._items.clear()
@@ -366,8 +394,9 @@ def seed_first_solves(
     """
     out = list(problems)
     groups: dict = {}
-    for i, p in enumerate(problems):
-        library = () if p.u_init is not None else seeds.get(cfg, p, solver, osqp)
+    cold = [i for i, p in enumerate(problems) if p.u_init is None]
+    libraries = seeds.get_many(cfg, [problems[i] for i in cold], solver, osqp) if cold else []
+    for i, library in zip(cold, libraries, strict=True):
         if library:
             groups.setdefault(id(library), (library, []))[1].append(i)
     for library, idx in groups.values():
