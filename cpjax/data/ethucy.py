@@ -13,12 +13,15 @@ Users pass the folder (or files) themselves; cpjax never assumes where the data 
   only, so nothing about the future decides who is in the recording. Agents entering or
   leaving are masked. Mission step 0 is the last observed sample (``t0 = obs − 1``).
 * :func:`load_benchmark` reads a leave-one-out benchmark from ``splits.json``.
+* :func:`scene_split` gives the train and val parts of every scene that is none of the
+  benchmarks it excludes (a predictor trained on them has seen none of their steps).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -261,3 +264,86 @@ def load_benchmark(
         )
     files = [root / f for f in files]
     return load_files(files, meta={"benchmark": benchmark, "split": split}, **kwargs)
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneSplit:
+    """The scenes a predictor may train on (:func:`scene_split`).
+
+    Attributes:
+      scenes: the scene files' stems trained on (e.g. ``crowds_zara02``), sorted.
+      train, val: their train and val parts (paths), in the order of ``scenes``.
+      excluded: benchmark → the stems of its scene files (its test split), none of which
+        is in ``scenes``.
+    """
+
+    scenes: tuple[str, ...]
+    train: tuple[Path, ...]
+    val: tuple[Path, ...]
+    excluded: dict[str, tuple[str, ...]]
+
+
+def _stem(name: str, suffix: str = "") -> str:
+    stem = Path(name).stem
+    return stem[: -len(suffix)] if suffix and stem.endswith(suffix) else stem
+
+
+def scene_split(root: str | Path, exclude: Sequence[str], scenes: Sequence[str] = ()) -> SceneSplit:
+    """The train and val parts of the ETH/UCY scenes that are none of the benchmarks
+    ``exclude`` (their scene files are the benchmarks' test splits in ``splits.json``).
+
+    A scene is a file stem of the folder's train parts (``train/<stem>_train.txt``, as
+    ``splits.json`` lists them, with its ``val/<stem>_val.txt``). ``scenes`` names the
+    ones to use (empty: every scene not excluded); naming an excluded scene is refused,
+    naming the benchmark it belongs to, so a model trained on the split has never seen
+    a step of an excluded benchmark.
+    """
+    root = Path(root)
+    spec = root / "splits.json"
+    if not spec.exists():
+        raise FileNotFoundError(f"{root} has no splits.json; pass the ETH/UCY folder.")
+    splits = _read_splits(spec)
+    excluded = {}
+    for b in exclude:
+        if b not in splits or not isinstance(splits[b].get("test"), list):
+            raise ValueError(
+                f"{spec} has no benchmark {b!r} with a test split, so its scenes cannot be "
+                f"left out of training; it has {sorted(splits)}."
+            )
+        excluded[b] = tuple(_stem(f) for f in splits[b]["test"])
+    parts: dict[str, dict[str, str]] = {"train": {}, "val": {}}
+    for bench in splits.values():
+        for part in parts:
+            for f in bench.get(part, []):
+                parts[part][_stem(f, f"_{part}")] = f
+    known = sorted(parts["train"])
+    out = {s for stems in excluded.values() for s in stems}
+    if scenes:
+        for s in scenes:
+            if s not in parts["train"]:
+                raise ValueError(
+                    f"{spec} lists no train part of scene {s!r}; the scenes are {known}."
+                )
+            owner = [b for b, stems in excluded.items() if s in stems]
+            if owner:
+                raise ValueError(
+                    f"scene {s!r} belongs to benchmark {owner[0]!r}, which is left out of "
+                    "training (calibration and test scenes are never training scenes); "
+                    f"train on some of {[k for k in known if k not in out]}."
+                )
+        chosen = sorted(dict.fromkeys(scenes))
+    else:
+        chosen = [s for s in known if s not in out]
+    if not chosen:
+        raise ValueError(
+            f"every scene of {spec} is excluded ({sorted(out)}): nothing is left to train on."
+        )
+    missing = [s for s in chosen if s not in parts["val"]]
+    if missing:
+        raise ValueError(f"{spec} lists no val part of scene(s) {missing}; add them.")
+    return SceneSplit(
+        tuple(chosen),
+        tuple(root / parts["train"][s] for s in chosen),
+        tuple(root / parts["val"][s] for s in chosen),
+        excluded,
+    )

@@ -268,3 +268,12 @@ def split_indices(n: int, sizes: Sequence[int] | Sequence[float], *, seed: int) 
         out.append(np.sort(perm[start : start + c]))
         start += c
     return out
+
+
+def subsample(traj: Trajectories, n: int, seed: int) -> Trajectories:
+    """``traj`` when it holds at most ``n`` recordings, else a seeded subset of ``n``
+    (:func:`split_indices`): the training and validation windows of the ETH/UCY and
+    crowds studies."""
+    if len(traj) <= n:
+        return traj
+    return traj.subset(split_indices(len(traj), [n], seed=seed)[0])

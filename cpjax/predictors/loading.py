@@ -37,12 +37,15 @@ def train_or_load(
     directory: str | Path | None,
     progress: bool = True,
     val: Trajectories | None = None,
+    architecture: dict[str, Any] | None = None,
 ) -> tuple[Predictor, dict[str, Any]]:
     """A study's predictor: constant velocity ("cv", nothing to train), or an LSTM /
     social LSTM read from the checkpoint in ``directory`` when one is there, else trained
     on ``train_set`` with ``config`` and saved there (with its training log and config).
     ``val``: the recordings early stopping watches (None: ``config.val_fraction`` of
-    ``train_set``, :func:`cpjax.predictors.train.train`).
+    ``train_set``, :func:`cpjax.predictors.train.train`). ``architecture``: keyword
+    arguments of the model's :class:`~cpjax.predictors.lstm.LSTMConfig` (None: its
+    defaults; a checkpoint read back keeps the architecture it was saved with).
 
     The caller names ``directory`` by everything that made the model (the studies key it
     by the training data's content too, so regenerated data retrain it). Returns
@@ -64,9 +67,11 @@ def train_or_load(
         log = pred.checkpoint_meta["extra"]["train_log"]
         return pred, {"name": model, "train_log": log, "cached_checkpoint": True}
     from cpjax.predictors.checkpoint import save
+    from cpjax.predictors.lstm import LSTMConfig
     from cpjax.predictors.train import train
 
-    pred, log = train(train_set, model, config=config, val=val, progress=progress)
+    arch = LSTMConfig(model=model, **(architecture or {}))
+    pred, log = train(train_set, model_config=arch, config=config, val=val, progress=progress)
     # no timings in the checkpoint: the same training gives the same bytes (the wall
     # time goes to the study's metrics.json through info, beside the log)
     log_dict = log.to_dict(timings=False)

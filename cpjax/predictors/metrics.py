@@ -8,9 +8,15 @@ returns it beside the predictions, and the episodes score their coverage with it
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+if TYPE_CHECKING:
+    from cpjax.data.trajectories import Trajectories
+    from cpjax.predictors.base import Predictor
 
 SCORES = ("max", "joint")
 
@@ -88,3 +94,14 @@ def ade_fde(err: np.ndarray, ok: np.ndarray | None = None) -> tuple[float, float
     if ok.shape != err.shape:
         raise ValueError(f"ok must have err's shape {err.shape}; got {ok.shape}.")
     return float(err[ok].mean()), float(err[:, -1][ok[:, -1]].mean())
+
+
+def focal_ade_fde(pred: Predictor, data: Trajectories, H: int) -> tuple[float, float]:
+    """ADE and FDE (m) of the focal pedestrian (agent 0, present in every window, as
+    :func:`cpjax.data.ethucy.windows` cuts them) over the ``H`` samples after each
+    window's t0, predicted from the window's past (``pred.predict`` at t0)."""
+    a = data.t0
+    # the windows' t0 is a Python int, static under jit (the protocol's stub says Array)
+    f = jax.jit(jax.vmap(lambda p, v: pred.predict(pred.params, p, v, a, H)))  # type: ignore[arg-type]
+    out = np.asarray(f(jnp.asarray(data.pos), jnp.asarray(data.valid)))[:, :, 0]
+    return ade_fde(displacement(out, data.pos[:, a + 1 : a + 1 + H, 0]))

@@ -42,12 +42,16 @@ class PredictorSpec:
       tag: the checkpoint folder's prefix (e.g. "scenario1_lstm").
       identity: what names the training data beyond their content (recordings, split,
         seed, ...); part of the cache key.
+      architecture: keyword arguments of the model's
+        :class:`~cpjax.predictors.lstm.LSTMConfig` (e.g. ``{"hidden": 16}``; empty: its
+        defaults); part of the cache key when not empty.
     """
 
     model: str
     train: TrainConfig
     tag: str
     identity: tuple = ()
+    architecture: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 class StudyCache:
@@ -108,7 +112,11 @@ class StudyCache:
         """The checkpoint folder of ``spec`` trained on ``train_set`` (early stopping on
         ``val``; None: on a part of ``train_set``, the key of the studies before it)."""
         parts = [*spec.identity, spec.train.to_dict(), data_digest(train_set)]
-        key = cache_key(parts if val is None else [*parts, data_digest(val)])
+        if val is not None:
+            parts.append(data_digest(val))
+        if spec.architecture:  # the default architecture keeps the keys from before it
+            parts.append({"architecture": spec.architecture})
+        key = cache_key(parts)
         return self.root / "models" / f"{spec.tag}_{key}"
 
     def predictor(
@@ -125,4 +133,6 @@ class StudyCache:
         A ``val`` set is part of the checkpoint's name (its content's digest), beside
         ``spec.identity`` and the training data's."""
         d = None if spec.model == "cv" else self.checkpoint_dir(spec, train_set, val)
-        return train_or_load(spec.model, train_set, spec.train, d, progress, val=val)
+        return train_or_load(
+            spec.model, train_set, spec.train, d, progress, val=val, architecture=spec.architecture
+        )

@@ -36,9 +36,10 @@ from cpjax.conformal import (
     min_calibration_size,
     table_from_scores,
 )
-from cpjax.data import Trajectories, split_indices
+from cpjax.data import Trajectories, split_indices, subsample
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.config import TrainConfig
+from cpjax.predictors.metrics import focal_ade_fde
 from cpjax.studies.base import Context, Prepared, Report, Study
 from cpjax.studies.cache import PredictorSpec
 from cpjax.studies.config import EthucyConfig
@@ -93,28 +94,6 @@ class EthucyResults:
 
     results: dict[str, dict[str, Any]]
     curves: dict[str, dict[str, tuple[np.ndarray, np.ndarray]]]
-
-
-def focal_ade_fde(pred: Predictor, data: Trajectories, H: int) -> tuple[float, float]:
-    """ADE and FDE (m) of the focal pedestrian (agent 0, present in every window) over
-    the ``H`` samples after each window's t0, predicted from its past alone."""
-    import jax
-    import jax.numpy as jnp
-
-    from cpjax.predictors import ade_fde, displacement
-
-    a = data.t0
-    # the windows' t0 is a Python int, static under jit (the protocol's stub says Array)
-    f = jax.jit(jax.vmap(lambda p, v: pred.predict(pred.params, p, v, a, H)))  # type: ignore[arg-type]
-    out = np.asarray(f(jnp.asarray(data.pos), jnp.asarray(data.valid)))[:, :, 0]
-    return ade_fde(displacement(out, data.pos[:, a + 1 :, 0]))
-
-
-def subsample(traj: Trajectories, n: int, seed: int) -> Trajectories:
-    """``traj`` when it holds at most ``n`` recordings, else a seeded subset of ``n``."""
-    if len(traj) <= n:
-        return traj
-    return traj.subset(split_indices(len(traj), [n], seed=seed)[0])
 
 
 @dataclasses.dataclass(frozen=True)
