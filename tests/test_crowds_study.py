@@ -418,10 +418,12 @@ def test_the_crowd_predictor_is_named_and_a_wrong_one_refused():
     from cpjax.predictors import ConstantVelocity
 
     assert isinstance(crowd_predictor("cv", None, None, None), ConstantVelocity)
-    with pytest.raises(ValueError, match=r"predictor must be one of \('trajectron\+\+', 'cv'\)"):
-        crowd_predictor("lstm", None, None, None)
+    with pytest.raises(ValueError, match=r"predictor must be one of \('trajectron\+\+', 'cv', 'ls"):
+        crowd_predictor("transformer", None, None, None)
+    with pytest.raises(ValueError, match="window_forecasts"):  # an LSTM needs its forecasts
+        crowd_predictor("lstm", None, _episodes(*_far()), None)
     with pytest.raises(ValueError, match="predictor"):
-        CrowdsConfig(predictor="lstm")
+        CrowdsConfig(predictor="transformer")
     # the default predictor leaves the cells' ids as they were before the option
     from cpjax.studies.crowds import cell_fields
 

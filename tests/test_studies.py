@@ -25,6 +25,7 @@ from cpjax.studies import (
     StudyCache,
     TrainedStudy,
 )
+from cpjax.studies.cache import cache_key
 
 VERDICTS = {v.value for v in Verdict}
 
@@ -286,6 +287,11 @@ def test_the_cache_trains_a_predictor_once_and_keys_it_by_its_data(tmp_path):
     assert cache.checkpoint_dir(spec, train_b) != cache.checkpoint_dir(spec, train_a)
     other = dataclasses.replace(spec, identity=("b",))
     assert cache.checkpoint_dir(other, train_a) != cache.checkpoint_dir(spec, train_a)
+    # another architecture too; the default one keeps the key it had before the field
+    small = dataclasses.replace(spec, architecture={"hidden": 8})
+    assert cache.checkpoint_dir(small, train_a) != cache.checkpoint_dir(spec, train_a)
+    key = cache_key(["a", spec.train.to_dict(), train_a.digest()])
+    assert cache.checkpoint_dir(spec, train_a).name == f"t_lstm_{key}"
     with pytest.raises(ValueError, match="cv, lstm or social_lstm"):
         cache.predictor(dataclasses.replace(spec, model="gru"), train_a)
 

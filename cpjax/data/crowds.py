@@ -359,12 +359,32 @@ class CrowdEpisodes:
         return int(self.frame[k]) + int(s) - self.agents.t0
 
 
+#: the observed steps of a run up to and including its mission step 0 (t0 = HISTORY − 1),
+#: as the cached forecasts' histories hold them
+HISTORY = 8
+
+
+def visible(tracks: SceneTracks, first_step: str = "hidden") -> np.ndarray:
+    """bool[S, P]: where the runs of :func:`crowd_episodes` show each pedestrian.
+
+    ``"hidden"`` (the peers' view) from its first forecast on (a pedestrian's first
+    observed step has none); ``"shown"``: wherever it is present."""
+    if first_step not in ("hidden", "shown"):
+        raise ValueError(f"first_step must be 'hidden' or 'shown'; got {first_step!r}.")
+    present = tracks.present
+    if first_step == "hidden":
+        has = tracks.row >= 0
+        first = np.where(has.any(axis=0), np.argmax(has, axis=0), tracks.num_steps)
+        present = present & (np.arange(tracks.num_steps)[:, None] >= first[None])
+    return present
+
+
 def crowd_episodes(
     tracks: SceneTracks,
     tasks: Sequence[CrowdTask],
     steps: int,
     horizon: int,
-    history: int = 8,
+    history: int = HISTORY,
     first_step: str = "hidden",
 ) -> CrowdEpisodes:
     """Replay the scene's pedestrians around one robot per task.
@@ -390,15 +410,9 @@ def crowd_episodes(
     t0 = check_int("history", history, 1) - 1
     if not tasks:
         raise ValueError("tasks is empty: pass at least one CrowdTask.")
-    if first_step not in ("hidden", "shown"):
-        raise ValueError(f"first_step must be 'hidden' or 'shown'; got {first_step!r}.")
     S = t0 + T + H
     last = tracks.num_steps - 1
-    present = tracks.present
-    if first_step == "hidden":  # from each pedestrian's first forecast on
-        has = tracks.row >= 0
-        first = np.where(has.any(axis=0), np.argmax(has, axis=0), tracks.num_steps)
-        present = present & (np.arange(tracks.num_steps)[:, None] >= first[None])
+    present = visible(tracks, first_step)
     cols, frames = [], []
     for task in tasks:
         f = int(task.frame)

@@ -12,7 +12,9 @@ chunks, fixed-width padding of a batch of runs, and the peers' metrics of a
   runner's plant is the model the SQP plans with (:mod:`cpjax.episodes.plant`).
 * :func:`pad_agents` — a batch of runs with ``N`` agent columns (extra ones never
   valid), so that chunks of one scene share their compiled shapes.
-* :func:`scene_scores` — the position scores R f32[K, T, H] of the cached forecasts on
+* :func:`crowd_predictor` — the predictor of a batch of runs: the cached forecasts or
+  an LSTM's forecasts of the scene aligned with them, or constant velocity.
+* :func:`scene_scores` — the position scores R f32[K, T, H] of a predictor on
   K runs, computed chunk by chunk (the aligned forecasts of 2000 runs do not fit in
   memory at once).
 * :func:`peer_metrics` — per run: the collision fraction before the goal, the goal
@@ -39,6 +41,7 @@ from cpjax.episodes.crowd_metrics import (
 from cpjax.episodes.result import BatchResult
 from cpjax.planning.config import MPCConfig
 from cpjax.predictors.base import Predictor
+from cpjax.predictors.external import SceneForecasts
 from cpjax.types import Mode
 from cpjax.validate import check_int, check_real
 
@@ -121,25 +124,43 @@ def width(n: int, multiple: int = 16) -> int:
     return int(math.ceil(max(n, 1) / multiple) * multiple)
 
 
-#: the predictors a crowd run can use: the cached Trajectron++ forecasts, or cpjax's
-#: constant velocity on the replayed tracks (no training, no forecasts file needed)
-CROWD_PREDICTORS = ("trajectron++", "cv")
+#: the predictors a crowd run can use: the cached Trajectron++ forecasts, cpjax's
+#: constant velocity on the replayed tracks (no training, no forecasts file needed), and
+#: a trained LSTM's forecasts of the scene (:mod:`cpjax.predictors.windowed`)
+CROWD_PREDICTORS = ("trajectron++", "cv", "lstm", "social_lstm")
 
 
 def crowd_predictor(
-    name: str, fc: Forecasts, episodes: CrowdEpisodes, tracks: SceneTracks
+    name: str,
+    fc: Forecasts | None,
+    episodes: CrowdEpisodes | None,
+    tracks: SceneTracks | None,
+    forecasts: SceneForecasts | None = None,
 ) -> Predictor:
     """The predictor ``name`` (:data:`CROWD_PREDICTORS`) for the runs ``episodes`` of a
-    scene: the cached forecasts aligned with them, or constant velocity."""
-    if name == "trajectron++":
-        from cpjax.predictors.external import ExternalForecasts
-
-        return ExternalForecasts.for_episodes(fc, episodes, tracks)
+    scene: the cached forecasts ``fc`` aligned with them, constant velocity, or (an
+    LSTM) its forecasts of the scene, ``forecasts``
+    (:func:`~cpjax.predictors.windowed.window_forecasts`), aligned with them."""
+    if name not in CROWD_PREDICTORS:
+        raise ValueError(f"predictor must be one of {CROWD_PREDICTORS}; got {name!r}.")
     if name == "cv":
         from cpjax.predictors import ConstantVelocity
 
         return ConstantVelocity()
-    raise ValueError(f"predictor must be one of {CROWD_PREDICTORS}; got {name!r}.")
+    from cpjax.predictors.external import ExternalForecasts
+
+    if episodes is None:
+        raise ValueError(f"the {name} forecasts are aligned with the runs: pass the episodes.")
+    if name == "trajectron++":
+        if fc is None:
+            raise ValueError("the trajectron++ predictor serves the cached forecasts: pass them.")
+        return ExternalForecasts.for_episodes(fc, episodes, tracks)
+    if forecasts is None:
+        raise ValueError(
+            f"the {name} predictor serves its forecasts of the scene: pass forecasts= "
+            "(cpjax.predictors.windowed.window_forecasts of the trained model)."
+        )
+    return ExternalForecasts.of_scene(forecasts, episodes)
 
 
 def scene_scores(
@@ -150,11 +171,12 @@ def scene_scores(
     H: int,
     chunk: int = 128,
     predictor: str = "trajectron++",
+    forecasts: SceneForecasts | None = None,
 ) -> np.ndarray:
     """f32[K, T, H]: the position scores R_{t+κ|t} (the largest error over the present
-    pedestrians) of ``predictor`` (the cached forecasts ``fc`` by default,
-    :func:`crowd_predictor`) on the runs ``tasks`` of ``tracks``, ``chunk`` runs at a
-    time."""
+    pedestrians) of ``predictor`` (the cached forecasts ``fc`` by default; an LSTM's
+    forecasts of the scene, ``forecasts``: :func:`crowd_predictor`) on the runs ``tasks``
+    of ``tracks``, ``chunk`` runs at a time."""
     from cpjax.conformal import calibration_scores
     from cpjax.data.crowds import crowd_episodes
 
@@ -163,7 +185,7 @@ def scene_scores(
     for i in range(0, len(tasks), chunk):
         ep = crowd_episodes(tracks, list(tasks[i : i + chunk]), T, H)
         ep = pad_agents(ep, width(ep.agents.num_agents))
-        pred = crowd_predictor(predictor, fc, ep, tracks)
+        pred = crowd_predictor(predictor, fc, ep, tracks, forecasts)
         R, defined = calibration_scores(pred, ep.agents, T, H)
         if not np.all(defined):
             raise ValueError("a calibration run's forecast cells reach past its recording.")

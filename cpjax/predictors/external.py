@@ -25,6 +25,7 @@ Rules of the alignment:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 from typing import Any
 
@@ -37,10 +38,90 @@ from cpjax.data.trajectories import Trajectories
 from cpjax.predictors.base import Predictor
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class SceneForecasts:
+    """One scene's forecasts on its time grid, whoever made them.
+
+    Attributes:
+      scene: the scene's name.
+      ped_ids: i64[P] the pedestrian of each column (the tracks' own, sorted).
+      pred: f32[S, P, H, 2] the forecast made at time index s of pedestrian p: its
+        positions at s + 1 .. s + H (0 where ``has`` is False).
+      has: bool[S, P] where a forecast was made.
+      anchor: f32[S, P, 2] the position each forecast was made from.
+      source: what made them (a file, a predictor), for result files.
+    """
+
+    scene: str
+    ped_ids: np.ndarray
+    pred: np.ndarray
+    has: np.ndarray
+    anchor: np.ndarray
+    source: str = ""
+
+    @property
+    def horizon(self) -> int:
+        return self.pred.shape[2]
+
+    @classmethod
+    def of_file(cls, fc: Forecasts, tracks: SceneTracks | None = None) -> SceneForecasts:
+        """The cached forecasts of ``fc`` on the grid of its tracks (:func:`scene_tracks`):
+        the row made at each (time, pedestrian), none at a pedestrian's first step."""
+        tracks = scene_tracks(fc) if tracks is None else tracks
+        S, P = tracks.row.shape
+        has = tracks.row >= 0
+        row, slot = tracks.row[has], tracks.slot[has]
+        pred = np.zeros((S, P, fc.horizon, 2), np.float32)
+        anchor = np.zeros((S, P, 2), np.float32)
+        pred[has] = fc.pred[row, slot]
+        anchor[has] = fc.history[row, slot, -1]
+        return cls(fc.scene, tracks.ped_ids, pred, has, anchor, fc.path)
+
+
+def align_scene(
+    forecasts: SceneForecasts, episodes: CrowdEpisodes
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scene's forecasts at every step and agent of ``episodes``.
+
+    Returns ``(pred f32[K, S, N, H, 2], has bool[K, S, N], anchor f32[K, S, N, 2])``:
+    pred[k, s, j, κ−1] = the forecast of position s + κ made at absolute step s of
+    run k for agent j (0 where ``has`` is False: padding, a step outside the scene or
+    one without a forecast), and anchor the position it was made from.
+    """
+    sf = forecasts
+    if sf.scene != episodes.scene:
+        raise ValueError(
+            f"the forecasts are of scene {sf.scene!r} but the episodes replay scene "
+            f"{episodes.scene!r}; load the forecasts of {episodes.scene!r}."
+        )
+    ag = episodes.agents
+    K, S, N, _ = ag.pos.shape
+    ids = np.asarray(episodes.ped_ids)
+    col = np.searchsorted(sf.ped_ids, ids)
+    known = (col < len(sf.ped_ids)) & (sf.ped_ids[np.minimum(col, len(sf.ped_ids) - 1)] == ids)
+    lost = (ids >= 0) & ~known
+    if lost.any():
+        k, j = np.argwhere(lost)[0]
+        raise ValueError(
+            f"pedestrian {ids[k, j]} of run {k} is not in the forecasts of scene "
+            f"{sf.scene!r}; build the episodes from this file's scene_tracks."
+        )
+    times = np.asarray(episodes.frame)[:, None] - ag.t0 + np.arange(S)  # [K, S]
+    inside = (times >= 0) & (times < sf.has.shape[0])
+    ok = inside[:, :, None] & (ids >= 0)[:, None, :]  # [K, S, N]
+    ti = np.where(ok, times[:, :, None], 0)
+    ci = np.where(ok, col[:, None, :], 0)
+    has = ok & sf.has[ti, ci]
+    pred = np.where(has[..., None, None], sf.pred[ti, ci], 0.0).astype(np.float32)
+    anchor = np.where(has[..., None], sf.anchor[ti, ci], 0.0).astype(np.float32)
+    return pred, has, anchor
+
+
 def align_forecasts(
     fc: Forecasts, episodes: CrowdEpisodes, tracks: SceneTracks | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The cached forecasts of every step and agent of ``episodes``.
+    """The cached forecasts of every step and agent of ``episodes``
+    (:func:`align_scene` of :meth:`SceneForecasts.of_file`).
 
     Returns ``(pred f32[K, S, N, H, 2], has bool[K, S, N], anchor f32[K, S, N, 2])``:
     pred[k, s, j, κ−1] = the file's forecast of position s + κ made at absolute step s of
@@ -52,35 +133,7 @@ def align_forecasts(
             f"the forecasts are of scene {fc.scene!r} but the episodes replay scene "
             f"{episodes.scene!r}; load the forecasts of {episodes.scene!r}."
         )
-    tracks = scene_tracks(fc) if tracks is None else tracks
-    col = {int(p): j for j, p in enumerate(tracks.ped_ids)}
-    ag = episodes.agents
-    K, S, N, _ = ag.pos.shape
-    H = fc.horizon
-    pred = np.zeros((K, S, N, H, 2), np.float32)
-    anchor = np.zeros((K, S, N, 2), np.float32)
-    has = np.zeros((K, S, N), bool)
-    for k in range(K):
-        times = episodes.frame[k] - ag.t0 + np.arange(S)
-        inside = (times >= 0) & (times < tracks.num_steps)
-        for j, pid in enumerate(episodes.ped_ids[k]):
-            if pid < 0:
-                continue
-            if int(pid) not in col:
-                raise ValueError(
-                    f"pedestrian {pid} of run {k} is not in the forecasts of scene "
-                    f"{fc.scene!r}; build the episodes from this file's scene_tracks."
-                )
-            c = col[int(pid)]
-            row = np.full(S, -1, np.int64)
-            slot = np.full(S, -1, np.int64)
-            row[inside] = tracks.row[times[inside], c]
-            slot[inside] = tracks.slot[times[inside], c]
-            ok = row >= 0
-            has[k, ok, j] = True
-            pred[k, ok, j] = fc.pred[row[ok], slot[ok]]
-            anchor[k, ok, j] = fc.history[row[ok], slot[ok], -1]
-    return pred, has, anchor
+    return align_scene(SceneForecasts.of_file(fc, tracks), episodes)
 
 
 def _serve(pred, has, anchor, pos, valid, t, horizon):
@@ -129,6 +182,12 @@ class ExternalForecasts(Predictor):
     ) -> ExternalForecasts:
         """The forecasts of ``fc`` aligned with ``episodes`` (:func:`align_forecasts`)."""
         return cls(*align_forecasts(fc, episodes, tracks), source=fc.path)
+
+    @classmethod
+    def of_scene(cls, forecasts: SceneForecasts, episodes: CrowdEpisodes) -> ExternalForecasts:
+        """A scene's forecasts (any maker's, :class:`SceneForecasts`) aligned with
+        ``episodes`` (:func:`align_scene`)."""
+        return cls(*align_scene(forecasts, episodes), source=forecasts.source)
 
     @property
     def horizon(self) -> int:
