@@ -344,6 +344,11 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     if args.scenario == "crowds":
         return _reproduce_crowds(args)
+    if args.ethucy is not None:
+        raise UsageError(
+            f"--ethucy is an option of the crowds study (its LSTMs' training scenes); "
+            f"{args.scenario} takes none (the ETH/UCY studies read their folder from --data)."
+        )
     if args.scenario in BASED_STUDIES:
         return _reproduce_based(args)
     if args.scenario in CALIBRATION_STUDIES:
@@ -518,11 +523,6 @@ def _reproduce_crowds(args: argparse.Namespace) -> int:
     for flag in ("planner", "test_episodes", "recordings"):
         if getattr(args, flag):
             raise UsageError(f"--{flag.replace('_', '-')} is not an option of the crowds study.")
-    if args.predictor not in (None, "cv"):
-        raise UsageError(
-            f"--predictor {args.predictor}: the crowds study runs the cached Trajectron++ "
-            "forecasts (the default) or --predictor cv (constant velocity)."
-        )
     if args.config:
         cfg = _config_file(CrowdsConfig, args)
     else:
@@ -532,8 +532,17 @@ def _reproduce_crowds(args: argparse.Namespace) -> int:
         "solver": args.solver,
         "episodes": args.episodes,
         "predictor": args.predictor,
+        "ethucy": args.ethucy,
     }
-    cfg = dataclasses.replace(cfg, **{k: v for k, v in over.items() if v is not None})
+    over = {k: v for k, v in over.items() if v is not None}
+    if over.get("predictor", cfg.predictor) in ("lstm", "social_lstm"):
+        if not over.get("ethucy", cfg.ethucy):
+            raise UsageError(
+                f"--predictor {over.get('predictor', cfg.predictor)} trains on the raw ETH/UCY "
+                "scenes that are none of the crowd scenes: pass --ethucy PATH (the ETH/UCY "
+                "folder with splits.json)."
+            )
+    cfg = dataclasses.replace(cfg, **over)
     if not cfg.forecasts:
         raise UsageError(
             "the crowds study reads the cached Trajectron++ forecasts: pass --data "
@@ -864,6 +873,13 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
         help="crowds: the folder of the cached Trajectron++ forecasts (eth.npz, hotel.npz, "
         "...); regions: the ETH/UCY folder (with splits.json), adds its shifted setting; "
         "ethucy: the ETH/UCY folder (required)",
+    )
+    rep.add_argument(
+        "--ethucy",
+        default=None,
+        help="crowds: the ETH/UCY folder (with splits.json) that --predictor lstm or "
+        "social_lstm trains on (required with them; only the scenes that are none of the "
+        "study's)",
     )
     rep.add_argument(
         "--episodes",

@@ -652,6 +652,65 @@ CROWD_POLICIES = ("bonferroni", "joint", "aci", "egocentric", "controller")
 CROWD_SCENES = ("eth", "hotel", "zara1")
 
 
+#: the crowds study's predictors: the cached forecasts, constant velocity, and the two
+#: LSTMs it trains on the ETH/UCY scenes that are none of its scenes
+CROWD_PREDICTORS = ("trajectron++", "cv", "lstm", "social_lstm")
+
+
+@dataclasses.dataclass(frozen=True)
+class CrowdLSTMConfig:
+    """How the crowds study trains its LSTM predictors (``predictor = "lstm"`` or
+    ``"social_lstm"``; ``[lstm]`` in a config file). The defaults are the ETH/UCY
+    study's (:class:`EthucyConfig`): its windows, sizes and training.
+
+    The model is trained on windows of the crowd runs' history (8 observed steps, the
+    forecasts' histories, :data:`cpjax.data.crowds.HISTORY`) plus the protocol's horizon,
+    at the protocol's step (the raw scenes resampled to ``protocol.dt`` if it is not
+    their 0.4 s), cut from the train parts of the ETH/UCY scenes that are none of the
+    study's scenes or calibration scenes (:func:`cpjax.data.ethucy.scene_split`:
+    calibration and test scenes are never training scenes), with early stopping on the
+    val parts of the same scenes. It predicts from the same 8-step window at every step
+    (:mod:`cpjax.predictors.windowed`).
+
+    Attributes:
+      scenes: the ETH/UCY scene files (stems, e.g. "crowds_zara02") to train on; empty:
+        every scene of the folder that is none of the study's scenes or calibration
+        scenes (crowds_zara02, crowds_zara03, students001, students003 and uni_examples
+        for the default scenes). Naming a study scene's file is refused.
+      agents: pedestrians per training window (the focal one and its nearest
+        neighbours, :func:`cpjax.data.ethucy.windows`).
+      stride: the windows' stride in the train and val parts.
+      max_train, max_val: train and val windows kept (a seeded subset when there are
+        more).
+      epochs, patience: training epochs and early-stopping patience (on the val windows).
+      hidden: the LSTM's hidden features (the paper's 128).
+      seed: the subsets' and the training's seed.
+    """
+
+    scenes: tuple[str, ...] = ()
+    agents: int = 3
+    stride: int = 2
+    max_train: int = 3000
+    max_val: int = 600
+    epochs: int = 4
+    patience: int = 3
+    hidden: int = 128
+    seed: int = 0
+
+    def __post_init__(self):
+        n = "CrowdsConfig.lstm."
+        if isinstance(self.scenes, list):
+            object.__setattr__(self, "scenes", tuple(self.scenes))
+        check_int(n + "agents", self.agents, 1)
+        check_int(n + "stride", self.stride, 1)
+        check_int(n + "max_train", self.max_train, 2)
+        check_int(n + "max_val", self.max_val, 1)
+        check_int(n + "epochs", self.epochs, 1)
+        check_int(n + "patience", self.patience, 1)
+        check_int(n + "hidden", self.hidden, 1)
+        check_seed(n + "seed", self.seed)
+
+
 @dataclasses.dataclass(frozen=True)
 class CrowdsConfig:
     """The robot among real crowds (:mod:`cpjax.studies.crowds`, issue #28).
@@ -660,9 +719,16 @@ class CrowdsConfig:
       forecasts: the folder of the cached Trajectron++ forecasts
         (``trajectronpp_forecasts/``, one ``SCENE.npz`` per scene). Required: cpjax never
         assumes where the data live (``--data`` on the command line).
-      predictor: "trajectron++" (the cached forecasts) or "cv" (cpjax's constant
+      predictor: "trajectron++" (the cached forecasts), "cv" (cpjax's constant
         velocity on the same replayed tracks: the tracks still come from the forecasts
-        files), for the calibration scores and the runs alike.
+        files), or "lstm" / "social_lstm" (cpjax's LSTMs, trained as ``lstm`` says on
+        the ETH/UCY scenes that are none of ``scenes`` and ``calibration_scenes``:
+        calibration and test scenes are never training scenes), for the calibration
+        scores and the runs alike.
+      ethucy: the ETH/UCY folder (with splits.json) the LSTMs train on; required when
+        ``predictor`` is one of them (``--ethucy`` on the command line; the study refuses
+        to start without it). cpjax never assumes where the data live.
+      lstm: how the LSTMs are trained (:class:`CrowdLSTMConfig`).
       scenes: the scenes run (the protocol's nine runs are three per scene).
       calibration_scenes: a scene's table is calibrated on the runs of these scenes
         other than itself (leave one scene out: no test step is ever a calibration step).
@@ -722,7 +788,9 @@ class CrowdsConfig:
     """
 
     forecasts: str = ""
-    predictor: Literal["trajectron++", "cv"] = "trajectron++"
+    predictor: Literal["trajectron++", "cv", "lstm", "social_lstm"] = "trajectron++"
+    ethucy: str = ""
+    lstm: CrowdLSTMConfig = CrowdLSTMConfig()
     scenes: tuple[str, ...] = CROWD_SCENES
     calibration_scenes: tuple[str, ...] = CROWD_SCENES
     protocol: CrowdProtocol = CrowdProtocol()
@@ -761,7 +829,7 @@ class CrowdsConfig:
                 object.__setattr__(self, name, tuple(getattr(self, name)))
         if not self.scenes:
             raise ValueError("scenes must name at least one scene.")
-        check_choice("predictor", self.predictor, ("trajectron++", "cv"))
+        check_choice("predictor", self.predictor, CROWD_PREDICTORS)
         check_choice("robot", self.robot, ("bicycle", "unicycle"))
         for name in ("scenes", "calibration_scenes", "scale_scenes"):
             for s in getattr(self, name):
@@ -813,6 +881,11 @@ class CrowdsConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return {**dataclasses.asdict(self), "mpc": self.mpc.to_dict()}
+
+    @property
+    def trains(self) -> bool:
+        """Whether the predictor is one of the LSTMs the study trains."""
+        return self.predictor in ("lstm", "social_lstm")
 
 
 @dataclasses.dataclass(frozen=True)

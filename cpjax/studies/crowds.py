@@ -20,6 +20,15 @@ Per scene of the config:
   times (:func:`~cpjax.data.crowds.random_tasks`), run ``chunk`` at a time so that the
   aligned forecasts fit in memory.
 
+The predictor is the cached Trajectron++ forecasts (the default), cpjax's constant
+velocity on the replayed tracks, or one of cpjax's LSTMs (``predictor = "lstm"`` or
+``"social_lstm"``): trained once through the study cache on the ETH/UCY scenes that are
+none of the study's scenes or calibration scenes (calibration and test scenes are never
+training scenes), on 8-step windows at the protocol's step, with early stopping on those
+scenes' val parts; its forecasts of every scene are made once from the same 8-step
+windows (:func:`~cpjax.predictors.windowed.window_forecasts`) and served to the
+calibration runs and the closed loop alike.
+
 Every run is cpjax's SQP (the ``condensed`` batch backend by default) on the bicycle
 with the protocol's speed limits, or on the peers' unicycle (``robot = "unicycle"``;
 :func:`~cpjax.episodes.crowd_runs.crowd_mpc`) under each region policy of the config:
@@ -61,6 +70,15 @@ class CrowdData:
 
     forecasts: dict[str, Any]
     tracks: dict[str, Any]
+
+
+@dataclasses.dataclass(frozen=True)
+class CrowdModel:
+    """A trained LSTM of the crowd runs: the model and its forecasts of every scene the
+    study reads (:class:`~cpjax.predictors.external.SceneForecasts`, by scene)."""
+
+    predictor: Any
+    forecasts: dict[str, Any]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -120,7 +138,7 @@ def paired_runs(ref: dict[str, list], other: dict[str, list]) -> dict[str, Any]:
 
 
 @dataclasses.dataclass(frozen=True)
-class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCells]):
+class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibration, CrowdCells]):
     """The peers' protocol runs and the at-scale runs (see the module docstring)."""
 
     config: CrowdsConfig = CrowdsConfig()
@@ -143,6 +161,12 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
                 "the crowds study needs the folder of the cached Trajectron++ forecasts: pass "
                 "--data PATH/trajectronpp_forecasts (or set forecasts in the config file)."
             )
+        if cfg.trains and not cfg.ethucy:
+            raise ValueError(
+                f"predictor {cfg.predictor!r} is trained on the raw ETH/UCY scenes that are "
+                "none of the crowd scenes: pass --ethucy PATH (the ETH/UCY folder with "
+                "splits.json) or set ethucy in the config file."
+            )
         folder = Path(cfg.forecasts)
         fcs, tracks = {}, {}
         for s in dict.fromkeys(cfg.scenes + cfg.calibration_scenes):
@@ -150,19 +174,110 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
             tracks[s] = scene_tracks(fcs[s])
         return CrowdData(fcs, tracks)
 
-    def predictor(self, data: CrowdData, ctx: Context) -> tuple[None, dict[str, Any]]:
-        """No predictor object: the forecasts are read from the cache (or, for "cv", made
-        from the replayed tracks in each cell); what the report records of them."""
-        if self.config.predictor == "cv":
+    def predictor(self, data: CrowdData, ctx: Context) -> tuple[CrowdModel | None, dict[str, Any]]:
+        """The LSTM (trained on the ETH/UCY scenes that are none of the study's, or read
+        from the cache) and its forecasts of every scene; no predictor object for the
+        cached forecasts or for "cv" (made from the replayed tracks in each cell). And
+        what the report records of it."""
+        cfg = self.config
+        if cfg.trains:
+            return self._train(data, ctx)
+        if cfg.predictor == "cv":
             return None, {"name": "constant velocity (on the replayed tracks)"}
         info = {
             "name": "trajectron++ (cached forecasts)",
-            "source": self.config.forecasts,
+            "source": cfg.forecasts,
             "files": {s: fc.path for s, fc in data.forecasts.items()},
         }
         return None, info
 
-    def calibrate(self, predictor: None, data: CrowdData) -> CrowdCalibration:
+    def training_windows(self, dt: float) -> tuple[Any, Any, Any]:
+        """(split, train, val): the ETH/UCY scenes the LSTM may train on
+        (:func:`~cpjax.data.ethucy.scene_split`: none of the study's scenes or
+        calibration scenes) and their train and val windows of the crowd runs' history +
+        the protocol's horizon at step ``dt``, as the ETH/UCY study cuts them."""
+        from cpjax.data import subsample
+        from cpjax.data.crowds import HISTORY
+        from cpjax.data.ethucy import load_files, scene_split
+
+        cfg, lc = self.config, self.config.lstm
+        split = scene_split(
+            cfg.ethucy, tuple(dict.fromkeys(cfg.scenes + cfg.calibration_scenes)), lc.scenes
+        )
+        tr, va = (
+            load_files(list(files), HISTORY, cfg.H, lc.agents, dt, lc.stride, {"split": part})
+            for part, files in (("train", split.train), ("val", split.val))
+        )
+        return split, subsample(tr, lc.max_train, lc.seed), subsample(va, lc.max_val, lc.seed)
+
+    def predictor_spec(self) -> Any:
+        """The LSTM's spec: the config's training, cached as ``crowds_<model>``, keyed by
+        the training scenes and windows' sizes besides the windows' content."""
+        from cpjax.data.crowds import HISTORY
+        from cpjax.predictors.config import TrainConfig
+        from cpjax.studies.cache import PredictorSpec
+
+        cfg, lc = self.config, self.config.lstm
+        return PredictorSpec(
+            model=cfg.predictor,
+            train=TrainConfig(epochs=lc.epochs, seed=lc.seed, patience=lc.patience),
+            tag=f"crowds_{cfg.predictor}",
+            identity=("crowds", HISTORY, cfg.H, lc.agents),
+            architecture={"hidden": lc.hidden},
+        )
+
+    def _train(self, data: CrowdData, ctx: Context) -> tuple[CrowdModel, dict[str, Any]]:
+        import time
+
+        from cpjax.data.crowds import HISTORY
+        from cpjax.predictors import ConstantVelocity
+        from cpjax.predictors.metrics import focal_ade_fde
+        from cpjax.predictors.windowed import window_forecasts
+
+        cfg = self.config
+        dts = {s: tr.dt for s, tr in data.tracks.items()}
+        if any(abs(dt - cfg.protocol.dt) > 1e-12 for dt in dts.values()):
+            raise ValueError(
+                f"the scenes' tracks are at {dts} s per step, the protocol at "
+                f"{cfg.protocol.dt} s: load the forecasts with the protocol's step."
+            )
+        split, train, val = self.training_windows(cfg.protocol.dt)
+        ctx.log(
+            "%s: %d train / %d val windows of %s", cfg.predictor, len(train), len(val),
+            ", ".join(split.scenes),
+        )  # fmt: skip
+        spec = self.predictor_spec()
+        pred, info = ctx.cache.predictor(spec, train, ctx.progress, val=val)
+        ckpt = ctx.cache.checkpoint_dir(spec, train, val)
+        start = time.perf_counter()
+        forecasts = {s: window_forecasts(pred, tr, HISTORY, cfg.H) for s, tr in data.tracks.items()}
+        ade, cv = (
+            dict(zip(("ade_m", "fde_m"), focal_ade_fde(p, val, cfg.H), strict=True))
+            for p in (pred, ConstantVelocity())
+        )
+        info = {
+            **info,
+            "name": f"{cfg.predictor} (trained on ETH/UCY scenes none of the study's)",
+            # what keys the cells: the checkpoint (its training config and the windows'
+            # digests) and the parameters it holds
+            "identity": {
+                "checkpoint": ckpt.name,
+                "params_sha256": _params_sha256(ckpt),
+            },
+            "training_scenes": list(split.scenes),
+            "excluded": {b: list(v) for b, v in split.excluded.items()},
+            "windows": {"train": len(train), "val": len(val), "obs": HISTORY, "pred": cfg.H},
+            "dt": train.dt,
+            "val_accuracy": {"model": ade, "constant_velocity": cv},
+            "forecast_wall_s": round(time.perf_counter() - start, 2),
+        }
+        ctx.log(
+            "%s: val ADE %.3f FDE %.3f (constant velocity %.3f / %.3f)", cfg.predictor,
+            ade["ade_m"], ade["fde_m"], cv["ade_m"], cv["fde_m"],
+        )  # fmt: skip
+        return CrowdModel(pred, forecasts), info
+
+    def calibrate(self, predictor: CrowdModel | None, data: CrowdData) -> CrowdCalibration:
         from cpjax.conformal import table_from_scores
         from cpjax.data.crowds import calibration_tasks
         from cpjax.episodes.crowd_runs import scene_scores
@@ -174,8 +289,9 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
             tr = data.tracks[s]
             tasks = calibration_tasks(tr, tr.num_steps, T, H, stride=cfg.cal_stride)
             scores[s] = scene_scores(
-                data.forecasts[s], tr, tasks, T, H, cfg.chunk, predictor=cfg.predictor
-            )
+                data.forecasts[s], tr, tasks, T, H, cfg.chunk, cfg.predictor,
+                None if predictor is None else predictor.forecasts[s],
+            )  # fmt: skip
         tables, cal, sources, joint = {}, {}, {}, {}
         for s in cfg.scenes:
             others = [c for c in cfg.calibration_scenes if c != s]
@@ -240,7 +356,13 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
         )
 
     def run_cell(
-        self, part: str, scene: str, data: CrowdData, cal: CrowdCalibration, ctx: Context
+        self,
+        part: str,
+        scene: str,
+        data: CrowdData,
+        cal: CrowdCalibration,
+        ctx: Context,
+        model: CrowdModel | None = None,
     ) -> dict[str, Any]:
         """Every policy of the config on the runs of (part, scene): per policy its
         BatchResult (chunks concatenated), its peers' metrics and its wall time."""
@@ -275,8 +397,9 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
             ep = crowd_episodes(tracks, tasks[i : i + cfg.chunk], cfg.T, cfg.H)
             ep = pad_agents(ep, width(ep.agents.num_agents))
             start = time.perf_counter()
+            forecasts = None if model is None else model.forecasts[scene]
             preds = Predictions.of(
-                crowd_predictor(cfg.predictor, fc, ep, tracks), ep.agents, cfg.T, cfg.H
+                crowd_predictor(cfg.predictor, fc, ep, tracks, forecasts), ep.agents, cfg.T, cfg.H
             )
             share = (time.perf_counter() - start) / len(cfg.policies)
             for name in cfg.policies:
@@ -331,7 +454,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
         record_cell(ctx.out, label, r, table, scene_obj, worst=2, gif=first, gif_dpi=48)
 
     def episodes(
-        self, prep: Prepared[CrowdData, None, CrowdCalibration], ctx: Context
+        self, prep: Prepared[CrowdData, CrowdModel | None, CrowdCalibration], ctx: Context
     ) -> CrowdCells:
         from cpjax.episodes.metrics import Metrics
         from cpjax.io import append_jsonl, read_jsonl
@@ -341,8 +464,9 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
         done = {row["id"]: row for row in read_jsonl(jsonl)}
         parts = ["protocol"] + (["scale"] if cfg.episodes > 0 else [])
         scenes = {"protocol": cfg.scenes, "scale": cfg.scale_scenes or cfg.scenes}
+        model = prep.predictor_info.get("identity") if cfg.trains else None
         ids = {
-            (part, s, name): cache_key([cell_fields(cfg, part), part, s, name])
+            (part, s, name): cache_key([cell_fields(cfg, part, model), part, s, name])
             for part in parts
             for s in scenes[part]
             for name in cfg.policies
@@ -353,7 +477,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
                 if all(ids[part, s, name] in done for name in cfg.policies):
                     continue
                 with ctx.lap(f"{part}: {s}"):
-                    runs = self.run_cell(part, s, data, cal, ctx)
+                    runs = self.run_cell(part, s, data, cal, ctx, prep.predictor)
                 for name, (r, pm, mpc, tasks, drawn) in runs.items():
                     table = cal.table_for(s, name)
                     row = cell_row(part, s, name, r, pm, table, tasks)
@@ -375,12 +499,18 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
         return CrowdCells(cells, computed)
 
     def figures(
-        self, prep: Prepared[CrowdData, None, CrowdCalibration], results: CrowdCells, ctx: Context
+        self,
+        prep: Prepared[CrowdData, CrowdModel | None, CrowdCalibration],
+        results: CrowdCells,
+        ctx: Context,
     ) -> None:
         pass  # the table is the result; each cell's runs are drawn by record()
 
     def report(
-        self, prep: Prepared[CrowdData, None, CrowdCalibration], results: CrowdCells, wall_s: float
+        self,
+        prep: Prepared[CrowdData, CrowdModel | None, CrowdCalibration],
+        results: CrowdCells,
+        wall_s: float,
     ) -> Report:
         cfg, cal = self.config, prep.calibration
         cells = results.cells
@@ -398,19 +528,34 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
         # the rows (as cells.jsonl keeps them) become the schema's cells with the one
         # conversion older files go through
         doc = upgrade(doc, "the crowds study's cells")
-        return Report(doc, {"table.md": markdown(cfg, cells, paired, cal, wall_s)})
+        text = markdown(cfg, cells, paired, cal, wall_s, prep.predictor_info)
+        return Report(doc, {"table.md": text})
 
 
 #: the config fields that only the at-scale runs read
 SCALE_FIELDS = ("episodes", "seed", "min_distance", "max_reach")
 
 
-def cell_fields(cfg: CrowdsConfig, part: str) -> dict[str, Any]:
+def cell_fields(
+    cfg: CrowdsConfig, part: str, model: dict[str, Any] | None = None
+) -> dict[str, Any]:
     """The config fields a cell of ``part`` depends on (its key in ``cells.jsonl``): the
     protocol runs do not change with the at-scale fields, so a rerun with another
-    number of at-scale runs keeps them."""
+    number of at-scale runs keeps them. An LSTM's cells are keyed by ``model``, its
+    checkpoint's identity (the checkpoint's name, which hashes its training config and
+    windows, and its parameters' SHA-256), not by the folder it was trained from, so a
+    retrained model gives new ids."""
     d = cfg.to_dict()
     d.pop("scale_scenes")  # which scenes run at scale does not change a scene's cells
+    d.pop("ethucy")  # a folder's name: the model's identity below holds its content
+    d.pop("lstm")  # the training settings: the same
+    if cfg.trains:
+        if model is None:
+            raise ValueError(
+                f"the cells of predictor {cfg.predictor!r} are keyed by its checkpoint: pass "
+                "its identity (the predictor info's 'identity')."
+            )
+        d["model"] = model
     if d["predictor"] == "trajectron++":
         del d["predictor"]  # the default: cells from before the option keep their ids
     if not d["screen_agents"]:
@@ -496,6 +641,14 @@ def cell_row(
     return row
 
 
+def _params_sha256(checkpoint: Any) -> str:
+    """The SHA-256 of the parameters a checkpoint folder holds, as its predictor.json
+    records it (:func:`cpjax.predictors.checkpoint.save`)."""
+    from cpjax.io import read_json
+
+    return str(read_json(checkpoint / "predictor.json")["params_sha256"])
+
+
 def _num(x) -> float | None:
     x = float(x)
     return None if not np.isfinite(x) else round(x, 4)
@@ -525,14 +678,16 @@ def markdown(
     paired: dict[str, Any],
     cal: CrowdCalibration,
     wall_s: float,
+    predictor_info: dict[str, Any] | None = None,
 ) -> str:
     """The study's table.md: the nine protocol runs, then the at-scale cells."""
     from cpjax.episodes.metrics import Metrics, fmt_rate
 
     p = cfg.protocol
     lines = [
-        "# A robot among real crowds (ETH/UCY, cached Trajectron++ forecasts)",
+        f"# A robot among real crowds (ETH/UCY, {PREDICTOR_WORDS[cfg.predictor]})",
         "",
+        *_training_lines(cfg, predictor_info or {}, cal),
         f"cpjax's SQP ({cfg.solver}) on the {_robot_words(cfg)}, Δ = {p.dt} s, "
         f"horizon {p.horizon}, ε = {p.collision_distance:.4f} m "
         f"(robot {p.robot_radius} m + pedestrian {p.ped_radius:.4f} m); missions of "
@@ -619,6 +774,41 @@ def markdown(
         )
     lines.append("")
     return "\n".join(lines)
+
+
+#: the predictor as table.md's title names it
+PREDICTOR_WORDS = {
+    "trajectron++": "cached Trajectron++ forecasts",
+    "cv": "constant velocity",
+    "lstm": "cpjax's LSTM",
+    "social_lstm": "cpjax's social LSTM",
+}
+
+
+def _training_lines(cfg: CrowdsConfig, info: dict[str, Any], cal: CrowdCalibration) -> list[str]:
+    """table.md's paragraph on a trained predictor: its training scenes, its accuracy on
+    their val windows against constant velocity, and the tables' radii per horizon."""
+    if not cfg.trains or "val_accuracy" not in info:
+        return []
+    acc, w = info["val_accuracy"], info["windows"]
+    m, cv = acc["model"], acc["constant_velocity"]
+    log = info.get("train_log", {})
+    radii = "; ".join(
+        f"{s}: " + ", ".join(f"{c:.2f}" for c in table_summary(t)["C_mean_by_horizon"])
+        for s, t in cal.tables.items()
+    )
+    return [
+        f"The {cfg.predictor} is trained on the ETH/UCY scenes "
+        f"{', '.join(info['training_scenes'])} (none of the study's scenes or calibration "
+        f"scenes: calibration and test scenes are never training scenes), "
+        f"{w['train']} train windows of {w['obs']} + {w['pred']} steps at {info['dt']} s, "
+        f"early stopping on {w['val']} windows of their val parts (best epoch "
+        f"{log.get('best_epoch', '?')}); it predicts from the same {w['obs']}-step window "
+        f"at every step. On those val windows: ADE {m['ade_m']:.3f} m, FDE "
+        f"{m['fde_m']:.3f} m (constant velocity {cv['ade_m']:.3f} / {cv['fde_m']:.3f} m). "
+        f"The tables' radii per horizon κ = 1..{cfg.H} (mean over t, m): {radii}.",
+        "",
+    ]
 
 
 def _robot_words(cfg: CrowdsConfig) -> str:
