@@ -25,7 +25,7 @@ RESULTS = ROOT / "results"
 OLD = ROOT / "tests" / "data" / "old_results"
 #: every committed study folder (the sweep's included)
 COMMITTED = ("scenario1", "scenario2", "shift", "adaptive", "planners", "crowds", "crowds_step",
-             "crowds_unicycle",
+             "crowds_unicycle", "crowds_lstm/lstm", "crowds_lstm/social_lstm",
              "sweeps")  # fmt: skip
 
 
