@@ -372,6 +372,14 @@ def test_the_study_runs_the_protocol_and_at_scale_and_resumes(tmp_path):
     again = CrowdsStudy(cfg).run(out, tmp_path / "cache", progress=False)
     assert again["cells_computed_this_run"] == 0
     assert write_report(out).exists()
+    # a run interrupted after its cells, before metrics.json: the resumed run reads the
+    # cells back, lists their records from cells.jsonl, and the report accepts them
+    (out / "metrics.json").unlink()
+    resumed = CrowdsStudy(cfg).run(out, tmp_path / "cache", progress=False)
+    assert resumed["cells_computed_this_run"] == 0
+    assert resumed["records"] == doc["records"]
+    assert all(r["record"]["digest"] in doc["records"].values() for r in rows)
+    assert write_report(out).exists()
 
 
 def test_the_studys_region_policies_are_the_named_ones_at_the_tables_level():

@@ -46,6 +46,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import zlib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -151,7 +152,6 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
     # -- data, predictor, calibration ---------------------------------------------------
 
     def data(self, ctx: Context) -> CrowdData:
-        from pathlib import Path
 
         from cpjax.data.crowds import load_forecasts, scene_tracks
 
@@ -433,8 +433,9 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         mpc: Any,
         drawn: Any,
         ctx: Context,
-    ) -> None:
-        """The cell's per-episode records for the report (:func:`record_cell`): the
+    ) -> Path:
+        """The cell's per-episode records for the report (:func:`record_cell`; returns
+        the record's path): the
         numbers of every run and, for the first policy where its runs were one chunk (the
         protocol's), the scene at the closest approach of its two worst runs and an
         animation of the worst (the drawings are kept to the reference policy: each
@@ -451,13 +452,14 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             tol = self.config.protocol.goal_tolerance
             scene_obj = Scene(ep.agents, preds, table, goal, tol, tuple(mpc.box), None)
         label = {"part": part, "scene": scene, "policy": name}
-        record_cell(ctx.out, label, r, table, scene_obj, worst=2, gif=first, gif_dpi=48)
+        return record_cell(ctx.out, label, r, table, scene_obj, worst=2, gif=first, gif_dpi=48)
 
     def episodes(
         self, prep: Prepared[CrowdData, CrowdModel | None, CrowdCalibration], ctx: Context
     ) -> CrowdCells:
         from cpjax.episodes.metrics import Metrics
         from cpjax.io import append_jsonl, read_jsonl
+        from cpjax.report.record import record_ref
 
         cfg, data, cal = self.config, prep.data, prep.calibration
         jsonl = ctx.out / "cells.jsonl"
@@ -484,9 +486,14 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
                     row["id"] = ids[part, s, name]
                     row["calibration"] = cal.sources[s]
                     row["mpc"] = {k: getattr(mpc, k) for k in ROBOT_FIELDS}
+                    # the record first, so that its row names it ({"file", "digest"}): a
+                    # run resumed after an interruption lists the records of the cells it
+                    # reads back (the report refuses a record its metrics do not list)
+                    row["record"] = record_ref(
+                        ctx.out, self.record(part, s, name, r, table, mpc, drawn, ctx)
+                    )
                     append_jsonl(jsonl, row)
                     done[row["id"]] = row
-                    self.record(part, s, name, r, table, mpc, drawn, ctx)
                     computed += 1
                     ctx.log(
                         "%s/%s/%s: %s",
@@ -521,7 +528,15 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             "tables": {s: table_summary(t) for s, t in cal.tables.items()},
             "table_dicts": {s: t.to_dict() for s, t in cal.tables.items()},
             "calibration": cal.sources,
-            "cells": [{k: v for k, v in c.items() if k != "per_run"} for c in cells],
+            "cells": [
+                {k: v for k, v in c.items() if k not in ("per_run", "record")} for c in cells
+            ],
+            # {slug: digest} of every cell's record, those read back from cells.jsonl too
+            "records": {
+                Path(c["record"]["file"]).stem: c["record"]["digest"]
+                for c in cells
+                if c.get("record")
+            },
             "paired": paired,
             "cells_computed_this_run": results.computed,
         }
