@@ -18,13 +18,10 @@ from cpjax.compile import Cache, ThreadPool, cached, caches, clear_all, jit_cach
 PKG = Path(__file__).resolve().parents[1] / "cpjax"
 
 # module-level dicts that are not caches of built values, or were made explicit before
-# #29 and are left as they are: the kept process pools of #18 (rebuilt when a worker
-# dies, ended by shutdown_local_pools() and at exit), Ipopt's solvers of #27
-# (planners.ipopt.SOLVERS), a worker process's record of its own setup (one entry, its
-# pid) and the record of the drawings a run wrote into a results folder (state, emptied
-# when read)
+# #29 and are left as they are: Ipopt's solvers of #27 (planners.ipopt.SOLVERS), a worker
+# process's record of its own setup (one entry, its pid) and the record of the drawings
+# a run wrote into a results folder (state, emptied when read)
 KEPT_DICTS = {
-    ("episodes/executors.py", "_LOCAL_POOLS"),
     ("episodes/planners/ipopt.py", "SOLVERS"),
     ("episodes/executors.py", "_CONFIGURED"),
     ("report/record.py", "_WRITTEN"),
@@ -180,6 +177,7 @@ def test_registry_lists_every_cache_once():
         "episodes.interactive.score_fn",
         "episodes.planners.sqp.converged",
         "episodes.plant.plants",
+        "episodes.executors.local_pools",
     } <= {c.name for c in kept}
 
 
@@ -331,3 +329,55 @@ def test_the_quantile_pool_is_explicit_and_restarts_after_clear_all():
 def test_a_cache_needs_a_bound(bad):
     with pytest.raises(ValueError, match=f"maxsize must be an int >= 1.*got {bad!r}"):
         Cache("test.bad", bad, register=False)
+
+
+class _Spy:
+    """Stands in for a LocalPool's methods: records how it was stopped."""
+
+    def __init__(self, pool, calls):
+        pool.shutdown = lambda **kw: calls.append((pool.n, "shutdown", kw))
+        pool.terminate = lambda: calls.append((pool.n, "terminate", {}))
+
+
+def test_kept_local_pools_are_bounded_and_an_evicted_pool_is_shut_down():
+    from cpjax.episodes.executors import LocalPool, LocalPools
+
+    pools = LocalPools("test.local_pools", maxsize=2, register=False)
+    calls = []  # no worker is spawned: a pool starts its processes on its first task
+    a = pools.get(1)
+    _Spy(a, calls)
+    assert isinstance(a, LocalPool) and a.n == 1 and pools.get(1) is a
+    _Spy(pools.get(2), calls)
+    assert calls == [] and _info(pools.cache) == (2, 1, 2, 0)
+    pools.get(2)
+    _Spy(pools.get(3), calls)  # the least recently used (n = 1) goes, shut down
+    assert calls == [(1, "shutdown", {"wait": True, "cancel_futures": True})]
+    assert 1 not in pools.cache and _info(pools.cache) == (2, 2, 3, 1)
+    calls.clear()
+    pools.shutdown(kill=True)  # the Ctrl-C path: terminated first, then shut down
+    assert sorted(calls) == [
+        (2, "shutdown", {"wait": True, "cancel_futures": True}),
+        (2, "terminate", {}),
+        (3, "shutdown", {"wait": True, "cancel_futures": True}),
+        (3, "terminate", {}),
+    ]
+    assert len(pools.cache) == 0
+    with pytest.raises(ValueError, match="n >= 1 workers; got 0"):
+        pools.get(0)
+
+
+def test_the_kept_local_pools_are_listed_and_cleared_by_clear_all(monkeypatch):
+    from cpjax.episodes import executors
+
+    monkeypatch.setattr(executors, "LOCAL_POOLS", executors.LocalPools("test.kept", 4))
+    calls = []
+    pool = executors.local_pool(2)
+    _Spy(pool, calls)
+    assert executors.local_pool(2) is pool
+    info = {i.name: i for i in caches()}["test.kept"]
+    assert (info.kind, info.size, info.maxsize) == ("pool", 1, 4)
+    clear_all()
+    assert calls == [(2, "shutdown", {"wait": True, "cancel_futures": True})]
+    assert executors.local_pool(2) is not pool  # a new pool for the next run
+    executors.shutdown_local_pools()
+    assert len(executors.LOCAL_POOLS.cache) == 0

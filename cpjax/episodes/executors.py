@@ -8,7 +8,9 @@ process that writes files). Three kinds are supported:
   this machine. When a worker dies (killed for memory, say) the pool is rebuilt and the
   lost tasks are resubmitted, up to ``retries`` times per task; it never stays broken.
   ``local_pool(n)`` keeps one per n so that later calls reuse the workers' compiled
-  code; :func:`shutdown_local_pools` ends them (also at exit).
+  code, in :data:`LOCAL_POOLS` (a named, bounded pool cache of :mod:`cpjax.compile`:
+  listed by ``caches()``, an evicted pool shut down); :func:`shutdown_local_pools`,
+  ``clear_all()`` and the exit end them.
 * Dask distributed (``pip install cpjax[dask]``), the engine for more than one machine:
   :func:`dask_executor` opens a ``LocalCluster`` of n workers or joins a running
   scheduler and yields ``Client.get_executor()``: a worker lost mid-task is replaced and
@@ -48,6 +50,8 @@ from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from typing import Any
+
+from cpjax.compile import Cache
 
 log = logging.getLogger(__name__)
 
@@ -455,26 +459,58 @@ class WorkerLost(RuntimeError):
     """A task's worker died more often than the executor retries."""
 
 
-_LOCAL_POOLS: dict[int, LocalPool] = {}
+class LocalPools:
+    """The kept :class:`LocalPool` objects, one per worker count n: a named, bounded
+    :class:`~cpjax.compile.Cache` of kind "pool" (``self.cache``), so
+    :func:`cpjax.compile.caches` lists them and :func:`cpjax.compile.clear_all` (or the
+    interpreter's exit) shuts them down.
+
+    A pool is made on first use of its n (:meth:`get`; its workers spawn on its first
+    task) and kept, so later runs reuse the workers' compiled code. Beyond ``maxsize``
+    worker counts the least recently used pool is evicted, and an evicted or cleared
+    pool is shut down (its running tasks finish, its queued ones are cancelled); whoever
+    still holds it starts new workers on its next task. :meth:`shutdown` with ``kill``
+    terminates the workers at once instead (the CLI's Ctrl-C path).
+    """
+
+    def __init__(self, name: str, maxsize: int, *, register: bool = True):
+        self.cache: Cache[LocalPool] = Cache(
+            name, maxsize, kind="pool", on_evict=_shutdown_pool, register=register
+        )
+
+    def get(self, n: int) -> LocalPool:
+        """The kept pool of n workers (made here if there is none)."""
+        if isinstance(n, bool) or int(n) != n or n < 1:
+            raise ValueError(f"a LocalPool needs n >= 1 workers; got {n}.")
+        return self.cache.get(int(n), lambda: LocalPool(int(n)))
+
+    def shutdown(self, kill: bool = False) -> None:
+        """End every kept pool (the next :meth:`get` makes new ones); ``kill``: terminate
+        their workers at once rather than wait for their running tasks."""
+        if kill:
+            for pool in self.cache.values():
+                pool.terminate()
+        self.cache.clear()  # shuts down each (a second shutdown of a terminated one is a no-op)
+
+
+def _shutdown_pool(pool: LocalPool) -> None:
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+#: the pools of ``processes=n`` (:func:`local_pool`): at most 4 worker counts kept
+LOCAL_POOLS = LocalPools("episodes.executors.local_pools", maxsize=4)
 
 
 def local_pool(n: int) -> LocalPool:
-    """The kept :class:`LocalPool` of n workers (created on first use)."""
-    if n not in _LOCAL_POOLS:
-        _LOCAL_POOLS[n] = LocalPool(n)
-    return _LOCAL_POOLS[n]
+    """The kept :class:`LocalPool` of n workers (created on first use; :data:`LOCAL_POOLS`)."""
+    return LOCAL_POOLS.get(n)
 
 
 def shutdown_local_pools(kill: bool = False) -> None:
     """End every kept local pool (their workers exit; the next call starts new ones).
     ``kill``: terminate the workers at once instead of waiting for their running tasks
     (what the CLI does on Ctrl-C)."""
-    while _LOCAL_POOLS:
-        _, pool = _LOCAL_POOLS.popitem()
-        if kill:
-            pool.terminate()
-        else:
-            pool.shutdown(wait=True, cancel_futures=True)
+    LOCAL_POOLS.shutdown(kill=kill)
 
 
 atexit.register(shutdown_local_pools)
