@@ -381,3 +381,38 @@ def test_the_kept_local_pools_are_listed_and_cleared_by_clear_all(monkeypatch):
     assert executors.local_pool(2) is not pool  # a new pool for the next run
     executors.shutdown_local_pools()
     assert len(executors.LOCAL_POOLS.cache) == 0
+
+
+def test_a_predictors_jitted_functions_are_a_registered_cache():
+    import pickle
+
+    from cpjax.predictors import ConstantVelocity
+
+    cv = ConstantVelocity()
+    assert cv.compiles == 0
+    f = cv.jitted(("double",), lambda: lambda params, x: 2 * x)
+    assert cv.jitted(("double",), lambda: pytest.fail("rebuilt")) is f
+    f((), jnp.ones(3))
+    f((), jnp.zeros(3))  # the same shape: no new program
+    name = cv.jit_cache.name
+    assert name.startswith("predictors.jitted.constant_velocity#")
+    info = {i.name: i for i in caches()}[name]
+    assert (info.kind, info.size, info.maxsize, info.hits, info.misses, info.traces) == (
+        "jit",
+        1,
+        ConstantVelocity.JIT_MAXSIZE,
+        1,
+        1,
+        1,
+    )
+    assert cv.compiles == 1
+    assert ConstantVelocity().jit_cache.name != name  # each predictor its own cache
+    copy = pickle.loads(pickle.dumps(cv))  # sent to a worker: without its functions
+    assert copy.compiles == 0 and copy.jit_cache.name != name
+    clear_all()
+    assert len(cv.jit_cache) == 0 and cv.compiles == 0
+    g = cv.jitted(("double",), lambda: lambda params, x: 2 * x)
+    assert g is not f and cv.jit_cache.info().misses == 2
+    del cv, f, g, copy
+    gc.collect()
+    assert name not in {i.name for i in caches()}  # gone with its predictor

@@ -25,13 +25,18 @@ jitted caller passes ``predictor.params`` as an argument and closes over the res
 from __future__ import annotations
 
 import abc
+import itertools
+import threading
 from collections.abc import Callable
 from typing import Any
 
 import jax
 import jax.numpy as jnp
 
-from cpjax.compile import CountedJit
+from cpjax.compile import Cache, CountedJit
+
+_JIT_CACHE_LOCK = threading.Lock()
+_JIT_CACHE_IDS = itertools.count()  # each predictor's cache gets a name of its own
 
 
 class Predictor(abc.ABC):
@@ -90,22 +95,49 @@ class Predictor(abc.ABC):
 
         return jax.vmap(one, in_axes=(-1, -1), out_axes=-1)(pos, valid)
 
+    #: the most jitted functions a predictor keeps (:meth:`jitted`), least recently used
+    #: dropped beyond it
+    JIT_MAXSIZE = 32
+
     def jitted(self, key: tuple, build: Callable[[], Callable]) -> CountedJit:
         """``jax.jit`` of the function ``build()`` makes, built once per predictor and
         static ``key`` (a :class:`~cpjax.compile.CountedJit`).
 
-        Callers pass ``self.params`` as an argument, so a retrained predictor reuses the
-        compiled code when the shapes agree.
+        They are kept on this predictor's own :class:`~cpjax.compile.Cache` (kind "jit",
+        at most :attr:`JIT_MAXSIZE`, named ``predictors.jitted.<name>#<n>``): listed by
+        :func:`cpjax.compile.caches` while the predictor lives, which counts their
+        traces, and emptied by :func:`cpjax.compile.clear_all`. Callers pass
+        ``self.params`` as an argument, so a retrained predictor reuses the compiled
+        code when the shapes agree.
         """
-        cache = self.__dict__.setdefault("_jit_cache", {})
-        if key not in cache:
-            cache[key] = CountedJit(build())
-        return cache[key]
+        cache = self.jit_cache
+        return cache.get(key, lambda: CountedJit(build(), cache.count_trace))
+
+    @property
+    def jit_cache(self) -> Cache[CountedJit]:
+        """This predictor's cache of jitted functions (made on first use)."""
+        cache = self.__dict__.get("_jit_cache")
+        if cache is None:
+            with _JIT_CACHE_LOCK:  # two threads asking at once make one
+                cache = self.__dict__.get("_jit_cache")
+                if cache is None:
+                    name = f"predictors.jitted.{self.name}#{next(_JIT_CACHE_IDS)}"
+                    cache = Cache(name, self.JIT_MAXSIZE, kind="jit")
+                    self.__dict__["_jit_cache"] = cache
+        return cache
 
     @property
     def compiles(self) -> int:
-        """XLA programs this predictor's jitted sweeps compiled (no-recompilation tests)."""
-        return sum(f.compiles for f in self.__dict__.get("_jit_cache", {}).values())
+        """XLA programs compiled by the jitted sweeps this predictor keeps (no-recompilation
+        tests; a function evicted or cleared from :attr:`jit_cache` no longer counts)."""
+        cache = self.__dict__.get("_jit_cache")
+        return 0 if cache is None else sum(f.compiles for f in cache.values())
+
+    def __getstate__(self) -> dict:
+        """Pickled without its jitted functions (a copy in another process builds its own)."""
+        state = dict(self.__dict__)
+        state.pop("_jit_cache", None)
+        return state
 
     def config(self) -> dict:
         """A JSON-serialisable description recorded in result files."""
