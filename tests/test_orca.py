@@ -193,3 +193,31 @@ def test_bad_config_raises():
         generate_circle_crossing(5, 0, CircleCrossingConfig(num_agents=0))
     with pytest.raises(ValueError, match="could not place"):
         generate_circle_crossing(5, 0, CircleCrossingConfig(num_agents=60, circle_radius=1.0))
+
+
+def test_a_second_generation_compiles_nothing():
+    """The first state of a batch was jitted anew on every call (``jax.jit`` of a fresh
+    lambda): one trace and one XLA compile per call. Now every piece is on the
+    ``slot_fns`` cache, compiled once per config and shape."""
+    from collections import Counter
+
+    from cpjax.sim.circle_crossing import _slot_fns
+
+    cfg = CircleCrossingConfig(num_agents=2)
+    a, _ = generate_circle_crossing(4, seed=0, cfg=cfg, batch_size=8)
+    events: Counter = Counter()
+
+    def listen(name, _secs, **_kw):
+        events[name] += 1
+
+    traces = _slot_fns.cache.traces
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        b, _ = generate_circle_crossing(4, seed=1, cfg=cfg, batch_size=8)
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert _slot_fns.cache.traces == traces  # none of its pieces traced again
+    # nor anything else: no JAX trace or XLA compile at all (the listener does hear them:
+    # the first call above compiled, and another config would)
+    assert not {k: v for k, v in events.items() if "/jax/core/compile/" in k}
+    assert not np.array_equal(a.pos, b.pos)

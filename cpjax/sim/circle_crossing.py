@@ -312,8 +312,12 @@ def _lanes(fn):
 
 @jit_cached("sim.circle_crossing.slot_fns", maxsize=16)
 def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
-    """Jitted pieces of continuous batching: advance every running slot by ``chunk``
-    samples; put fresh scenes into chosen slots (both in blocks of :data:`LANES`)."""
+    """Jitted pieces of continuous batching (all in blocks of :data:`LANES`): the first
+    state of a batch of scenes; advance every running slot by ``chunk`` samples; put
+    fresh scenes into chosen slots."""
+
+    def init(starts, goals):
+        return _lanes(lambda s, g: init_state(s, g, cfg))(starts, goals)
 
     def run_chunk(state):
         def one(st):
@@ -334,7 +338,7 @@ def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
 
         return jax.tree.map(pick, fresh, state)
 
-    return run_chunk, refill
+    return init, run_chunk, refill
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -391,7 +395,7 @@ def generate_circle_crossing(
     check_int("chunk", chunk, 1)
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    run_chunk, refill = _slot_fns(cfg, chunk)
+    init, run_chunk, refill = _slot_fns(cfg, chunk)  # compiled once per config and shape
     B, N = -(-batch_size // LANES) * LANES, cfg.num_agents  # whole blocks of LANES slots
 
     def draw(n):
@@ -401,9 +405,7 @@ def generate_circle_crossing(
         return s, g
 
     starts, goals = draw(B)
-    state = jax.jit(_lanes(lambda s, g: init_state(s, g, cfg)))(
-        jnp.asarray(starts), jnp.asarray(goals)
-    )
+    state = init(jnp.asarray(starts), jnp.asarray(goals))
     slot_scene = np.arange(B)  # the scene index in each slot; -1 = empty
     n_drawn, n_valid = B, 0
     done: dict[int, dict] = {}
