@@ -634,7 +634,7 @@ def _cmd_upgrade_results(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from cpjax.report.html import write_report
 
-    path = write_report(args.results_dir, args.out)
+    path = write_report(args.results_dir, args.out, embed=args.embed)
     print(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB)")
     if args.screenshot:
         from cpjax.report.browser import check_page
@@ -944,10 +944,20 @@ def add_replay_parser(sub: argparse._SubParsersAction) -> None:
 
 def add_report_parser(sub: argparse._SubParsersAction) -> None:
     """The ``report`` command's arguments."""
-    rp = sub.add_parser("report", help="one self-contained HTML page of a study's results")
+    rp = sub.add_parser(
+        "report",
+        help="one HTML page of a study's results (no script, no network; it links the "
+        "folder's images, --embed puts them inside)",
+    )
     rp.add_argument("results_dir", help="a results folder of reproduce, sweep or the shift study")
     rp.add_argument(
         "--out", default=None, help="the page to write (default RESULTS_DIR/report.html)"
+    )
+    rp.add_argument(
+        "--embed",
+        action="store_true",
+        help="embed every image in the page (one self-contained file to share, several MB) "
+        "instead of linking the results folder's files by relative paths",
     )
     rp.add_argument(
         "--screenshot", default=None, help="also a PNG of the page in headless Chromium"

@@ -5,6 +5,8 @@ refused by name."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -86,8 +88,10 @@ def test_the_report_page_of_a_study_without_cells(regions):
     _, out, _ = regions
     page = render(load(out))
     assert "No episode cells" in page and "Verdict per cell" not in page
-    assert page.count("data:image/png") >= 2  # the study's two figures
+    figs = re.findall(r'<img src="([^"]*\.png)"', page)  # linked from out/report.html
+    assert len(figs) >= 2 and all((out / f).is_file() for f in figs)  # the two figures
     assert page.count("<svg") >= 3  # the three region maps
+    assert render(load(out), embed=True).count('<img src="data:image/png') == len(figs)
 
 
 def test_regions_config_refuses_bad_values_by_name():

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -160,7 +161,10 @@ def test_the_report_reads_the_ethucy_folder(ethucy):
     page = render(load(out))
     assert "No episode cells" in page and "Verdict per cell" not in page
     assert "ETH/UCY study" in page  # the figure's caption names this study
-    assert page.count("data:image/png") >= 1 and page.count("<svg") >= 1
+    figs = re.findall(r'<img src="([^"]*\.png)"', page)  # linked from out/report.html
+    assert len(figs) >= 1 and all((out / f).is_file() for f in figs)
+    assert page.count("<svg") >= 1 and '<img src="data:' not in page
+    assert render(load(out), embed=True).count('<img src="data:image/png') == len(figs)
 
 
 def test_ethucy_config_refuses_bad_values_by_name():

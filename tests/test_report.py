@@ -1,7 +1,7 @@
 """The study report (cpjax.report): a tiny study's page in headless Chromium (no console
 or network errors, the expected table cells and images), its per-episode records, the
 figures' geometry (closest approach, the intersection's layout), and the committed
-reports' size and self-containment."""
+reports' size, their linked images and their freedom from scripts and the network."""
 
 from __future__ import annotations
 
@@ -102,16 +102,26 @@ def _check_page(path, **kw):
         pytest.skip(f"headless Chromium unavailable, the browser test is skipped: {e}")
 
 
+def _srcs(text: str) -> list[str]:
+    return re.findall(r'<img src="([^"]*)"', text)
+
+
 def test_tiny_report_loads_in_chromium_with_its_cells_and_images(tiny, tmp_path):
-    page = write_report(tiny["out"], tmp_path / "report.html")
+    out = tmp_path / "study"
+    shutil.copytree(tiny["out"], out)
+    page = write_report(out)  # the default: beside the images it links
     shot = tmp_path / "report.png"
     seen = _check_page(page, screenshot=shot, width=1200, height=900)
     assert seen.errors == [], seen.errors  # console errors, failed loads, network
-    assert seen.resources == []  # nothing fetched: every image is inline
-    assert seen.broken_images == []
+    assert seen.broken_images == []  # every linked image found and decoded
     # the study's two figures, and per cell 3 worst-episode snapshots and 1 GIF
     assert len(seen.images) == 2 + 2 * (record.WORST + 1)
-    assert sum(i["kind"].startswith("data:image/gif") for i in seen.images) == 3
+    urls = [i["url"] for i in seen.images]
+    assert all(u and u.startswith(out.resolve().as_uri() + "/") for u in urls)
+    assert sum(u.endswith(".gif") for u in urls) == 3
+    # nothing fetched from elsewhere (Chromium lists no file: loads here; a network
+    # request would be listed, and refused by the dead proxy)
+    assert all(r.startswith(out.resolve().as_uri() + "/") for r in seen.resources)
     assert seen.svgs == 7  # violations, coverage event, per horizon, cost, heat map, 2 timelines
     verdicts = next(t for t in seen.tables if t[0][:2] == ["cell", "verdict"])
     m = tiny["metrics"]
@@ -141,12 +151,33 @@ def test_page_check_reports_console_errors_and_network_requests(tmp_path):
     assert len(seen.broken_images) == 1
 
 
-def test_report_is_one_self_contained_file(tiny, tmp_path):
-    text = write_report(tiny["out"], tmp_path / "r.html").read_text()
-    assert "<script" not in text
+def test_report_links_the_folders_images_and_embed_puts_them_inside(tiny, tmp_path):
+    out = tmp_path / "study"
+    shutil.copytree(tiny["out"], out)
+    n_png, n_gif = 1 + 2 * record.WORST, 1 + 2  # the snapshots; the study's GIF and 2 cells'
+    text = write_report(out).read_text()
+    assert "<script" not in text and '<img src="data:' not in text
     assert not re.search(r'(src|href)="(https?:)?//', text)
-    assert text.count('<img src="data:image/png;base64,') == 1 + 2 * record.WORST
+    srcs = _srcs(text)
+    assert sorted(Path(s).suffix for s in srcs) == [".gif"] * n_gif + [".png"] * n_png
+    assert "fig3_snapshots.png" in srcs  # relative to the page, inside the folder
+    assert sum(s.startswith(f"{record.RECORDS_DIR}/") for s in srcs) == 2 * (record.WORST + 1)
+    for s in srcs:  # every link is a file of the folder
+        assert not Path(s).is_absolute() and (out / s).resolve().is_relative_to(out.resolve())
+        assert (out / s).stat().st_size > 0
     assert 'href="#cell-' in text  # the verdict table links to the cells' worst episodes
+    # a page written elsewhere links back into the folder, relative to where it is
+    away = write_report(out, tmp_path / "pages" / "r.html").read_text()
+    assert all((tmp_path / "pages" / s).is_file() for s in _srcs(away))
+    assert all(s.startswith("../study/") for s in _srcs(away))
+    # embed: one self-contained file, every image a data URI
+    page = write_report(out, tmp_path / "one.html", embed=True)
+    one = page.read_text()
+    assert "<script" not in one and not re.search(r'(src|href)="(https?:)?//', one)
+    assert one.count('<img src="data:image/png;base64,') == n_png
+    assert one.count('<img src="data:image/gif;base64,') == n_gif
+    assert len(_srcs(one)) == n_png + n_gif
+    assert page.stat().st_size > 2 * len(text)  # the images are inside
 
 
 def test_each_verdict_has_its_badge_and_colour_and_an_unknown_one_still_renders(tiny, tmp_path):
@@ -275,7 +306,9 @@ def test_cli_writes_the_report_and_reproduce_and_sweep_take_no_report(tiny, tmp_
 
     out = tmp_path / "page.html"
     assert main(["report", str(tiny["out"]), "--out", str(out)]) == 0
-    assert out.stat().st_size > 0
+    assert out.stat().st_size > 0 and '<img src="data:' not in out.read_text()
+    assert main(["report", str(tiny["out"]), "--out", str(out), "--embed"]) == 0
+    assert "data:image/gif;base64," in out.read_text()
     assert main(["report", str(tmp_path / "missing")]) == 2
     assert not (tmp_path / "missing").exists()
     p = build_parser()
@@ -284,16 +317,27 @@ def test_cli_writes_the_report_and_reproduce_and_sweep_take_no_report(tiny, tmp_
     assert p.parse_args(["sweep", "--no-report"]).report is False
 
 
-@pytest.mark.parametrize("name", ["scenario1", "sweeps", "shift"])
-def test_committed_reports_are_small_and_self_contained(name):
+COMMITTED = sorted(p.parent.name for p in RESULTS.glob("*/report.html"))
+
+
+def test_the_committed_reports_are_found():
+    assert {"scenario1", "sweeps", "shift", "scenario2", "crowds"} <= set(COMMITTED)
+
+
+@pytest.mark.parametrize("name", COMMITTED)
+def test_committed_reports_are_small_and_link_their_folders_images(name):
     page = RESULTS / name / "report.html"
-    if not page.exists():
-        pytest.skip(f"{page} not written yet")
-    assert page.stat().st_size < 5e6
+    # linked, not embedded: the inline SVG charts are most of it (the shift page was 4.1 MB
+    # with its 65 images inside, 1.2 MB without)
+    assert page.stat().st_size < 2e6
     text = page.read_text()
     assert "<script" not in text and not re.search(r'(src|href)="(https?:)?//', text)
+    assert '<img src="data:' not in text  # (an SVG heat map holds its raster inline)
+    for s in _srcs(text):  # each a file of the folder, committed beside the page
+        assert (page.parent / s).is_file(), s
+        assert (page.parent / s).resolve().is_relative_to(page.parent.resolve()), s
     doc = RESULTS / name / "metrics.json"
-    if doc.exists():
+    if doc.exists() and read_file(doc).cells:
         cells = read_file(doc).cells
         # in the verdict table itself (the legend below it names every verdict)
         table = re.search(r'<table id="verdict-table">.*?</table>', text, re.S).group(0)

@@ -42,6 +42,7 @@ FLAGS = (
 PAGE_SCRIPT = """
 const imgs = Array.from(document.images).map(i => ({
   kind: i.src.slice(0, 15), complete: i.complete, width: i.naturalWidth, height: i.naturalHeight,
+  url: i.src.startsWith('data:') ? null : i.src,
 }));
 const tables = Array.from(document.querySelectorAll('table')).map(
   t => Array.from(t.rows).map(r => Array.from(r.cells).map(c => c.innerText.trim())));
@@ -82,10 +83,12 @@ class PageCheck:
     Attributes:
       log: the browser's log entries (level, source, message); errors: those at level
         SEVERE (console errors, failed loads, refused network requests).
-      images: per <img>: kind (the start of its src), complete, natural width and height.
+      images: per <img>: kind (the start of its src), complete, natural width and height,
+        and url (its absolute URL; None for a data URI).
       svgs: how many <svg> elements. tables: every table's cells' texts, row by row.
       text: the page's visible text. resources: URLs the page fetched (a self-contained
-        page fetches none). height: the page's full height in CSS pixels.
+        page fetches none; a report page its linked images, file: URLs of its results
+        folder). height: the page's full height in CSS pixels.
       screenshot: the PNG written, or None.
     """
 

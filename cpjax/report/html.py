@@ -1,7 +1,12 @@
-"""One self-contained HTML page per study: :func:`write_report`.
+"""One HTML page per study: :func:`write_report`.
 
-The page needs no network and runs no script: charts are inline SVG (matplotlib), the
-study's figures and GIFs are embedded as base64 data URIs, the style sheet is inline.
+The page needs no network and runs no script: charts are inline SVG (matplotlib) and
+the style sheet is inline. The study's figures, snapshots and GIFs are files of its
+results folder, and the page links them by a relative path from where it is written
+(``src="episodes/closed_e12.png"``), so the page stays small and the folder (page and
+files together) is what one keeps or copies; an image outside the folder is embedded.
+``embed=True`` (``cpjax report --embed``) embeds every image as a base64 data URI
+instead: one self-contained file to send on its own (the committed pages were 14 MB so).
 It holds, from the results folder alone (:mod:`cpjax.report.study`):
 
 * the verdict of every cell, coloured, with violations, coverage event, premises, cost,
@@ -20,8 +25,11 @@ It holds, from the results folder alone (:mod:`cpjax.report.study`):
 from __future__ import annotations
 
 import base64
+import dataclasses
 import datetime
 import html
+import os
+import urllib.parse
 from pathlib import Path
 from typing import Any
 
@@ -103,8 +111,29 @@ def _data_uri(path: Path) -> str:
     return f"data:{mime};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def _img(path: Path, alt: str) -> str:
-    return f'<img src="{_data_uri(path)}" alt="{_e(alt)}" loading="eager">'
+@dataclasses.dataclass(frozen=True)
+class Images:
+    """How the page refers to an image file: a relative link from the page's folder
+    ``page_dir`` to a file inside the results folder ``root``, else (``embed``, or a
+    file outside ``root``) a data URI."""
+
+    root: Path
+    page_dir: Path
+    embed: bool = False
+
+    def src(self, path: Path) -> str:
+        """The ``src`` of the image file ``path``."""
+        path = Path(path)
+        if not self.embed and path.resolve().is_relative_to(self.root.resolve()):
+            try:
+                rel = os.path.relpath(path.absolute(), self.page_dir.absolute())
+            except ValueError:  # another drive (Windows): no relative path
+                return _data_uri(path)
+            return urllib.parse.quote(Path(rel).as_posix())
+        return _data_uri(path)
+
+    def img(self, path: Path, alt: str) -> str:
+        return f'<img src="{_e(self.src(path))}" alt="{_e(alt)}" loading="eager">'
 
 
 # ------------------------------------------------------------------------------- sections
@@ -227,7 +256,7 @@ def _records(c: Cell) -> dict[str, Any]:
     return c.records
 
 
-def _cell_episodes(c: Cell, dt: float | None) -> str:
+def _cell_episodes(c: Cell, dt: float | None, images: Images) -> str:
     rec = _records(c)
     eps = float(rec["eps"])
     figs = {f["episode"]: f for f in rec["figures"]}
@@ -251,13 +280,13 @@ def _cell_episodes(c: Cell, dt: float | None) -> str:
         )
         f = figs.get(e)
         if f:
-            png = _img(rec["folder"] / f["png"], f"episode {e} at its closest approach")
+            png = images.img(rec["folder"] / f["png"], f"episode {e} at its closest approach")
             tiles.append(
                 f'<div class="ep">{png}<div class="note">episode {e} at the start of the '
                 "interval of its closest approach</div></div>"
             )
             if f["gif"]:
-                gif = _img(rec["folder"] / f["gif"], f"episode {e}, every step")
+                gif = images.img(rec["folder"] / f["gif"], f"episode {e}, every step")
                 tiles.append(
                     f'<div class="ep">{gif}<div class="note">episode {e}, step by step</div></div>'
                 )
@@ -282,7 +311,7 @@ def _cell_episodes(c: Cell, dt: float | None) -> str:
     return head + table + chart + f'<div class="eps">{"".join(tiles)}</div>'
 
 
-def _worst_section(study: Study, dt: float | None) -> str:
+def _worst_section(study: Study, dt: float | None, images: Images) -> str:
     out = []
     recorded = [c for c in study.cells if c.records is not None]
     missing = [c for c in study.cells if c.records is None]
@@ -297,7 +326,7 @@ def _worst_section(study: Study, dt: float | None) -> str:
             recorded,
             key=lambda c: (c.metrics.eps <= 0, float(np.min(_records(c)["margin"]))),
         )
-        out += [_cell_episodes(c, dt) for c in order]
+        out += [_cell_episodes(c, dt, images) for c in order]
     if missing:
         rows = sorted(
             missing,
@@ -369,11 +398,11 @@ def _provenance(study: Study) -> str:
     return "".join(out)
 
 
-def _figures(study: Study) -> str:
+def _figures(study: Study, images: Images) -> str:
     if not study.figures:
         return '<p class="note">The study saved no figures.</p>'
     return "".join(
-        f"<figure>{_img(p, cap)}<figcaption>{_e(p.name)}: {_e(cap)}</figcaption></figure>"
+        f"<figure>{images.img(p, cap)}<figcaption>{_e(p.name)}: {_e(cap)}</figcaption></figure>"
         for p, cap in study.figures
     )
 
@@ -396,8 +425,12 @@ def _dt(study: Study) -> float | None:
     return None
 
 
-def render(study: Study) -> str:
-    """The report page of a loaded study, as HTML text."""
+def render(study: Study, page: str | Path | None = None, *, embed: bool = False) -> str:
+    """The report page of a loaded study, as HTML text, to be written at ``page``
+    (default ``study.folder/report.html``: its images are linked relative to it) or,
+    with ``embed``, self-contained (every image a data URI)."""
+    page = Path(page) if page is not None else Path(study.folder) / REPORT_NAME
+    images = Images(Path(study.folder), page.parent, embed)
     dt = _dt(study)
     counts: dict[str, int] = {}
     for c in study.cells:
@@ -470,11 +503,11 @@ def render(study: Study) -> str:
             ),
         ),
         *(
-            [("worst", "Worst episodes by margin", _worst_section(study, dt))]
+            [("worst", "Worst episodes by margin", _worst_section(study, dt, images))]
             if study.cells
             else []
         ),
-        ("figures", "The study's figures", _figures(study)),
+        ("figures", "The study's figures", _figures(study, images)),
         ("provenance", "Config and provenance", _provenance(study)),
     ]
     if study.notes_md:
@@ -507,10 +540,16 @@ def render(study: Study) -> str:
     )
 
 
-def write_report(results_dir: str | Path, out: str | Path | None = None) -> Path:
+def write_report(
+    results_dir: str | Path, out: str | Path | None = None, *, embed: bool = False
+) -> Path:
     """Write the report of the study in ``results_dir`` to ``out`` (default
-    ``results_dir/report.html``), atomically; returns its path."""
+    ``results_dir/report.html``), atomically; returns its path.
+
+    The page links the folder's images by relative paths (keep it beside them: a page
+    written elsewhere links back into the folder); ``embed``: every image inside the
+    page instead, a single file to share (several MB for a study with many episodes)."""
     study = load(results_dir)
     path = Path(out) if out is not None else Path(results_dir) / REPORT_NAME
-    atomic_write_text(path, render(study))
+    atomic_write_text(path, render(study, path, embed=embed))
     return path

@@ -315,7 +315,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, None, CrowdCalibration, CrowdCe
         numbers of every run and, for the first policy where its runs were one chunk (the
         protocol's), the scene at the closest approach of its two worst runs and an
         animation of the worst (the drawings are kept to the reference policy: each
-        crowd GIF is about 0.4 MB, and the report embeds them)."""
+        crowd GIF is about 0.4 MB, and ``cpjax report --embed`` puts them in the page)."""
         from cpjax.report.record import record_cell
 
         first = name == self.config.policies[0]
