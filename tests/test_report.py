@@ -90,7 +90,14 @@ def tiny(tmp_path_factory):
     scene = figs.Scene(test, preds, table, GOAL, mpc.r_goal)
     for m, r in results.items():
         record.record_cell(out, {"controller": m}, r, table, scene)
-    return {"out": out, "results": results, "metrics": metrics, "test": test, "table": table}
+    return {
+        "out": out,
+        "results": results,
+        "metrics": metrics,
+        "test": test,
+        "table": table,
+        "scene": scene,
+    }
 
 
 def _check_page(path, **kw):
@@ -210,6 +217,19 @@ def test_each_verdict_has_its_badge_and_colour_and_an_unknown_one_still_renders(
         '2 cells: 1 <span class="v v-CERTIFIED">CERTIFIED</span>, '
         '1 <span class="v v-UNHEARD_OF">UNHEARD_OF</span>'
     ) in text
+
+
+def test_an_episode_gif_has_a_frame_per_step_or_every_kth_step(tiny, tmp_path):
+    from PIL import Image
+
+    from cpjax.plots.figures import episode_animation
+
+    with Image.open(tiny["out"] / "episode.gif") as im:  # T = 8: steps 0..8
+        assert im.n_frames == T + 1 and im.info["duration"] == 250  # 4 frames per second
+    gif = episode_animation(tiny["scene"], tiny["results"]["open"], 1, tmp_path / "e.gif",
+                            max_frames=4)  # fmt: skip
+    with Image.open(gif) as im:  # every 3rd step: 0, 3, 6
+        assert im.n_frames == 3
 
 
 def test_records_hold_every_episode_and_the_worst_by_margin(tiny):

@@ -442,21 +442,22 @@ def episode_animation(
     max_frames: int = 31,
 ) -> Path:
     """A GIF of episode e at 4 frames per second: one frame per step, or every k-th step
-    where the mission has more than ``max_frames`` steps (each frame names its step)."""
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    where the mission has more than ``max_frames`` steps (each frame names its step).
+
+    Each frame is drawn once, into the writer (``FuncAnimation.save`` drew it twice: once
+    on the figure's canvas, once more into the writer; the GIF is the same bytes)."""
+    from matplotlib.animation import PillowWriter
 
     ep = _episode(scene, result, e)
     T = ep.x.shape[0] - 1
     plt, fig, ax, inter = _single(scene, ep, e, 4.0)
-
-    def frame(t):
-        ax.clear()
-        _draw(ax, scene, ep, e, t, inter)
-
     every = -(-(T + 1) // max_frames)  # ceil: the GIF's size grows with its frames
-    anim = FuncAnimation(fig, frame, frames=range(0, T + 1, every))
-    with atomic_path(path) as tmp:
-        anim.save(tmp, writer=PillowWriter(fps=4), dpi=dpi)
+    writer = PillowWriter(fps=4)
+    with atomic_path(path) as tmp, writer.saving(fig, tmp, dpi):
+        for t in range(0, T + 1, every):
+            ax.clear()
+            _draw(ax, scene, ep, e, t, inter)
+            writer.grab_frame()
     plt.close(fig)
     return Path(path)
 
