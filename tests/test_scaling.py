@@ -297,12 +297,35 @@ def _table(C=0.3):
     return table_from_scores(np.full((50, case.T, case.T), C), 0.5, case.T)
 
 
-def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsys):
-    """The command line end to end: cpjax sweep --workers 2, then cpjax replay."""
+def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(
+    cluster, tmp_path, capsys, monkeypatch
+):
+    """The command line end to end: cpjax sweep --workers 2, then cpjax replay.
+
+    ``--workers 2`` asks ``dask_executor(workers=2)`` for a local cluster; the module's
+    cluster is that one (made by the same call), so the sweep runs on it instead of a
+    second cluster started and stopped for this test alone (20-40 s of spawned workers
+    importing cpjax and compiling again)."""
+    import contextlib
 
     from cpjax import configfile
     from cpjax.cli import main
+    from cpjax.episodes import executors
     from cpjax.studies.config import SweepConfig
+
+    asked, submits = [], []
+
+    @contextlib.contextmanager
+    def the_module_cluster(workers=None, scheduler=None, **kw):
+        asked.append((workers, scheduler, kw))
+        yield cluster
+
+    def counted(fn, *args, submit=cluster.submit, **kwargs):
+        submits.append(fn)
+        return submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(executors, "dask_executor", the_module_cluster)
+    monkeypatch.setattr(cluster, "submit", counted)
 
     base = case.tiny_scenario1()
     conf = tmp_path / "sweep.toml"
@@ -310,6 +333,7 @@ def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsy
     out, cache = tmp_path / "out", tmp_path / "cache"
     args = ["--config", str(conf), "--out", str(out), "--cache", str(cache), "--quiet"]
     assert main(["sweep", *args, "--workers", "2", "--no-report"]) == 0
+    assert asked == [(2, None, {})] and submits  # the chunks went to the Dask workers
     rows = read_cells(out / "scenario1_delta_H.jsonl")
     assert len(rows) == 2 and all(SweepFiles(out / "scenario1_delta_H.jsonl").cell(
         r["cell_id"]).exists() for r in rows)  # fmt: skip
