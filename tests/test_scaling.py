@@ -261,13 +261,19 @@ def test_a_sweep_study_on_the_cluster_replays_any_episode(cluster, tmp_path):
         replay(out, "delta=0.2,H=4", 0, cache_dir=cache)
 
 
-def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
+def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path, monkeypatch):
     """Study.run(executor=) (cpjax reproduce --workers N): every controller's episodes go
-    through the executor, and the metrics equal those of the run without one."""
+    through the executor, and the metrics equal those of the run without one.
+
+    The figures stage is skipped in both runs: it draws from the episodes after they ran
+    and took two thirds of this test's time (3 GIFs a run); the scenario-1 study test
+    (tests/test_studies.py) draws and checks them."""
     import json
     from concurrent.futures import ThreadPoolExecutor
 
     from cpjax.studies import Scenario1Study
+
+    monkeypatch.setattr(Scenario1Study, "figures", lambda self, prep, runs, ctx: None)
 
     class Counting(ThreadPoolExecutor):
         submits = 0
