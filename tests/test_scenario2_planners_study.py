@@ -18,15 +18,8 @@ from cpjax.studies import Scenario2Config, Scenario2PlannersConfig, Scenario2Pla
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory) -> Scenario2PlannersConfig:
-    from cpjax.data.recorded import records_from_trajectories, write_records
-    from cpjax.sim.intersection import IntersectionConfig, generate_intersection
-
-    d = tmp_path_factory.mktemp("s2p")
-    raw, _ = generate_intersection(
-        110, seed=5, cfg=IntersectionConfig(duration=12.0, history=5.0), batch=128
-    )
-    path = write_records(d / "rec.npz", records_from_trajectories(raw))
+def tiny(scenario2_records) -> Scenario2PlannersConfig:
+    path, _ = scenario2_records  # the recordings (conftest.py)
     base = dataclasses.replace(
         Scenario2Config(),
         recordings_path=str(path),
@@ -41,10 +34,10 @@ def tiny(tmp_path_factory) -> Scenario2PlannersConfig:
 
 
 @pytest.fixture(scope="module")
-def study(tiny, tmp_path_factory):
-    root = tmp_path_factory.mktemp("run")
-    doc = Scenario2PlannersStudy(tiny).run(root / "out", root / "cache", progress=False)
-    return doc, root / "out", root / "cache"
+def study(tiny, scenario2_records, tmp_path_factory):
+    out, cache = tmp_path_factory.mktemp("run") / "out", scenario2_records[1]  # shared cache
+    doc = Scenario2PlannersStudy(tiny).run(out, cache, progress=False)
+    return doc, out, cache
 
 
 def test_the_two_planners_differ_only_in_the_real_time_iterations():

@@ -68,14 +68,8 @@ def test_scenario1_pipeline_writes_consistent_outputs(tmp_path):
     assert configfile.load(Scenario1Config, out / "config.toml") == cfg
 
 
-def test_scenario2_pipeline_on_imported_recordings(tmp_path):
-    from cpjax.data.recorded import records_from_trajectories, write_records
-    from cpjax.sim.intersection import IntersectionConfig, generate_intersection
-
-    raw, _ = generate_intersection(
-        110, seed=5, cfg=IntersectionConfig(duration=12.0, history=5.0), batch=128
-    )
-    path = write_records(tmp_path / "rec.npz", records_from_trajectories(raw))
+def test_scenario2_pipeline_on_imported_recordings(tmp_path, scenario2_records):
+    path, cache = scenario2_records  # conftest.py: shared with the planners study's tests
     cfg = dataclasses.replace(
         Scenario2Config(),
         recordings_path=str(path),
@@ -86,7 +80,7 @@ def test_scenario2_pipeline_on_imported_recordings(tmp_path):
         mission_steps=6,
         processes=1,
     )
-    Scenario2Study(cfg).run(tmp_path / "out", tmp_path / "cache", progress=False)
+    Scenario2Study(cfg).run(tmp_path / "out", cache, progress=False)
     m = read_file(tmp_path / "out" / "metrics.json").cell(controller="closed").metrics
     assert m.episodes == 3
     pooled = m.one_step_pooled
