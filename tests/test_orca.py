@@ -172,6 +172,19 @@ def test_same_seed_same_data_and_batch_size_irrelevant(tmp_path):
     assert a.meta["seed"] == 3 and a.meta["config"]["num_agents"] == 3
 
 
+def test_fewer_recordings_are_the_first_of_more():
+    """The result is the first num valid scenes in the order drawn, whatever else was in
+    flight: generation stops waiting for scenes drawn after the num-th valid one, and
+    that must not change which scenes are kept (nor their statistics)."""
+    cfg = CircleCrossingConfig()
+    few, r_few = generate_circle_crossing(8, seed=3, cfg=cfg, batch_size=64)
+    many, r_many = generate_circle_crossing(30, seed=3, cfg=cfg, batch_size=64)
+    np.testing.assert_array_equal(few.pos, many.pos[:8])
+    np.testing.assert_array_equal(r_few.goal_time, r_many.goal_time[:8])
+    np.testing.assert_array_equal(r_few.min_dist, r_many.min_dist[:8])
+    assert r_few.simulated <= r_many.simulated
+
+
 def test_batch_equals_loop_over_single_episodes():
     cfg = CircleCrossingConfig()
     from cpjax.sim.circle_crossing import sample_scene

@@ -385,7 +385,9 @@ def generate_circle_crossing(
     compiled call; a slot whose scene has finished is harvested and refilled with the
     next scene, so one slow (deadlocked) scene does not hold up the others. Scenes are
     drawn in order from the seeded generator and the result is the first ``num`` valid
-    ones in that order, so the data do not depend on ``batch_size`` or ``chunk``. The
+    ones in that order, so the data do not depend on ``batch_size`` or ``chunk`` (once
+    ``num`` valid scenes are in, the scenes drawn after the last of them are not waited
+    for: they cannot be kept). The
     report counts the scenes up to the last one kept and why the others were rejected.
     """
     cfg.validate()
@@ -441,6 +443,10 @@ def generate_circle_crossing(
             n_drawn += len(idx)
         else:  # enough: let the scenes in flight (drawn earlier) finish, then stop
             slot_scene[idx] = -1
+            # those drawn after the num-th valid scene cannot be among the first num
+            # valid ones: stop waiting for them (a deadlocked one runs to max_time)
+            cutoff = sorted(s for s, r in done.items() if r["valid"])[num - 1]
+            slot_scene[slot_scene > cutoff] = -1
     if bar is not None:
         bar.close()
 
