@@ -354,17 +354,32 @@ def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(
 
 
 def _hold_machine_claims(cores) -> subprocess.Popen:
-    """Another cpjax run on this machine: a process holding every machine-wide core claim."""
+    """Another cpjax run on this machine: a process holding every machine-wide core claim
+    (the lock files of executors._try_lock, flock-ed by the standard library alone: the
+    process starts in a fraction of a second instead of importing cpjax and JAX)."""
+    from cpjax.episodes import executors
+
     code = (
-        "import sys, time\nfrom cpjax.episodes import executors\n"
-        "cores = tuple(int(c) for c in sys.argv[1:])\n"
-        "fds = [executors._try_lock(executors._machine_claims(), c) for c in cores]\n"
-        "print('held', flush=True)  # those not held already by other runs\n"
+        "import fcntl, os, sys, time\n"
+        "folder, cores = sys.argv[1], sys.argv[2:]\n"
+        "fds = []\n"
+        "for c in cores:  # those not held already by other runs\n"
+        "    fd = os.open(os.path.join(folder, f'core-{c}.lock'), os.O_RDWR | os.O_CREAT, 0o600)\n"
+        "    try:\n"
+        "        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\n"
+        "        fds.append(fd)\n"
+        "    except BlockingIOError:\n"
+        "        os.close(fd)\n"
+        "print('held', flush=True)\n"
         "time.sleep(120)\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(HERE.parent)}
-    args = [sys.executable, "-c", code, *map(str, cores)]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
+    args = [sys.executable, "-c", code, str(executors._machine_claims()), *map(str, cores)]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+
+
+def _held_by_another(executors, cores) -> bool:
+    """The helper's claims are the ones this cpjax sees (no core is free machine-wide)."""
+    return not any(_free_machine_wide(executors, c) for c in cores)
 
 
 def _free_machine_wide(executors, core: int) -> bool:
@@ -387,6 +402,7 @@ def test_core_claims_of_another_run_do_not_unpin_this_ones_workers(tmp_path):
     before = len(executors._SLOT_FDS)
     try:
         assert other.stdout.readline().strip() == "held"
+        assert _held_by_another(executors, cores)
         a = executors._claim_cores(cores, 1, tmp_path / "run")
         b = executors._claim_cores(cores, 1, tmp_path / "run")  # the run's second worker
         assert len(a) == len(b) == 1 and not set(a) & set(b), (a, b)
@@ -414,6 +430,7 @@ def _cores_of_this_worker(wait_s: float):
 
 
 def test_a_local_pool_pins_its_workers_while_another_run_holds_cores():
+    from cpjax.episodes import executors
     from cpjax.episodes.executors import WorkerSettings
 
     cores = tuple(sorted(os.sched_getaffinity(0)))
@@ -423,6 +440,7 @@ def test_a_local_pool_pins_its_workers_while_another_run_holds_cores():
     pool = LocalPool(2, settings=None)
     try:
         assert other.stdout.readline().strip() == "held"
+        assert _held_by_another(executors, cores)
         assert isinstance(pool.settings, WorkerSettings) and pool.settings.claims
         infos = [f.result() for f in [pool.submit(_cores_of_this_worker, 2.0) for _ in range(2)]]
         per = {i.pid: i.cores for i in infos}
