@@ -261,13 +261,19 @@ def test_a_sweep_study_on_the_cluster_replays_any_episode(cluster, tmp_path):
         replay(out, "delta=0.2,H=4", 0, cache_dir=cache)
 
 
-def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path):
+def test_a_study_runs_its_episodes_on_the_executor_it_is_given(tmp_path, monkeypatch):
     """Study.run(executor=) (cpjax reproduce --workers N): every controller's episodes go
-    through the executor, and the metrics equal those of the run without one."""
+    through the executor, and the metrics equal those of the run without one.
+
+    The figures stage is skipped in both runs: it draws from the episodes after they ran
+    and took two thirds of this test's time (3 GIFs a run); the scenario-1 study test
+    (tests/test_studies.py) draws and checks them."""
     import json
     from concurrent.futures import ThreadPoolExecutor
 
     from cpjax.studies import Scenario1Study
+
+    monkeypatch.setattr(Scenario1Study, "figures", lambda self, prep, runs, ctx: None)
 
     class Counting(ThreadPoolExecutor):
         submits = 0
@@ -297,12 +303,35 @@ def _table(C=0.3):
     return table_from_scores(np.full((50, case.T, case.T), C), 0.5, case.T)
 
 
-def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsys):
-    """The command line end to end: cpjax sweep --workers 2, then cpjax replay."""
+def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(
+    cluster, tmp_path, capsys, monkeypatch
+):
+    """The command line end to end: cpjax sweep --workers 2, then cpjax replay.
+
+    ``--workers 2`` asks ``dask_executor(workers=2)`` for a local cluster; the module's
+    cluster is that one (made by the same call), so the sweep runs on it instead of a
+    second cluster started and stopped for this test alone (20-40 s of spawned workers
+    importing cpjax and compiling again)."""
+    import contextlib
 
     from cpjax import configfile
     from cpjax.cli import main
+    from cpjax.episodes import executors
     from cpjax.studies.config import SweepConfig
+
+    asked, submits = [], []
+
+    @contextlib.contextmanager
+    def the_module_cluster(workers=None, scheduler=None, **kw):
+        asked.append((workers, scheduler, kw))
+        yield cluster
+
+    def counted(fn, *args, submit=cluster.submit, **kwargs):
+        submits.append(fn)
+        return submit(fn, *args, **kwargs)
+
+    monkeypatch.setattr(executors, "dask_executor", the_module_cluster)
+    monkeypatch.setattr(cluster, "submit", counted)
 
     base = case.tiny_scenario1()
     conf = tmp_path / "sweep.toml"
@@ -310,6 +339,7 @@ def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsy
     out, cache = tmp_path / "out", tmp_path / "cache"
     args = ["--config", str(conf), "--out", str(out), "--cache", str(cache), "--quiet"]
     assert main(["sweep", *args, "--workers", "2", "--no-report"]) == 0
+    assert asked == [(2, None, {})] and submits  # the chunks went to the Dask workers
     rows = read_cells(out / "scenario1_delta_H.jsonl")
     assert len(rows) == 2 and all(SweepFiles(out / "scenario1_delta_H.jsonl").cell(
         r["cell_id"]).exists() for r in rows)  # fmt: skip
@@ -324,17 +354,32 @@ def test_cpjax_sweep_workers_runs_on_a_local_cluster_and_replays(tmp_path, capsy
 
 
 def _hold_machine_claims(cores) -> subprocess.Popen:
-    """Another cpjax run on this machine: a process holding every machine-wide core claim."""
+    """Another cpjax run on this machine: a process holding every machine-wide core claim
+    (the lock files of executors._try_lock, flock-ed by the standard library alone: the
+    process starts in a fraction of a second instead of importing cpjax and JAX)."""
+    from cpjax.episodes import executors
+
     code = (
-        "import sys, time\nfrom cpjax.episodes import executors\n"
-        "cores = tuple(int(c) for c in sys.argv[1:])\n"
-        "fds = [executors._try_lock(executors._machine_claims(), c) for c in cores]\n"
-        "print('held', flush=True)  # those not held already by other runs\n"
+        "import fcntl, os, sys, time\n"
+        "folder, cores = sys.argv[1], sys.argv[2:]\n"
+        "fds = []\n"
+        "for c in cores:  # those not held already by other runs\n"
+        "    fd = os.open(os.path.join(folder, f'core-{c}.lock'), os.O_RDWR | os.O_CREAT, 0o600)\n"
+        "    try:\n"
+        "        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)\n"
+        "        fds.append(fd)\n"
+        "    except BlockingIOError:\n"
+        "        os.close(fd)\n"
+        "print('held', flush=True)\n"
         "time.sleep(120)\n"
     )
-    env = {**os.environ, "PYTHONPATH": str(HERE.parent)}
-    args = [sys.executable, "-c", code, *map(str, cores)]
-    return subprocess.Popen(args, stdout=subprocess.PIPE, text=True, env=env)
+    args = [sys.executable, "-c", code, str(executors._machine_claims()), *map(str, cores)]
+    return subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+
+
+def _held_by_another(executors, cores) -> bool:
+    """The helper's claims are the ones this cpjax sees (no core is free machine-wide)."""
+    return not any(_free_machine_wide(executors, c) for c in cores)
 
 
 def _free_machine_wide(executors, core: int) -> bool:
@@ -357,6 +402,7 @@ def test_core_claims_of_another_run_do_not_unpin_this_ones_workers(tmp_path):
     before = len(executors._SLOT_FDS)
     try:
         assert other.stdout.readline().strip() == "held"
+        assert _held_by_another(executors, cores)
         a = executors._claim_cores(cores, 1, tmp_path / "run")
         b = executors._claim_cores(cores, 1, tmp_path / "run")  # the run's second worker
         assert len(a) == len(b) == 1 and not set(a) & set(b), (a, b)
@@ -384,6 +430,7 @@ def _cores_of_this_worker(wait_s: float):
 
 
 def test_a_local_pool_pins_its_workers_while_another_run_holds_cores():
+    from cpjax.episodes import executors
     from cpjax.episodes.executors import WorkerSettings
 
     cores = tuple(sorted(os.sched_getaffinity(0)))
@@ -393,6 +440,7 @@ def test_a_local_pool_pins_its_workers_while_another_run_holds_cores():
     pool = LocalPool(2, settings=None)
     try:
         assert other.stdout.readline().strip() == "held"
+        assert _held_by_another(executors, cores)
         assert isinstance(pool.settings, WorkerSettings) and pool.settings.claims
         infos = [f.result() for f in [pool.submit(_cores_of_this_worker, 2.0) for _ in range(2)]]
         per = {i.pid: i.cores for i in infos}

@@ -312,8 +312,12 @@ def _lanes(fn):
 
 @jit_cached("sim.circle_crossing.slot_fns", maxsize=16)
 def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
-    """Jitted pieces of continuous batching: advance every running slot by ``chunk``
-    samples; put fresh scenes into chosen slots (both in blocks of :data:`LANES`)."""
+    """Jitted pieces of continuous batching (all in blocks of :data:`LANES`): the first
+    state of a batch of scenes; advance every running slot by ``chunk`` samples; put
+    fresh scenes into chosen slots."""
+
+    def init(starts, goals):
+        return _lanes(lambda s, g: init_state(s, g, cfg))(starts, goals)
 
     def run_chunk(state):
         def one(st):
@@ -334,7 +338,7 @@ def _slot_fns(cfg: CircleCrossingConfig, chunk: int):
 
         return jax.tree.map(pick, fresh, state)
 
-    return run_chunk, refill
+    return init, run_chunk, refill
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -381,7 +385,9 @@ def generate_circle_crossing(
     compiled call; a slot whose scene has finished is harvested and refilled with the
     next scene, so one slow (deadlocked) scene does not hold up the others. Scenes are
     drawn in order from the seeded generator and the result is the first ``num`` valid
-    ones in that order, so the data do not depend on ``batch_size`` or ``chunk``. The
+    ones in that order, so the data do not depend on ``batch_size`` or ``chunk`` (once
+    ``num`` valid scenes are in, the scenes drawn after the last of them are not waited
+    for: they cannot be kept). The
     report counts the scenes up to the last one kept and why the others were rejected.
     """
     cfg.validate()
@@ -391,7 +397,7 @@ def generate_circle_crossing(
     check_int("chunk", chunk, 1)
     t_start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    run_chunk, refill = _slot_fns(cfg, chunk)
+    init, run_chunk, refill = _slot_fns(cfg, chunk)  # compiled once per config and shape
     B, N = -(-batch_size // LANES) * LANES, cfg.num_agents  # whole blocks of LANES slots
 
     def draw(n):
@@ -401,9 +407,7 @@ def generate_circle_crossing(
         return s, g
 
     starts, goals = draw(B)
-    state = jax.jit(_lanes(lambda s, g: init_state(s, g, cfg)))(
-        jnp.asarray(starts), jnp.asarray(goals)
-    )
+    state = init(jnp.asarray(starts), jnp.asarray(goals))
     slot_scene = np.arange(B)  # the scene index in each slot; -1 = empty
     n_drawn, n_valid = B, 0
     done: dict[int, dict] = {}
@@ -439,6 +443,10 @@ def generate_circle_crossing(
             n_drawn += len(idx)
         else:  # enough: let the scenes in flight (drawn earlier) finish, then stop
             slot_scene[idx] = -1
+            # those drawn after the num-th valid scene cannot be among the first num
+            # valid ones: stop waiting for them (a deadlocked one runs to max_time)
+            cutoff = sorted(s for s, r in done.items() if r["valid"])[num - 1]
+            slot_scene[slot_scene > cutoff] = -1
     if bar is not None:
         bar.close()
 
