@@ -152,7 +152,6 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
     # -- data, predictor, calibration ---------------------------------------------------
 
     def data(self, ctx: Context) -> CrowdData:
-
         from cpjax.data.crowds import load_forecasts, scene_tracks
 
         cfg = self.config
@@ -227,8 +226,6 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         )
 
     def _train(self, data: CrowdData, ctx: Context) -> tuple[CrowdModel, dict[str, Any]]:
-        import time
-
         from cpjax.data.crowds import HISTORY
         from cpjax.predictors import ConstantVelocity
         from cpjax.predictors.metrics import focal_ade_fde
