@@ -464,3 +464,55 @@ def test_constant_velocity_scores_of_crowd_runs_are_a_python_loops():
                     worst = max(worst, float(np.linalg.norm(pos[k, s + kap, j] - guess)))
                 assert R[k, t, kap - 1] == pytest.approx(worst, abs=2e-5)
     assert R.max() > 0.05  # pedestrians turn: CV is not exact
+
+
+@needs_data
+def test_the_calibration_is_cached_by_its_inputs_and_a_damaged_file_remade(tmp_path, monkeypatch):
+    import cpjax.episodes.crowd_runs as runs
+    import cpjax.studies.crowds as crowds
+    from cpjax.data.crowds import load_forecasts, scene_tracks
+    from cpjax.studies.cache import StudyCache
+    from cpjax.studies.crowds import CrowdData
+
+    short = dataclasses.replace(P, steps=25, horizon=4, start_frames=(100,))
+    cfg = CrowdsConfig(
+        forecasts=str(ROOT), scenes=("zara1", "hotel"),
+        calibration_scenes=("eth", "hotel", "zara1"), protocol=short, cal_stride=25,
+        chunk=50, delta=0.2,
+    )  # fmt: skip
+    fcs = {s: load_forecasts(ROOT, s) for s in cfg.calibration_scenes}
+    tracks = {s: scene_tracks(f) for s, f in fcs.items()}
+    study = CrowdsStudy(cfg)
+    fresh = study.calibrate(None, CrowdData(fcs, tracks))  # no cache: nothing written
+    cache = StudyCache(tmp_path)
+    data = CrowdData(fcs, tracks, cache)
+    first = study.calibrate(None, data)
+    files = sorted((tmp_path / "crowds_calibration").glob("*.npz"))
+    assert len(files) == 3 + 2  # one score file per calibration scene, one joint per scene
+
+    def same(a, b):
+        for s in cfg.scenes:
+            np.testing.assert_array_equal(a.cal_scores[s], b.cal_scores[s])
+            np.testing.assert_array_equal(a.tables[s].C, b.tables[s].C)
+            assert a.joint[s].to_dict() == b.joint[s].to_dict()  # C and every scalar
+            assert a.joint[s].joint and b.joint[s].joint and a.sources[s] == b.sources[s]
+
+    same(first, fresh)
+
+    def refuse(*a, **k):
+        raise AssertionError("recomputed a cached calibration")
+
+    monkeypatch.setattr(runs, "scene_scores", refuse)
+    monkeypatch.setattr(crowds, "joint_regions", refuse)
+    same(study.calibrate(None, data), fresh)  # read back, nothing recomputed
+    # other forecasts of one scene are another key: its scores are computed again
+    moved = dict(fcs, eth=dataclasses.replace(fcs["eth"], pred=fcs["eth"].pred + 0.5))
+    with pytest.raises(AssertionError, match="recomputed"):
+        study.calibrate(None, CrowdData(moved, tracks, cache))
+    with pytest.raises(AssertionError, match="recomputed"):  # another stride: another key
+        CrowdsStudy(dataclasses.replace(cfg, cal_stride=30)).calibrate(None, data)
+    monkeypatch.undo()
+    files[0].write_bytes(files[0].read_bytes()[:100])  # a truncated copy
+    with pytest.warns(UserWarning, match="not a readable .npz"):
+        same(study.calibrate(None, data), fresh)
+    same(study.calibrate(None, data), fresh)  # and replaced

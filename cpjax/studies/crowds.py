@@ -54,7 +54,7 @@ import numpy as np
 from cpjax.conformal.table import RegionTable
 from cpjax.results.schema import upgrade
 from cpjax.studies.base import Calibration, Context, Prepared, Report, Study
-from cpjax.studies.cache import cache_key
+from cpjax.studies.cache import StudyCache, cache_key
 from cpjax.studies.config import CrowdsConfig
 
 __all__ = ["CrowdsConfig", "CrowdsStudy", "paired_runs", "scene_seed"]
@@ -67,10 +67,13 @@ def scene_seed(seed: int, scene: str) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class CrowdData:
-    """The scenes' forecasts and tracks (:mod:`cpjax.data.crowds`), by scene."""
+    """The scenes' forecasts and tracks (:mod:`cpjax.data.crowds`), by scene, and the
+    study cache that keeps the calibration's scores and joint tables (None: calibrate
+    afresh every time)."""
 
     forecasts: dict[str, Any]
     tracks: dict[str, Any]
+    cache: StudyCache | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,6 +119,52 @@ def joint_regions(R: np.ndarray, delta: float, seed: int) -> RegionTable:
     idx = np.random.default_rng(seed).permutation(len(R))
     half = len(R) // 2
     return joint_table(R[idx[:half]], R[idx[half:]], delta, cells="all", normaliser="lp").table
+
+
+#: bump when the calibration scores' or the joint table's code changes what they hold:
+#: the cached ones (:meth:`CrowdsStudy.calibrate`) are then made afresh
+CAL_CACHE_VERSION = 1
+
+
+def _cached(
+    cache: StudyCache | None, name: str, make: Any, required: tuple[str, ...]
+) -> dict[str, np.ndarray]:
+    """The arrays ``make()`` returns, kept as ``crowds_calibration/<name>.npz`` in
+    ``cache`` (None: made every time). A kept file that cannot be read (truncated,
+    damaged) is made afresh and replaced, with a warning naming it."""
+    import warnings
+
+    from cpjax.io import atomic_save_npz, read_npz
+
+    if cache is None:
+        return make()
+    path = cache.root / "crowds_calibration" / f"{name}.npz"
+    if path.exists():
+        try:
+            return read_npz(path, required, "a cached crowd calibration")
+        except ValueError as e:
+            warnings.warn(f"{e} Recomputing it.", stacklevel=2)
+    arrays = make()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_save_npz(path, **arrays)
+    return arrays
+
+
+def table_arrays(table: RegionTable) -> dict[str, np.ndarray]:
+    """A table's fields as arrays (:func:`table_of_arrays` reads them back)."""
+    out = {f.name: np.asarray(getattr(table, f.name)) for f in dataclasses.fields(table)}
+    if table.K_cell is None:
+        del out["K_cell"]
+    return out
+
+
+def table_of_arrays(arrays: dict[str, np.ndarray]) -> RegionTable:
+    """The table :func:`table_arrays` wrote."""
+    kinds = {"delta": float, "delta_bar": float, "K": int, "p": int, "T": int}
+    kinds.update(score=str, method=str, joint=bool)
+    fields = {k: f(arrays[k]) for k, f in kinds.items()}
+    K_cell = arrays.get("K_cell")
+    return RegionTable(np.asarray(arrays["C"], np.float64), K_cell=K_cell, **fields)
 
 
 def paired_runs(ref: dict[str, list], other: dict[str, list]) -> dict[str, Any]:
@@ -171,7 +220,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         for s in dict.fromkeys(cfg.scenes + cfg.calibration_scenes):
             fcs[s] = load_forecasts(folder, s, cfg.protocol.dt)
             tracks[s] = scene_tracks(fcs[s])
-        return CrowdData(fcs, tracks)
+        return CrowdData(fcs, tracks, ctx.cache)
 
     def predictor(self, data: CrowdData, ctx: Context) -> tuple[CrowdModel | None, dict[str, Any]]:
         """The LSTM (trained on the ETH/UCY scenes that are none of the study's, or read
@@ -275,20 +324,32 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         return CrowdModel(pred, forecasts), info
 
     def calibrate(self, predictor: CrowdModel | None, data: CrowdData) -> CrowdCalibration:
+        """Per test scene the Bonferroni table of the other calibration scenes' scores
+        (and the joint LP table when a policy needs it). The scores of each calibration
+        scene and each joint table are kept in the study cache
+        (``crowds_calibration/``), keyed by the content of the forecasts they were made
+        from and every setting that changes them (:meth:`_cal_keys`), so a rerun or a
+        resumed run reads them back instead of recomputing them (about 4 minutes)."""
         from cpjax.conformal import table_from_scores
         from cpjax.data.crowds import calibration_tasks
         from cpjax.episodes.crowd_runs import scene_scores
 
         cfg = self.config
         T, H = cfg.T, cfg.H
+        keys = self._cal_keys(predictor, data)
         scores = {}
         for s in cfg.calibration_scenes:
-            tr = data.tracks[s]
-            tasks = calibration_tasks(tr, tr.num_steps, T, H, stride=cfg.cal_stride)
-            scores[s] = scene_scores(
-                data.forecasts[s], tr, tasks, T, H, cfg.chunk, cfg.predictor,
-                None if predictor is None else predictor.forecasts[s],
-            )  # fmt: skip
+
+            def make(s=s):
+                tr = data.tracks[s]
+                tasks = calibration_tasks(tr, tr.num_steps, T, H, stride=cfg.cal_stride)
+                R = scene_scores(
+                    data.forecasts[s], tr, tasks, T, H, cfg.chunk, cfg.predictor,
+                    None if predictor is None else predictor.forecasts[s],
+                )  # fmt: skip
+                return {"R": R}
+
+            scores[s] = _cached(data.cache, f"scores_{s}_{keys[s]}", make, ("R",))["R"]
         tables, cal, sources, joint = {}, {}, {}, {}
         for s in cfg.scenes:
             others = [c for c in cfg.calibration_scenes if c != s]
@@ -301,9 +362,34 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             cal[s] = R
             sources[s] = {c: len(scores[c]) for c in others}
             if "joint" in cfg.policies:
-                joint[s] = joint_regions(R, cfg.delta, scene_seed(cfg.seed, s))
+                seed = scene_seed(cfg.seed, s)
+                name = "joint_" + cache_key([[keys[c] for c in others], cfg.delta, seed])
+
+                def make_joint(R=R, seed=seed):
+                    return table_arrays(joint_regions(R, cfg.delta, seed))
+
+                joint[s] = table_of_arrays(_cached(data.cache, name, make_joint, ("C",)))
         first = tables[cfg.scenes[0]]
         return CrowdCalibration(first, tables=tables, cal_scores=cal, sources=sources, joint=joint)
+
+    def _cal_keys(self, predictor: CrowdModel | None, data: CrowdData) -> dict[str, str]:
+        """Per calibration scene, the cache key of its scores: a hash of the forecasts
+        they are made from (the file's arrays, which the replayed tracks come from, and
+        an LSTM's forecasts of the scene), the run length, horizon and stride, the
+        predictor's name and :data:`CAL_CACHE_VERSION`."""
+        from cpjax.io import array_digest
+
+        cfg = self.config
+        keys = {}
+        for s in cfg.calibration_scenes:
+            fc = data.forecasts[s]
+            arrays = [fc.frame, fc.ped_id, fc.valid, fc.history, fc.pred, fc.future]
+            if predictor is not None:
+                sf = predictor.forecasts[s]
+                arrays += [sf.ped_ids, sf.pred, sf.has, sf.anchor]
+            what = [CAL_CACHE_VERSION, s, fc.dt, cfg.T, cfg.H, cfg.cal_stride, cfg.predictor]
+            keys[s] = cache_key([what, array_digest(*arrays)])
+        return keys
 
     # -- the episodes -------------------------------------------------------------------
 
