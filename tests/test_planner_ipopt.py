@@ -108,3 +108,29 @@ def test_chunks_on_two_processes_give_the_one_process_episodes():
     np.testing.assert_array_equal(two.status, one.status)
     np.testing.assert_array_equal(two.iterations, one.iterations)
     np.testing.assert_allclose(two.x, one.x, atol=1e-9)
+
+
+def test_a_receding_horizon_longer_than_the_mission_is_the_shrinking_one():
+    cfg, table, ep, x0, pred = cases()["continuous"]
+    one = protocol_run("continuous")
+    long = run_episodes(IpoptPlanner(cfg, horizon=T), None, table, ep, x0, GOAL, predictions=pred)
+    np.testing.assert_array_equal(long.status, one.status)
+    np.testing.assert_allclose(long.x, one.x, atol=1e-6)
+
+
+def test_the_receding_horizon_plans_h_steps_and_another_path():
+    cfg, _, ep, x0, _ = cases()["continuous"]
+    cfg = dataclasses.replace(cfg, goal_mode="cost")
+    h = 4
+    table = table_from_scores(np.full((50, T, h), 0.3), 0.5, T)
+    pred = Predictions.of(ConstantVelocity(), ep, T, h)
+    planner = IpoptPlanner(cfg, horizon=h, tol=1e-7)  # its own solvers (keyed by options)
+    ip = run_episodes(planner, None, table, ep, x0, GOAL, predictions=pred)
+    assert (ip.status == Status.SOLVED.value).all() and np.all(ip.margin_cont >= -1e-6)
+    N = ep.num_agents
+    # every step's NLP has min(h, T − t) stages and as many region steps
+    assert sorted(planner.solvers._mpcs) == sorted({(min(h, T - t),) * 2 + (N,) for t in range(T)})
+    full = run_episodes(IpoptPlanner(cfg), None, table, ep, x0, GOAL, predictions=pred)
+    assert np.abs(full.x - ip.x).max() > 0.05  # a 4-step horizon plans another path
+    with pytest.raises(ValueError, match="IpoptPlanner.horizon"):
+        IpoptPlanner(cfg, horizon=0)

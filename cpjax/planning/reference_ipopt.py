@@ -164,13 +164,15 @@ def _shift_blocks(v: np.ndarray, old, new) -> np.ndarray:
     return np.concatenate(out)
 
 
-def shift_duals(duals: IpoptDuals, layout: NLPLayout) -> IpoptDuals:
+def shift_duals(duals: IpoptDuals, layout: NLPLayout, moved: bool = False) -> IpoptDuals:
     """The multipliers of a solve one stage on (the closed loop's next step), in the
     layout of the next problem: stage k + 1's multipliers become stage k's; stages the old
-    solve did not have (a region step that enters the horizon) start at 0. Multipliers of
-    the same layout are returned as they are (a re-solve)."""
+    solve did not have (a region step that enters the horizon, a receding horizon's new
+    last stage) start at 0. Multipliers of the same layout are returned as they are (a
+    re-solve) unless ``moved``: a receding horizon's next problem has the same layout
+    one stage on."""
     old = duals.layout
-    if old == layout:
+    if old == layout and not moved:
         return duals
     if old.N != layout.N or old.slack != layout.slack or old.swept != layout.swept:
         raise ValueError(f"cannot shift the multipliers of {old} to {layout}.")

@@ -27,6 +27,7 @@ from cpjax.episodes.plant import PLANTS
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.sqp import initial_inputs
 from cpjax.types import STATUS_DTYPE, Mode, Status
+from cpjax.validate import check_int
 
 if TYPE_CHECKING:
     from cpjax.planning.reference_ipopt import IpoptMPC
@@ -92,6 +93,13 @@ class IpoptPlanner:
         one is solved without slack; the best is kept (solved before failed, then the
         lower objective J + ρ Σ s), iterations and times summed.
       tol, max_iter, dual_warm_start: Ipopt's options (IpoptMPC).
+      horizon: None: every closed-loop plan reaches the mission's end (M = T − t). An
+        int h: a receding horizon of min(h, T − t) steps, as
+        :class:`~cpjax.episodes.planners.sqp.SQPPlanner`'s ``horizon`` (the goal should
+        then be a cost, ``MPCConfig.goal_mode = "cost"``): each solve starts from the
+        previous plan shifted one stage and extended by the SQP's coasting input, rolled
+        out from the robot's state, its multipliers shifted one stage (the new last
+        stage's at 0), and the region steps are the first min(n_r, M).
     """
 
     cfg: MPCConfig
@@ -99,7 +107,12 @@ class IpoptPlanner:
     tol: float = 1e-8
     max_iter: int = 500
     dual_warm_start: bool = True
+    horizon: int | None = None
     name: str = "ipopt"
+
+    def __post_init__(self):
+        if self.horizon is not None:
+            check_int("IpoptPlanner.horizon (or None: plan to the mission's end)", self.horizon, 1)
 
     @property
     def safety(self) -> str:
@@ -128,6 +141,13 @@ class IpoptPlanner:
         cfg, B, M, n_r, t = self.cfg, step.B, step.M, step.n_r, step.t
         N = step.present.shape[1]
         plant = PLANTS.get(cfg)
+        receding = self.horizon is not None and not state.open_loop
+        if receding:
+            M = min(M, int(self.horizon))
+            n_r = min(n_r, M)
+            # every guess fitted to M steps and rolled out from where the robot is now
+            state.guess_u = [_fit(cfg, gu, M) for gu in state.guess_u]
+            state.pending = list(range(B))
         if state.pending:  # fallbacks: their next initial point, from where they are now
             idx = np.array(state.pending)
             xs = plant.rollout(step.x[idx], np.stack([state.guess_u[b] for b in state.pending]))
@@ -140,9 +160,10 @@ class IpoptPlanner:
         fallback = np.zeros(B, bool)
         u = np.zeros((B, M, 2))
         for b in range(B):
-            lam = None if state.duals[b] is None else shift_duals(state.duals[b], mpc.layout)
+            duals = state.duals[b]
+            lam = None if duals is None else shift_duals(duals, mpc.layout, moved=receding)
             present = np.broadcast_to(step.present[b], (n_r, N))
-            Y, C, Y0, xb = step.Y[b], step.C[b], step.observed[b], step.x[b]
+            Y, C, Y0, xb = step.Y[b, :n_r], step.C[b, :n_r], step.observed[b], step.x[b]
             gu, gx = state.guess_u[b], state.guess_x[b]
             r = mpc.solve(xb, Y, present, C, step.goal[b], gu, gx, lam, Y0)
             its, sec = r.iterations, r.time_s
@@ -163,6 +184,8 @@ class IpoptPlanner:
             else:
                 fallback[b] = True
                 prev = state.plans[b]
+                if prev is not None and receding:
+                    prev = _fit(cfg, prev, M + 1)  # a plan of another length, one step on
                 state.plans[b] = prev[1:] if prev is not None else braking(cfg, M, xb[3])
                 state.duals[b] = None
                 if M > 1:
@@ -173,6 +196,15 @@ class IpoptPlanner:
             state.guess_u[b] = plan[1:]
         report = PlanReport(status, slack, fallback, iters, np.zeros(B, np.int64), secs)
         return (u if state.open_loop else u[:, 0]), state, report
+
+
+def _fit(cfg: MPCConfig, u: np.ndarray, M: int) -> np.ndarray:
+    """Inputs u f64[K, 2] as M steps: the first M, or extended by coasting inputs."""
+    from cpjax.episodes.planners.sqp import coasting
+
+    if len(u) >= M:
+        return u[:M]
+    return np.concatenate([u, coasting(cfg, u, M - len(u))])
 
 
 def _needs_restart(r) -> bool:
