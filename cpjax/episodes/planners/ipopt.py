@@ -141,9 +141,10 @@ class IpoptPlanner:
         cfg, B, M, n_r, t = self.cfg, step.B, step.M, step.n_r, step.t
         N = step.present.shape[1]
         plant = PLANTS.get(cfg)
-        receding = self.horizon is not None and not state.open_loop
-        if receding:
-            M = min(M, int(self.horizon))
+        h = self.horizon
+        receding = h is not None and not state.open_loop
+        if h is not None and receding:
+            M = min(M, h)
             n_r = min(n_r, M)
             # every guess fitted to M steps and rolled out from where the robot is now
             state.guess_u = [_fit(cfg, gu, M) for gu in state.guess_u]
