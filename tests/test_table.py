@@ -1,5 +1,7 @@
 """The C table against a naive loop, its edge cases, and its statistical validity."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -213,3 +215,26 @@ def test_min_over_t_of_a_partly_defined_table_takes_defined_rows_only():
         np.testing.assert_array_equal(m.C[:, k], np.full(Tm, want))
     assert (m.C[:, :3] >= 0.5).all()  # every score is >= 0.5: no radius below it
     assert np.isnan(m.C[:, 3]).all() and m.defined[:, :3].all()
+
+
+def test_a_table_round_trips_through_its_npz_members_and_a_bad_one_is_refused(tmp_path):
+    from cpjax.conformal.table import table_arrays, table_of_arrays
+    from cpjax.io import atomic_save_npz, read_npz
+
+    rng = np.random.default_rng(0)
+    R = rng.gamma(2.0, 0.3, (300, 6, 3))
+    plain = table_from_scores(R, 0.2, 6)
+    mask = rng.random((300, 6, 3)) > 0.1
+    marked = dataclasses.replace(
+        table_from_scores(R, 0.2, 6, mask=mask), score="joint", joint=True, method="joint-x"
+    )
+    for t in (plain, marked):
+        atomic_save_npz(tmp_path / "t.npz", **table_arrays(t))
+        back = table_of_arrays(read_npz(tmp_path / "t.npz"))
+        assert back.to_dict() == t.to_dict() and back.joint == t.joint
+        np.testing.assert_array_equal(back.C, t.C)
+    assert "K_cell" not in table_arrays(plain) and "K_cell" in table_arrays(marked)
+    assert "joint" not in str(table_arrays(plain)["table"])  # the defaults are left out
+    bad = dict(table_arrays(plain), table=np.array('{"delta": 0.2, "colour": 1}'))
+    with pytest.raises(ValueError, match="not a cpjax RegionTable"):
+        table_of_arrays(bad)

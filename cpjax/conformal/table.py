@@ -155,6 +155,39 @@ class RegionTable:
         }
 
 
+#: a table's scalars as :func:`table_arrays` writes them (``score`` and ``joint`` only
+#: where they are not the defaults, so the files written before them keep their bytes)
+TABLE_SCALARS = ("delta", "delta_bar", "K", "p", "T", "method")
+
+
+def table_arrays(table: RegionTable) -> dict[str, np.ndarray]:
+    """A table as .npz members (:func:`table_of_arrays` reads them back): ``C``
+    f64[T, H], ``table`` its scalars as JSON and, where set, ``K_cell`` i64[T, H]."""
+    import json
+
+    meta = {k: getattr(table, k) for k in TABLE_SCALARS}
+    if table.score != "max":
+        meta["score"] = table.score
+    if table.joint:
+        meta["joint"] = True
+    out = {"C": np.asarray(table.C, np.float64), "table": np.array(json.dumps(meta))}
+    if table.K_cell is not None:
+        out["K_cell"] = np.asarray(table.K_cell, np.int64)
+    return out
+
+
+def table_of_arrays(arrays: dict[str, Any]) -> RegionTable:
+    """The table :func:`table_arrays` wrote; ``ValueError`` where ``table`` is not a
+    RegionTable's scalars."""
+    import json
+
+    try:
+        meta = json.loads(str(arrays["table"]))
+        return RegionTable(C=np.asarray(arrays["C"]), K_cell=arrays.get("K_cell"), **meta)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"its table is not a cpjax RegionTable ({e}).") from None
+
+
 def table_from_scores(
     scores: np.ndarray | jax.Array,
     delta: Number,

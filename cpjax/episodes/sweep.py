@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from cpjax.conformal.table import RegionTable, check_horizon
+from cpjax.conformal.table import RegionTable, check_horizon, table_arrays, table_of_arrays
 from cpjax.data.trajectories import Trajectories
 from cpjax.episodes.executors import chunks
 from cpjax.episodes.metrics import summarize
@@ -184,17 +184,6 @@ class SweepFiles:
         return self.episodes / "chunks" / f"{cid}-{rng.start}-{rng.stop}.npz"
 
 
-def _table_arrays(table: RegionTable) -> dict[str, np.ndarray]:
-    return {
-        "C": np.asarray(table.C, np.float64),
-        "table": np.array(
-            json.dumps(
-                {k: getattr(table, k) for k in ("delta", "delta_bar", "K", "p", "T", "method")}
-            )
-        ),
-    }
-
-
 #: a cell file's timings, left out of its digest: a recomputed cell gives the same one
 TIMING_ARRAYS = ("wall_s", "solve_time_s")
 
@@ -211,10 +200,9 @@ def load_cell(path: str | Path) -> tuple[BatchResult, np.ndarray, RegionTable]:
     z = read_npz(path, ("episode", "C", "table"), "a sweep cell's episodes file")
     r = BatchResult.load_npz(path)
     try:
-        meta = json.loads(str(z["table"]))
-        return r, z["episode"], RegionTable(C=z["C"], **meta)
-    except (ValueError, TypeError) as e:
-        raise ValueError(f"{path}: its table is not a cpjax RegionTable ({e}).") from None
+        return r, z["episode"], table_of_arrays(z)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
 
 
 #: ``calibrate(todo)``: the table of each cell still to run (the study's calibration;
@@ -344,7 +332,7 @@ class _Cells:
         if run.on_cell is not None:
             more = run.on_cell(c, r, table, self.preds)
         B = run.test.num_recordings
-        r.save_npz(files.cell(cid), episode=np.arange(B), **_table_arrays(table))
+        r.save_npz(files.cell(cid), episode=np.arange(B), **table_arrays(table))
         # did its slack episodes have a slack-free plan? (Ipopt, at most 20 checked a cell)
         sc = slack_split(run.cfg, r, run.test, self.preds, self.goal, limit=20)
         m = dataclasses.replace(summarize(r, table), slack_check=sc).to_json()

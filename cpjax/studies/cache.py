@@ -106,6 +106,28 @@ class StudyCache:
         traj.save(path)
         return traj
 
+    def arrays(
+        self, name: str, make: Callable[[], dict[str, Any]], required: tuple[str, ...] = ()
+    ) -> dict[str, Any]:
+        """The arrays cached as ``<name>.npz`` (``name`` may hold a folder), or
+        ``make()``'s, saved there. A kept file that cannot be read (truncated, damaged,
+        lacking a ``required`` member) is made afresh and replaced, with a warning
+        naming it."""
+        import warnings
+
+        from cpjax.io import atomic_save_npz, read_npz
+
+        path = self.root / f"{name}.npz"
+        if path.exists():
+            try:
+                return read_npz(path, required, "a cached array file")
+            except ValueError as e:
+                warnings.warn(f"{e} Recomputing it.", stacklevel=2)
+        arrays = make()
+        path.parent.mkdir(parents=True, exist_ok=True)
+        atomic_save_npz(path, **arrays)
+        return arrays
+
     def checkpoint_dir(
         self, spec: PredictorSpec, train_set: Trajectories, val: Trajectories | None = None
     ) -> Path:

@@ -121,50 +121,18 @@ def joint_regions(R: np.ndarray, delta: float, seed: int) -> RegionTable:
     return joint_table(R[idx[:half]], R[idx[half:]], delta, cells="all", normaliser="lp").table
 
 
-#: bump when the calibration scores' or the joint table's code changes what they hold:
-#: the cached ones (:meth:`CrowdsStudy.calibrate`) are then made afresh
-CAL_CACHE_VERSION = 1
+#: bump when the calibration scores' or the joint table's code (or their files' form)
+#: changes what they hold: the cached ones (:meth:`CrowdsStudy.calibrate`) are then made
+#: afresh
+CAL_CACHE_VERSION = 2
 
 
-def _cached(
-    cache: StudyCache | None, name: str, make: Any, required: tuple[str, ...]
-) -> dict[str, np.ndarray]:
-    """The arrays ``make()`` returns, kept as ``crowds_calibration/<name>.npz`` in
-    ``cache`` (None: made every time). A kept file that cannot be read (truncated,
-    damaged) is made afresh and replaced, with a warning naming it."""
-    import warnings
-
-    from cpjax.io import atomic_save_npz, read_npz
-
+def _cached(cache: StudyCache | None, name: str, make: Any, required: tuple[str, ...]) -> Any:
+    """``make()``'s arrays, kept as ``crowds_calibration/<name>.npz`` in ``cache``
+    (:meth:`StudyCache.arrays`; None: made every time)."""
     if cache is None:
         return make()
-    path = cache.root / "crowds_calibration" / f"{name}.npz"
-    if path.exists():
-        try:
-            return read_npz(path, required, "a cached crowd calibration")
-        except ValueError as e:
-            warnings.warn(f"{e} Recomputing it.", stacklevel=2)
-    arrays = make()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_save_npz(path, **arrays)
-    return arrays
-
-
-def table_arrays(table: RegionTable) -> dict[str, np.ndarray]:
-    """A table's fields as arrays (:func:`table_of_arrays` reads them back)."""
-    out = {f.name: np.asarray(getattr(table, f.name)) for f in dataclasses.fields(table)}
-    if table.K_cell is None:
-        del out["K_cell"]
-    return out
-
-
-def table_of_arrays(arrays: dict[str, np.ndarray]) -> RegionTable:
-    """The table :func:`table_arrays` wrote."""
-    kinds = {"delta": float, "delta_bar": float, "K": int, "p": int, "T": int}
-    kinds.update(score=str, method=str, joint=bool)
-    fields = {k: f(arrays[k]) for k, f in kinds.items()}
-    K_cell = arrays.get("K_cell")
-    return RegionTable(np.asarray(arrays["C"], np.float64), K_cell=K_cell, **fields)
+    return cache.arrays(f"crowds_calibration/{name}", make, required)
 
 
 def paired_runs(ref: dict[str, list], other: dict[str, list]) -> dict[str, Any]:
@@ -331,6 +299,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         from and every setting that changes them (:meth:`_cal_keys`), so a rerun or a
         resumed run reads them back instead of recomputing them (about 4 minutes)."""
         from cpjax.conformal import table_from_scores
+        from cpjax.conformal.table import table_arrays, table_of_arrays
         from cpjax.data.crowds import calibration_tasks
         from cpjax.episodes.crowd_runs import scene_scores
 
@@ -368,7 +337,8 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
                 def make_joint(R=R, seed=seed):
                     return table_arrays(joint_regions(R, cfg.delta, seed))
 
-                joint[s] = table_of_arrays(_cached(data.cache, name, make_joint, ("C",)))
+                kept = _cached(data.cache, name, make_joint, ("C", "table"))
+                joint[s] = table_of_arrays(kept)
         first = tables[cfg.scenes[0]]
         return CrowdCalibration(first, tables=tables, cal_scores=cal, sources=sources, joint=joint)
 
