@@ -49,24 +49,20 @@ TARGET_RUNS = 5 * 2000 * 3
 TARGET_S = 15 * 60
 
 
-def _same_runs(study, scene, data, cal, planner, n, processes):
-    """``planner`` (Bonferroni) on the first ``n`` at-scale runs of ``scene``: the
+def _same_runs(study, scene, data, cal, make_planner, n, processes):
+    """The planner ``make_planner(mpc)`` (Bonferroni) on the first ``n`` at-scale runs
+    of ``scene``, with the study's own robot config, episodes and predictions: the
     BatchResult and its wall time."""
-    from cpjax.data.crowds import crowd_episodes
-    from cpjax.episodes.crowd_runs import crowd_predictor, pad_agents, width
-    from cpjax.episodes.runner import Predictions, run_episodes
+    from cpjax.episodes.runner import run_episodes
     from cpjax.episodes.unicycle import pose_state
 
-    cfg = study.config
-    tasks = study._tasks("scale", scene, data)[:n]
-    ep = crowd_episodes(data.tracks[scene], tasks, cfg.T, cfg.H)
-    ep = pad_agents(ep, width(ep.agents.num_agents))
-    fc = crowd_predictor(cfg.predictor, data.forecasts[scene], ep, data.tracks[scene], None)
-    preds = Predictions.of(fc, ep.agents, cfg.T, cfg.H)
+    tasks, mpc = study.cell_setup("scale", scene, data)
+    ep = study.batch(scene, tasks[:n], data)
+    preds = study.predictions(scene, ep, data)
     start = time.perf_counter()
     r = run_episodes(
-        planner, None, cal.tables[scene], ep.agents, pose_state(ep.start), ep.goal,
-        mode="closed", predictions=preds, solver=cfg.solver, processes=processes,
+        make_planner(mpc), None, cal.tables[scene], ep.agents, pose_state(ep.start), ep.goal,
+        mode="closed", predictions=preds, solver=study.config.solver, processes=processes,
         policy=study._policy("bonferroni", scene, cal), chunk=max(1, -(-n // processes)),
     )  # fmt: skip
     return r, time.perf_counter() - start
@@ -146,31 +142,24 @@ def main(argv=None) -> int:
     doc["sqp"] = rows
 
     if args.ipopt > 0:
-        from cpjax.episodes.crowd_runs import crowd_mpc, scene_box
         from cpjax.episodes.planners.ipopt import IpoptPlanner
-        from cpjax.episodes.planners.sqp import SQPPlanner
+
+        def ipopt(mpc):
+            return IpoptPlanner(mpc, horizon=base.plan_steps)
 
         same = {}
         for s in scenes:
-            tasks = study._tasks("scale", s, data)
-            pts = np.array([t.start[:2] for t in tasks] + [t.goal for t in tasks])
-            box = scene_box(data.tracks[s], pts, base.box_margin)
-            mpc = crowd_mpc(base.mpc, base.protocol, box, base.robot)  # the cells' robot
-            sqp = SQPPlanner(mpc, solver=base.solver, horizon=base.plan_steps, screen=True)
-            ipopt = IpoptPlanner(mpc, horizon=base.plan_steps)
             _same_runs(study, s, data, cal, ipopt, P, P)  # warm: builds, workers
-            _same_runs(study, s, data, cal, sqp, P, P)
+            _same_runs(study, s, data, cal, study.planner, P, P)
             ri, wi = _same_runs(study, s, data, cal, ipopt, args.ipopt, P)
-            rs, ws = _same_runs(study, s, data, cal, sqp, args.ipopt, P)
+            rs, ws = _same_runs(study, s, data, cal, study.planner, args.ipopt, P)
             same[s] = {
                 "ipopt": {"wall_s": wi, **_summary(ri)},
                 "sqp": {"wall_s": ws, **_summary(rs)},
                 "speedup": wi / ws,
                 "cost_ratio_sqp_over_ipopt": float(np.median(rs.cost / ri.cost)),
             }
-            print(
-                f"ipopt {s}: {wi:.1f} s, sqp {ws:.1f} s on the same {args.ipopt} runs", flush=True
-            )
+            print(f"ipopt {s}: {wi:.1f} s, sqp {ws:.1f} s, the same {args.ipopt} runs", flush=True)
         wi = sum(v["ipopt"]["wall_s"] for v in same.values())
         ws = sum(v["sqp"]["wall_s"] for v in same.values())
         doc["ipopt_closed_loop"] = {

@@ -419,41 +419,23 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
     ) -> dict[str, Any]:
         """Every policy of the config on the runs of (part, scene): per policy its
         BatchResult (chunks concatenated), its peers' metrics and its wall time."""
-        from cpjax.data.crowds import crowd_episodes
-        from cpjax.episodes.crowd_runs import (
-            crowd_mpc,
-            crowd_predictor,
-            pad_agents,
-            peer_metrics,
-            scene_box,
-            width,
-        )
-        from cpjax.episodes.planners import SQPPlanner
-        from cpjax.episodes.runner import BatchResult, Predictions, concatenate, run_episodes
+        from cpjax.episodes.crowd_runs import peer_metrics
+        from cpjax.episodes.runner import BatchResult, concatenate, run_episodes
         from cpjax.episodes.unicycle import pose_state
 
         cfg, p = self.config, self.config.protocol
-        tracks, fc = data.tracks[scene], data.forecasts[scene]
         table = cal.tables[scene]
-        tasks = self._tasks(part, scene, data)
-        pts = np.array([t.start[:2] for t in tasks] + [t.goal for t in tasks])
-        mpc = crowd_mpc(cfg.mpc, p, scene_box(tracks, pts, cfg.box_margin), cfg.robot)
-        planner = SQPPlanner(
-            mpc, solver=cfg.solver, horizon=cfg.plan_steps, screen=cfg.screen_agents
-        )
+        tasks, mpc = self.cell_setup(part, scene, data)
+        planner = self.planner(mpc)
         offset = p.warmup if part == "protocol" else 0
         parts: dict[str, list[BatchResult]] = {name: [] for name in cfg.policies}
         peers: dict[str, list[dict[str, np.ndarray]]] = {name: [] for name in cfg.policies}
         walls = dict.fromkeys(cfg.policies, 0.0)
         policies = {name: self._policy(name, scene, cal) for name in cfg.policies}
         for i in range(0, len(tasks), cfg.chunk):
-            ep = crowd_episodes(tracks, tasks[i : i + cfg.chunk], cfg.T, cfg.H)
-            ep = pad_agents(ep, width(ep.agents.num_agents))
+            ep = self.batch(scene, tasks[i : i + cfg.chunk], data)
             start = time.perf_counter()
-            forecasts = None if model is None else model.forecasts[scene]
-            preds = Predictions.of(
-                crowd_predictor(cfg.predictor, fc, ep, tracks, forecasts), ep.agents, cfg.T, cfg.H
-            )
+            preds = self.predictions(scene, ep, data, model)
             share = (time.perf_counter() - start) / len(cfg.policies)
             for name in cfg.policies:
                 start = time.perf_counter()
@@ -475,6 +457,50 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             pm = {k: np.concatenate([d[k] for d in peers[name]]) for k in peers[name][0]}
             out[name] = (r, pm, mpc, tasks, drawn)
         return out
+
+    def cell_setup(self, part: str, scene: str, data: CrowdData) -> tuple[list[Any], Any]:
+        """The runs of (part, scene) and the robot's MPCConfig for them: the protocol's
+        limits, its workspace box around the scene's tracks and the runs' starts and
+        goals (:func:`~cpjax.episodes.crowd_runs.crowd_mpc`)."""
+        from cpjax.episodes.crowd_runs import crowd_mpc, scene_box
+
+        cfg = self.config
+        tasks = self._tasks(part, scene, data)
+        pts = np.array([t.start[:2] for t in tasks] + [t.goal for t in tasks])
+        box = scene_box(data.tracks[scene], pts, cfg.box_margin)
+        return tasks, crowd_mpc(cfg.mpc, cfg.protocol, box, cfg.robot)
+
+    def planner(self, mpc: Any) -> Any:
+        """The study's planner on ``mpc``: the SQP with the config's backend, receding
+        horizon and agent screen."""
+        from cpjax.episodes.planners import SQPPlanner
+
+        cfg = self.config
+        return SQPPlanner(mpc, solver=cfg.solver, horizon=cfg.plan_steps, screen=cfg.screen_agents)
+
+    def batch(self, scene: str, tasks: list[Any], data: CrowdData) -> Any:
+        """The runs ``tasks`` of ``scene`` as one batch of episodes, their agent columns
+        padded to the runs' width (:func:`~cpjax.episodes.crowd_runs.width`)."""
+        from cpjax.data.crowds import crowd_episodes
+        from cpjax.episodes.crowd_runs import pad_agents, width
+
+        ep = crowd_episodes(data.tracks[scene], tasks, self.config.T, self.config.H)
+        return pad_agents(ep, width(ep.agents.num_agents))
+
+    def predictions(
+        self, scene: str, ep: Any, data: CrowdData, model: CrowdModel | None = None
+    ) -> Any:
+        """The config's predictor on the batch ``ep`` of ``scene`` (the cached
+        forecasts, CV, or ``model``'s forecasts of the scene), as Predictions."""
+        from cpjax.episodes.crowd_runs import crowd_predictor
+        from cpjax.episodes.runner import Predictions
+
+        cfg = self.config
+        forecasts = None if model is None else model.forecasts[scene]
+        fc = crowd_predictor(
+            cfg.predictor, data.forecasts[scene], ep, data.tracks[scene], forecasts
+        )
+        return Predictions.of(fc, ep.agents, cfg.T, cfg.H)
 
     def record(
         self,
