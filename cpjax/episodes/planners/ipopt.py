@@ -141,9 +141,9 @@ class IpoptPlanner:
         cfg, B, M, n_r, t = self.cfg, step.B, step.M, step.n_r, step.t
         N = step.present.shape[1]
         plant = PLANTS.get(cfg)
-        h = self.horizon
-        receding = h is not None and not state.open_loop
-        if h is not None and receding:
+        h = None if state.open_loop else self.horizon  # the open loop plans it all
+        receding = h is not None
+        if h is not None:
             M = min(M, h)
             n_r = min(n_r, M)
             # every guess fitted to M steps and rolled out from where the robot is now
