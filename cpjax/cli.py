@@ -10,7 +10,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any, NoReturn, get_args
 
 from cpjax._version import __version__
 
@@ -841,6 +841,8 @@ def add_train_parser(sub: argparse._SubParsersAction) -> None:
 
 def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """The ``reproduce`` command's arguments."""
+    from cpjax.studies.config import Solver
+
     rep = sub.add_parser("reproduce", help="reproduce a case study of the paper")
     rep.add_argument(
         "scenario",
@@ -858,7 +860,7 @@ def add_reproduce_parser(sub: argparse._SubParsersAction) -> None:
     rep.add_argument("--out", default=None, help="results directory (default results/NAME)")
     rep.add_argument("--cache", default="cache", help="cache for data and checkpoints")
     rep.add_argument("--predictor", choices=["cv", "lstm", "social_lstm"], default=None)
-    rep.add_argument("--solver", choices=["piqp", "osqp", "condensed"], default=None)
+    rep.add_argument("--solver", choices=list(get_args(Solver)), default=None)
     rep.add_argument(
         "--test-episodes",
         type=_positive_int,
@@ -995,7 +997,7 @@ def add_upgrade_results_parser(sub: argparse._SubParsersAction) -> None:
 
 def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
     """The ``evaluate`` command's arguments."""
-    from cpjax.studies.config import EvaluateConfig
+    from cpjax.studies.config import EvaluateConfig, Solver
 
     ev_defaults = EvaluateConfig()
     ev = sub.add_parser("evaluate", help="calibrate, then run MPC episodes on test recordings")
@@ -1030,7 +1032,7 @@ def add_evaluate_parser(sub: argparse._SubParsersAction) -> None:
         "--rho", type=float, default=ev_defaults.mpc.rho, help="slack penalty (default %(default)g)"
     )
     ev.add_argument("--modes", type=lambda s: s.split(","), default=list(ev_defaults.modes))
-    ev.add_argument("--solver", choices=["piqp", "osqp", "condensed"], default=ev_defaults.solver)
+    ev.add_argument("--solver", choices=list(get_args(Solver)), default=ev_defaults.solver)
     ev.add_argument("--processes", type=_positive_int, default=ev_defaults.processes)
     ev.add_argument("--out", default=None, help="metrics JSON to write")
     ev.add_argument("--quiet", action="store_true")

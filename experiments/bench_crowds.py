@@ -11,8 +11,12 @@ the peers' 12-step receding horizon and the reach screen. Measured in the same r
   of each scene, every policy, ``--processes`` processes, for each ``--chunks`` size
   (runs per lock-step batch; the study's default is 100, split over the processes).
   Each size is warmed up first on other runs (compiles, worker start), and the compile
-  share is reported apart. The seconds per run and policy, times the issue's 5
-  policies × 2000 runs × 3 scenes, give the projected wall time of the target.
+  share is reported apart. ``--solvers`` names the QP backends to time this way, each
+  on the same runs (default the study's, "condensed"; "condensed_ipm" answers the QPs
+  that need region slack in one batched interior point instead of PIQP one by one).
+  With ``--processes 1`` each scene's time is split into the planner's parts
+  (:data:`~cpjax.planning.timing.STEP_TIMES`). The seconds per run and policy, times the
+  issue's 5 policies × 2000 runs × 3 scenes, give the projected wall time of the target.
 * ``ipopt``: :class:`~cpjax.episodes.planners.ipopt.IpoptPlanner` with the same
   12-step receding horizon (each solve warm-started from the shifted plan and
   multipliers) on the first ``--ipopt`` runs of each scene, Bonferroni, in
@@ -25,6 +29,7 @@ results/bench/crowds.json.
 
     python experiments/bench_crowds.py --data PATH/trajectronpp_forecasts
         [--runs 200] [--chunks 100,400] [--ipopt 4] [--processes 2]
+        [--solvers condensed,condensed_ipm]
 """
 
 from __future__ import annotations
@@ -84,6 +89,43 @@ def _summary(r) -> dict:
     }
 
 
+def _time_chunk(cfg, c, runs, scenes, data, cal, ctx, npol) -> dict:
+    """The study's cells of ``cfg`` on ``runs`` runs per scene, warmed up first on
+    other runs: wall seconds per scene and per run and policy, with the projection."""
+    from cpjax.planning.timing import STEP_TIMES
+
+    warm = CrowdsStudy(dataclasses.replace(cfg, episodes=min(c, runs), seed=99))
+    t = time.perf_counter()
+    for s in scenes:  # compiles every shape a scene's runs need, starts the workers
+        warm.run_cell("scale", s, data, cal, ctx)
+    warm_s = time.perf_counter() - t
+    per = {}
+    for s in scenes:
+        t = time.perf_counter()
+        with STEP_TIMES.recording() as parts:  # this process's share (processes = 1)
+            out = CrowdsStudy(cfg).run_cell("scale", s, data, cal, ctx)
+        per[s] = {"wall_s": time.perf_counter() - t, **_summary(out["bonferroni"][0])}
+        if cfg.processes == 1:
+            per[s]["parts_s"] = dict(parts)
+        print(f"{cfg.solver} chunk {c} {s}: {per[s]['wall_s']:.1f} s", flush=True)
+    total = sum(v["wall_s"] for v in per.values())
+    rate = total / (runs * npol * len(scenes))
+    print(
+        f"{cfg.solver} chunk {c}: {rate:.4f} s per run and policy, "
+        f"{rate * TARGET_RUNS / 60:.1f} min projected for {TARGET_RUNS} runs (target 15)",
+        flush=True,
+    )
+    return {
+        "solver": cfg.solver,
+        "warmup_s": warm_s,
+        "scenes": per,
+        "wall_s": total,
+        "s_per_run_policy": rate,
+        "projected_target_s": rate * TARGET_RUNS,
+        "projected_over_target": rate * TARGET_RUNS / TARGET_S,
+    }
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="the trajectronpp_forecasts folder")
@@ -92,6 +134,7 @@ def main(argv=None) -> int:
     ap.add_argument("--ipopt", type=int, default=4, help="runs per scene of the Ipopt loop")
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--scenes", default="eth,hotel,zara1")
+    ap.add_argument("--solvers", default="condensed", help="QP backends, comma-separated")
     ap.add_argument("--cache", default=str(ROOT / "cache"))
     ap.add_argument("--out", default=str(ROOT / "results/bench/crowds.json"))
     args = ap.parse_args(argv)
@@ -112,33 +155,11 @@ def main(argv=None) -> int:
     npol = len(base.policies)
 
     rows = {}
-    for c in chunks:
-        cfg = dataclasses.replace(base, chunk=c)
-        warm = CrowdsStudy(dataclasses.replace(cfg, episodes=min(c, args.runs), seed=99))
-        t = time.perf_counter()
-        for s in scenes:  # compiles every shape a scene's runs need, starts the workers
-            warm.run_cell("scale", s, data, cal, ctx)
-        warm_s = time.perf_counter() - t
-        per = {}
-        for s in scenes:
-            t = time.perf_counter()
-            out = CrowdsStudy(cfg).run_cell("scale", s, data, cal, ctx)
-            per[s] = {"wall_s": time.perf_counter() - t, **_summary(out["bonferroni"][0])}
-            print(f"chunk {c} {s}: {per[s]['wall_s']:.1f} s", flush=True)
-        total = sum(v["wall_s"] for v in per.values())
-        rate = total / (args.runs * npol * len(scenes))
-        rows[str(c)] = {
-            "warmup_s": warm_s,
-            "scenes": per,
-            "wall_s": total,
-            "s_per_run_policy": rate,
-            "projected_target_s": rate * TARGET_RUNS,
-            "projected_over_target": rate * TARGET_RUNS / TARGET_S,
-        }
-        print(
-            f"chunk {c}: {rate:.4f} s per run and policy, {rate * TARGET_RUNS / 60:.1f} min "
-            f"projected for {TARGET_RUNS} runs (target 15)", flush=True,
-        )  # fmt: skip
+    for solver in args.solvers.split(","):
+        for c in chunks:
+            cfg = dataclasses.replace(base, chunk=c, solver=solver)
+            key = str(c) if solver == base.solver else f"{solver}/{c}"
+            rows[key] = _time_chunk(cfg, c, args.runs, scenes, data, cal, ctx, npol)
     doc["sqp"] = rows
 
     if args.ipopt > 0:

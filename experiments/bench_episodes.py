@@ -112,7 +112,9 @@ def step_split(parts: dict, wall: float, episode_steps: int) -> dict:
     total = 1e3 * wall / episode_steps
     ms["glue"] = total - sum(ms.values())
     ms["total"] = total
-    ms["outside_qp_solver"] = total - ms.get("qp_solver", 0.0) - ms.get("qp_fallback", 0.0)
+    ms["outside_qp_solver"] = total - sum(
+        ms.get(k, 0.0) for k in ("qp_solver", "qp_fallback", "qp_elastic")
+    )
     return ms
 
 

@@ -4,9 +4,10 @@
 STEP_TIMES.recording(): ...``) and nothing otherwise: the rollouts and their judging
 (``judge``), the linearisation and curvature (``linearise``), the QP assembly
 (``assemble``), the condensing and expansion of the condensed QPs (``condense``), the QP
-solver's own calls (``qp_solver``) and the sparse fallback of the condensed backend
-(``qp_fallback``). ``experiments/bench_episodes.py`` reports them per episode-step
-beside the run's wall time, whose remainder is the Python around them (``glue``).
+solver's own calls (``qp_solver``), the sparse fallback of the condensed backend
+(``qp_fallback``) and its batched elastic interior point (``qp_elastic``).
+``experiments/bench_episodes.py`` reports them per episode-step beside the run's wall
+time, whose remainder is the Python around them (``glue``).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import contextlib
 import time
 from collections.abc import Iterator
 
-PARTS = ("judge", "linearise", "assemble", "condense", "qp_solver", "qp_fallback")
+PARTS = ("judge", "linearise", "assemble", "condense", "qp_solver", "qp_fallback", "qp_elastic")
 
 
 class StepTimes:

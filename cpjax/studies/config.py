@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, get_args
 
 from cpjax.bodies import SAFETY_DISTANCE
 from cpjax.data.crowds import CrowdProtocol
@@ -31,7 +31,7 @@ from cpjax.validate import check_choice, check_int, check_probability, check_rea
 SOFT_REGION_PLANNER = MPCConfig.realtime(eps=SAFETY_DISTANCE, slack=True, rho=1e4)
 
 #: the QP backends and the studies' predictors (a config file's value must be one of them)
-Solver = Literal["piqp", "osqp", "condensed"]
+Solver = Literal["piqp", "osqp", "condensed", "condensed_ipm"]
 PredictorName = Literal["social_lstm", "lstm", "cv"]
 
 
@@ -216,7 +216,7 @@ class Scenario2Config:
                 raise ValueError(f"{n}{name} must have {size} numbers; got {v!r}.")
             for i, x in enumerate(v):
                 check_real(f"{n}{name}[{i}]", x)
-        check_choice(n + "solver", self.solver, ("piqp", "osqp", "condensed"))
+        check_choice(n + "solver", self.solver, get_args(Solver))
         check_int(n + "processes", self.processes, 1)
         check_seed(n + "seed", self.seed)
         check_int(n + "figure_episode", self.figure_episode, 0, self.split[2] - 1)
@@ -310,7 +310,7 @@ class DenseCrowdsConfig:
                 raise ValueError(f"{n}{name} must have {size} numbers; got {v!r}.")
             for i, x in enumerate(v):
                 check_real(f"{n}{name}[{i}]", x)
-        check_choice(n + "solver", self.solver, ("piqp", "osqp", "condensed"))
+        check_choice(n + "solver", self.solver, get_args(Solver))
         check_int(n + "processes", self.processes, 1)
         check_int(n + "slack_check_limit", self.slack_check_limit, 0)
         check_seed(n + "seed", self.seed)

@@ -22,7 +22,7 @@ import numpy as np
 from cpjax.compile import cached
 from cpjax.episodes.planners.base import PlanReport, PlanSpec, Step, braking
 from cpjax.episodes.plant import PLANTS
-from cpjax.planning.backends import OSQPSettings, make_backend
+from cpjax.planning.backends import SHARED, OSQPSettings, make_backend
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.dynamics import first_step_reach
 from cpjax.planning.qp.shift import select_agents, shift_qp
@@ -62,9 +62,10 @@ class SQPPlanner:
 
     Attributes:
       cfg: the planner's settings. solver: the QP backend, "osqp" (warm-started ADMM,
-        settings ``osqp``), "piqp" (sparse interior point) or "condensed" (the condensed
-        QPs in DAQP and the batched SQP, issue #26). workers: threads for the QPs
-        (1: serial).
+        settings ``osqp``), "piqp" (sparse interior point), "condensed" (the condensed
+        QPs in DAQP and the batched SQP, issue #26) or "condensed_ipm" (the same, the
+        QPs that need region slack in one batched interior point instead of PIQP one by
+        one). workers: threads for the QPs (1: serial).
       horizon: None (the paper's planner): every closed-loop plan reaches the mission's
         end, M = T − t steps (a shrinking horizon; the goal is a terminal constraint).
         An int h: a receding horizon of min(h, T − t) steps, as the conformal-MPC peers
@@ -99,7 +100,7 @@ class SQPPlanner:
         return self.cfg.safety
 
     def init(self, B: int, x0: np.ndarray, goal: np.ndarray, T: int, spec: PlanSpec) -> SQPState:
-        if self.solver in ("piqp", "condensed") and self.workers <= 1:
+        if self.solver in SHARED and self.workers <= 1:
             # PIQP takes no warm start, so the episodes' QPs (solved one after another)
             # share one backend: one workspace set up per step's QP shape; the condensed
             # backend solves a round's QPs in one call (and the SQPs run batched)

@@ -9,7 +9,11 @@ from cpjax.planning.backends.piqp import PIQPBackend, PIQPSettings
 from cpjax.planning.backends.qpsolvers import QPSolversBackend
 
 #: the backends a runner can make per episode
-SOLVERS = ("osqp", "piqp", "condensed")
+SOLVERS = ("osqp", "piqp", "condensed", "condensed_ipm")
+
+#: the backends whose one instance serves every episode of a batch (no warm start kept
+#: per episode; the condensed ones solve a round's QPs in one call)
+SHARED = ("piqp", "condensed", "condensed_ipm")
 
 
 def make_backend(solver: str, osqp: OSQPSettings | None = None, max_workspaces: int = 1) -> Backend:
@@ -19,12 +23,14 @@ def make_backend(solver: str, osqp: OSQPSettings | None = None, max_workspaces: 
         return OSQPBackend(osqp or OSQPSettings(), max_workspaces=max_workspaces)
     if solver == "piqp":
         return PIQPBackend(max_workspaces=max_workspaces)
-    if solver == "condensed":
-        return CondensedBackend(max_workspaces=max(max_workspaces, 4))
+    if solver in ("condensed", "condensed_ipm"):
+        elastic = "ipm" if solver == "condensed_ipm" else "piqp"
+        return CondensedBackend(max_workspaces=max(max_workspaces, 4), elastic=elastic)
     raise ValueError(f"solver must be one of {SOLVERS}; got {solver!r}.")
 
 
 __all__ = [
+    "SHARED",
     "SOLVERS",
     "Backend",
     "CondensedBackend",

@@ -11,8 +11,15 @@ the SQP reads them as any backend's. A condensed answer is kept only when it is 
 elastic QP's answer too: DAQP solved the hard QP and every region row's multiplier is
 within its slack price (then zero slack is optimal, the exact-penalty argument). The
 others, a hard QP that is infeasible (the trust region or the linearisation leaves no
-slack-free step) or a multiplier above its price, are solved sparse by
-:class:`~cpjax.planning.backends.piqp.PIQPBackend`; ``fallbacks`` counts them.
+slack-free step) or a multiplier above its price, are the elastic QP's to answer:
+
+* ``elastic="piqp"`` (the default): each solved sparse by
+  :class:`~cpjax.planning.backends.piqp.PIQPBackend`; ``fallbacks`` counts them;
+* ``elastic="ipm"``: all of a round's at once by the batched interior point on the
+  condensed elastic QP (:mod:`cpjax.planning.backends.elastic_ipm`, no Python per QP;
+  ``elastic_solves`` counts them), mapped back as the condensed answers are, with the
+  slacks max(0, lo − G u); one that does not converge still goes to PIQP.
+
 docs/benchmarks.md measures the two forms against each other.
 """
 
@@ -24,12 +31,25 @@ import time
 import numpy as np
 
 from cpjax.planning.backends.base import QPResult, invalid
+from cpjax.planning.backends.elastic_ipm import IPMSettings, solve_elastic
 from cpjax.planning.backends.piqp import PIQPBackend
 from cpjax.planning.qp.assemble import QPData
-from cpjax.planning.qp.condense import BIG, bad_values, condense, expand, index_of, stacked
+from cpjax.planning.qp.condense import (
+    BIG,
+    Condensed,
+    bad_values,
+    condense,
+    expand,
+    index_of,
+    stacked,
+)
 from cpjax.planning.qp.layout import QPStructure
 from cpjax.planning.timing import STEP_TIMES
 from cpjax.types import QPStatus
+
+#: who answers the QPs whose hard form does not: the sparse PIQP one at a time, or the
+#: batched elastic interior point
+ELASTIC = ("piqp", "ipm")
 
 #: a multiplier may exceed its slack price by this relative margin before the condensed
 #: answer is refused (DAQP's duals are exact to its tolerances)
@@ -51,13 +71,24 @@ class CondensedBackend:
     name = "condensed"
     returns_duals = True
 
-    def __init__(self, settings: DAQPSettings = DAQPSettings(), max_workspaces: int | None = 4):
+    def __init__(
+        self,
+        settings: DAQPSettings = DAQPSettings(),
+        max_workspaces: int | None = 4,
+        elastic: str = "piqp",
+        ipm: IPMSettings | None = None,
+    ):
         import daqp
 
+        if elastic not in ELASTIC:
+            raise ValueError(f"elastic must be one of {ELASTIC}; got {elastic!r}")
         self._daqp = daqp
         self.settings = settings
+        self.elastic = elastic
+        self.ipm = ipm or IPMSettings()
         self.sparse = PIQPBackend(max_workspaces=max_workspaces)
         self.fallbacks = 0
+        self.elastic_solves = 0
         self.solves = 0
 
     @property
@@ -157,6 +188,12 @@ class CondensedBackend:
             rows_s, sv = ix.ineq_rows[used_slack], ix.ineq_slack[used_slack]
             price = sd["q"][:, sv]
             ok &= np.all(-y[:, rows_s] <= price * (1 + PRICE_TOL) + PRICE_TOL, axis=1)
+        pending = [k for k in range(len(good)) if not ok[k] and not infeasible[k]]
+        answers: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
+        if self.elastic == "ipm" and st.slack and pending:
+            t4 = time.perf_counter()
+            answers = self._solve_elastic(st, c, np.asarray(pending))
+            STEP_TIMES.add("qp_elastic", time.perf_counter() - t4)
         share = (time.perf_counter() - start) / len(out)  # this call's time per QP
         for k, i in enumerate(good):
             self.solves += 1
@@ -172,8 +209,58 @@ class CondensedBackend:
                     share,
                     "daqp: infeasible without the region rows",
                 )
+            elif k in answers:
+                self.elastic_solves += 1
+                zk, yk, it = answers[k]
+                out[i] = QPResult(QPStatus.SOLVED, zk, yk, int(iters[k]) + it, share, "ipm: solved")
             else:
                 self.fallbacks += 1
                 r = self.sparse.solve(st, datas[i])
                 STEP_TIMES.add("qp_fallback", r.solve_time_s)
                 out[i] = dataclasses.replace(r, raw_status=f"sparse: {r.raw_status}")
+
+    def _solve_elastic(
+        self, st: QPStructure, c: Condensed, ks: np.ndarray
+    ) -> dict[int, tuple[np.ndarray, np.ndarray, int]]:
+        """The elastic QPs of the condensed problems ``ks`` (positions in ``c``) in one
+        batched interior point: {k: (sparse z, sparse y, iterations)} for those that
+        converged."""
+        ix = index_of(st)
+        sub = c.take(ks)
+        sd = sub.data
+        slack_used = ix.ineq_slack[c.ineq_used]
+        n_state = len(c.state_rows)
+        elastic = np.concatenate([slack_used >= 0, np.zeros(n_state, bool)])
+        sv = slack_used[slack_used >= 0]
+        rho = sd["q"][:, sv]
+        # the region rows that read no input (an interval's start at p_0): their slack is
+        # max(0, lo), priced ρ; a row without a slack there must already hold
+        used = ix.ineq_state > 0
+        sv_free = ix.ineq_slack[~used]
+        rows_free = ix.ineq_rows[~used]
+        lo_free = sub.stateless_lo
+        hard_free = sv_free < 0
+        usable = np.all(rho > 0, axis=1) & np.all(lo_free[:, hard_free] <= 0.0, axis=1)
+        if not usable.any():
+            return {}
+        if not usable.all():
+            ks, sub = ks[usable], sub.take(np.nonzero(usable)[0])
+            sd, rho, lo_free = sub.data, rho[usable], lo_free[usable]
+        sol = solve_elastic(
+            sub.H, sub.g, sub.G, sub.lo, sub.hi, sub.u_lo, sub.u_hi, elastic, rho, self.ipm
+        )
+        z, y = expand(st, sub, sol.u, sol.y_g, sol.y_u)
+        z[:, sv] = sol.s
+        bnd = st.rows_bounds.start
+        soft = sv_free >= 0
+        if soft.any():
+            sv_f, rows_f, lo_f = sv_free[soft], rows_free[soft], lo_free[:, soft]
+            price = sd["q"][:, sv_f]
+            z[:, sv_f] = np.maximum(lo_f, 0.0)
+            y[:, rows_f] = np.where(lo_f > 0.0, -price, 0.0)
+            y[:, bnd + sv_f] = -price - y[:, rows_f]
+        return {
+            int(k): (z[j], y[j], int(sol.iterations[j]))
+            for j, k in enumerate(ks)
+            if sol.converged[j]
+        }

@@ -109,6 +109,18 @@ class Condensed:
     stateless_lo: np.ndarray  # f64[b, R − m_i] lower bounds of the rows left out
     data: dict  # the sparse values stacked f64[b, ·]: A_vals, l, u, P_diag, q, blocks
 
+    def take(self, idx: np.ndarray) -> Condensed:
+        """The problems ``idx`` (int[k]) of the batch, the structure's fields shared."""
+        shared = ("state_rows", "ineq_used")
+        fields = {
+            f.name: (v if f.name in shared else v[idx])
+            for f in dataclasses.fields(self)
+            if f.name != "data"
+            for v in [getattr(self, f.name)]
+        }
+        data = {k: (None if v is None else v[idx]) for k, v in self.data.items()}
+        return Condensed(**fields, data=data)
+
 
 def stacked(datas: list) -> dict:
     """The sparse QP values of b QPs stacked f64[b, ·] (``blocks``: f64[b, M, 6, 6], zero

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from cpjax.planning import objective
-from cpjax.planning.backends import OSQPBackend, make_backend
+from cpjax.planning.backends import SHARED, OSQPBackend, make_backend
 from cpjax.planning.config import MPCConfig
 from cpjax.planning.feasibility import violations
 from cpjax.planning.qp.assemble import assemble_batch
@@ -269,7 +269,7 @@ class SeedCache:
         if missing:
             flat = [q for lib in missing.values() for q in lib]
             converged = dataclasses.replace(cfg, rti=False)  # library plans are converged
-            if solver in ("piqp", "condensed"):
+            if solver in SHARED:
                 backends = [make_backend(solver, osqp, max_workspaces=4)] * len(flat)
             else:
                 backends = [make_backend(solver, osqp) for _ in flat]
