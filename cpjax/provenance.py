@@ -72,9 +72,10 @@ def provenance(config: dict[str, Any], seed: int | None, wall_time_s: float | No
     }
 
 
-def write_json(path: str | Path, obj: Any) -> Path:
+def write_json(path: str | Path, obj: Any, indent: int | None = 2) -> Path:
     """Write ``obj`` as strict JSON, atomically (:func:`cpjax.io.atomic_write_json`):
-    NaN becomes null, ±∞ the strings "inf" / "-inf"; see docs/reliability.md."""
+    NaN becomes null, ±∞ the strings "inf" / "-inf"; see docs/reliability.md.
+    ``indent=None`` writes it on one line (the studies' metrics.json, half the bytes)."""
     from cpjax.io import atomic_write_json
 
-    return atomic_write_json(path, obj, indent=2)
+    return atomic_write_json(path, obj, indent=indent)

@@ -672,7 +672,7 @@ def upgrade_folder(folder: str | Path) -> Path:
     doc = folder_document(folder)
     read(doc, folder / METRICS_FILE)  # what is written must read back
     path = folder / METRICS_FILE
-    write_json(path, doc)
+    write_json(path, doc, indent=None)
     return path
 
 

@@ -278,7 +278,8 @@ class Study(abc.ABC, Generic[ConfigT, DataT, PredictorT, CalT, ResultsT]):
             from cpjax.results.schema import read
 
             read(doc, out / self.metrics_file, old=False)  # every study writes the schema
-            write_json(out / self.metrics_file, doc)
+            # one line: the folder's table.md and report are what people read
+            write_json(out / self.metrics_file, doc, indent=None)
             atomic_write_text(out / "config.toml", configfile.dumps(self.config))
             for name, text in report.texts.items():
                 atomic_write_text(out / name, text)
