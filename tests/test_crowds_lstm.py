@@ -110,9 +110,11 @@ def test_a_calibration_scene_put_in_the_training_scenes_is_refused(tmp_path):
 @pytest.mark.parametrize("model", ["lstm", "social_lstm"])
 def test_the_forecasts_of_a_run_are_the_lstms_own_prediction_on_its_window(zara1, model):
     """Every present agent of three runs at every mission step: the predictor's forecast
-    equals ``LSTMPredictor.predict`` on the run's own 8 observed steps, computed here one
-    agent at a time (the LSTM) or one step at a time with the run's agents (the social
-    LSTM, whose forecast depends on its neighbours)."""
+    equals ``LSTMPredictor.predict`` on the run's own 8 steps with every observation
+    (a pedestrian's first one too, which the run hides: the same runs with
+    ``first_step="shown"``), computed here one agent at a time (the LSTM) or one step
+    at a time with the run's agents (the social LSTM, whose forecast depends on its
+    neighbours); and with ``history="shown"`` on what the run shows."""
     from cpjax.data.crowds import calibration_tasks, crowd_episodes
     from cpjax.episodes.crowd_runs import crowd_predictor, pad_agents, width
     from cpjax.predictors import prediction_sweep
@@ -121,31 +123,41 @@ def test_the_forecasts_of_a_run_are_the_lstms_own_prediction_on_its_window(zara1
     fc, tracks = zara1
     lstm = _lstm(model)
     Tm, Hm = 12, 6
-    sf = window_forecasts(lstm, tracks, HISTORY, P.horizon)
     tasks = calibration_tasks(tracks, 600, Tm, Hm, stride=97)[:3]
     ep = crowd_episodes(tracks, tasks, Tm, Hm)
     ep = pad_agents(ep, width(ep.agents.num_agents))
-    pred, _, _ = prediction_sweep(crowd_predictor(model, None, ep, tracks, sf), ep.agents, Tm, Hm)
-    pred = np.asarray(pred)
-    pos, valid, t0 = ep.agents.pos, ep.agents.valid, ep.agents.t0
     one = jax.jit(lambda p, v: lstm.predict(lstm.params, p, v, HISTORY - 1, Hm))
-    checked = 0
-    for k in range(len(tasks)):
-        for t in range(Tm):
-            s = t0 + t
-            win = slice(s - HISTORY + 1, s + 1)
-            if model == "social_lstm":
-                mine = np.asarray(one(pos[k, win], valid[k, win]))
-            for j in np.flatnonzero(valid[k, s]):
-                if model == "lstm":  # alone: the LSTM sees no other agent
-                    got = np.asarray(one(pos[k, win][:, [j]], valid[k, win][:, [j]]))[:, 0]
-                else:
-                    got = mine[:, j]
-                np.testing.assert_allclose(pred[t, :, j, :, k], got, atol=1e-4, rtol=0)
-                checked += 1
-    assert checked > 50
+    newcomers = 0
+    for history, first_step in (("observed", "shown"), ("shown", "hidden")):
+        sf = window_forecasts(lstm, tracks, HISTORY, P.horizon, history=history)
+        pred, _, _ = prediction_sweep(
+            crowd_predictor(model, None, ep, tracks, sf), ep.agents, Tm, Hm
+        )
+        pred = np.asarray(pred)
+        ref = crowd_episodes(tracks, tasks, Tm, Hm, first_step=first_step)  # the inputs
+        pos, valid, t0 = ref.agents.pos, ref.agents.valid, ref.agents.t0
+        checked = 0
+        for k in range(len(tasks)):
+            for t in range(Tm):
+                s = t0 + t
+                win = slice(s - HISTORY + 1, s + 1)
+                if model == "social_lstm":
+                    mine = np.asarray(one(pos[k, win], valid[k, win]))
+                for j in np.flatnonzero(ep.agents.valid[k, s]):
+                    i = int(np.flatnonzero(ref.ped_ids[k] == ep.ped_ids[k, j])[0])
+                    if model == "lstm":  # alone: the LSTM sees no other agent
+                        got = np.asarray(one(pos[k, win][:, [i]], valid[k, win][:, [i]]))[:, 0]
+                    else:
+                        got = mine[:, i]
+                    np.testing.assert_allclose(pred[t, :, j, :, k], got, atol=1e-4, rtol=0)
+                    checked += 1
+                    # a pedestrian the run shows for the first time, observed before
+                    newcomers += history == "observed" and not ep.agents.valid[k, s - 1, j]
+        assert checked > 50
+    assert newcomers > 0  # the case the observed window changes is among those checked
     # and it is a prediction, not the truth nor constant velocity
-    assert np.abs(pred[:, :, :, :, 0] - pos[0, None, None, t0 + 1 : t0 + 1 + Hm][:1]).max() > 0.1
+    truth = ep.agents.pos[0, None, None, t0 + 1 : t0 + 1 + Hm][:1]
+    assert np.abs(pred[:, :, :, :, 0] - truth).max() > 0.1
 
 
 @needs_data

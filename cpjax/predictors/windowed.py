@@ -4,9 +4,13 @@ observed steps (issue #28; docs/crowds.md).
 The LSTMs of the crowds study are trained on ETH/UCY windows of ``obs`` observed steps
 (:func:`cpjax.data.ethucy.windows`, 8 at 0.4 s), as the cached Trajectron++ forecasts
 are made from 8-step histories. So at every time index s of a scene they predict from
-the window s − obs + 1 .. s of what the crowd runs show (:func:`cpjax.data.crowds.visible`:
-every pedestrian from its first forecast on), never from a longer past than they were
-trained on.
+the window s − obs + 1 .. s of the scene's observations, never from a longer past than
+they were trained on. The window holds every observed position, a pedestrian's first
+one too, though the crowd runs show a pedestrian only from its first forecast on
+(:func:`cpjax.data.crowds.visible`, the peers' view): Trajectron++ made that first
+forecast from both observations, and a predictor given only the second would see a
+newcomer standing still (``history="shown"``, the forecasts before 2026-12-22, whose
+calibration maxima at κ = 1 were exactly such a newcomer's first step, 2.41 m in eth).
 
 Such a forecast depends on the scene's time alone, not on the run: a run's agents are
 every pedestrian it shows at any of its steps, and from its mission step 0 on
@@ -31,6 +35,9 @@ from cpjax.data.crowds import SceneTracks, visible
 from cpjax.predictors.base import Predictor
 from cpjax.predictors.external import SceneForecasts
 from cpjax.validate import check_int
+
+#: what a forecast's window holds: every observation, or what the runs show
+HISTORIES = ("observed", "shown")
 
 
 def scene_windows(
@@ -74,15 +81,22 @@ def window_forecasts(
     horizon: int,
     first_step: str = "hidden",
     chunk: int = 128,
+    history: str = "observed",
 ) -> SceneForecasts:
-    """``predictor``'s forecast of every shown pedestrian at every time index of the
-    scene, from its window of ``obs`` steps (:func:`scene_windows`): ``predict`` at the
-    window's last step, ``horizon`` steps ahead, with every pedestrian of the window as
-    an agent (the social LSTM pools them; padding is never present). ``chunk`` windows
-    per compiled call (one shape for the scene)."""
+    """``predictor``'s forecast of every pedestrian the runs show (``first_step``, as
+    :func:`~cpjax.data.crowds.crowd_episodes`) at every time index of the scene, from
+    its window of ``obs`` steps (:func:`scene_windows`): ``predict`` at the window's
+    last step, ``horizon`` steps ahead, with every pedestrian of the window as an agent
+    (the social LSTM pools them; padding is never present). ``history``: "observed"
+    (the window holds every observation, as Trajectron++'s histories do) or "shown"
+    (only what the runs show). ``chunk`` windows per compiled call (one shape for the
+    scene)."""
     H = check_int("horizon", horizon, 1)
     chunk = check_int("chunk", chunk, 1)
-    times, cols, wp, wv = scene_windows(tracks, obs, first_step)
+    if history not in HISTORIES:
+        raise ValueError(f"history must be one of {HISTORIES}; got {history!r}.")
+    inputs = "shown" if history == "observed" else first_step
+    times, cols, wp, wv = scene_windows(tracks, obs, inputs)
     A, W = cols.shape
     t = jnp.asarray(obs - 1)
 

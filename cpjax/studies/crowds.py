@@ -264,7 +264,11 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         pred, info = ctx.cache.predictor(spec, train, ctx.progress, val=val)
         ckpt = ctx.cache.checkpoint_dir(spec, train, val)
         start = time.perf_counter()
-        forecasts = {s: window_forecasts(pred, tr, HISTORY, cfg.H) for s, tr in data.tracks.items()}
+        history = "observed"  # every observation in the windows (windowed.HISTORIES)
+        forecasts = {
+            s: window_forecasts(pred, tr, HISTORY, cfg.H, history=history)
+            for s, tr in data.tracks.items()
+        }
         ade, cv = (
             dict(zip(("ade_m", "fde_m"), focal_ade_fde(p, val, cfg.H), strict=True))
             for p in (pred, ConstantVelocity())
@@ -277,6 +281,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             "identity": {
                 "checkpoint": ckpt.name,
                 "params_sha256": _params_sha256(ckpt),
+                "history": history,
             },
             "training_scenes": list(split.scenes),
             "excluded": {b: list(v) for b, v in split.excluded.items()},
