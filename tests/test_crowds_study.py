@@ -436,7 +436,8 @@ def test_the_crowd_predictor_is_named_and_a_wrong_one_refused():
     from cpjax.studies.crowds import cell_fields
 
     assert "predictor" not in cell_fields(CrowdsConfig(), "protocol")
-    assert cell_fields(CrowdsConfig(predictor="cv"), "protocol")["predictor"] == "cv"
+    cv = cell_fields(CrowdsConfig(predictor="cv"), "protocol")
+    assert cv["predictor"] == "cv" and cv["history"] == "observed"  # new ids since 2026-12-22
 
 
 @needs_data
@@ -464,6 +465,34 @@ def test_constant_velocity_scores_of_crowd_runs_are_a_python_loops():
                     worst = max(worst, float(np.linalg.norm(pos[k, s + kap, j] - guess)))
                 assert R[k, t, kap - 1] == pytest.approx(worst, abs=2e-5)
     assert R.max() > 0.05  # pedestrians turn: CV is not exact
+    # the study's constant velocity sees every observation of its window, a pedestrian's
+    # first one too (the runs hide it): the loop with the velocity from the same runs
+    # with the first step shown
+    from cpjax.data.crowds import HISTORY
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.predictors.windowed import window_forecasts
+
+    sf = window_forecasts(ConstantVelocity(), tracks, HISTORY, Hm, history="observed")
+    R_obs = scene_scores(fc, tracks, tasks, Tm, Hm, chunk=3, predictor="cv", forecasts=sf)
+    shown = crowd_episodes(tracks, tasks, Tm, Hm, first_step="shown")
+    pos_s, valid_s = np.asarray(shown.agents.pos, np.float64), shown.agents.valid
+    newcomers = 0
+    for k in range(len(tasks)):
+        for t in range(Tm):
+            s = t0 + t
+            for kap in range(1, Hm + 1):
+                worst = 0.0
+                for j in range(pos.shape[2]):
+                    if not (valid[k, s, j] and valid[k, s + kap, j]):
+                        continue
+                    i = int(np.flatnonzero(shown.ped_ids[k] == ep.ped_ids[k, j])[0])
+                    seen = valid_s[k, s - 1, i]
+                    newcomers += bool(seen and not valid[k, s - 1, j])
+                    v = pos_s[k, s, i] - pos_s[k, s - 1, i] if seen else 0.0
+                    guess = pos[k, s, j] + kap * v
+                    worst = max(worst, float(np.linalg.norm(pos[k, s + kap, j] - guess)))
+                assert R_obs[k, t, kap - 1] == pytest.approx(worst, abs=2e-5)
+    assert newcomers > 0 and not np.allclose(R_obs, R)  # the first step matters here
 
 
 @needs_data

@@ -138,12 +138,13 @@ def crowd_predictor(
     forecasts: SceneForecasts | None = None,
 ) -> Predictor:
     """The predictor ``name`` (:data:`CROWD_PREDICTORS`) for the runs ``episodes`` of a
-    scene: the cached forecasts ``fc`` aligned with them, constant velocity, or (an
-    LSTM) its forecasts of the scene, ``forecasts``
-    (:func:`~cpjax.predictors.windowed.window_forecasts`), aligned with them."""
+    scene: the cached forecasts ``fc`` aligned with them, or (cpjax's predictors) their
+    forecasts of the scene, ``forecasts``
+    (:func:`~cpjax.predictors.windowed.window_forecasts`), aligned with them; "cv"
+    without ``forecasts`` is constant velocity on what the runs show."""
     if name not in CROWD_PREDICTORS:
         raise ValueError(f"predictor must be one of {CROWD_PREDICTORS}; got {name!r}.")
-    if name == "cv":
+    if name == "cv" and forecasts is None:
         from cpjax.predictors import ConstantVelocity
 
         return ConstantVelocity()

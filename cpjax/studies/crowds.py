@@ -76,10 +76,17 @@ class CrowdData:
     cache: StudyCache | None = None
 
 
+#: what cpjax's own predictors (constant velocity, the LSTMs) see of a scene: every
+#: observation of the 8-step window, a pedestrian's first one too
+#: (:data:`cpjax.predictors.windowed.HISTORIES`; the runs show it from its first forecast)
+FORECAST_HISTORY = "observed"
+
+
 @dataclasses.dataclass(frozen=True)
 class CrowdModel:
-    """A trained LSTM of the crowd runs: the model and its forecasts of every scene the
-    study reads (:class:`~cpjax.predictors.external.SceneForecasts`, by scene)."""
+    """cpjax's predictor of the crowd runs (a trained LSTM, or constant velocity): the
+    model and its forecasts of every scene the study reads
+    (:class:`~cpjax.predictors.external.SceneForecasts`, by scene)."""
 
     predictor: Any
     forecasts: dict[str, Any]
@@ -192,14 +199,25 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
 
     def predictor(self, data: CrowdData, ctx: Context) -> tuple[CrowdModel | None, dict[str, Any]]:
         """The LSTM (trained on the ETH/UCY scenes that are none of the study's, or read
-        from the cache) and its forecasts of every scene; no predictor object for the
-        cached forecasts or for "cv" (made from the replayed tracks in each cell). And
-        what the report records of it."""
+        from the cache) or constant velocity, and its forecasts of every scene; no
+        predictor object for the cached forecasts. And what the report records of it."""
         cfg = self.config
         if cfg.trains:
             return self._train(data, ctx)
         if cfg.predictor == "cv":
-            return None, {"name": "constant velocity (on the replayed tracks)"}
+            from cpjax.data.crowds import HISTORY
+            from cpjax.predictors import ConstantVelocity
+            from cpjax.predictors.windowed import window_forecasts
+
+            cv = ConstantVelocity()
+            forecasts = {
+                s: window_forecasts(cv, tr, HISTORY, cfg.H, history=FORECAST_HISTORY)
+                for s, tr in data.tracks.items()
+            }
+            info: dict[str, Any] = {
+                "name": "constant velocity (every observation of its 8-step window)"
+            }
+            return CrowdModel(cv, forecasts), {**info, "history": FORECAST_HISTORY}
         info = {
             "name": "trajectron++ (cached forecasts)",
             "source": cfg.forecasts,
@@ -264,7 +282,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         pred, info = ctx.cache.predictor(spec, train, ctx.progress, val=val)
         ckpt = ctx.cache.checkpoint_dir(spec, train, val)
         start = time.perf_counter()
-        history = "observed"  # every observation in the windows (windowed.HISTORIES)
+        history = FORECAST_HISTORY
         forecasts = {
             s: window_forecasts(pred, tr, HISTORY, cfg.H, history=history)
             for s, tr in data.tracks.items()
@@ -657,6 +675,8 @@ def cell_fields(
         d["model"] = model
     if d["predictor"] == "trajectron++":
         del d["predictor"]  # the default: cells from before the option keep their ids
+    elif d["predictor"] == "cv":
+        d["history"] = FORECAST_HISTORY  # its forecasts see every observation
     if not d["screen_agents"]:
         del d["screen_agents"]  # the runs before the option planned among every pedestrian
     if d["robot"] == "bicycle":
