@@ -440,58 +440,63 @@ def test_the_crowd_predictor_is_named_and_a_wrong_one_refused():
     assert cv["predictor"] == "cv" and cv["history"] == "observed"  # new ids since 2026-12-22
 
 
+def _cv_loop(ep, velocity_from, Tm, Hm):
+    """f64[K, Tm, Hm]: constant velocity's scores of the runs ``ep`` by a Python loop,
+    each pedestrian's velocity from the runs ``velocity_from`` (the same runs, maybe
+    with the first step shown; matched by pedestrian id), and how many of the scored
+    forecasts had a velocity there but not in ``ep`` (newcomers)."""
+    pos, valid, t0 = np.asarray(ep.agents.pos, np.float64), ep.agents.valid, ep.agents.t0
+    pv, vv = np.asarray(velocity_from.agents.pos, np.float64), velocity_from.agents.valid
+    K = pos.shape[0]
+    R = np.zeros((K, Tm, Hm))
+    newcomers = 0
+    for k in range(K):
+        for t in range(Tm):
+            s = t0 + t
+            for kap in range(1, Hm + 1):
+                for j in range(pos.shape[2]):
+                    if not (valid[k, s, j] and valid[k, s + kap, j]):
+                        continue
+                    i = int(np.flatnonzero(velocity_from.ped_ids[k] == ep.ped_ids[k, j])[0])
+                    seen = vv[k, s - 1, i]
+                    newcomers += bool(seen and not valid[k, s - 1, j])
+                    v = pv[k, s, i] - pv[k, s - 1, i] if seen else 0.0
+                    guess = pos[k, s, j] + kap * v
+                    err = float(np.linalg.norm(pos[k, s + kap, j] - guess))
+                    R[k, t, kap - 1] = max(R[k, t, kap - 1], err)
+    return R, newcomers
+
+
 @needs_data
 def test_constant_velocity_scores_of_crowd_runs_are_a_python_loops():
-    from cpjax.data.crowds import calibration_tasks, crowd_episodes, load_forecasts, scene_tracks
+    from cpjax.data.crowds import (
+        HISTORY,
+        calibration_tasks,
+        crowd_episodes,
+        load_forecasts,
+        scene_tracks,
+    )
     from cpjax.episodes.crowd_runs import scene_scores
+    from cpjax.predictors import ConstantVelocity
+    from cpjax.predictors.windowed import window_forecasts
 
     fc = load_forecasts(ROOT, "zara1")
     tracks = scene_tracks(fc)
     Tm, Hm = 4, 3
     tasks = calibration_tasks(tracks, 300, Tm, Hm, stride=41)[:4]
-    R = scene_scores(fc, tracks, tasks, Tm, Hm, chunk=3, predictor="cv")
     ep = crowd_episodes(tracks, tasks, Tm, Hm)
-    pos, valid, t0 = np.asarray(ep.agents.pos, np.float64), ep.agents.valid, ep.agents.t0
-    for k in range(len(tasks)):
-        for t in range(Tm):
-            s = t0 + t
-            for kap in range(1, Hm + 1):
-                worst = 0.0
-                for j in range(pos.shape[2]):
-                    if not (valid[k, s, j] and valid[k, s + kap, j]):
-                        continue
-                    v = pos[k, s, j] - pos[k, s - 1, j] if valid[k, s - 1, j] else 0.0
-                    guess = pos[k, s, j] + kap * v
-                    worst = max(worst, float(np.linalg.norm(pos[k, s + kap, j] - guess)))
-                assert R[k, t, kap - 1] == pytest.approx(worst, abs=2e-5)
-    assert R.max() > 0.05  # pedestrians turn: CV is not exact
+    # on what the runs show (constant velocity without forecasts of the scene)
+    R = scene_scores(fc, tracks, tasks, Tm, Hm, chunk=3, predictor="cv")
+    ref, none = _cv_loop(ep, ep, Tm, Hm)
+    np.testing.assert_allclose(R, ref, atol=2e-5)
+    assert none == 0 and R.max() > 0.05  # pedestrians turn: CV is not exact
     # the study's constant velocity sees every observation of its window, a pedestrian's
-    # first one too (the runs hide it): the loop with the velocity from the same runs
-    # with the first step shown
-    from cpjax.data.crowds import HISTORY
-    from cpjax.predictors import ConstantVelocity
-    from cpjax.predictors.windowed import window_forecasts
-
+    # first one too (the runs hide it): the velocity from the same runs, first step shown
     sf = window_forecasts(ConstantVelocity(), tracks, HISTORY, Hm, history="observed")
     R_obs = scene_scores(fc, tracks, tasks, Tm, Hm, chunk=3, predictor="cv", forecasts=sf)
     shown = crowd_episodes(tracks, tasks, Tm, Hm, first_step="shown")
-    pos_s, valid_s = np.asarray(shown.agents.pos, np.float64), shown.agents.valid
-    newcomers = 0
-    for k in range(len(tasks)):
-        for t in range(Tm):
-            s = t0 + t
-            for kap in range(1, Hm + 1):
-                worst = 0.0
-                for j in range(pos.shape[2]):
-                    if not (valid[k, s, j] and valid[k, s + kap, j]):
-                        continue
-                    i = int(np.flatnonzero(shown.ped_ids[k] == ep.ped_ids[k, j])[0])
-                    seen = valid_s[k, s - 1, i]
-                    newcomers += bool(seen and not valid[k, s - 1, j])
-                    v = pos_s[k, s, i] - pos_s[k, s - 1, i] if seen else 0.0
-                    guess = pos[k, s, j] + kap * v
-                    worst = max(worst, float(np.linalg.norm(pos[k, s + kap, j] - guess)))
-                assert R_obs[k, t, kap - 1] == pytest.approx(worst, abs=2e-5)
+    ref_obs, newcomers = _cv_loop(ep, shown, Tm, Hm)
+    np.testing.assert_allclose(R_obs, ref_obs, atol=2e-5)
     assert newcomers > 0 and not np.allclose(R_obs, R)  # the first step matters here
 
 
