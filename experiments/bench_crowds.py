@@ -138,6 +138,11 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", default=str(ROOT / "cache"))
     ap.add_argument("--out", default=str(ROOT / "results/bench/crowds.json"))
     args = ap.parse_args(argv)
+    from cpjax.planning.backends import SOLVERS
+
+    bad = [s for s in args.solvers.split(",") if s not in SOLVERS]
+    if bad:
+        ap.error(f"--solvers: {bad} are not QP backends; choose from {SOLVERS}")
     chunks = [int(c) for c in args.chunks.split(",")]
     scenes = tuple(args.scenes.split(","))
     P = args.processes

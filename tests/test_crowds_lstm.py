@@ -152,7 +152,11 @@ def test_the_forecasts_of_a_run_are_the_lstms_own_prediction_on_its_window(zara1
                     np.testing.assert_allclose(pred[t, :, j, :, k], got, atol=1e-4, rtol=0)
                     checked += 1
                     # a pedestrian the run shows for the first time, observed before
-                    newcomers += history == "observed" and not ep.agents.valid[k, s - 1, j]
+                    newcomers += bool(
+                        history == "observed"
+                        and valid[k, s - 1, i]
+                        and not ep.agents.valid[k, s - 1, j]
+                    )
         assert checked > 50
     assert newcomers > 0  # the case the observed window changes is among those checked
     # and it is a prediction, not the truth nor constant velocity

@@ -128,6 +128,10 @@ def test_bad_input_is_refused_by_name():
         solve_elastic(H, g, G, lo, hi2, u_lo, u_hi, elastic, rho)
     with pytest.raises(ValueError, match="elastic"):
         CondensedBackend(elastic="simplex")
+    with pytest.raises(ValueError, match="bool mask"):  # indices, not a mask
+        solve_elastic(H, g, G, lo, hi, u_lo, u_hi, np.nonzero(elastic)[0], rho)
+    with pytest.raises(ValueError, match="G must have shape"):
+        solve_elastic(H, g, G[:, :, :-1], lo, hi, u_lo, u_hi, elastic, rho)
 
 
 def test_contradictory_hard_rows_are_not_reported_converged():
@@ -163,3 +167,5 @@ def test_the_backend_answers_the_qps_that_need_slack_as_the_sparse_reference(saf
         assert np.all(Az >= lo - 1e-7) and np.all(Az <= hi + 1e-7)
         scale = max(1.0, np.abs(r.y).max())
         np.testing.assert_allclose(P @ r.x + q + A.T @ r.y, 0.0, atol=1e-5 * scale)
+        # and its multipliers (the SQP reads them): the reference's, row by row
+        np.testing.assert_allclose(r.y, ref.y, atol=1e-4 * scale)

@@ -125,8 +125,8 @@ def width(n: int, multiple: int = 16) -> int:
 
 
 #: the predictors a crowd run can use: the cached Trajectron++ forecasts, cpjax's
-#: constant velocity on the replayed tracks (no training, no forecasts file needed), and
-#: a trained LSTM's forecasts of the scene (:mod:`cpjax.predictors.windowed`)
+#: constant velocity (no training) and a trained LSTM, the last two by their forecasts of
+#: the scene from every observation of the window (:mod:`cpjax.predictors.windowed`)
 CROWD_PREDICTORS = ("trajectron++", "cv", "lstm", "social_lstm")
 
 
@@ -175,9 +175,9 @@ def scene_scores(
     forecasts: SceneForecasts | None = None,
 ) -> np.ndarray:
     """f32[K, T, H]: the position scores R_{t+κ|t} (the largest error over the present
-    pedestrians) of ``predictor`` (the cached forecasts ``fc`` by default; an LSTM's
-    forecasts of the scene, ``forecasts``: :func:`crowd_predictor`) on the runs ``tasks``
-    of ``tracks``, ``chunk`` runs at a time."""
+    pedestrians) of ``predictor`` (the cached forecasts ``fc`` by default; cpjax's
+    predictors' forecasts of the scene, ``forecasts``: :func:`crowd_predictor`) on the
+    runs ``tasks`` of ``tracks``, ``chunk`` runs at a time."""
     from cpjax.conformal import calibration_scores
     from cpjax.data.crowds import crowd_episodes
 

@@ -720,10 +720,11 @@ class CrowdsConfig:
         (``trajectronpp_forecasts/``, one ``SCENE.npz`` per scene). Required: cpjax never
         assumes where the data live (``--data`` on the command line).
       predictor: "trajectron++" (the cached forecasts), "cv" (cpjax's constant
-        velocity on the same replayed tracks: the tracks still come from the forecasts
-        files), or "lstm" / "social_lstm" (cpjax's LSTMs, trained as ``lstm`` says on
-        the ETH/UCY scenes that are none of ``scenes`` and ``calibration_scenes``:
-        calibration and test scenes are never training scenes), for the calibration
+        velocity on the same replayed tracks, from every observation of its 8-step
+        window: the tracks still come from the forecasts files), or "lstm" /
+        "social_lstm" (cpjax's LSTMs, trained as ``lstm`` says on the ETH/UCY scenes
+        that are none of ``scenes`` and ``calibration_scenes``: calibration and test
+        scenes are never training scenes), for the calibration
         scores and the runs alike.
       ethucy: the ETH/UCY folder (with splits.json) the LSTMs train on; required when
         ``predictor`` is one of them (``--ethucy`` on the command line; the study refuses
@@ -831,6 +832,7 @@ class CrowdsConfig:
             raise ValueError("scenes must name at least one scene.")
         check_choice("predictor", self.predictor, CROWD_PREDICTORS)
         check_choice("robot", self.robot, ("bicycle", "unicycle"))
+        check_choice("solver", self.solver, get_args(Solver))
         for name in ("scenes", "calibration_scenes", "scale_scenes"):
             for s in getattr(self, name):
                 check_choice(name, s, CROWD_SCENES)

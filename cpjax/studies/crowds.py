@@ -21,13 +21,14 @@ Per scene of the config:
   aligned forecasts fit in memory.
 
 The predictor is the cached Trajectron++ forecasts (the default), cpjax's constant
-velocity on the replayed tracks, or one of cpjax's LSTMs (``predictor = "lstm"`` or
-``"social_lstm"``): trained once through the study cache on the ETH/UCY scenes that are
-none of the study's scenes or calibration scenes (calibration and test scenes are never
-training scenes), on 8-step windows at the protocol's step, with early stopping on those
-scenes' val parts; its forecasts of every scene are made once from the same 8-step
-windows (:func:`~cpjax.predictors.windowed.window_forecasts`) and served to the
-calibration runs and the closed loop alike.
+velocity on the replayed tracks (from every observation of its window, as the LSTMs), or
+one of cpjax's LSTMs (``predictor = "lstm"`` or ``"social_lstm"``): trained once through
+the study cache on the ETH/UCY scenes that are none of the study's scenes or calibration
+scenes (calibration and test scenes are never training scenes), on 8-step windows at the
+protocol's step, with early stopping on those scenes' val parts; its forecasts of every
+scene are made once from the same 8-step windows
+(:func:`~cpjax.predictors.windowed.window_forecasts`) and served to the calibration runs
+and the closed loop alike.
 
 Every run is cpjax's SQP (the ``condensed`` batch backend by default) on the bicycle
 with the protocol's speed limits, or on the peers' unicycle (``robot = "unicycle"``;

@@ -64,8 +64,9 @@ class DAQPSettings:
 
 
 class CondensedBackend:
-    """Condensed hard QPs in DAQP, the sparse elastic QP in PIQP where they do not
-    answer; the interface and dual convention of the other backends, plus
+    """Condensed hard QPs in DAQP; where they do not answer, the elastic QP in PIQP
+    (sparse, one by one) or, ``elastic="ipm"``, in the batched interior point; the
+    interface and dual convention of the other backends, plus
     :meth:`solve_batch` for a round's QPs of one structure."""
 
     name = "condensed"
@@ -246,9 +247,12 @@ class CondensedBackend:
         if not usable.all():
             ks, sub = ks[usable], sub.take(np.nonzero(usable)[0])
             sd, rho, lo_free = sub.data, rho[usable], lo_free[usable]
-        sol = solve_elastic(
-            sub.H, sub.g, sub.G, sub.lo, sub.hi, sub.u_lo, sub.u_hi, elastic, rho, self.ipm
-        )
+        try:
+            sol = solve_elastic(
+                sub.H, sub.g, sub.G, sub.lo, sub.hi, sub.u_lo, sub.u_hi, elastic, rho, self.ipm
+            )
+        except np.linalg.LinAlgError:  # a singular Newton system: PIQP answers them all
+            return {}
         z, y = expand(st, sub, sol.u, sol.y_g, sol.y_u)
         z[:, sv] = sol.s
         bnd = st.rows_bounds.start

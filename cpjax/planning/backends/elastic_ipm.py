@@ -14,8 +14,9 @@ is solved here for a whole batch at once, in numpy: Mehrotra's predictor-correct
 every QP of the batch in lock-step (no Python per QP). Each slack appears in one region
 row and its own bound, so it is eliminated from the Newton system in closed form: the
 system is the n × n matrix H + G_eᵀ E G_e + C_hᵀ D_h C_h with E = D_1 D_2 / (D_1 + D_2)
-(D_1, D_2 the scalings of a region row and of its slack's bound), one batched Cholesky
-factorisation per iteration (n = 2M, 24 for the crowds' 12-step horizon).
+(D_1, D_2 the scalings of a region row and of its slack's bound), one batched inverse
+(LU) per iteration for its two right-hand sides (n = 2M, 24 for the crowds' 12-step
+horizon).
 
 Rows without a bound (±:data:`~cpjax.planning.qp.condense.BIG`, e.g. the region rows of
 absent agents) are kept as zero rows that are always met, so every QP of a batch has
@@ -88,8 +89,26 @@ def solve_elastic(
     carry a slack (lower bound only: hi must be +BIG there); rho f64[b, m_e] their prices
     (> 0), in the order of the elastic rows.
     """
+    H, g, G, lo, hi, u_lo, u_hi, rho = (
+        np.asarray(a, np.float64) for a in (H, g, G, lo, hi, u_lo, u_hi, rho)
+    )
+    if g.ndim != 2:
+        raise ValueError(f"g must be f64[b, n]; got shape {g.shape}")
     b, n = g.shape
-    el = np.asarray(elastic, bool)
+    m_g = G.shape[1] if G.ndim == 3 else -1
+    for name, a, shape in (
+        ("H", H, (b, n, n)), ("G", G, (b, m_g, n)), ("lo", lo, (b, m_g)),
+        ("hi", hi, (b, m_g)), ("u_lo", u_lo, (b, n)), ("u_hi", u_hi, (b, n)),
+    ):  # fmt: skip
+        if a.shape != shape:
+            raise ValueError(
+                f"{name} must have shape {shape} (b, m_g, n from g and G); got {a.shape}"
+            )
+    el = np.asarray(elastic)
+    if el.dtype != bool or el.shape != (m_g,):
+        raise ValueError(
+            f"elastic must be a bool mask of G's {m_g} rows; got {el.dtype} of shape {el.shape}"
+        )
     if np.any(_bounded(hi[:, el])):
         raise ValueError("an elastic row must have no upper bound (hi = +BIG)")
     if rho.shape != (b, int(el.sum())) or np.any(rho <= 0):
@@ -137,11 +156,13 @@ def solve_elastic(
         obj = 0.5 * np.sum(u * Hu, 1) + np.sum(g * u, 1) + np.sum(rho * s, 1)
         # OSQP's criteria: residuals relative to the largest term they sum
         scale_p = 1.0 + _absmax(np.concatenate([Gu, lo_e, s, Cu, d], 1))
-        scale_d = 1.0 + _absmax(np.concatenate([Hu, g, Gl, Cl, rho, l1], 1))
+        # the inputs' stationarity and the slacks' apart: ρ ≈ 1e4 would loosen the former
+        scale_u = 1.0 + _absmax(np.concatenate([Hu, g, Gl, Cl], 1))
+        scale_s = 1.0 + _absmax(np.concatenate([rho, l1], 1))
         pres = np.maximum(_absmax(r_p1), _absmax(r_p3))
-        dres = np.maximum(_absmax(r_du), _absmax(r_ds))
+        dres = np.maximum(_absmax(r_du) / scale_u, _absmax(r_ds) / scale_s)
         worst = np.maximum(
-            np.maximum(pres / scale_p, gap / (1 + np.abs(obj))), dres / scale_d * (tol / dual_tol)
+            np.maximum(pres / scale_p, gap / (1 + np.abs(obj))), dres * (tol / dual_tol)
         )  # in units of tol
         done |= worst <= tol
         better = worst < 0.5 * best
