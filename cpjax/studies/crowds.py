@@ -206,15 +206,10 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         if cfg.trains:
             return self._train(data, ctx)
         if cfg.predictor == "cv":
-            from cpjax.data.crowds import HISTORY
             from cpjax.predictors import ConstantVelocity
-            from cpjax.predictors.windowed import window_forecasts
 
             cv = ConstantVelocity()
-            forecasts = {
-                s: window_forecasts(cv, tr, HISTORY, cfg.H, history=FORECAST_HISTORY)
-                for s, tr in data.tracks.items()
-            }
+            forecasts = self._scene_forecasts(cv, data)
             info: dict[str, Any] = {
                 "name": "constant velocity (every observation of its 8-step window)"
             }
@@ -225,6 +220,17 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             "files": {s: fc.path for s, fc in data.forecasts.items()},
         }
         return None, info
+
+    def _scene_forecasts(self, predictor: Any, data: CrowdData) -> dict[str, Any]:
+        """``predictor``'s forecasts of every scene from its 8-step windows, with every
+        observation in them (:data:`FORECAST_HISTORY`)."""
+        from cpjax.data.crowds import HISTORY
+        from cpjax.predictors.windowed import window_forecasts
+
+        return {
+            s: window_forecasts(predictor, tr, HISTORY, self.config.H, history=FORECAST_HISTORY)
+            for s, tr in data.tracks.items()
+        }
 
     def training_windows(self, dt: float) -> tuple[Any, Any, Any]:
         """(split, train, val): the ETH/UCY scenes the LSTM may train on
@@ -265,7 +271,6 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         from cpjax.data.crowds import HISTORY
         from cpjax.predictors import ConstantVelocity
         from cpjax.predictors.metrics import focal_ade_fde
-        from cpjax.predictors.windowed import window_forecasts
 
         cfg = self.config
         dts = {s: tr.dt for s, tr in data.tracks.items()}
@@ -283,11 +288,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         pred, info = ctx.cache.predictor(spec, train, ctx.progress, val=val)
         ckpt = ctx.cache.checkpoint_dir(spec, train, val)
         start = time.perf_counter()
-        history = FORECAST_HISTORY
-        forecasts = {
-            s: window_forecasts(pred, tr, HISTORY, cfg.H, history=history)
-            for s, tr in data.tracks.items()
-        }
+        forecasts = self._scene_forecasts(pred, data)
         ade, cv = (
             dict(zip(("ade_m", "fde_m"), focal_ade_fde(p, val, cfg.H), strict=True))
             for p in (pred, ConstantVelocity())
@@ -300,7 +301,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             "identity": {
                 "checkpoint": ckpt.name,
                 "params_sha256": _params_sha256(ckpt),
-                "history": history,
+                "history": FORECAST_HISTORY,
             },
             "training_scenes": list(split.scenes),
             "excluded": {b: list(v) for b, v in split.excluded.items()},
