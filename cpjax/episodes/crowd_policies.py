@@ -13,7 +13,7 @@ egocentric regions and a conformal controller's risk update. Both answer the
   scores; :func:`egocentric_revealed` makes them from the robot's plans, the predictions
   and the recordings, as :func:`~cpjax.episodes.interactive.diagonal` does for position
   scores. ECP replaces an infinite quantile by a cap growing with κ; here
-  ``max_radius`` (one cap) does that.
+  ``max_radius`` (one cap, or one per κ) does that.
 * :class:`ConformalController` — Conformal Decision Theory (Lekeufack et al., ICRA
   2024): one conformal control variable λ per episode scales a radius profile,
   C_κ = λ · profile_κ, and moves with the loss the last step revealed,
@@ -85,8 +85,9 @@ class EgocentricACI:
     Attributes (as :class:`~cpjax.episodes.policies.AdaptiveACI`, whose state and update
     it uses): delta the per-region target miscoverage; gamma ≥ 0 the step size; window
     the scores per quantile; warmup f[K, H] egocentric scores revealed before step 0
-    (e.g. from calibration runs); horizons H; max_radius the cap of a radius (ECP caps
-    an infinite quantile).
+    (e.g. from calibration runs); horizons H; max_radius the cap of a radius, one or
+    f[H] per horizon (ECP caps an infinite quantile at 0.5 m/s · κΔ); clip_levels α
+    kept in [0, 1].
     """
 
     delta: float
@@ -94,8 +95,9 @@ class EgocentricACI:
     window: int
     warmup: np.ndarray | None = None
     horizons: int | None = None
-    max_radius: float = math.inf
+    max_radius: float | np.ndarray = math.inf
     name: str = "egocentric"
+    clip_levels: bool = False
     _aci: AdaptiveACI = dataclasses.field(init=False, repr=False)  # set in __post_init__
     #: the closed loop passes it the egocentric scores of the robot's plans
     #: (:func:`cpjax.episodes.runner.plan_positions`), not the position scores
@@ -110,8 +112,9 @@ class EgocentricACI:
             raise ValueError(f"{n} needs horizons=H when no warm-up is given.")
         try:
             aci = AdaptiveACI(
-                self.delta, self.gamma, self.window, self.warmup, self.horizons, self.max_radius
-            )
+                self.delta, self.gamma, self.window, self.warmup, self.horizons,
+                self.max_radius, clip_levels=self.clip_levels,
+            )  # fmt: skip
         except ValueError as e:
             raise ValueError(str(e).replace("AdaptiveACI", n)) from None
         object.__setattr__(self, "_aci", aci)

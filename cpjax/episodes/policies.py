@@ -210,8 +210,15 @@ class AdaptiveACI:
         t = 0), so the first radii are finite; None: no warm-up (the first radii are +∞).
       horizons: H; default the warm-up's width (required without a warm-up).
       max_radius: radii above it are clipped to it (default +∞: none; α ≤ 0 gives an
-        infinite radius, which makes every solve with an agent infeasible). The radius
-        a prediction is scored against is the clipped one, the one planned with.
+        infinite radius, which makes every solve with an agent infeasible): one cap, or
+        f[H] a cap per horizon κ (the peers cap the κ-step radius at a speed times κΔ,
+        a known bound of the score). The radius a prediction is scored against is the
+        clipped one, the one planned with.
+      clip_levels: keep every level α in [0, 1] after each update (ACP-MPC's code
+        does). With a finite cap a miss at α ≤ 0 still lowers α, and the radius then
+        stays at the cap for as many covered steps as the misses took it below 0;
+        clipped, the first covered step makes it finite again. False (the default):
+        Gibbs and Candès' update, whose long-run bound holds for any sequence.
     """
 
     delta: float
@@ -219,18 +226,16 @@ class AdaptiveACI:
     window: int
     warmup: np.ndarray | None = None
     horizons: int | None = None
-    max_radius: float = math.inf
+    max_radius: float | np.ndarray = math.inf
     name: str = "aci"
+    clip_levels: bool = False
 
     def __post_init__(self):
         d = float(check_delta(self.delta, "AdaptiveACI.delta"))
         object.__setattr__(self, "delta", d)
         object.__setattr__(self, "gamma", check_real("AdaptiveACI.gamma", self.gamma, 0.0))
         object.__setattr__(self, "window", _check_positive_int("AdaptiveACI.window", self.window))
-        m = self.max_radius
-        if not (isinstance(m, float) and m == math.inf):  # +inf: no clipping
-            m = check_real("AdaptiveACI.max_radius (or inf)", m, 0.0, lo_open=True)
-        object.__setattr__(self, "max_radius", float(m))
+        object.__setattr__(self, "clip_levels", bool(self.clip_levels))
         H = self.horizons
         if self.warmup is not None:
             w = check_scores(np.asarray(self.warmup, np.float64), "AdaptiveACI warm-up scores")
@@ -245,6 +250,7 @@ class AdaptiveACI:
         if H is None:
             raise ValueError("AdaptiveACI needs horizons=H when no warm-up is given.")
         object.__setattr__(self, "horizons", _check_positive_int("AdaptiveACI.horizons", H))
+        object.__setattr__(self, "max_radius", _check_caps(self.max_radius, int(H)))
 
     @property
     def H(self) -> int:
@@ -257,7 +263,7 @@ class AdaptiveACI:
         cal_scores: np.ndarray,
         gamma: float,
         window: int | None = None,
-        max_radius: float = math.inf,
+        max_radius: float | np.ndarray = math.inf,
     ) -> AdaptiveACI:
         """ACI with the table's per-region target δ̄ (δ/T for Theorem 1's table), warmed
         up with the calibration scores at t = 0, ``cal_scores[:, 0, :H]`` of scores
@@ -300,6 +306,8 @@ class AdaptiveACI:
         # the radius each revealed prediction was planned with: issued at step t + 1 − κ
         used = state.issued[:, src % H, np.arange(H)]
         aci = aci_update(state.aci, scores, rev, used, self.delta, self.gamma)
+        if self.clip_levels:
+            aci = aci._replace(alpha=np.clip(aci.alpha, 0.0, 1.0))
         return ACIPolicyState(aci, state.issued)
 
     def describe(self) -> dict[str, Any]:
@@ -309,8 +317,31 @@ class AdaptiveACI:
             "gamma": self.gamma,
             "window": int(self.window),
             "warmup": None if self.warmup is None else int(self.warmup.shape[0]),
-            "max_radius": None if math.isinf(self.max_radius) else self.max_radius,
+            "max_radius": _describe_caps(self.max_radius),
+            **({"clip_levels": True} if self.clip_levels else {}),
         }
+
+
+def _check_caps(m: Any, H: int) -> float | np.ndarray:
+    """A radius cap: one float > 0 (+∞: none) or f64[H] of them, one per horizon."""
+    if np.ndim(m) == 0:
+        if isinstance(m, float) and m == math.inf:  # +inf: no clipping
+            return math.inf
+        return float(check_real("AdaptiveACI.max_radius (or inf)", m, 0.0, lo_open=True))
+    a = np.array(m, np.float64)
+    if a.shape != (H,) or np.isnan(a).any() or not (a > 0).all():
+        raise ValueError(
+            f"AdaptiveACI.max_radius must be one cap > 0 or f[{H}] caps > 0, one per horizon; "
+            f"got {np.array2string(np.asarray(m), precision=3)}."
+        )
+    a.setflags(write=False)
+    return a
+
+
+def _describe_caps(m: float | np.ndarray) -> float | list[float] | None:
+    if np.ndim(m) == 1:
+        return [float(v) for v in np.asarray(m)]
+    return None if math.isinf(float(m)) else float(m)
 
 
 def check_policy(policy: Any, table: RegionTable) -> RegionPolicy:

@@ -35,6 +35,11 @@ class MPCConfig:
       w_v: weight of Σ v² (the paper's J). w_u: small input regularisation.
       goal_mode: "terminal" (‖p_T − g‖ ≤ r_goal as a polygon, scenario 1) or "cost"
         (w_goal ‖p_T − g‖² in J, scenario 2). goal_sides: polygon sides.
+      w_goal_path: with the goal as a cost, w_goal_path Σ_{k=1..M−1} ‖p_k − g‖² on the
+        plan's positions before the last one too (the conformal-MPC peers' stage cost,
+        weight 1 beside their terminal 10: their plans are pulled to the goal at every
+        step, so a far region that covers the goal does not hold the near plan away from
+        it). 0 (the default): the last position only. Needs goal_mode "cost".
       slack: slack variables on the region constraints with L1 penalty rho.
       slack_decay: with slack on, the price of region slack at the plan's step k
         (k = 1..n_r) is rho · slack_decay^(k−1), in the QPs, the SQP's merit and the
@@ -135,6 +140,7 @@ class MPCConfig:
     feas_tol: float = 1e-3
     slack_decay: float = 1.0
     model: str = "bicycle"
+    w_goal_path: float = 0.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -155,7 +161,17 @@ class MPCConfig:
                 f"got {self.eps}. A negative ε shifts the margin so that no collision can be "
                 "counted; use the bodies' radii (cpjax.episodes.safety.SAFETY_DISTANCE = 0.5 m)."
             )
-        for name in ("L", "rho", "mu_hard", "w_v", "w_u", "w_goal", "w_prox", "r_goal"):
+        for name in (
+            "L",
+            "rho",
+            "mu_hard",
+            "w_v",
+            "w_u",
+            "w_goal",
+            "w_goal_path",
+            "w_prox",
+            "r_goal",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"MPCConfig.{name} must be >= 0; got {getattr(self, name)}.")
         for name in ("tol", "tol_merit", "trust_init", "trust_max", "feas_tol"):
@@ -195,6 +211,12 @@ class MPCConfig:
             )
         if self.goal_mode not in ("terminal", "cost"):
             raise ValueError(f"goal_mode must be 'terminal' or 'cost'; got {self.goal_mode!r}.")
+        if self.w_goal_path > 0 and self.goal_mode != "cost":
+            raise ValueError(
+                f"MPCConfig.w_goal_path = {self.w_goal_path} is a goal cost on the plan's "
+                f"positions and needs goal_mode = 'cost'; got {self.goal_mode!r} (set "
+                "w_goal_path = 0 with a terminal goal)."
+            )
         if self.dt <= 0 or self.length <= 0:
             raise ValueError(f"dt and length must be positive; got {self.dt}, {self.length}.")
         if self.v_min > self.v_max or self.phi_max <= 0 or self.a_max <= 0:
@@ -230,7 +252,7 @@ class MPCConfig:
 
 #: the fields added after cell ids were first written, with their defaults
 #: (:meth:`MPCConfig.to_dict` leaves them out at these values)
-LATER_FIELDS: dict[str, Any] = {"slack_decay": 1.0, "model": "bicycle"}
+LATER_FIELDS: dict[str, Any] = {"slack_decay": 1.0, "model": "bicycle", "w_goal_path": 0.0}
 
 #: the planner's safety modes (:attr:`MPCConfig.safety`)
 SAFETY_MODES = ("continuous", "samples")

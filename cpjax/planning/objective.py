@@ -3,8 +3,9 @@
 * :func:`paper_cost`: the metric the paper reports, J = Σ_τ v_τ² of an executed
   trajectory (scenario 1's 414 / 367.1).
 * :func:`mpc_cost`: the planner's objective, w_v Σ v² + w_u Σ (φ² + a²) (+ w_goal ‖p_M − g‖²
-  in "cost" goal mode). It is written once over an array library's ``sumsq``, so the SQP
-  (numpy) and the CasADi reference (``casadi.sumsqr``) evaluate the same expression.
+  + w_goal_path Σ_{k<M} ‖p_k − g‖² in "cost" goal mode). It is written once over an
+  array library's ``sumsq``, so the SQP (numpy) and the CasADi reference
+  (``casadi.sumsqr``) evaluate the same expression.
 * :func:`qp_cost_terms`: the same objective as the QP's ½ zᵀ diag(P) z + qᵀ z, plus the
   SQP's proximal term and the slack price ρ; :func:`stage_cost_hessian` is its per-stage
   diagonal over (x_k, u_k), which the exact-Hessian curvature adds to.
@@ -38,17 +39,27 @@ def mpc_cost(
     p_end: Any,
     goal: Any,
     sumsq: Callable[[Any], Any] = _np_sumsq,
+    path_miss: Any = None,
 ) -> Any:
-    """The planner's J of a plan: speeds v (x_1..x_M), inputs u, final position p_end."""
+    """The planner's J of a plan: speeds v (x_1..x_M), inputs u, final position p_end;
+    with ``cfg.w_goal_path`` > 0, ``path_miss`` is p_k − g of its positions k = 1..M−1
+    (the caller broadcasts it in its array library)."""
     J = cfg.w_v * sumsq(v) + cfg.w_u * sumsq(u)
     if cfg.goal_mode == "cost":
         J = J + cfg.w_goal * sumsq(p_end - goal)
+        if cfg.w_goal_path:
+            if path_miss is None:
+                raise ValueError(
+                    "mpc_cost: MPCConfig.w_goal_path > 0 prices the plan's positions; pass "
+                    "path_miss = p_k − g for k = 1..M−1."
+                )
+            J = J + cfg.w_goal_path * sumsq(path_miss)
     return J
 
 
 def plan_cost(cfg: MPCConfig, xs: np.ndarray, us: np.ndarray, goal: np.ndarray) -> float:
     """:func:`mpc_cost` of a rollout xs f64[M+1, 4] (x_0 first) and its inputs us f64[M, 2]."""
-    return mpc_cost(cfg, xs[1:, 3], us, xs[-1, :2], goal)
+    return mpc_cost(cfg, xs[1:, 3], us, xs[-1, :2], goal, path_miss=xs[1:-1, :2] - goal)
 
 
 def prox_weights(cfg: MPCConfig) -> np.ndarray:
@@ -62,6 +73,8 @@ def stage_cost_hessian(cfg: MPCConfig, M: int) -> np.ndarray:
     D = np.zeros((M, 6))
     D[:, 3] = 2 * cfg.w_v
     D[:, 4:] = 2 * cfg.w_u + 2 * prox_weights(cfg)
+    if cfg.goal_mode == "cost":
+        D[:, :2] = 2 * cfg.w_goal_path  # p_1..p_{M−1}
     D[0, :4] = 0.0
     return D
 
@@ -87,6 +100,10 @@ def qp_cost_terms(
         for dim in (0, 1):
             P[..., st.xi(M, dim)] += 2 * cfg.w_goal
             q[..., st.xi(M, dim)] += -2 * cfg.w_goal * goal[..., dim]
+            if cfg.w_goal_path and M > 1:
+                k = np.arange(1, M)
+                P[..., st.xi(k, dim)] += 2 * cfg.w_goal_path
+                q[..., st.xi(k, dim)] += -2 * cfg.w_goal_path * goal[..., dim, None]
     if st.slack:
         w = np.repeat(region_weights(cfg, st.n_r), st.N)  # row (k−1)·N + j's weight
         q[..., st.n_x + st.n_u :] = cfg.rho * np.tile(w, 2 if st.swept else 1)
@@ -112,6 +129,9 @@ def weighted_misses(cfg: MPCConfig, reg: np.ndarray, dead: float) -> np.ndarray:
     return miss * region_weights(cfg, reg.shape[-2])[:, None]
 
 
-def cost_constant(cfg: MPCConfig, goal: np.ndarray) -> float:
-    """The constant J adds beside the QP's quadratic form (w_goal ‖g‖² in "cost" mode)."""
-    return cfg.w_goal * float(goal @ goal) if cfg.goal_mode == "cost" else 0.0
+def cost_constant(cfg: MPCConfig, goal: np.ndarray, M: int) -> float:
+    """The constant J adds beside the QP's quadratic form of an M-step plan
+    ((w_goal + (M − 1) w_goal_path) ‖g‖² in "cost" mode)."""
+    if cfg.goal_mode != "cost":
+        return 0.0
+    return (cfg.w_goal + (M - 1) * cfg.w_goal_path) * float(goal @ goal)

@@ -307,7 +307,8 @@ class IpoptMPC:
                     - cfg.r_goal * apothem
                 )
         # the planner's J, the same expression the SQP evaluates (objective.mpc_cost)
-        J = objective.mpc_cost(cfg, X[3, :], U, X[0:2, M - 1], g, sumsq=ca.sumsqr)
+        path = X[0:2, : M - 1] - ca.repmat(g, 1, M - 1) if M > 1 else ca.DM.zeros(2, 0)
+        J = objective.mpc_cost(cfg, X[3, :], U, X[0:2, M - 1], g, sumsq=ca.sumsqr, path_miss=path)
         if lay.slack and cfg.slack_decay != 1.0:  # step k's slack priced ρ·w_k
             w_k = ca.DM(objective.region_weights(cfg, S.shape[1]))
             f = J + cfg.rho * ca.mtimes(ca.sum1(S), w_k)

@@ -756,6 +756,13 @@ class CrowdsConfig:
       aci_gamma: the step size γ of ACI and egocentric ACI. aci_max_radius: the online
         policies' largest radius (m; None: the table's largest finite radius), so a
         level α ≤ 0 does not make every solve infeasible.
+      online_cap_speed: instead, ACI's and egocentric ACI's κ-step radius capped at
+        online_cap_speed · κΔ (m/s; the peers' known bound of a score, which grows with
+        the horizon: ECP-MPC caps an infinite quantile at 0.5 m/s · κΔ; None: the one
+        cap above).
+      online_clip: keep ACI's and egocentric ACI's levels α in [0, 1] (ACP-MPC's code
+        does; with a finite cap a level below 0 holds the radius at the cap for as many
+        steps as the misses took it there). False: Gibbs and Candès' update.
       controller_eta: the conformal controller's step size η (λ per unit of loss).
       episodes: the at-scale runs per scene (:func:`~cpjax.data.crowds.random_tasks`;
         0: the protocol runs only). scale_scenes: the scenes run at scale (empty: all of
@@ -771,7 +778,10 @@ class CrowdsConfig:
         The studies' soft-region planner without the slack rescue (among crowds the
         rescue's hard re-solves from five starts to convergence at every step that
         needs slack made the nine runs take many minutes), with the goal as a cost
-        w_goal ‖p_M − g‖² on the plan's last position, as the peers' MPC has it.
+        w_goal ‖p_M − g‖² on the plan's last position. The peers' MPC prices every
+        earlier position of the plan too, at weight 1 beside the last one's 10
+        (``mpc.w_goal_path = 1``, as results/crowds_peers runs it); the default keeps
+        the last position only, as the committed crowd cells were run.
       plan_steps: the SQP's receding horizon (the peers plan 12 steps; None: every plan
         reaches the mission's end, the paper's shrinking horizon, with the goal cost on
         the mission's last position).
@@ -801,6 +811,8 @@ class CrowdsConfig:
     online_window: int | None = None
     aci_gamma: float = 0.005
     aci_max_radius: float | None = None
+    online_cap_speed: float | None = None
+    online_clip: bool = False
     controller_eta: float = 0.1
     episodes: int = 2000
     scale_scenes: tuple[str, ...] = ()
@@ -854,6 +866,13 @@ class CrowdsConfig:
         check_real("controller_eta", self.controller_eta, 0.0, lo_open=True)
         if self.aci_max_radius is not None:
             check_real("aci_max_radius", self.aci_max_radius, 0.0, lo_open=True)
+        if self.online_cap_speed is not None:
+            check_real("online_cap_speed", self.online_cap_speed, 0.0, lo_open=True)
+            if self.aci_max_radius is not None:
+                raise ValueError(
+                    f"online_cap_speed = {self.online_cap_speed} and aci_max_radius = "
+                    f"{self.aci_max_radius} both cap the online radii; set one of them."
+                )
         check_int("episodes", self.episodes, 0)
         check_real("min_distance", self.min_distance, 0.0)
         check_real("max_reach", self.max_reach, 0.0, 1.0, lo_open=True)

@@ -223,7 +223,8 @@ class SamplingPlanner:
                 return np.sum(np.square(a).reshape(*lead, -1), axis=-1)
 
             g = step.goal[sl, None]
-            J = mpc_cost(cfg, xs[..., 1:, 3], u, xs[..., -1, :2], g, sumsq)
+            miss = xs[..., 1:-1, :2] - g[..., None, :]
+            J = mpc_cost(cfg, xs[..., 1:, 3], u, xs[..., -1, :2], g, sumsq, path_miss=miss)
             if cfg.goal_mode == "terminal":
                 miss = np.linalg.norm(xs[..., -1, :2] - g, axis=-1) - cfg.r_goal
                 J = J + self.goal_weight * np.maximum(miss, 0.0)

@@ -173,7 +173,7 @@ class _Group:
         radius = np.stack([p.radius for p in preps])
         goal = np.stack([p.goal for p in preps])
         Y0 = np.stack([np.full((N, 2), np.nan) if p.Y0 is None else p.Y0 for p in preps])
-        const = np.array([objective.cost_constant(cfg, g) for g in goal])
+        const = np.array([objective.cost_constant(cfg, g, st.M) for g in goal])
         w_p = objective.prox_weights(cfg)
         return cls(cfg, qcfg, st, mu, x0, Y, present, radius, goal, Y0, const, w_p, rollout, model)
 
@@ -196,7 +196,11 @@ class _Group:
         )  # fmt: skip
         J_ = cfg.w_v * np.sum(xs_[:, 1:, 3] ** 2, axis=1) + cfg.w_u * np.sum(u**2, axis=(1, 2))
         if cfg.goal_mode == "cost":
-            J_ = J_ + cfg.w_goal * np.sum((xs_[:, -1, :2] - self.goal[rows]) ** 2, axis=1)
+            g = self.goal[rows]
+            J_ = J_ + cfg.w_goal * np.sum((xs_[:, -1, :2] - g) ** 2, axis=1)
+            if cfg.w_goal_path:
+                path = (xs_[:, 1:-1, :2] - g[:, None]) ** 2
+                J_ = J_ + cfg.w_goal_path * np.sum(path, axis=(1, 2))
         STEP_TIMES.add("judge", now() - t)
         return xs_, reg_, np.asarray(gv_, np.float64).reshape(len(rows)), J_
 

@@ -363,7 +363,7 @@ class _Context:
             # the terminal constraint is data, not a constraint (it is still reported by the
             # episode's goal_reached)
             st = qp_structure(M, n_r, N, True, 0, st.swept)
-        const = objective.cost_constant(cfg, pr.goal)
+        const = objective.cost_constant(cfg, pr.goal, st.M)
         w_p = objective.prox_weights(cfg)
         scene = Scene(cfg, pr.Y, pr.present, pr.radius, pr.goal, st.goal_rows > 0, pr.Y0)
         continues = problem.continues and not cold
