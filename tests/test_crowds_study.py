@@ -419,24 +419,30 @@ def test_the_studys_region_policies_are_the_named_ones_at_the_tables_level():
     other = CrowdsStudy(CrowdsConfig(protocol=short, online_delta=0.2, online_window=100))
     C0, _ = other._policy("aci", "zara1", cal).radii(other._policy("aci", "zara1", cal).init(1), 0)
     assert (C0[0] < table.C[0]).all()
-    # the peers' cap grows with κ (speed · κΔ) and their levels are clipped
-    peers = CrowdsConfig(protocol=short, online_cap_speed=0.5, online_clip=True)
+    # the peers' radius where the quantile is infinite grows with κ (speed · κΔ), and
+    # their levels are clipped
+    peers = CrowdsConfig(protocol=short, online_infinite_speed=0.5, online_clip=True)
     for n in ("aci", "egocentric"):
         pol = CrowdsStudy(peers)._policy(n, "zara1", cal)
-        caps = 0.5 * short.dt * np.arange(1, 4)
-        np.testing.assert_allclose(pol.describe()["max_radius"], caps)
+        bound = 0.5 * short.dt * np.arange(1, 4)
+        np.testing.assert_allclose(pol.describe()["infinite_radius"], bound)
         assert pol.describe()["clip_levels"] is True
-        C0, _ = pol.radii(pol.init(1), 0)
-        np.testing.assert_allclose(C0[0], np.minimum(table.C[0], caps))
+        state = pol.init(2)
+        C0, _ = pol.radii(state, 0)  # finite quantiles are kept
+        np.testing.assert_allclose(C0, np.broadcast_to(table.C[0], (2, 3)), rtol=1e-12)
+        low = state._replace(aci=state.aci._replace(alpha=np.array([[0.0, 0.5, 0.0]] * 2)))
+        C, _ = pol.radii(low, 0)  # α ≤ 0: the bound, not the table's largest radius
+        np.testing.assert_allclose(C[:, [0, 2]], np.broadcast_to(bound[[0, 2]], (2, 2)))
+        assert C[0, 1] < table.C[0, 1]
     from cpjax.studies.crowds import cell_fields
 
     d = cell_fields(CrowdsConfig(), "protocol")  # the defaults keep the ids before them
-    assert "online_cap_speed" not in d and "online_clip" not in d
-    assert cell_fields(peers, "protocol")["online_cap_speed"] == 0.5
-    with pytest.raises(ValueError, match="set one of them"):
-        CrowdsConfig(online_cap_speed=0.5, aci_max_radius=3.0)
-    with pytest.raises(ValueError, match="online_cap_speed"):
-        CrowdsConfig(online_cap_speed=0.0)
+    assert "online_infinite_speed" not in d and "online_clip" not in d
+    assert cell_fields(peers, "protocol")["online_infinite_speed"] == 0.5
+    with pytest.raises(ValueError, match="online_infinite_speed"):
+        CrowdsConfig(online_infinite_speed=0.0)
+    with pytest.raises(ValueError, match="online_clip"):
+        CrowdsConfig(online_clip="yes")
 
 
 def test_the_crowd_predictor_is_named_and_a_wrong_one_refused():

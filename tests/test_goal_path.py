@@ -113,3 +113,34 @@ def test_the_ipopt_reference_prices_the_same_path_cost():
     assert r.cost == pytest.approx(_loop_cost(cfg, r.x, r.u, goal), rel=1e-6)
     # two solvers of the same problem agree on its cost
     assert s.cost == pytest.approx(r.cost, rel=0.01)
+
+
+def test_the_qp_form_of_a_batch_with_its_own_goals_is_each_problems():
+    """Leading batch axes: three problems with three goals, each's P, q and constant
+    those of the problem alone (the goal of one must not leak into another's)."""
+    M = 5
+    st = qp_structure(M, 0, 0, False, 0, False)
+    goals = np.array([[1.0, -2.0], [0.0, 3.0], [-4.0, 0.5]])
+    us = np.random.default_rng(2).normal(size=(3, M, 2))
+    P, q = objective.qp_cost_terms(PATH, st, us, goals)
+    for b in range(3):
+        Pb, qb = objective.qp_cost_terms(PATH, st, us[b], goals[b])
+        np.testing.assert_array_equal(P[b], Pb)
+        np.testing.assert_array_equal(q[b], qb)
+        k = np.arange(1, M)
+        np.testing.assert_array_equal(q[b, st.xi(k, 1)], -2 * PATH.w_goal_path * goals[b, 1])
+
+
+@pytest.mark.parametrize("cfg", [CFG, PATH], ids=["last", "path"])
+def test_the_sampling_planners_costs_are_a_loops(cfg):
+    from cpjax.episodes.planners import SamplingPlanner
+
+    rng = np.random.default_rng(4)
+    b, K, M = 2, 3, 6
+    xs = rng.normal(size=(b, K, M + 1, 4))
+    u = rng.normal(size=(b, K, M, 2))
+    goal = rng.normal(size=(b, 2))
+    J = SamplingPlanner(cfg).costs(xs, u, goal)
+    for i in range(b):
+        for j in range(K):
+            assert J[i, j] == pytest.approx(_loop_cost(cfg, xs[i, j], u[i, j], goal[i]), rel=1e-12)

@@ -218,55 +218,75 @@ def test_aci_matching_starts_from_the_tables_first_row_and_clips():
     np.testing.assert_array_equal(C, np.minimum(table.C[0], 0.1)[None].repeat(2, 0))
 
 
-def test_aci_caps_each_horizon_and_clipped_levels_leave_the_cap_at_the_first_cover():
-    """A cap per horizon (the peers' speed · κΔ) bounds each κ's radius; after a run of
-    misses at the cap, Gibbs and Candès' levels sink below 0 and hold the radius at the
-    cap, while levels clipped to [0, 1] (ACP-MPC's code) give a finite radius again at
-    the first covered step. Checked against a plain loop of the update."""
+def _aci_loop(R, warm, delta, gamma, W, infinite, cap, clip):
+    """C f64[n, H] of ACI by a plain loop per horizon κ: the (1 − α) conformal quantile
+    of the last W scores, ``infinite[κ]`` where it is infinite, capped at ``cap[κ]``;
+    the score of the prediction made at s is revealed to the update at s + κ − 1."""
+    n, H = R.shape
+    C = np.zeros((n, H))
+    alphas = np.zeros((n, H))
+    for k in range(H):
+        a, hist = delta, list(warm[:, k])
+        for t in range(n):
+            past = np.sort(hist[-W:])
+            if a >= 1:
+                r = 0.0
+            elif a <= 0 or quantile_index(len(past), a) > len(past):
+                r = infinite[k]
+            else:
+                r = past[quantile_index(len(past), a) - 1]
+            C[t, k] = min(r, cap[k])
+            alphas[t, k] = a
+            s = t - k
+            if s >= 0:
+                a = a + gamma * (delta - float(R[s, k] > C[s, k]))
+                if clip:
+                    a = min(max(a, 0.0), 1.0)
+                hist.append(R[s, k])
+    return C, alphas
+
+
+@pytest.mark.parametrize(
+    "delta, gamma, small", [(0.2, 0.05, 0.01), (0.5, 0.6, 0.0)], ids=["misses", "covers"]
+)
+def test_aci_radii_per_horizon_where_infinite_capped_and_clipped_are_a_loops(delta, gamma, small):
+    """A radius per horizon where the quantile is infinite (the peers' speed · κΔ), a cap
+    per horizon, and levels clipped to [0, 1] (ACP-MPC's code), against a plain loop of
+    the update, over 12 steps of misses far beyond the caps and then small scores
+    (``covers``: γ so large that unclipped levels pass 1)."""
     rng = np.random.default_rng(7)
-    H, W, delta, gamma = 3, 15, 0.2, 0.05
+    H, W, n = 3, 15, 40
     warm = rng.gamma(2.0, 0.1, (W, H))
-    caps = 0.5 * 0.4 * np.arange(1, H + 1)
-    plain = AdaptiveACI(delta, gamma, W, warm, max_radius=caps)
+    bound = 0.5 * 0.4 * np.arange(1, H + 1)
+    cap = np.array([5.0, 6.0, 7.0])
+    R = np.where(np.arange(n)[:, None] < 12, 10.0, small) * np.ones((n, H))
+    plain = AdaptiveACI(delta, gamma, W, warm, max_radius=cap, infinite_radius=bound)
     clip = dataclasses.replace(plain, clip_levels=True)
-    assert plain.describe()["max_radius"] == pytest.approx(list(caps))
+    assert plain.describe()["infinite_radius"] == pytest.approx(list(bound))
+    assert plain.describe()["max_radius"] == pytest.approx(list(cap))
     assert clip.describe()["clip_levels"] is True and "clip_levels" not in plain.describe()
-    # 12 steps whose every score is far beyond the caps, then 20 steps of small scores
-    n = 32
-    R = np.where(np.arange(n)[:, None] < 12, 10.0, 0.01) * np.ones((n, H))
-    out = {}
+    got = {}
     for name, pol in (("plain", plain), ("clip", clip)):
-        state, C = pol.init(1), np.zeros((n, H))
+        state, C, alpha = pol.init(1), np.zeros((n, H)), np.zeros((n, H))
         for t in range(n):
             c, state = pol.radii(state, t)
-            C[t] = c[0]
+            C[t], alpha[t] = c[0], state.aci.alpha[0]
             state = pol.update(state, t, *diagonal(R[None], t))
-        assert (C <= caps).all()
-        out[name] = C
-    # the loop: per horizon κ, the score made at t is revealed at t + κ − 1's update
-    for name, lo in (("plain", -math.inf), ("clip", 0.0)):
-        for k in range(H):
-            a, hist, want = delta, list(warm[:, k]), np.zeros(n)
-            for t in range(n):
-                past = np.sort(hist[-W:])
-                p = quantile_index(len(past), a) if 0 < a < 1 else None
-                r = math.inf if a <= 0 or p > len(past) else (0.0 if a >= 1 else past[p - 1])
-                want[t] = min(r, caps[k])
-                s = t - k  # the prediction whose truth the step after t reveals
-                if s >= 0:
-                    a = min(
-                        max(a + gamma * (delta - float(R[s, k] > want[s])), lo),
-                        1.0 if lo == 0 else math.inf,
-                    )
-                    hist.append(R[s, k])
-            np.testing.assert_array_equal(out[name][:, k], want, err_msg=f"{name} κ={k + 1}")
-    # after the misses the clipped policy leaves the cap sooner at every horizon
-    at_cap = {k: (np.isclose(v[12:], caps)).sum(axis=0) for k, v in out.items()}
-    assert (at_cap["clip"] < at_cap["plain"]).all(), at_cap
-    with pytest.raises(ValueError, match=r"f\[3\] caps"):
+        want, want_alpha = _aci_loop(R, warm, delta, gamma, W, bound, cap, name == "clip")
+        np.testing.assert_array_equal(C, want, err_msg=name)
+        np.testing.assert_allclose(alpha, want_alpha, err_msg=name)
+        assert (C <= cap).all()
+        got[name] = alpha
+    assert ((got["clip"] >= 0) & (got["clip"] <= 1)).all()
+    assert ((got["plain"] < 0) | (got["plain"] > 1)).any()  # the clip had work to do
+    with pytest.raises(ValueError, match=r"f\[3\] finite radii"):
         AdaptiveACI(delta, gamma, W, warm, max_radius=np.array([0.2, 0.4]))
-    with pytest.raises(ValueError, match=r"f\[3\] caps"):
-        AdaptiveACI(delta, gamma, W, warm, max_radius=np.array([0.2, 0.0, 0.4]))
+    with pytest.raises(ValueError, match=r"infinite_radius.*f\[3\]"):
+        AdaptiveACI(delta, gamma, W, warm, infinite_radius=np.array([0.2, np.inf, 0.4]))
+    with pytest.raises(ValueError, match=r"max_radius.*\['a'"):
+        AdaptiveACI(delta, gamma, W, warm, max_radius=["a", "b", "c"])
+    with pytest.raises(ValueError, match="clip_levels must be True or False; got 'false'"):
+        AdaptiveACI(delta, gamma, W, warm, clip_levels="false")
 
 
 def test_the_fixed_quantile_miscovers_under_a_shift_where_aci_returns_to_its_target():

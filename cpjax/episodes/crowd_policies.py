@@ -12,8 +12,8 @@ egocentric regions and a conformal controller's risk update. Both answer the
   the planner's per-pedestrian region of radius C. Its ``update`` takes the egocentric
   scores; :func:`egocentric_revealed` makes them from the robot's plans, the predictions
   and the recordings, as :func:`~cpjax.episodes.interactive.diagonal` does for position
-  scores. ECP replaces an infinite quantile by a cap growing with κ; here
-  ``max_radius`` (one cap, or one per κ) does that.
+  scores. ECP replaces an infinite quantile by a bound growing with κ; here
+  ``infinite_radius`` (one, or one per κ) does that, and ``max_radius`` caps every radius.
 * :class:`ConformalController` — Conformal Decision Theory (Lekeufack et al., ICRA
   2024): one conformal control variable λ per episode scales a radius profile,
   C_κ = λ · profile_κ, and moves with the loss the last step revealed,
@@ -86,8 +86,8 @@ class EgocentricACI:
     it uses): delta the per-region target miscoverage; gamma ≥ 0 the step size; window
     the scores per quantile; warmup f[K, H] egocentric scores revealed before step 0
     (e.g. from calibration runs); horizons H; max_radius the cap of a radius, one or
-    f[H] per horizon (ECP caps an infinite quantile at 0.5 m/s · κΔ); clip_levels α
-    kept in [0, 1].
+    f[H] per horizon; infinite_radius the radius where the quantile is infinite (ECP
+    replaces it by 0.5 m/s · κΔ); clip_levels α kept in [0, 1].
     """
 
     delta: float
@@ -98,6 +98,7 @@ class EgocentricACI:
     max_radius: float | np.ndarray = math.inf
     name: str = "egocentric"
     clip_levels: bool = False
+    infinite_radius: float | np.ndarray = math.inf
     _aci: AdaptiveACI = dataclasses.field(init=False, repr=False)  # set in __post_init__
     #: the closed loop passes it the egocentric scores of the robot's plans
     #: (:func:`cpjax.episodes.runner.plan_positions`), not the position scores
@@ -114,10 +115,13 @@ class EgocentricACI:
             aci = AdaptiveACI(
                 self.delta, self.gamma, self.window, self.warmup, self.horizons,
                 self.max_radius, clip_levels=self.clip_levels,
+                infinite_radius=self.infinite_radius,
             )  # fmt: skip
         except ValueError as e:
             raise ValueError(str(e).replace("AdaptiveACI", n)) from None
         object.__setattr__(self, "_aci", aci)
+        for f in ("max_radius", "infinite_radius", "clip_levels"):  # the checked values
+            object.__setattr__(self, f, getattr(aci, f))
 
     @property
     def H(self) -> int:

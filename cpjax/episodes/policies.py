@@ -211,13 +211,19 @@ class AdaptiveACI:
       horizons: H; default the warm-up's width (required without a warm-up).
       max_radius: radii above it are clipped to it (default +∞: none; α ≤ 0 gives an
         infinite radius, which makes every solve with an agent infeasible): one cap, or
-        f[H] a cap per horizon κ (the peers cap the κ-step radius at a speed times κΔ,
-        a known bound of the score). The radius a prediction is scored against is the
+        f[H], a cap per horizon κ. The radius a prediction is scored against is the
         clipped one, the one planned with.
+      infinite_radius: the radius used where the quantile is infinite (α ≤ 0, or too
+        few scores for the level), before the clip: one, or f[H] per horizon; +∞ (the
+        default) keeps it infinite. The peers' codes do this with a known bound of the
+        score that grows with κ: ECP-MPC replaces an infinite quantile by
+        0.5 m/s · κΔ, ACP-MPC a level α ≤ 0 by its interval's largest length; finite
+        quantiles above it are kept.
       clip_levels: keep every level α in [0, 1] after each update (ACP-MPC's code
-        does). With a finite cap a miss at α ≤ 0 still lowers α, and the radius then
-        stays at the cap for as many covered steps as the misses took it below 0;
-        clipped, the first covered step makes it finite again. False (the default):
+        does). With a finite radius for α ≤ 0 a miss there still lowers α, and each
+        such miss costs (1 − δ)/δ covered steps before α is back at 0; clipped, α
+        never sinks below 0, and the radius is finite again once α ≥ 1/(n+1) (n the
+        scores in the window) and the window's quantile is. False (the default):
         Gibbs and Candès' update, whose long-run bound holds for any sequence.
     """
 
@@ -229,12 +235,17 @@ class AdaptiveACI:
     max_radius: float | np.ndarray = math.inf
     name: str = "aci"
     clip_levels: bool = False
+    infinite_radius: float | np.ndarray = math.inf
 
     def __post_init__(self):
         d = float(check_delta(self.delta, "AdaptiveACI.delta"))
         object.__setattr__(self, "delta", d)
         object.__setattr__(self, "gamma", check_real("AdaptiveACI.gamma", self.gamma, 0.0))
         object.__setattr__(self, "window", _check_positive_int("AdaptiveACI.window", self.window))
+        if not isinstance(self.clip_levels, bool | np.bool_):
+            raise ValueError(
+                f"AdaptiveACI.clip_levels must be True or False; got {self.clip_levels!r}."
+            )
         object.__setattr__(self, "clip_levels", bool(self.clip_levels))
         H = self.horizons
         if self.warmup is not None:
@@ -250,7 +261,8 @@ class AdaptiveACI:
         if H is None:
             raise ValueError("AdaptiveACI needs horizons=H when no warm-up is given.")
         object.__setattr__(self, "horizons", _check_positive_int("AdaptiveACI.horizons", H))
-        object.__setattr__(self, "max_radius", _check_caps(self.max_radius, int(H)))
+        for f in ("max_radius", "infinite_radius"):
+            object.__setattr__(self, f, _check_caps(getattr(self, f), int(H), f))
 
     @property
     def H(self) -> int:
@@ -264,12 +276,14 @@ class AdaptiveACI:
         gamma: float,
         window: int | None = None,
         max_radius: float | np.ndarray = math.inf,
+        **kw: Any,
     ) -> AdaptiveACI:
         """ACI with the table's per-region target δ̄ (δ/T for Theorem 1's table), warmed
         up with the calibration scores at t = 0, ``cal_scores[:, 0, :H]`` of scores
         f[K, T, H] (the scores the table was calibrated on). With ``window`` ≥ K (the
         default, K) its radii at t = 0 are the table's C[0] — the same rank of the same
-        scores — and then move with each episode's own errors."""
+        scores — and then move with each episode's own errors. ``kw``: the other
+        fields (``clip_levels``, ``infinite_radius``, ``name``)."""
         R = np.asarray(cal_scores, np.float64)
         if R.ndim != 3 or R.shape[2] < table.H:
             raise ValueError(
@@ -277,7 +291,7 @@ class AdaptiveACI:
             )
         warm = R[:, 0, : table.H]
         W = warm.shape[0] if window is None else window
-        return cls(table.delta_bar, gamma, W, warm, table.H, max_radius)
+        return cls(table.delta_bar, gamma, W, warm, table.H, max_radius, **kw)
 
     def init(self, B: int) -> ACIPolicyState:
         B = _check_positive_int("B", B)
@@ -285,7 +299,10 @@ class AdaptiveACI:
         return ACIPolicyState(state, np.full((B, self.H, self.H), np.nan))
 
     def radii(self, state: ACIPolicyState, t: int) -> tuple[np.ndarray, ACIPolicyState]:
-        C = np.minimum(aci_regions(state.aci), self.max_radius)
+        C = aci_regions(state.aci)
+        if np.ndim(self.infinite_radius) or not math.isinf(self.infinite_radius):
+            C = np.where(np.isinf(C), self.infinite_radius, C)
+        C = np.minimum(C, self.max_radius)
         issued = state.issued.copy()
         issued[:, t % self.H] = C
         return C, ACIPolicyState(state.aci, issued)
@@ -319,20 +336,29 @@ class AdaptiveACI:
             "warmup": None if self.warmup is None else int(self.warmup.shape[0]),
             "max_radius": _describe_caps(self.max_radius),
             **({"clip_levels": True} if self.clip_levels else {}),
+            **(
+                {"infinite_radius": _describe_caps(self.infinite_radius)}
+                if np.ndim(self.infinite_radius) or not math.isinf(self.infinite_radius)
+                else {}
+            ),
         }
 
 
-def _check_caps(m: Any, H: int) -> float | np.ndarray:
-    """A radius cap: one float > 0 (+∞: none) or f64[H] of them, one per horizon."""
+def _check_caps(m: Any, H: int, name: str = "max_radius") -> float | np.ndarray:
+    """A radius bound: one float > 0 (+∞: none) or f64[H] of finite ones, one per
+    horizon."""
     if np.ndim(m) == 0:
-        if isinstance(m, float) and m == math.inf:  # +inf: no clipping
+        if isinstance(m, float) and m == math.inf:  # +inf: none
             return math.inf
-        return float(check_real("AdaptiveACI.max_radius (or inf)", m, 0.0, lo_open=True))
-    a = np.array(m, np.float64)
-    if a.shape != (H,) or np.isnan(a).any() or not (a > 0).all():
+        return float(check_real(f"AdaptiveACI.{name} (or inf)", m, 0.0, lo_open=True))
+    try:
+        a = np.array(m, np.float64)
+    except (TypeError, ValueError):
+        a = None
+    if a is None or a.shape != (H,) or not np.isfinite(a).all() or not (a > 0).all():
         raise ValueError(
-            f"AdaptiveACI.max_radius must be one cap > 0 or f[{H}] caps > 0, one per horizon; "
-            f"got {np.array2string(np.asarray(m), precision=3)}."
+            f"AdaptiveACI.{name} must be one radius > 0 (or inf) or f[{H}] finite radii > 0, "
+            f"one per horizon; got {m!r}."
         )
     a.setflags(write=False)
     return a

@@ -756,13 +756,15 @@ class CrowdsConfig:
       aci_gamma: the step size γ of ACI and egocentric ACI. aci_max_radius: the online
         policies' largest radius (m; None: the table's largest finite radius), so a
         level α ≤ 0 does not make every solve infeasible.
-      online_cap_speed: instead, ACI's and egocentric ACI's κ-step radius capped at
-        online_cap_speed · κΔ (m/s; the peers' known bound of a score, which grows with
-        the horizon: ECP-MPC caps an infinite quantile at 0.5 m/s · κΔ; None: the one
-        cap above).
+      online_infinite_speed: ACI's and egocentric ACI's κ-step radius where its quantile
+        is infinite (α ≤ 0, or too few scores for the level) replaced by
+        online_infinite_speed · κΔ (m/s; ECP-MPC's code uses 0.5 m/s, a known bound of
+        the score that grows with the horizon; finite quantiles are kept, and
+        aci_max_radius still caps every radius). None: the infinite radius goes to
+        that cap.
       online_clip: keep ACI's and egocentric ACI's levels α in [0, 1] (ACP-MPC's code
-        does; with a finite cap a level below 0 holds the radius at the cap for as many
-        steps as the misses took it there). False: Gibbs and Candès' update.
+        does; with a finite radius for α ≤ 0 each miss there takes α further below 0,
+        and (1 − δ)/δ covered steps to bring it back). False: Gibbs and Candès' update.
       controller_eta: the conformal controller's step size η (λ per unit of loss).
       episodes: the at-scale runs per scene (:func:`~cpjax.data.crowds.random_tasks`;
         0: the protocol runs only). scale_scenes: the scenes run at scale (empty: all of
@@ -811,7 +813,7 @@ class CrowdsConfig:
     online_window: int | None = None
     aci_gamma: float = 0.005
     aci_max_radius: float | None = None
-    online_cap_speed: float | None = None
+    online_infinite_speed: float | None = None
     online_clip: bool = False
     controller_eta: float = 0.1
     episodes: int = 2000
@@ -866,13 +868,10 @@ class CrowdsConfig:
         check_real("controller_eta", self.controller_eta, 0.0, lo_open=True)
         if self.aci_max_radius is not None:
             check_real("aci_max_radius", self.aci_max_radius, 0.0, lo_open=True)
-        if self.online_cap_speed is not None:
-            check_real("online_cap_speed", self.online_cap_speed, 0.0, lo_open=True)
-            if self.aci_max_radius is not None:
-                raise ValueError(
-                    f"online_cap_speed = {self.online_cap_speed} and aci_max_radius = "
-                    f"{self.aci_max_radius} both cap the online radii; set one of them."
-                )
+        if self.online_infinite_speed is not None:
+            check_real("online_infinite_speed", self.online_infinite_speed, 0.0, lo_open=True)
+        if not isinstance(self.online_clip, bool):
+            raise ValueError(f"online_clip must be true or false; got {self.online_clip!r}.")
         check_int("episodes", self.episodes, 0)
         check_real("min_distance", self.min_distance, 0.0)
         check_real("max_reach", self.max_reach, 0.0, 1.0, lo_open=True)

@@ -390,8 +390,6 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
 
     def _policy(self, name: str, scene: str, cal: CrowdCalibration):
         """The region policy ``name`` of ``scene``'s runs (see CrowdsConfig.policies)."""
-        import dataclasses as dc
-
         from cpjax.conformal import conformal_quantile
         from cpjax.episodes.crowd_policies import ConformalController, EgocentricACI
         from cpjax.episodes.policies import AdaptiveACI, FixedTable
@@ -402,20 +400,19 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
             return FixedTable(cal.table_for(scene, name))
         C = table.C[np.isfinite(table.C)]
         top = float(C.max()) if cfg.aci_max_radius is None else cfg.aci_max_radius
-        cap: float | np.ndarray = top
-        if cfg.online_cap_speed is not None:  # the κ-step radius at most speed · κΔ
-            cap = cfg.online_cap_speed * cfg.protocol.dt * np.arange(1, table.H + 1)
-        clip = cfg.online_clip
+        extra: dict[str, Any] = {"clip_levels": cfg.online_clip}
+        if cfg.online_infinite_speed is not None:  # ECP's bound where the quantile is ∞
+            k = np.arange(1, table.H + 1)
+            extra["infinite_radius"] = cfg.online_infinite_speed * cfg.protocol.dt * k
         if name == "aci" and cfg.online_delta is None and cfg.online_window is None:
-            aci = AdaptiveACI.matching(table, R, cfg.aci_gamma, max_radius=cap)
-            return dc.replace(aci, clip_levels=clip) if clip else aci
+            return AdaptiveACI.matching(table, R, cfg.aci_gamma, max_radius=top, **extra)
         level = table.delta_bar if cfg.online_delta is None else cfg.online_delta
         warm = np.asarray(R[:, 0, : table.H], np.float64)  # the calibration scores at t = 0
         W = len(warm) if cfg.online_window is None else cfg.online_window
         if name == "aci":
-            return AdaptiveACI(level, cfg.aci_gamma, W, warm, max_radius=cap, clip_levels=clip)
+            return AdaptiveACI(level, cfg.aci_gamma, W, warm, max_radius=top, **extra)
         if name == "egocentric":
-            return EgocentricACI(level, cfg.aci_gamma, W, warm, max_radius=cap, clip_levels=clip)
+            return EgocentricACI(level, cfg.aci_gamma, W, warm, max_radius=top, **extra)
         profile = np.minimum(np.asarray(conformal_quantile(warm, level, on_infinite="warn")), top)
         profile = np.maximum(profile, 1e-3)  # a radius profile must be > 0
         return ConformalController(
@@ -690,7 +687,7 @@ def cell_fields(
         del d["screen_agents"]  # the runs before the option planned among every pedestrian
     if d["robot"] == "bicycle":
         del d["robot"]  # the default: the runs before the option drove the bicycle
-    for k, default in (("online_cap_speed", None), ("online_clip", False)):
+    for k, default in (("online_infinite_speed", None), ("online_clip", False)):
         if d[k] == default:
             del d[k]  # the defaults: the cells before the options keep their ids
     if part == "protocol":

@@ -190,6 +190,23 @@ class SamplingPlanner:
             state = _step(cfg, state, u[..., k, :])
         return u
 
+    def costs(self, xs: np.ndarray, u: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """f64[b, K]: the planner's J of candidates with rollouts xs f[b, K, M+1, 4] of
+        inputs u f[b, K, M, 2] towards goals f[b, 2], plus ``goal_weight`` × the miss of
+        a terminal goal's disc."""
+        cfg, lead = self.cfg, xs.shape[:2]
+
+        def sumsq(a):
+            return np.sum(np.square(a).reshape(*lead, -1), axis=-1)
+
+        g = goal[:, None]
+        miss = xs[..., 1:-1, :2] - g[..., None, :]
+        J = mpc_cost(cfg, xs[..., 1:, 3], u, xs[..., -1, :2], g, sumsq, path_miss=miss)
+        if cfg.goal_mode == "terminal":
+            off = np.linalg.norm(xs[..., -1, :2] - g, axis=-1) - cfg.r_goal
+            J = J + self.goal_weight * np.maximum(off, 0.0)
+        return J
+
     def plan(
         self, state: SamplingState, step: Step
     ) -> tuple[np.ndarray, SamplingState, PlanReport]:
@@ -217,17 +234,7 @@ class SamplingPlanner:
                 & (p[..., 1] <= y_hi),
                 axis=-1,
             )
-            lead = xs.shape[:2]
-
-            def sumsq(a, lead=lead):
-                return np.sum(np.square(a).reshape(*lead, -1), axis=-1)
-
-            g = step.goal[sl, None]
-            miss = xs[..., 1:-1, :2] - g[..., None, :]
-            J = mpc_cost(cfg, xs[..., 1:, 3], u, xs[..., -1, :2], g, sumsq, path_miss=miss)
-            if cfg.goal_mode == "terminal":
-                miss = np.linalg.norm(xs[..., -1, :2] - g, axis=-1) - cfg.r_goal
-                J = J + self.goal_weight * np.maximum(miss, 0.0)
+            J = self.costs(xs, u, step.goal[sl])
             ok = (viol <= cfg.feas_tol) & inside
             J = np.where(ok, J, np.inf)
             best = np.argmin(J, axis=1)
