@@ -574,3 +574,22 @@ def test_the_calibration_is_cached_by_its_inputs_and_a_damaged_file_remade(tmp_p
     with pytest.warns(UserWarning, match="not a readable .npz"):
         same(study.calibrate(None, data), fresh)
     same(study.calibrate(None, data), fresh)  # and replaced
+
+
+def test_the_tables_header_names_the_settings_and_the_cells_read_back():
+    from cpjax.studies.crowds import _read_back_words, _settings_words
+
+    assert _settings_words(CrowdsConfig()) == ""  # the defaults: the header as before
+    mpc = dataclasses.replace(CrowdsConfig().mpc, w_goal_path=1.0)
+    peers = CrowdsConfig(
+        mpc=mpc, online_delta=0.2, online_window=15, aci_gamma=0.05,
+        online_infinite_speed=0.5, online_clip=True,
+    )  # fmt: skip
+    words = _settings_words(peers)
+    for part in ("1 × Σ_(k<12)", "target 0.2 per region over windows of 15", "γ = 0.05",
+                 "0.5 m/s · κΔ", "clipped to [0, 1]"):  # fmt: skip
+        assert part in words, (part, words)
+    cells = [{"wall_s": 10.0}, {"wall_s": 5.5}]
+    assert _read_back_words(cells, 2) == ""
+    assert "1 of 2 cells read back" in _read_back_words(cells, 1)
+    assert "took 16 s" in _read_back_words(cells, 1)

@@ -651,7 +651,7 @@ class CrowdsStudy(Study[CrowdsConfig, CrowdData, CrowdModel | None, CrowdCalibra
         # the rows (as cells.jsonl keeps them) become the schema's cells with the one
         # conversion older files go through
         doc = upgrade(doc, "the crowds study's cells")
-        text = markdown(cfg, cells, paired, cal, wall_s, prep.predictor_info)
+        text = markdown(cfg, cells, paired, cal, wall_s, prep.predictor_info, results.computed)
         return Report(doc, {"table.md": text})
 
 
@@ -807,8 +807,10 @@ def markdown(
     cal: CrowdCalibration,
     wall_s: float,
     predictor_info: dict[str, Any] | None = None,
+    computed: int | None = None,
 ) -> str:
-    """The study's table.md: the nine protocol runs, then the at-scale cells."""
+    """The study's table.md: the nine protocol runs, then the at-scale cells
+    (``computed``: how many cells this run computed; the others were read back)."""
     from cpjax.episodes.metrics import Metrics, fmt_rate
 
     p = cfg.protocol
@@ -826,7 +828,10 @@ def markdown(
             f"{s}: {', '.join(f'{c} {n}' for c, n in src.items())} runs"
             for s, src in cal.sources.items()
         )
-        + f". Wall time {wall_s:.0f} s.",
+        + f". Wall time {wall_s:.0f} s"
+        + _read_back_words(cells, computed)
+        + "."
+        + _settings_words(cfg),
         "",
         "## The peers' protocol runs",
         "",
@@ -937,6 +942,43 @@ def _training_lines(cfg: CrowdsConfig, info: dict[str, Any], cal: CrowdCalibrati
         f"The tables' radii per horizon κ = 1..{cfg.H} (mean over t, m): {radii}.",
         "",
     ]
+
+
+def _read_back_words(cells: list[dict[str, Any]], computed: int | None) -> str:
+    """Where cells were read back from an earlier run, what their runs took then."""
+    if computed is None or computed >= len(cells):
+        return ""
+    cell_s = sum(float(c.get("wall_s") or 0.0) for c in cells)
+    return (
+        f" ({len(cells) - computed} of {len(cells)} cells read back from an earlier run; "
+        f"the cells' own runs took {cell_s:.0f} s)"
+    )
+
+
+def _settings_words(cfg: CrowdsConfig) -> str:
+    """The header's words for the goal cost and the online policies' settings where
+    they are not the defaults (nothing otherwise: the tables before them read as
+    they did)."""
+    words = []
+    if cfg.mpc.w_goal_path:
+        words.append(
+            f"The goal cost prices every position of the plan ({cfg.mpc.w_goal_path:g} × "
+            f"Σ_(k<{cfg.H}) ‖p_k − g‖² beside {cfg.mpc.w_goal:g} × ‖p_{cfg.H} − g‖²)."
+        )
+    online = [n for n in cfg.policies if n in ("aci", "egocentric", "controller")]
+    if online and (cfg.online_delta is not None or cfg.online_window is not None):
+        level = "δ̄" if cfg.online_delta is None else f"{cfg.online_delta:g}"
+        window = "all calibration scores" if cfg.online_window is None else cfg.online_window
+        w = (
+            f"The online policies target {level} per region over windows of {window} "
+            f"scores (γ = {cfg.aci_gamma:g}, the controller's η = {cfg.controller_eta:g})"
+        )
+        if cfg.online_infinite_speed is not None:
+            w += f"; an infinite quantile is replaced by {cfg.online_infinite_speed:g} m/s · κΔ"
+        if cfg.online_clip:
+            w += "; their levels are clipped to [0, 1]"
+        words.append(w + ".")
+    return "".join(" " + x for x in words)
 
 
 def _robot_words(cfg: CrowdsConfig) -> str:
