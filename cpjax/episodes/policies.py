@@ -300,7 +300,7 @@ class AdaptiveACI:
 
     def radii(self, state: ACIPolicyState, t: int) -> tuple[np.ndarray, ACIPolicyState]:
         C = aci_regions(state.aci)
-        if np.ndim(self.infinite_radius) or not math.isinf(self.infinite_radius):
+        if _is_set(self.infinite_radius):
             C = np.where(np.isinf(C), self.infinite_radius, C)
         C = np.minimum(C, self.max_radius)
         issued = state.issued.copy()
@@ -338,7 +338,7 @@ class AdaptiveACI:
             **({"clip_levels": True} if self.clip_levels else {}),
             **(
                 {"infinite_radius": _describe_caps(self.infinite_radius)}
-                if np.ndim(self.infinite_radius) or not math.isinf(self.infinite_radius)
+                if _is_set(self.infinite_radius)
                 else {}
             ),
         }
@@ -362,6 +362,11 @@ def _check_caps(m: Any, H: int, name: str = "max_radius") -> float | np.ndarray:
         )
     a.setflags(write=False)
     return a
+
+
+def _is_set(m: float | np.ndarray) -> bool:
+    """Whether a checked radius bound (:func:`_check_caps`) is one (+∞: none)."""
+    return bool(np.ndim(m)) or not math.isinf(m)
 
 
 def _describe_caps(m: float | np.ndarray) -> float | list[float] | None:

@@ -137,6 +137,12 @@ def _sqp_group(
     return _solutions(g, s, start)
 
 
+def _row_sumsq(a: np.ndarray) -> np.ndarray:
+    """f64[r]: the sum of squares of each row of a f[r, ...] (the batch's ``sumsq`` for
+    :func:`~cpjax.planning.objective.mpc_cost`)."""
+    return np.sum(np.square(a), axis=tuple(range(1, a.ndim)))
+
+
 @dataclasses.dataclass(frozen=True)
 class _Group:
     """What a group's SQP iterations share: the config and the elastic QP's view and
@@ -194,13 +200,11 @@ class _Group:
             cfg, xs_, self.Y[rows], self.present[rows], self.radius[rows], self.goal[rows],
             goal_posed, self.Y0[rows],
         )  # fmt: skip
-        J_ = cfg.w_v * np.sum(xs_[:, 1:, 3] ** 2, axis=1) + cfg.w_u * np.sum(u**2, axis=(1, 2))
-        if cfg.goal_mode == "cost":
-            g = self.goal[rows]
-            J_ = J_ + cfg.w_goal * np.sum((xs_[:, -1, :2] - g) ** 2, axis=1)
-            if cfg.w_goal_path:
-                path = (xs_[:, 1:-1, :2] - g[:, None]) ** 2
-                J_ = J_ + cfg.w_goal_path * np.sum(path, axis=(1, 2))
+        g = self.goal[rows]
+        J_ = objective.mpc_cost(
+            cfg, xs_[:, 1:, 3], u, xs_[:, -1, :2], g, sumsq=_row_sumsq,
+            path_miss=xs_[:, 1:-1, :2] - g[:, None],
+        )  # fmt: skip
         STEP_TIMES.add("judge", now() - t)
         return xs_, reg_, np.asarray(gv_, np.float64).reshape(len(rows)), J_
 
